@@ -1,0 +1,85 @@
+"""Command line: ``gimbalgen simulate`` (and more as the toolchain grows)."""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from .params import ParamError, load_params
+
+
+def _cmd_simulate(a) -> int:
+    from .model import GimbalModel
+    from .report import simulate_paper, summary_to_json, write_plots, write_report
+    from .scenario import get_scenario
+    params = load_params(a.params)
+    model = GimbalModel(params)
+    scenario = get_scenario(a.scenario)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary, results = simulate_paper(model, scenario, a.variant or None,
+                                      integration_check=not a.no_integration_check)
+    summary_to_json(summary, out / "summary.json")
+    files = [] if a.no_plots or "proposed" not in results else write_plots(out, scenario, results)
+    report = write_report(out, summary, files, params)
+    for n, v in summary["variants"].items():
+        m = v["max_abs_error_deg"]
+        print(f"{n:24s} max |error| alpha {m['alpha']:7.3f}  beta {m['beta']:7.3f}  "
+              f"gamma {m['gamma']:7.3f} deg")
+    print(f"wrote {out / 'summary.json'} and {report}")
+    return 0
+
+
+def _cmd_bench(a) -> int:
+    from .model import GimbalModel
+    from .scenario import get_scenario
+    from .sim import paper_variants, run_closed_loop
+    params = load_params(a.params)
+    model = GimbalModel(params)
+    sc = get_scenario("paper")
+    spec = paper_variants(params)["proposed"]
+    t0 = time.perf_counter()
+    run_closed_loop(model, sc, spec)          # includes the one-off build (cached on disk)
+    t_first = time.perf_counter() - t0
+    runs = []
+    for _ in range(a.repeat):
+        t0 = time.perf_counter()
+        run_closed_loop(model, sc, spec)
+        runs.append(time.perf_counter() - t0)
+    n = int(round(sc.duration / params.controller.Ts))
+    print(f"paper scenario, {sc.duration:g} s, {n} controller steps, RK4 5 sub-steps per step")
+    print(f"  first run (derive + build or load from cache): {t_first:.2f} s")
+    print(f"  simulation wall time: best {min(runs):.3f} s, median "
+          f"{sorted(runs)[len(runs) // 2]:.3f} s over {len(runs)} runs")
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="gimbalgen", description=__doc__)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    s = sub.add_parser("simulate", help="closed-loop simulation of a scenario, with report")
+    s.add_argument("--params", help="parameter TOML (default: the packaged prototype)")
+    s.add_argument("--scenario", default="paper")
+    s.add_argument("--out", default="out")
+    s.add_argument("--variant", action="append", help="only this variant (repeatable)")
+    s.add_argument("--no-plots", action="store_true")
+    s.add_argument("--no-integration-check", action="store_true")
+    s.set_defaults(func=_cmd_simulate)
+    b = sub.add_parser("bench", help="simulation speed benchmark")
+    b.add_argument("--params")
+    b.add_argument("--repeat", type=int, default=5)
+    b.set_defaults(func=_cmd_bench)
+    a = ap.parse_args(argv)
+    try:
+        return a.func(a)
+    except ParamError as e:
+        print(f"gimbalgen: error: {e}", file=sys.stderr)
+        return 2
+    except ValueError as e:
+        print(f"gimbalgen: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,105 @@
+"""The reference attitude controller (paper, eqs. 19-29) as one CasADi expression graph.
+
+Conventions:
+* Accelerometer sign. An IMU measures the specific force a~ = R_I^0^T (ddp - g_I), with
+  g_I = [0, 0, -g] (at rest and level it reads +g upwards). Hence the paper's eq. (20)
+  ddp ~ R a~ - g_I reads, with this sign convention, ddp ~ R a~ + g_I, and
+  tau_ff = E_t (R a~ + g_I) + g + tau_f                                              (21)
+  A base at rest in any attitude therefore gives tau_ff = g(q, r_I^0) + tau_f exactly.
+* Quaternion sign. r and -r are the same attitude; the controller uses the sign of r_{I,d}^3 that
+  makes |e_r| smallest (dot(r_I^3, r_{I,d}^3) >= 0), so the torque does not jump when the
+  set-point generator hands over the other representative.
+* e_r = r_I^3 - r_{I,d}^3 (eq. 25), de_r from eq. (10) with the measured omega_3^{I3} and the
+  desired omega_{3,d}^{I3} (both frame 3); e_q = A e_r, de_q = A de_r (eq. 29);
+  tau_fb = D(q) (-Lambda1 de_q - Lambda0 e_q) (eq. 22). Output saturated to +-tau_max.
+
+The general graph carries weights (w_ff, w_fb, w_conv, lambda1_conv) that select the comparison laws
+of section 4: feedback only (w_ff = 0) and the conventional rate feedback
+tau_fb = lambda1_conv J_{3,w}^{0C3}^+ (omega_{3,d} - omega_3), read as eq. (1), K_v J^-1 Delta omega.
+``controller_function(model, variant)`` substitutes the weights, so the graph of a variant holds
+no trace of the others (that is what gets printed as C).
+"""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from . import kinematics as kin
+from .model import N_CAMERA, N_FRICTION, GimbalModel, _damped_pinv, camera_vector, friction_vector
+from .params import Gains, Params
+
+__all__ = ["CTRL_INPUTS", "VARIANTS", "controller_terms", "controller_function",
+           "runtime_vector", "N_RUNTIME"]
+
+# name, size: the inputs of gimbal_ctrl_step (in this order)
+CTRL_INPUTS = [("q", 3), ("dq", 3), ("r0", 4), ("acc0", 3), ("omega3", 3), ("r3d", 4),
+               ("omega3d", 3)]
+# runtime parameters (a struct in C): camera 10, friction 9, lambda0 3, lambda1 3, tau_max 3
+N_RUNTIME = N_CAMERA + N_FRICTION + 9
+
+# variant -> (w_ff, w_fb, w_conv)
+VARIANTS = {
+    "proposed": (1.0, 1.0, 0.0),
+    "no_feedforward": (0.0, 1.0, 0.0),
+    "conventional_feedback": (1.0, 0.0, 1.0),
+}
+
+
+def runtime_vector(params: Params, gains: Gains | None = None) -> np.ndarray:
+    """The runtime parameter vector of the controller: camera, friction, Lambda0, Lambda1, tau_max."""
+    g = gains or params.gains
+    return np.concatenate([camera_vector(params), friction_vector(params), g.Lambda0, g.Lambda1,
+                           params.tau_max])
+
+
+def controller_terms(model: GimbalModel, u: dict, rt, weights=None) -> dict:
+    """Every term of the control law as SX expressions of the inputs ``u`` (CTRL_INPUTS) and the
+    runtime parameter vector ``rt``; ``weights`` = (w_ff, w_fb, w_conv, lambda1_conv)."""
+    q, dq, r0, acc0 = u["q"], u["dq"], u["r0"], u["acc0"]
+    omega3, r3d, omega3d = u["omega3"], u["r3d"], u["omega3d"]
+    cam, fric = rt[0:N_CAMERA], rt[N_CAMERA:N_CAMERA + N_FRICTION]
+    k = N_CAMERA + N_FRICTION
+    lam0, lam1, tau_max = rt[k:k + 3], rt[k + 3:k + 6], rt[k + 6:k + 9]
+    w_ff, w_fb, w_conv, lam1c = weights if weights is not None else (1.0, 1.0, 0.0, 0.0)
+    g_I = ca.vertcat(0, 0, -model.params.gravity)
+
+    # Feedforward, eq. (21) (sign convention in the module docstring).
+    ddp_hat = kin.quat_rotmat(r0) @ acc0 + g_I
+    tau_e = model.Et_rt(q, r0, cam, fric) @ ddp_hat
+    tau_g = model.g_rt(q, r0, cam, fric)
+    tau_fr = model.tau_f_rt(dq, cam, fric)
+    tau_ff = w_ff * (tau_e + tau_g + tau_fr)
+
+    # Feedback on the quaternion error, eqs. (22)-(29).
+    r3 = model.fc_rt(q, r0, cam, fric)                              # eq. (18)
+    sgn = ca.if_else(ca.dot(r3, r3d) < 0, -1, 1)
+    r3d_s = sgn * r3d
+    e_r = r3 - r3d_s
+    de_r = kin.quat_rate(r3, omega3) - kin.quat_rate(r3d_s, omega3d)
+    A = model.A_rt(q, r0, cam, fric)
+    e_q, de_q = A @ e_r, A @ de_r
+    D = model.D_rt(q, cam, fric)
+    tau_fb_prop = D @ (-lam1 * de_q - lam0 * e_q)
+    # Conventional law of section 4 (eq. 1 form), only built when asked for.
+    if not (isinstance(w_conv, float) and w_conv == 0.0):
+        J = model.J3w_rt(q, cam, fric)
+        tau_fb_conv = lam1c * (_damped_pinv(J, q) @ (omega3d - omega3))
+    else:
+        tau_fb_conv = ca.SX.zeros(3)
+    tau_fb = w_fb * tau_fb_prop + w_conv * tau_fb_conv
+    tau = ca.fmin(ca.fmax(tau_ff + tau_fb, -tau_max), tau_max)
+    return dict(tau=tau, tau_ff=tau_ff, tau_fb=tau_fb, tau_e=w_ff * tau_e, tau_g=w_ff * tau_g,
+                tau_fr=w_ff * tau_fr, e_r=e_r, e_q=e_q, de_q=de_q, r3=r3)
+
+
+def controller_function(model: GimbalModel, variant: str = "proposed",
+                        lambda1_conv: float = 0.0) -> ca.Function:
+    """gimbal_ctrl(q, dq, r0, acc0, omega3, r3d, omega3d, rt) -> (tau, tau_ff, tau_fb)."""
+    u = {n: ca.SX.sym(n, k) for n, k in CTRL_INPUTS}
+    rt = ca.SX.sym("rt", N_RUNTIME)
+    w = VARIANTS[variant] + (float(lambda1_conv),)
+    t = controller_terms(model, u, rt, w)
+    names = [n for n, _ in CTRL_INPUTS]
+    return ca.Function("gimbal_ctrl", [u[n] for n in names] + [rt],
+                       [t["tau"], t["tau_ff"], t["tau_fb"]], names + ["rt"],
+                       ["tau", "tau_ff", "tau_fb"])

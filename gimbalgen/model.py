@@ -1,0 +1,215 @@
+"""Euler-Lagrange model of the gimbal on a forced moving base (paper, eqs. 11-17), derived in CasADi.
+
+Pinocchio-style split: :class:`GimbalModel` holds the symbolic expressions (derived once) and the
+CasADi Functions built from them; the Functions evaluate on numbers (the Python reference) and are
+the very graphs the code generator prints. There is no second, hand-kept copy of any formula.
+
+Base motion is described by body-frame velocities. The paper writes E and Gamma against the time
+derivatives of q_I = [r_I^0, p_I^{I0}] (7 coordinates, one of them redundant); we use the base's
+quasi-velocities v_b = [omega_0^{I0} (frame 0), dp_I^{I0} (inertial)] instead, so that
+
+    tau_a = D(q) ddq + C(q, dq) dq + E(q, r_I^0) dv_b + Gamma(q, dq, r_I^0, v_b) v_b + g(q, r_I^0) + tau_f(dq)   (16)
+
+with E = [E_r(q) | E_t(q, r_I^0)]: E_r multiplies domega_0^{I0}, E_t multiplies ddp_I^{I0} (eq. 20).
+Since all frame origins coincide at the joint-axes intersection, the kinetic energy (11) is written
+with the body-frame angular velocities and |R x| = |x|, so D depends on q alone (no leftover
+|r_I^0| factor) -- exactly, not just on the unit sphere.
+
+Runtime parameters: the camera (mass, COG, inertia) and the friction coefficients stay symbolic
+inputs of the "_rt" Functions, so generated firmware can be re-tuned without regenerating; p1-p3
+are folded into constants. The plain Functions (``D``, ``Et``, ...) substitute the loaded values.
+"""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from . import kinematics as kin
+from .params import Params
+
+__all__ = ["GimbalModel", "camera_vector", "friction_vector", "N_CAMERA", "N_FRICTION",
+           "inertia_from_vector", "inertia_to_vector"]
+
+N_CAMERA = 10     # mass, com[3], inertia[6] (xx yy zz xy xz yz)
+N_FRICTION = 9    # viscous[3], coulomb[3], tanh_shape[3]
+
+
+def inertia_to_vector(J) -> np.ndarray:
+    J = np.asarray(J, float)
+    return np.array([J[0, 0], J[1, 1], J[2, 2], J[0, 1], J[0, 2], J[1, 2]])
+
+
+def inertia_from_vector(v):
+    return ca.vertcat(ca.horzcat(v[0], v[3], v[4]),
+                      ca.horzcat(v[3], v[1], v[5]),
+                      ca.horzcat(v[4], v[5], v[2]))
+
+
+def camera_vector(params: Params) -> np.ndarray:
+    c = params.camera
+    return np.concatenate([[c.mass], c.com, inertia_to_vector(c.inertia)])
+
+
+def friction_vector(params: Params) -> np.ndarray:
+    f = params.friction
+    return np.concatenate([f.viscous, f.coulomb, f.tanh_shape])
+
+
+class GimbalModel:
+    """Symbolic model of one gimbal; CasADi Functions as attributes (see module docstring).
+
+    Numeric Functions (camera and friction from ``params``): ``D(q)``, ``C(q, dq)``, ``Er(q)``,
+    ``Et(q, r0)``, ``Gamma(q, dq, r0, omega0, dp)``, ``g(q, r0)``, ``tau_f(dq)``, ``fc(q, r0)``,
+    ``Jr(q, r0)``, ``A(q, r0)``, ``J3w(q)``, ``energy(q, dq, r0, omega0, dp, p)``,
+    ``forward_dynamics(q, dq, tau, r0, omega0, domega0, dp, ddp)``.
+    The same with ``_rt`` appended take the camera vector (10) and friction vector (9) as two
+    extra trailing inputs.
+    """
+
+    def __init__(self, params: Params):
+        self.params = params
+        S = ca.SX.sym
+        q, dq, ddq = S("q", 3), S("dq", 3), S("ddq", 3)
+        r0, omega0, domega0 = S("r0", 4), S("omega0", 3), S("domega0", 3)
+        p, dp, ddp = S("p", 3), S("dp", 3), S("ddp", 3)
+        tau = S("tau", 3)
+        cam, fric = S("camera", N_CAMERA), S("friction", N_FRICTION)
+        self.sym = dict(q=q, dq=dq, ddq=ddq, r0=r0, omega0=omega0, domega0=domega0, p=p, dp=dp,
+                        ddp=ddp, tau=tau, camera=cam, friction=fric)
+        vb, dvb = ca.vertcat(omega0, dp), ca.vertcat(domega0, ddp)
+        R_I0 = kin.quat_rotmat(r0)
+        grav = params.gravity
+
+        # Body chain (eqs. 4, 8): rotation R_0^n and angular velocity of frame n in frame-n axes.
+        R01 = kin.rot_y(q[0])
+        R12 = kin.rot_z(q[1])
+        R23 = kin.rot_x(q[2])
+        w1 = R01.T @ omega0 + ca.vertcat(0, dq[0], 0)
+        w2 = R12.T @ w1 + ca.vertcat(0, 0, dq[1])
+        w3 = R23.T @ w2 + ca.vertcat(dq[2], 0, 0)
+        R02 = R01 @ R12
+        R03 = R02 @ R23
+        bodies = [(params.p1.mass, ca.DM(params.p1.com), ca.DM(params.p1.inertia), R01, w1),
+                  (params.p2.mass, ca.DM(params.p2.com), ca.DM(params.p2.inertia), R02, w2),
+                  (params.p3.mass, ca.DM(params.p3.com), ca.DM(params.p3.inertia), R03, w3),
+                  (cam[0], cam[1:4], inertia_from_vector(cam[4:10]), R03, w3)]
+
+        # Kinetic (11) and potential (15) energy. v_C = dp + R_I^0 R_0^n (w_n x c_n).
+        T0 = T1 = T2 = V = 0
+        for m, c, J, R0n, w in bodies:
+            u = ca.cross(w, c)                      # COG velocity relative to O, frame-n axes
+            T = 0.5 * m * (ca.dot(dp, dp) + 2 * ca.dot(dp, R_I0 @ (R0n @ u)) + ca.dot(u, u)) \
+                + 0.5 * ca.dot(w, J @ w)
+            V = V + m * grav * (p[2] + (R_I0 @ (R0n @ c))[2])
+            # Split T by degree in dq (T = T0 + T1 + T2 of eq. 13: D, E and F parts).
+            Tq0 = ca.substitute(T, dq, ca.DM.zeros(3))
+            T2 = T2 + Tq0
+            Tlin = ca.jtimes(T, dq, dq)             # = 2 T0 + T1  (Euler, homogeneous in dq)
+            T1 = T1 + (2 * (T - Tq0) - Tlin)
+            T0 = T0 + (Tlin - (T - Tq0))
+        Ttot = T0 + T1 + T2
+
+        # Eq. (14a, 14b): D = d2T/ddq2, E = d2T/(ddq dv_b).
+        dTdqd = ca.gradient(Ttot, dq)
+        D = ca.jacobian(dTdqd, dq)
+        E = ca.jacobian(dTdqd, vb)
+        D = 0.5 * (D + D.T)
+        self._check_depends(D, "D", allowed=[q, cam])
+        Er, Et = E[:, :3], E[:, 3:]
+        # Christoffel form of C (so that dD/dt - 2C is skew-symmetric).
+        dD = [ca.jacobian(D[:, k], q) for k in range(3)]   # dD[k][i, j] = d D[i,k] / d q_j
+        C = ca.SX.zeros(3, 3)
+        for k in range(3):
+            for j in range(3):
+                C[k, j] = sum(0.5 * (dD[j][k, i] + dD[i][k, j] - dD[j][i, k]) * dq[i]
+                              for i in range(3))
+        # Gamma v_b: what is left of d/dt(dT/ddq) - dT/dq once D ddq, C dq and E dv_b are out.
+        dr0 = kin.quat_rate(r0, omega0)
+        Evb = E @ vb
+        h1 = ca.jtimes(Evb, q, dq) - ca.gradient(T1, q)          # bilinear in (dq, v_b)
+        h2 = ca.jtimes(Evb, r0, dr0) - ca.gradient(T2, q)        # quadratic in v_b
+        Gamma = ca.jacobian(h1, vb) + 0.5 * ca.jacobian(h2, vb)  # Euler: Gamma v_b = h1 + h2
+        g = ca.gradient(V, q)
+        v, cc, a = fric[0:3], fric[3:6], fric[6:9]
+        tau_f = v * dq + cc * ca.tanh(a * dq)                      # eq. (17)
+
+        tau_id = D @ ddq + C @ dq + E @ dvb + Gamma @ vb + g + tau_f      # eq. (16)
+        rhs = tau - (C @ dq + E @ dvb + Gamma @ vb + g + tau_f)
+        ddq_fd = _solve_spd3(D, rhs)
+
+        f_c = kin.fc(q, r0)
+        Jr = ca.jacobian(f_c, q)                                    # eq. (24)
+        J3w = ca.jacobian(kin.omega3_I3(q, dq, ca.DM.zeros(3)), dq)  # omega_3^{03} = J3w dq
+        A = _damped_pinv(Jr, q)                                      # eq. (29)
+
+        self.expr = dict(T=Ttot, T0=T0, T1=T1, T2=T2, V=V, D=D, C=C, E=E, Er=Er, Et=Et,
+                         Gamma=Gamma, g=g, tau_f=tau_f, tau_id=tau_id, ddq=ddq_fd, fc=f_c, Jr=Jr,
+                         A=A, J3w=J3w, h1=h1, h2=h2)
+
+        def fn(name, ins, out, names):
+            rt = ca.Function(name + "_rt", ins + [cam, fric], [out], names + ["camera", "friction"],
+                             [name])
+            setattr(self, name + "_rt", rt)
+            cv, fv = camera_vector(params), friction_vector(params)
+            num = ca.Function(name, ins, [rt(*ins, cv, fv)], names, [name])
+            setattr(self, name, num)
+
+        fn("D", [q], D, ["q"])
+        fn("C", [q, dq], C, ["q", "dq"])
+        fn("Er", [q], Er, ["q"])
+        fn("Et", [q, r0], Et, ["q", "r0"])
+        fn("E", [q, r0], E, ["q", "r0"])
+        fn("Gamma", [q, dq, r0, omega0, dp], Gamma, ["q", "dq", "r0", "omega0", "dp"])
+        fn("g", [q, r0], g, ["q", "r0"])
+        fn("tau_f", [dq], tau_f, ["dq"])
+        fn("fc", [q, r0], f_c, ["q", "r0"])
+        fn("Jr", [q, r0], Jr, ["q", "r0"])
+        fn("A", [q, r0], A, ["q", "r0"])
+        fn("J3w", [q], J3w, ["q"])
+        fn("energy", [q, dq, r0, omega0, dp, p], Ttot + V, ["q", "dq", "r0", "omega0", "dp", "p"])
+        fn("inverse_dynamics_qb", [q, dq, ddq, r0, omega0, domega0, dp, ddp], tau_id,
+           ["q", "dq", "ddq", "r0", "omega0", "domega0", "dp", "ddp"])
+        fn("forward_dynamics", [q, dq, tau, r0, omega0, domega0, dp, ddp], ddq_fd,
+           ["q", "dq", "tau", "r0", "omega0", "domega0", "dp", "ddp"])
+
+    @staticmethod
+    def _check_depends(expr, name, allowed):
+        names = {s.name() for a in allowed for s in ca.symvar(a)}
+        bad = sorted({s.name() for s in ca.symvar(expr)} - names)
+        if bad:
+            raise AssertionError(f"{name} depends on {bad}")
+
+    def inverse_dynamics(self, q, dq, ddq, r0, dr0, ddr0, dp, ddp) -> np.ndarray:
+        """tau_a of eq. (16), every term, friction included, for a base motion given by the
+        quaternion r_I^0 with its first and second time derivatives and the position derivatives
+        dp, ddp of p_I^{I0} (inertial) [m/s, m/s^2]."""
+        omega0 = kin.omega_from_quat_rate(r0, dr0)
+        domega0 = kin.domega_from_quat_rate(r0, dr0, ddr0)
+        return kin.numeric(self.inverse_dynamics_qb(q, dq, ddq, r0, omega0, domega0, dp, ddp))
+
+
+def _solve_spd3(D, b):
+    """x = D^-1 b for a symmetric 3x3 D through its adjugate (short, branch-free for codegen)."""
+    a, bb, c = D[0, 0], D[1, 1], D[2, 2]
+    d, e, f = D[0, 1], D[0, 2], D[1, 2]
+    A00, A11, A22 = bb * c - f * f, a * c - e * e, a * bb - d * d
+    A01, A02, A12 = e * f - d * c, d * f - e * bb, d * e - a * f
+    det = a * A00 + d * A01 + e * A02
+    adj = ca.vertcat(ca.horzcat(A00, A01, A02), ca.horzcat(A01, A11, A12),
+                     ca.horzcat(A02, A12, A22))
+    return (adj @ b) / det
+
+
+# Damped least squares near the q2 = +-pi/2 singularity (Remark 1): below |cos q2| = cos(80 deg)
+# a damping mu^2 that grows smoothly to MU2_MAX keeps A bounded; elsewhere A is exactly eq. (29).
+SINGULAR_COS2 = float(np.cos(np.deg2rad(80.0)) ** 2)
+MU2_MAX = 0.01
+
+
+def _damped_pinv(J, q):
+    JtJ = J.T @ J
+    # det(4 J^T J) = cos^2(q2) for a unit r_I^0; computed from q so the damping is exact and cheap.
+    c2 = ca.cos(q[1]) ** 2
+    s = ca.fmax(0, 1 - c2 / SINGULAR_COS2)
+    mu2 = MU2_MAX * s * s
+    return _solve_spd3(JtJ + mu2 * ca.DM.eye(3), J.T)

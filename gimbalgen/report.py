@@ -1,0 +1,180 @@
+"""The paper scenario's report: summary.json, Figs. 4-7 as PNG, and report.md."""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import kinematics as kin
+from .model import GimbalModel
+from .params import Params
+from .scenario import Scenario
+from .sim import SimResult, VariantSpec, paper_variants, run_closed_loop
+
+__all__ = ["simulate_paper", "write_plots", "PAPER_FIGURES"]
+
+# What the paper reports (section 4) for the same comparisons, for the README/report table.
+PAPER_FIGURES = {
+    "proposed": "+-0.3 deg (Fig. 5c)",
+    "proposed_literal_gains": "(the paper's gains; its result is the row above)",
+    "no_feedforward": "\"drastically increased\" (Fig. 7a)",
+    "conventional_feedback": "clearly worse, even at 20x Lambda1 (Fig. 7b)",
+    "camera_error_10pct": "about +-1 deg",
+}
+
+
+def simulate_paper(model: GimbalModel, scenario: Scenario, variants=None,
+                   integration_check: bool = True) -> tuple[dict, dict[str, SimResult]]:
+    """Run every variant; returns (summary dict, results)."""
+    specs = paper_variants(model.params)
+    if variants:
+        specs = {k: v for k, v in specs.items() if k in variants}
+    results, timing = {}, {}
+    for name, spec in specs.items():
+        t0 = time.perf_counter()
+        results[name] = run_closed_loop(model, scenario, spec)
+        timing[name] = time.perf_counter() - t0
+    summary = {
+        "scenario": scenario.name,
+        "duration_s": scenario.duration,
+        "Ts_s": model.params.controller.Ts,
+        "variants": {n: dict(r.summary(), description=specs[n].description)
+                     for n, r in results.items()},
+        "wall_time_s": {n: round(t, 3) for n, t in timing.items()},
+    }
+    if integration_check and "proposed" in specs:
+        # The same run with 4x finer RK4 sub-steps (0.05 ms): the difference bounds the error.
+        fine = run_closed_loop(model, scenario, specs["proposed"], n_sub=20)
+        d = np.rad2deg(np.abs(fine.log["err_abg"] - results["proposed"].log["err_abg"]))
+        summary["integration_check"] = {
+            "rk4_substep_s": [model.params.controller.Ts / 5, model.params.controller.Ts / 20],
+            "max_abs_diff_error_deg": float(d.max()),
+            "max_abs_diff_q_rad": float(np.abs(fine.log["q"] - results["proposed"].log["q"]).max())}
+    return summary, results
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+AX = ("alpha", "beta", "gamma")
+
+
+def write_plots(out: Path, scenario: Scenario, results: dict[str, SimResult]) -> list[str]:
+    plt = _plt()
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    deg = np.rad2deg
+
+    def save(fig, name):
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        files.append(name)
+
+    P = results["proposed"].log
+    t = P["t"]
+    # Fig. 4: inputs.
+    base = [scenario.base(tt) for tt in t[::10]]
+    ang = np.array([kin.numeric(scenario.angles(tt)) for tt in t[::10]])
+    pos = np.array([kin.numeric(b[3]) for b in base])
+    acc = np.array([kin.numeric(b[5]) for b in base])
+    w3d = np.array([kin.numeric(scenario.omega3d(tt)) for tt in t[::10]])
+    fig, ax = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    for i, n in enumerate(("phi", "theta", "psi")):
+        ax[0].plot(t[::10], deg(ang[:, i]), label=n)
+    ax[0].set_ylabel("base angles [deg]")
+    for i, n in enumerate("xyz"):
+        ax[1].plot(t[::10], pos[:, i] * 100, label=f"p_{n}")
+        ax[2].plot(t[::10], acc[:, i], label=f"ddp_{n}")
+        ax[3].plot(t[::10], deg(w3d[:, i]), label=f"omega3d_{n}")
+    ax[1].set_ylabel("base position [cm]")
+    ax[2].set_ylabel("base accel. [m/s^2]")
+    ax[3].set_ylabel("desired rate [deg/s]")
+    ax[3].set_xlabel("t [s]")
+    for a in ax:
+        a.legend(loc="upper right", fontsize=7)
+        a.grid(alpha=.3)
+    fig.suptitle("Fig. 4: simulation inputs")
+    save(fig, "fig4_inputs.png")
+
+    # Fig. 5: q, e_r, angle errors, rate errors (proposed).
+    fig, ax = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    for i in range(3):
+        ax[0].plot(t, deg(P["q"][:, i]), label=f"q{i + 1}")
+        ax[2].plot(t, deg(P["err_abg"][:, i]), label=AX[i])
+        ax[3].plot(t, deg(P["rate_err"][:, i]), label="xyz"[i])
+    for i in range(4):
+        ax[1].plot(t, P["e_r"][:, i], label=f"e_r{i}")
+    ax[0].set_ylabel("q [deg]")
+    ax[1].set_ylabel("e_r [-]")
+    ax[2].set_ylabel("angle error [deg]")
+    ax[3].set_ylabel("omega3d - omega3 [deg/s]")
+    ax[3].set_xlabel("t [s]")
+    for a in ax:
+        a.legend(loc="upper right", fontsize=7)
+        a.grid(alpha=.3)
+    fig.suptitle("Fig. 5: proposed controller")
+    save(fig, "fig5_proposed.png")
+
+    # Fig. 6: torques.
+    fig, ax = plt.subplots(5, 1, figsize=(8, 10), sharex=True)
+    for k, (key, lab) in enumerate([("tau", "tau_a"), ("tau_e", "tau_e"), ("tau_g", "tau_g"),
+                                    ("tau_f", "tau_f"), ("tau_fb", "tau_fb")]):
+        for i in range(3):
+            ax[k].plot(t, P[key][:, i], label=f"{lab},{i + 1}")
+        ax[k].set_ylabel(f"{lab} [N m]")
+        ax[k].legend(loc="upper right", fontsize=7)
+        ax[k].grid(alpha=.3)
+    ax[-1].set_xlabel("t [s]")
+    fig.suptitle("Fig. 6: control input and its parts (proposed)")
+    save(fig, "fig6_torques.png")
+
+    # Fig. 7: the comparison laws (and the rest of the variants).
+    others = [n for n in results if n != "proposed"]
+    fig, ax = plt.subplots(len(others), 1, figsize=(8, 2.4 * len(others)), sharex=True,
+                           squeeze=False)
+    for a, n in zip(ax[:, 0], others):
+        L = results[n].log
+        for i in range(3):
+            a.plot(L["t"], deg(L["err_abg"][:, i]), label=AX[i])
+        a.set_ylabel("error [deg]")
+        a.set_title(n, fontsize=9)
+        a.legend(loc="upper right", fontsize=7)
+        a.grid(alpha=.3)
+    ax[-1, 0].set_xlabel("t [s]")
+    fig.suptitle("Fig. 7: comparison laws")
+    save(fig, "fig7_comparison.png")
+    return files
+
+
+def write_report(out: Path, summary: dict, files: list[str], params: Params) -> Path:
+    lines = ["# gimbalgen: paper scenario report", "",
+             f"Parameters: `{params.source}`. Scenario `{summary['scenario']}`, "
+             f"{summary['duration_s']:g} s, Ts = {summary['Ts_s'] * 1e3:g} ms.", "",
+             "| variant | max abs error alpha / beta / gamma [deg] | RMS [deg] | max abs tau [N m] "
+             "| paper |", "|---|---|---|---|---|"]
+    for n, v in summary["variants"].items():
+        m, r = v["max_abs_error_deg"], v["rms_error_deg"]
+        lines.append(f"| {n} | {m['alpha']:.3f} / {m['beta']:.3f} / {m['gamma']:.3f} | "
+                     f"{r['alpha']:.3f} / {r['beta']:.3f} / {r['gamma']:.3f} | "
+                     + " / ".join(f"{x:.2f}" for x in v["max_abs_tau_Nm"])
+                     + f" | {PAPER_FIGURES.get(n, '')} |")
+    if "integration_check" in summary:
+        ic = summary["integration_check"]
+        lines += ["", f"Integration error: RK4 with {ic['rk4_substep_s'][0] * 1e3:g} ms against "
+                      f"{ic['rk4_substep_s'][1] * 1e3:g} ms sub-steps differs by at most "
+                      f"{ic['max_abs_diff_error_deg']:.2e} deg in the angle errors."]
+    lines += [""] + [f"![{f}]({f})" for f in files]
+    path = out / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def summary_to_json(summary: dict, path: Path) -> None:
+    path.write_text(json.dumps(summary, indent=2) + "\n")

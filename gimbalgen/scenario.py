@@ -1,0 +1,101 @@
+"""Simulation scenarios: forced base motion q_I(t) and the desired camera rate, given analytically.
+
+Everything is an SX expression of the time t, so the first and second derivatives handed to the
+plant (omega_0^{I0}, its derivative, dp, ddp) are exact, by symbolic differentiation.
+
+Scenario ``paper`` (mimics Fig. 4 of the paper, "the fastest motions expected in the real
+application"), 10 s:
+* base rotation, eq. (6): phi = 15 deg sin(2 pi 1.0 Hz t), theta = 90 deg + 10 deg sin(2 pi 0.7 Hz t + 1),
+  psi = 15 deg sin(2 pi 1.2 Hz t + 0.5): up to 15 deg at 1.2 Hz, i.e. ~110 deg/s and ~850 deg/s^2;
+* base translation: p_i = a_i / w_i^2 sin(w_i t + phase_i) with a = 5 m/s^2 on each axis at 1.0, 1.3
+  and 0.8 Hz: +-5 m/s^2 handle accelerations (12.7 cm, 7.5 cm, 19.8 cm displacement);
+* all base motion fades in over the first second with a quintic smoothstep, so that the gimbal
+  starts at rest without an initial transient;
+* desired camera rate omega_{3,d}^{I3} (frame 3): a pan about x3 (vertical at the start) peaking at
+  60 deg/s between 2.0 and 4.5 s (75 deg in all), a tilt about y3 of +30 deg/s (5.0-7.0 s) and
+  -30 deg/s (7.5-9.5 s), a roll about z3 of 20 deg/s (3.0-5.0 s); each a sin^2 bump, integrated
+  into r_{I,d}^3 by the simulator (eq. 10), starting from r_{I,d}^3(0) = r_I^3(0).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from . import kinematics as kin
+
+__all__ = ["Scenario", "paper_scenario", "SCENARIOS", "get_scenario"]
+
+DEG = np.pi / 180
+
+
+def _smoothstep(t, t0, t1):
+    x = ca.fmin(ca.fmax((t - t0) / (t1 - t0), 0), 1)
+    return x ** 3 * (10 - 15 * x + 6 * x ** 2)
+
+
+def _bump(t, t0, t1):
+    """sin^2 window on [t0, t1], zero outside (C1)."""
+    x = (t - t0) / (t1 - t0)
+    return ca.if_else(ca.logic_and(x > 0, x < 1), ca.sin(np.pi * x) ** 2, 0)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    duration: float                 # s
+    base: ca.Function               # t -> r0, omega0, domega0, p, dp, ddp
+    omega3d: ca.Function            # t -> desired camera rate (frame 3) [rad/s]
+    description: str
+    angles: ca.Function | None = None   # t -> [phi, theta, psi] of eq. (6) [rad], for plots
+
+
+def _base_function(r0, p, t):
+    dr0 = ca.jacobian(r0, t)
+    ddr0 = ca.jacobian(dr0, t)
+    omega0 = kin.omega_from_quat_rate(r0, dr0)
+    domega0 = kin.domega_from_quat_rate(r0, dr0, ddr0)
+    dp = ca.jacobian(p, t)
+    ddp = ca.jacobian(dp, t)
+    return ca.Function("base_motion", [t], [r0, omega0, domega0, p, dp, ddp], ["t"],
+                       ["r0", "omega0", "domega0", "p", "dp", "ddp"])
+
+
+def paper_scenario() -> Scenario:
+    t = ca.SX.sym("t")
+    env = _smoothstep(t, 0.0, 1.0)
+    w = 2 * np.pi
+    phi = env * 15 * DEG * ca.sin(w * 1.0 * t)
+    theta = np.pi / 2 + env * 10 * DEG * ca.sin(w * 0.7 * t + 1.0)
+    psi = env * 15 * DEG * ca.sin(w * 1.2 * t + 0.5)
+    r0 = kin.r_I0_euler(phi, theta, psi)
+    acc, freq, phase = 5.0, np.array([1.0, 1.3, 0.8]), np.array([0.0, 0.7, 1.9])
+    p = ca.vertcat(*[env * acc / (w * f) ** 2 * ca.sin(w * f * t + ph)
+                     for f, ph in zip(freq, phase)])
+    omega3d = ca.vertcat(60 * DEG * _bump(t, 2.0, 4.5),
+                         30 * DEG * (_bump(t, 5.0, 7.0) - _bump(t, 7.5, 9.5)),
+                         20 * DEG * _bump(t, 3.0, 5.0))
+    return Scenario("paper", 10.0, _base_function(r0, p, t),
+                    ca.Function("omega3d", [t], [omega3d], ["t"], ["omega3d"]),
+                    __doc__.split("Scenario ``paper``")[1].strip(),
+                    ca.Function("angles", [t], [ca.vertcat(phi, theta, psi)]))
+
+
+def still_scenario(duration: float = 10.0) -> Scenario:
+    """Base at rest at the paper's nominal attitude (theta = pi/2), no camera motion."""
+    t = ca.SX.sym("t")
+    r0 = kin.r_I0_euler(0 * t, np.pi / 2 + 0 * t, 0 * t)
+    return Scenario("still", duration, _base_function(r0, ca.SX.zeros(3) + 0 * t, t),
+                    ca.Function("omega3d", [t], [ca.SX.zeros(3) + 0 * t]), "base at rest",
+                    ca.Function("angles", [t], [ca.vertcat(0 * t, np.pi / 2 + 0 * t, 0 * t)]))
+
+
+SCENARIOS = {"paper": paper_scenario, "still": still_scenario}
+
+
+def get_scenario(name: str) -> Scenario:
+    try:
+        return SCENARIOS[name]()
+    except KeyError:
+        raise ValueError(f"unknown scenario {name!r} (known: {', '.join(SCENARIOS)})") from None

@@ -1,0 +1,169 @@
+"""Closed-loop software-in-the-loop simulation (paper, section 4).
+
+Plant: the complete eq. (16) of :class:`GimbalModel` with the true parameters -- no approximation,
+rotational base acceleration included -- under the analytic base motion of a scenario. Controller:
+the reference graph of :mod:`controller`, sampled every Ts with zero-order hold; the plant is
+integrated between samples by fixed-step RK4 (``n_sub`` sub-steps per period, default 5, i.e.
+0.2 ms). Sensors are ideal and attitudes exact, as in section 4 of the paper.
+
+One period (controller, then RK4 across Ts) is a single CasADi graph; ``mapaccum`` chains all
+periods of a run, and the chain is compiled to C once (see :mod:`jit`), so a 10 s run takes one
+call.
+"""
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from . import kinematics as kin
+from .controller import CTRL_INPUTS, N_RUNTIME, controller_terms, runtime_vector
+from .jit import compile_function
+from .model import GimbalModel
+from .params import Params
+from .scenario import Scenario
+
+__all__ = ["LOG_FIELDS", "VariantSpec", "paper_variants", "build_closed_loop", "run_closed_loop",
+           "SimResult", "wrap_angle"]
+
+# Logged at each controller sample t_k (before the plant moves on).
+LOG_FIELDS = [("t", 1), ("q", 3), ("dq", 3), ("err_abg", 3), ("abg", 3), ("abg_d", 3),
+              ("rate_err", 3), ("tau", 3), ("tau_ff", 3), ("tau_fb", 3), ("tau_e", 3),
+              ("tau_g", 3), ("tau_f", 3), ("e_r", 4)]
+N_X = 10   # q, dq, r3d
+N_W = 4    # w_ff, w_fb, w_conv, lambda1_conv
+
+
+def wrap_angle(a):
+    return ca.atan2(ca.sin(a), ca.cos(a))
+
+
+@dataclass(frozen=True)
+class VariantSpec:
+    """A controller set-up: weights (w_ff, w_fb, w_conv, lambda1_conv) and its runtime vector."""
+    name: str
+    weights: tuple
+    runtime: np.ndarray = field(repr=False)
+    description: str = ""
+
+
+def paper_variants(params: Params) -> dict[str, VariantSpec]:
+    """The comparison runs of section 4 (and the literal-gain run asked for in issue 2)."""
+    lit = params.controller.literal
+    lam1_conv = 20.0 * float(lit.Lambda1[0])        # "approximately 20 times" Lambda1, N m s/rad
+    wrong = params.with_camera(mass=1.1 * params.camera.mass, com=1.1 * params.camera.com)
+    v = [VariantSpec("proposed", (1.0, 1.0, 0.0, 0.0), runtime_vector(params),
+                     "eqs. (21)+(22), tuned gains [controller.tuned]"),
+         VariantSpec("proposed_literal_gains", (1.0, 1.0, 0.0, 0.0), runtime_vector(params, lit),
+                     "eqs. (21)+(22), the paper's Lambda0 = 10, Lambda1 = 0.13"),
+         VariantSpec("no_feedforward", (0.0, 1.0, 0.0, 0.0), runtime_vector(params),
+                     "tau_ff = 0, feedback (22) with the tuned gains"),
+         VariantSpec("conventional_feedback", (1.0, 0.0, 1.0, lam1_conv), runtime_vector(params),
+                     f"feedforward (21) + {lam1_conv:g} N m s/rad J^-1 (omega_d - omega), eq. (1)"),
+         VariantSpec("camera_error_10pct", (1.0, 1.0, 0.0, 0.0), runtime_vector(wrong),
+                     "proposed, controller's camera mass and COG 10% too large")]
+    return {s.name: s for s in v}
+
+
+def _period_function(model: GimbalModel, scenario: Scenario, n_sub: int) -> ca.Function:
+    p = model.params
+    Ts = p.controller.Ts
+    g_I = ca.DM([0, 0, -p.gravity])
+    S = ca.SX.sym
+    x, t, tau = S("x", N_X), S("t"), S("tau", 3)
+    rt, w = S("rt", N_RUNTIME), S("w", N_W)
+
+    # Plant right-hand side with the true parameters (eq. 16) and the desired-attitude integrator.
+    r0, omega0, domega0, _, dp, ddp = scenario.base(t)
+    q, dq, r3d = x[0:3], x[3:6], x[6:10]
+    ddq = model.forward_dynamics(q, dq, tau, r0, omega0, domega0, dp, ddp)
+    omega3d = scenario.omega3d(t)
+    rhs = ca.Function("plant_rhs", [x, t, tau],
+                      [ca.vertcat(dq, ddq, kin.quat_rate(r3d, omega3d))])
+
+    # Ideal sensors at the sample instant, then the controller.
+    acc0 = kin.quat_rotmat(r0).T @ (ddp - g_I)           # IMU0 specific force, frame 0
+    omega3 = kin.omega3_I3(q, dq, omega0)                # eq. (9)
+    u = dict(q=q, dq=dq, r0=r0, acc0=acc0, omega3=omega3, r3d=r3d, omega3d=omega3d)
+    assert set(u) == {n for n, _ in CTRL_INPUTS}
+    c = controller_terms(model, u, rt, (w[0], w[1], w[2], w[3]))
+    r3 = c["r3"]
+    abg, abg_d = kin.abg_from_quat(r3), kin.abg_from_quat(r3d)
+    log = dict(t=t, q=q, dq=dq, err_abg=wrap_angle(abg - abg_d), abg=abg, abg_d=abg_d,
+               rate_err=omega3d - omega3, tau=c["tau"], tau_ff=c["tau_ff"], tau_fb=c["tau_fb"],
+               tau_e=c["tau_e"], tau_g=c["tau_g"], tau_f=c["tau_fr"], e_r=c["e_r"])
+    ctrl = ca.Function("sample", [x, t, rt, w],
+                       [c["tau"], ca.vertcat(*[log[n] for n, _ in LOG_FIELDS])])
+
+    # One period as an MX graph calling the two SX Functions (keeps the C small).
+    X, Tk, RT, W = ca.MX.sym("x", N_X), ca.MX.sym("t"), ca.MX.sym("rt", N_RUNTIME), \
+        ca.MX.sym("w", N_W)
+    TAU, LOG = ctrl(X, Tk, RT, W)
+    h = Ts / n_sub
+    xk = X
+    for i in range(n_sub):
+        ti = Tk + i * h
+        k1 = rhs(xk, ti, TAU)
+        k2 = rhs(xk + h / 2 * k1, ti + h / 2, TAU)
+        k3 = rhs(xk + h / 2 * k2, ti + h / 2, TAU)
+        k4 = rhs(xk + h * k3, ti + h, TAU)
+        xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    # r_{I,d}^3 is integrated alongside; keep it on the unit sphere.
+    xk = ca.vertcat(xk[0:6], xk[6:10] / ca.norm_2(xk[6:10]))
+    return ca.Function("period", [X, Tk, RT, W], [xk, LOG], ["x", "t", "rt", "w"],
+                       ["x_next", "log"])
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled(model: GimbalModel, scenario_name: str, n_sub: int, n_steps: int):
+    from .scenario import get_scenario
+    sc = get_scenario(scenario_name)
+    period = _period_function(model, sc, n_sub)
+    chain = period.mapaccum("closed_loop", n_steps, [0], [0])
+    # Name the chain for the cache; the hash of the C keys the library.
+    chain = ca.Function(f"gg_{scenario_name}_{n_sub}_{n_steps}", chain.mx_in(),
+                        chain.call(chain.mx_in()))
+    return compile_function(chain)
+
+
+def build_closed_loop(model: GimbalModel, scenario: Scenario, n_sub: int = 5):
+    """The uncompiled one-period Function (for tests and inspection)."""
+    return _period_function(model, scenario, n_sub)
+
+
+@dataclass
+class SimResult:
+    variant: str
+    log: dict
+    x_final: np.ndarray
+
+    def summary(self) -> dict:
+        e = np.rad2deg(self.log["err_abg"])
+        names = ("alpha", "beta", "gamma")
+        return {"max_abs_error_deg": dict(zip(names, map(float, np.abs(e).max(axis=0)))),
+                "rms_error_deg": dict(zip(names, map(float, np.sqrt((e ** 2).mean(axis=0))))),
+                "max_abs_tau_Nm": [float(v) for v in np.abs(self.log["tau"]).max(axis=0)]}
+
+
+def initial_state(model: GimbalModel, scenario: Scenario) -> np.ndarray:
+    """Gimbal at rest at q = 0, desired camera attitude = the actual one (eq. 7)."""
+    r0 = kin.numeric(scenario.base(0.0)[0])
+    return np.concatenate([np.zeros(6), kin.numeric(model.fc(np.zeros(3), r0))])
+
+
+def run_closed_loop(model: GimbalModel, scenario: Scenario, spec: VariantSpec,
+                    n_sub: int = 5) -> SimResult:
+    p = model.params
+    n = int(round(scenario.duration / p.controller.Ts))
+    f = _compiled(model, scenario.name, n_sub, n)
+    tk = np.arange(n) * p.controller.Ts
+    X, LOG = f(initial_state(model, scenario), tk.reshape(1, -1), spec.runtime,
+               np.asarray(spec.weights, float))
+    L = np.array(LOG).T
+    log, i = {}, 0
+    for name, k in LOG_FIELDS:
+        log[name] = L[:, i] if k == 1 else L[:, i:i + k]
+        i += k
+    return SimResult(spec.name, log, np.array(X)[:, -1])

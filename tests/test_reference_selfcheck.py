@@ -1,0 +1,291 @@
+"""Self-checks of the independent Newton-Euler reference (tests/reference/newton_euler.py).
+
+Every check compares the RNE against something that does not share its structure: energy
+gradients, power balance, Euler-Lagrange equations from a numerically differentiated Lagrangian,
+and the quadratic form of the kinetic energy.
+"""
+import numpy as np
+import pytest
+
+try:
+    from tests.reference import newton_euler as ne
+except ImportError:  # tests/ is not a package: pytest puts tests/ itself on sys.path
+    from reference import newton_euler as ne
+
+SEED = 20240517
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def random_rotation(rng):
+    qq = rng.normal(size=4)
+    return ne.quat_to_rot(qq / np.linalg.norm(qq))
+
+
+def random_unit_quat(rng):
+    qq = rng.normal(size=4)
+    return qq / np.linalg.norm(qq)
+
+
+def random_params(rng, gravity=9.81):
+    """Physically valid random bodies: inertia = tr(J) 1 - J with J = R diag(j) R^T, j > 0."""
+    mass = rng.uniform(0.2, 3.0, size=4)
+    com = rng.uniform(-0.05, 0.05, size=(4, 3))
+    inertia = np.empty((4, 3, 3))
+    for b in range(4):
+        R = random_rotation(rng)
+        J = R @ np.diag(rng.uniform(1e-4, 1e-2, size=3)) @ R.T
+        inertia[b] = np.trace(J) * np.eye(3) - J
+    return ne.make_params(mass, com, inertia, gravity=gravity,
+                          viscous=rng.uniform(0.001, 0.01, 3), coulomb=rng.uniform(0.01, 0.03, 3),
+                          tanh_shape=rng.uniform(10, 200, 3))
+
+
+def param_sets():
+    rng = np.random.default_rng(SEED)
+    return [("toml", ne.load_reference_params()), ("random0", random_params(rng)),
+            ("random1", random_params(rng))]
+
+
+PARAMS = param_sets()
+PARAM_IDS = [name for name, _ in PARAMS]
+PARAM_VALUES = [p for _, p in PARAMS]
+
+
+def random_state(rng):
+    return (rng.uniform(-np.pi, np.pi, 3), rng.normal(0.0, 2.0, 3), rng.normal(0.0, 5.0, 3))
+
+
+def d1(f, x, h):
+    """5-point central first derivative of scalar/array function f at scalar x."""
+    return (-f(x + 2 * h) + 8 * f(x + h) - 8 * f(x - h) + f(x - 2 * h)) / (12 * h)
+
+
+def grad(f, x, h):
+    x = np.asarray(x, float)
+    out = []
+    for i in range(x.size):
+        e = np.zeros_like(x)
+        e[i] = 1.0
+        out.append(d1(lambda s: f(x + s * e), 0.0, h))
+    return np.array(out)
+
+
+def rel_err(a, b):
+    return np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-12)
+
+
+# --------------------------------------------------------------------------- analytic base motion
+
+
+def _axis_quat(axis, th, dth, ddth):
+    """q(t) = [cos(th/2), sin(th/2) axis] and its 1st/2nd time derivatives."""
+    c, s = np.cos(th / 2), np.sin(th / 2)
+    a = np.asarray(axis, float)
+    qv = np.concatenate(([c], s * a))
+    tq = 0.5 * np.concatenate(([-s], c * a))           # dq/dth
+    ttq = -0.25 * qv                                     # d2q/dth2
+    return qv, dth * tq, ddth * tq + dth ** 2 * ttq
+
+
+class BaseMotion:
+    """r0(t) = rc (x) qz(a1) (x) qy(a2) (x) qx(a3), a_i = A_i sin(W_i t + phi_i);
+    p(t) = P sin(Wp t + phip) elementwise.  Analytic 1st/2nd derivatives."""
+
+    def __init__(self, rng):
+        self.rc = random_unit_quat(rng)
+        self.A = rng.uniform(0.2, 0.6, 3)
+        self.W = rng.uniform(1.0, 4.0, 3)
+        self.phi = rng.uniform(0, 2 * np.pi, 3)
+        self.P = rng.uniform(0.05, 0.2, 3)
+        self.Wp = rng.uniform(1.0, 5.0, 3)
+        self.phip = rng.uniform(0, 2 * np.pi, 3)
+
+    def angles(self, t):
+        ph = self.W * t + self.phi
+        return self.A * np.sin(ph), self.A * self.W * np.cos(ph), -self.A * self.W ** 2 * np.sin(ph)
+
+    def quat(self, t):
+        th, dth, ddth = self.angles(t)
+        facs = [(self.rc, np.zeros(4), np.zeros(4))]
+        for i, ax in enumerate(np.eye(3)[[2, 1, 0]]):
+            facs.append(_axis_quat(ax, th[i], dth[i], ddth[i]))
+        # product rule over the factor list
+        r, dr, ddr = facs[0]
+        for f, df, ddf in facs[1:]:
+            r, dr, ddr = (ne.quat_mul(r, f),
+                          ne.quat_mul(dr, f) + ne.quat_mul(r, df),
+                          ne.quat_mul(ddr, f) + 2 * ne.quat_mul(dr, df) + ne.quat_mul(r, ddf))
+        return r, dr, ddr
+
+    def pos(self, t):
+        ph = self.Wp * t + self.phip
+        return self.P * np.sin(ph), self.P * self.Wp * np.cos(ph), -self.P * self.Wp ** 2 * np.sin(ph)
+
+
+def lagrangian(params, base, q, dq, t):
+    r, dr, _ = base.quat(t)
+    p, dp, _ = base.pos(t)
+    T, V = ne.energies(params, q, dq, ne.quat_to_rot(r), ne.quat_to_rot_dot(r, dr), p, dp)
+    return T - V
+
+
+def euler_lagrange_torque(params, base, q, dq, ddq, t0):
+    """tau = d/dt dL/ddq - dL/dq along q(s) = q + dq s + ddq s^2/2, all by finite differences.
+
+    L is quadratic in dq, so the inner central difference in dq (step 1) is exact up to rounding.
+    """
+    def dL_ddq(s):
+        qs, dqs = q + dq * s + 0.5 * ddq * s * s, dq + ddq * s
+        return grad(lambda v: lagrangian(params, base, qs, v, t0 + s), dqs, 0.5)
+
+    ddt = d1(dL_ddq, 0.0, 1e-3)
+    dLdq = grad(lambda x: lagrangian(params, base, x, dq, t0), q, 1e-3)
+    return ddt - dLdq
+
+
+# --------------------------------------------------------------------------- tests
+
+
+def test_helpers_base_motion_derivatives():
+    """The analytic quaternion derivatives of the test's base motion match finite differences."""
+    base = BaseMotion(np.random.default_rng(SEED + 1))
+    for t in (0.0, 0.37, 1.9):
+        r, dr, ddr = base.quat(t)
+        assert abs(np.linalg.norm(r) - 1) < 1e-14
+        assert abs(r @ dr) < 1e-13
+        assert abs(r @ ddr + dr @ dr) < 1e-12
+        np.testing.assert_allclose(d1(lambda s: base.quat(s)[0], t, 1e-3), dr, atol=1e-10)
+        np.testing.assert_allclose(d1(lambda s: base.quat(s)[1], t, 1e-3), ddr, atol=1e-9)
+        np.testing.assert_allclose(d1(lambda s: base.pos(s)[0], t, 1e-3), base.pos(t)[1], atol=1e-10)
+        # quat_to_rot_dot is the time derivative of quat_to_rot, and R^T dR = [omega0]x
+        R = ne.quat_to_rot(r)
+        dR = ne.quat_to_rot_dot(r, dr)
+        np.testing.assert_allclose(d1(lambda s: ne.quat_to_rot(base.quat(s)[0]), t, 1e-3), dR,
+                                   atol=1e-10)
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-14)
+        w0, _ = ne.base_kinematics(r, dr, ddr)
+        np.testing.assert_allclose(R.T @ dR, ne.skew(w0), atol=1e-13)
+
+
+def test_rotation_conventions():
+    """quat_to_rot is a proper rotation mapping child to parent coordinates; elementary rotations."""
+    a = 0.3
+    c, s = np.cos(a / 2), np.sin(a / 2)
+    np.testing.assert_allclose(ne.quat_to_rot([c, s, 0, 0]), ne.Rx(a), atol=1e-15)
+    np.testing.assert_allclose(ne.quat_to_rot([c, 0, s, 0]), ne.Ry(a), atol=1e-15)
+    np.testing.assert_allclose(ne.quat_to_rot([c, 0, 0, s]), ne.Rz(a), atol=1e-15)
+    np.testing.assert_allclose(ne.Ry(np.pi / 2) @ [0, 0, 1], [1, 0, 0], atol=1e-15)
+    rng = np.random.default_rng(SEED + 2)
+    r1, r2 = random_unit_quat(rng), random_unit_quat(rng)
+    np.testing.assert_allclose(ne.quat_to_rot(ne.quat_mul(r1, r2)),
+                               ne.quat_to_rot(r1) @ ne.quat_to_rot(r2), atol=1e-14)
+
+
+def test_load_params_from_toml():
+    p = ne.load_reference_params()
+    np.testing.assert_allclose(p["mass"], [1.513, 0.726, 0.183, 2.2])
+    np.testing.assert_allclose(p["com"][3], [0.015, 0.004, 0.025])
+    assert p["gravity"] == 9.81
+    np.testing.assert_allclose(p["inertia"][0], np.diag([0.0147265, 0.0159653, 0.0270606]))
+    np.testing.assert_allclose(p["viscous"], [0.004, 0.004, 0.003])
+    np.testing.assert_allclose(p["coulomb"], [0.02, 0.02, 0.015])
+    np.testing.assert_allclose(p["tanh_shape"], [100.0, 100.0, 100.0])
+    q = ne.load_reference_params(gravity=0.0, mass=[1, 1, 1, 1])
+    assert q["gravity"] == 0.0 and q["mass"].shape == (4,)
+
+
+def test_hand_computed_gravity_case():
+    """Only a point-like camera, COM d along x3, q = 0, level base: gravity pulls x toward -z, i.e.
+    positively about y, so motor 1 holds with tau1 = -m g d; tau2 = tau3 = 0."""
+    m, d, g = 2.0, 0.03, 9.81
+    p = ne.make_params([0, 0, 0, m], [[0, 0, 0]] * 3 + [[d, 0, 0]], np.zeros((4, 3, 3)), gravity=g)
+    z = np.zeros(3)
+    tau = ne.inverse_dynamics_rne(p, z, z, z, [1, 0, 0, 0], np.zeros(4), np.zeros(4), z, z)
+    np.testing.assert_allclose(tau, [-m * g * d, 0, 0], atol=1e-15)
+    # and a pure joint-3 acceleration of a body with inertia about x only
+    p = ne.make_params([0] * 4, np.zeros((4, 3)), [np.zeros((3, 3))] * 2 + [np.diag([0.5, 0, 0])] * 2,
+                       gravity=g)
+    tau = ne.inverse_dynamics_rne(p, z, z, [0, 0, 2.0], [1, 0, 0, 0], np.zeros(4), np.zeros(4), z, z)
+    np.testing.assert_allclose(tau, [0, 0, 2.0], atol=1e-15)
+
+
+@pytest.mark.parametrize("params", PARAM_VALUES, ids=PARAM_IDS)
+def test_friction_term(params):
+    rng = np.random.default_rng(SEED + 3)
+    q, dq, ddq = random_state(rng)
+    args = (q, dq, ddq, [1, 0, 0, 0], np.zeros(4), np.zeros(4), np.zeros(3), np.zeros(3))
+    diff = ne.inverse_dynamics_rne(params, *args) - ne.inverse_dynamics_rne(params, *args, friction=False)
+    expect = params["viscous"] * dq + params["coulomb"] * np.tanh(params["tanh_shape"] * dq)
+    np.testing.assert_allclose(diff, expect, rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("params", PARAM_VALUES, ids=PARAM_IDS)
+def test_static_equals_potential_gradient(params):
+    """dq = ddq = 0, static base at random attitude: tau = dV/dq (finite differences)."""
+    rng = np.random.default_rng(SEED + 4)
+    z3, z4 = np.zeros(3), np.zeros(4)
+    for _ in range(5):
+        q = rng.uniform(-np.pi, np.pi, 3)
+        r0 = random_unit_quat(rng)
+        tau = ne.inverse_dynamics_rne(params, q, z3, z3, r0, z4, z4, z3, z3)
+        dV = grad(lambda x: ne.total_energy(params, x, z3, r0), q, 1e-3)
+        assert np.max(np.abs(tau - dV)) < 1e-9 * max(1.0, np.max(np.abs(dV)))
+        assert np.linalg.norm(tau) > 1e-3  # non-trivial
+
+
+@pytest.mark.parametrize("params", PARAM_VALUES, ids=PARAM_IDS)
+@pytest.mark.parametrize("gravity", [0.0, 9.81])
+def test_power_balance_fixed_base(params, gravity):
+    """Fixed base, no friction: tau . dq = dE/dt along q(t) = q + dq t + ddq t^2/2."""
+    p = dict(params, gravity=gravity)
+    rng = np.random.default_rng(SEED + 5)
+    z3, z4 = np.zeros(3), np.zeros(4)
+    for _ in range(5):
+        q, dq, ddq = random_state(rng)
+        r0 = random_unit_quat(rng)
+        tau = ne.inverse_dynamics_rne(p, q, dq, ddq, r0, z4, z4, z3, z3, friction=False)
+        E = lambda t: ne.total_energy(p, q + dq * t + 0.5 * ddq * t * t, dq + ddq * t, r0)
+        dEdt = d1(E, 0.0, 1e-3)
+        power = tau @ dq
+        scale = np.sum(np.abs(tau * dq))
+        assert abs(power - dEdt) < 1e-8 * scale, (power, dEdt)
+
+
+@pytest.mark.parametrize("params", PARAM_VALUES, ids=PARAM_IDS)
+def test_euler_lagrange_moving_base(params):
+    """Moving base (analytic r0(t), p(t)) with gravity: RNE = Euler-Lagrange torques of the
+    numerically differentiated Lagrangian L(q, dq, t) = T - V."""
+    rng = np.random.default_rng(SEED + 6)
+    base = BaseMotion(rng)
+    worst = 0.0
+    for _ in range(4):
+        q, dq, ddq = random_state(rng)
+        t0 = rng.uniform(0.0, 3.0)
+        r, dr, ddr = base.quat(t0)
+        _, dp, ddp = base.pos(t0)
+        tau = ne.inverse_dynamics_rne(params, q, dq, ddq, r, dr, ddr, dp, ddp, friction=False)
+        tau_el = euler_lagrange_torque(params, base, q, dq, ddq, t0)
+        worst = max(worst, rel_err(tau, tau_el))
+    assert worst < 1e-8, worst
+
+
+@pytest.mark.parametrize("params", PARAM_VALUES, ids=PARAM_IDS)
+def test_mass_matrix_spd_and_kinetic_energy(params):
+    """mass_matrix_rne is symmetric positive definite and 1/2 dq^T M dq = T (fixed base)."""
+    rng = np.random.default_rng(SEED + 7)
+    z3 = np.zeros(3)
+    for _ in range(10):
+        q = rng.uniform(-np.pi, np.pi, 3)
+        M = ne.mass_matrix_rne(params, q)
+        np.testing.assert_allclose(M, M.T, rtol=0, atol=1e-14 * np.max(np.abs(M)))
+        assert np.min(np.linalg.eigvalsh(0.5 * (M + M.T))) > 0.0
+        dq = rng.normal(size=3)
+        T, _ = ne.energies(params, q, dq)
+        assert abs(0.5 * dq @ M @ dq - T) < 1e-13 * T
+        # M does not depend on the base attitude once gravity/base motion are off
+        zero_g = dict(params, gravity=0.0)
+        tau = ne.inverse_dynamics_rne(zero_g, q, z3, dq, random_unit_quat(rng), np.zeros(4),
+                                      np.zeros(4), z3, z3, friction=False)
+        np.testing.assert_allclose(tau, M @ dq, rtol=1e-12, atol=1e-15)
