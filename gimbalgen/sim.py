@@ -21,12 +21,12 @@ import numpy as np
 from . import kinematics as kin
 from .controller import CTRL_INPUTS, N_RUNTIME, controller_terms, runtime_vector
 from .jit import compile_function
-from .model import GimbalModel
+from .model import GimbalModel, camera_vector, friction_vector
 from .params import Params
 from .scenario import Scenario
 
 __all__ = ["LOG_FIELDS", "VariantSpec", "paper_variants", "build_closed_loop", "run_closed_loop",
-           "SimResult", "wrap_angle"]
+           "SimResult", "wrap_angle", "simulate_free"]
 
 # Logged at each controller sample t_k (before the plant moves on).
 LOG_FIELDS = [("t", 1), ("q", 3), ("dq", 3), ("err_abg", 3), ("abg", 3), ("abg_d", 3),
@@ -167,3 +167,29 @@ def run_closed_loop(model: GimbalModel, scenario: Scenario, spec: VariantSpec,
         log[name] = L[:, i] if k == 1 else L[:, i:i + k]
         i += k
     return SimResult(spec.name, log, np.array(X)[:, -1])
+
+
+def simulate_free(model: GimbalModel, q0, dq0, r0, duration: float, h: float,
+                  friction: bool = False) -> np.ndarray:
+    """Unactuated motion (tau = 0) on a fixed base at attitude r0, RK4 with step h.
+
+    Returns the states [q, dq] at every step (rows), the initial one first. Friction is the
+    model's (eq. 17) or none."""
+    x, tau = ca.SX.sym("x", 6), ca.DM.zeros(3)
+    cam = camera_vector(model.params)
+    fric = friction_vector(model.params) if friction else np.r_[np.zeros(6), np.ones(3)]
+    z = ca.DM.zeros(3)
+
+    def f(xx):
+        return ca.vertcat(xx[3:6], model.forward_dynamics_rt(xx[0:3], xx[3:6], tau, r0, z, z, z, z,
+                                                            cam, fric))
+    k1 = f(x)
+    k2 = f(x + h / 2 * k1)
+    k3 = f(x + h / 2 * k2)
+    k4 = f(x + h * k3)
+    step = ca.Function("free_step", [x], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    n = int(round(duration / h))
+    chain = step.mapaccum("free_chain", n)
+    chain = compile_function(ca.Function(f"gg_free_{n}", chain.mx_in(), chain.call(chain.mx_in())))
+    X = np.array(chain(np.r_[q0, dq0]))
+    return np.vstack([np.r_[q0, dq0], X.T])

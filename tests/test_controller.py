@@ -1,0 +1,107 @@
+"""The reference controller of eqs. (19)-(29)."""
+import numpy as np
+import pytest
+
+from gimbalgen import kinematics as kin
+from gimbalgen.controller import controller_function, runtime_vector
+from tests.conftest import random_quat
+
+
+def n(x):
+    return kin.numeric(x)
+
+
+@pytest.fixture(scope="module")
+def ctrl(model):
+    return controller_function(model)
+
+
+@pytest.fixture(scope="module")
+def rt(params):
+    return runtime_vector(params)
+
+
+def test_stationary_base_feedforward_is_gravity_plus_friction(ctrl, rt, model, params, rng):
+    """A base at rest in any attitude: the accelerometer reads R^T [0, 0, g] and tau_ff = g + tau_f."""
+    for _ in range(200):
+        q, dq, r0 = rng.uniform(-1.4, 1.4, 3), rng.normal(size=3), random_quat(rng)
+        acc0 = n(kin.quat_rotmat(r0)).T @ [0, 0, params.gravity]
+        r3 = n(model.fc(q, r0))
+        _, tau_ff, _ = ctrl(q, dq, r0, acc0, rng.normal(size=3), r3, rng.normal(size=3), rt)
+        expect = n(model.g(q, r0)) + n(model.tau_f(dq))
+        np.testing.assert_allclose(n(tau_ff), expect, rtol=0, atol=1e-14)
+
+
+def _inputs(model, params, rng):
+    q = rng.uniform(-1.2, 1.2, 3)
+    dq, r0 = rng.normal(size=3), random_quat(rng)
+    acc0 = rng.normal(size=3) * 3 + [0, 0, 9.81]
+    w3, w3d = rng.normal(size=3), rng.normal(size=3)
+    r3 = n(model.fc(q, r0))
+    r3d = n(kin.quat_mul(r3, kin.quat_abg(*(rng.normal(size=3) * 0.02))))
+    return q, dq, r0, acc0, w3, r3d, w3d
+
+
+def test_quaternion_sign_of_setpoint_does_not_matter(ctrl, rt, model, params, rng):
+    for _ in range(200):
+        q, dq, r0, acc0, w3, r3d, w3d = _inputs(model, params, rng)
+        a = ctrl(q, dq, r0, acc0, w3, r3d, w3d, rt)
+        b = ctrl(q, dq, r0, acc0, w3, -r3d, w3d, rt)
+        c = ctrl(q, dq, -r0, acc0, w3, r3d, w3d, rt)   # the base estimate flips sign too
+        for x, y, z in zip(a, b, c):
+            np.testing.assert_allclose(n(x), n(y), atol=1e-13)
+            np.testing.assert_allclose(n(x), n(z), atol=1e-13)
+
+
+def test_torque_continuous_along_a_setpoint_that_flips(ctrl, rt, model, params, rng):
+    """A set-point path whose representative jumps from r to -r halfway gives a continuous torque."""
+    q, dq, r0, acc0, w3, _, w3d = _inputs(model, params, rng)
+    r3 = n(model.fc(q, r0))
+    path = np.linspace(-0.05, 0.05, 401)
+    taus = []
+    for i, s in enumerate(path):
+        r3d = n(kin.quat_mul(r3, kin.quat_abg(s, 0.5 * s, -s)))
+        if i > 200:
+            r3d = -r3d
+        taus.append(n(ctrl(q, dq, r0, acc0, w3, r3d, w3d, rt)[0]))
+    steps = np.abs(np.diff(np.array(taus), axis=0)).max()
+    assert steps < 2e-2 * np.abs(taus).max()
+
+
+def test_error_maps_are_pseudo_inverses(model, rng):
+    for _ in range(100):
+        q, r0 = rng.uniform(-1.3, 1.3, 3), random_quat(rng)
+        A, Jr = n(model.A(q, r0)), n(model.Jr(q, r0))
+        np.testing.assert_allclose(A @ Jr, np.eye(3), atol=1e-12)
+        # eq. (25): e_r = J_r e_q to first order
+        dq = rng.normal(size=3) * 1e-6
+        e_r = n(model.fc(q + dq, r0)) - n(model.fc(q, r0))
+        np.testing.assert_allclose(A @ e_r, dq, atol=1e-11)
+
+
+def test_pseudo_inverse_bounded_and_continuous_at_singularity(model, rng):
+    r0 = random_quat(rng)
+    q2 = np.linspace(np.pi / 2 - 0.3, np.pi / 2 + 0.3, 601)
+    norms = [np.abs(n(model.A([0.2, a, -0.4], r0))).max() for a in q2]
+    assert max(norms) < 20
+    assert np.abs(np.diff(norms)).max() < 0.5
+
+
+def test_feedback_drives_attitude_error_down(ctrl, rt, model, params, rng):
+    """tau_fb of eq. (22) pushes along -e_q: for a pure attitude error with zero rates the
+    feedback torque is -D Lambda0 e_q."""
+    q, dq, r0, acc0, _, _, _ = _inputs(model, params, rng)
+    e_q = np.array([0.01, -0.02, 0.015])
+    r3d = n(model.fc(q - e_q, r0))
+    w3 = n(kin.omega3_I3(q, np.zeros(3), np.zeros(3)))
+    _, _, tau_fb = ctrl(q, np.zeros(3), r0, acc0, w3, r3d, np.zeros(3), rt)
+    expect = -n(model.D(q)) @ (params.gains.Lambda0 * e_q)
+    np.testing.assert_allclose(n(tau_fb), expect, rtol=2e-2)
+
+
+def test_saturation(ctrl, rt, model, params, rng):
+    q, dq, r0, acc0, w3, r3d, w3d = _inputs(model, params, rng)
+    big = n(kin.quat_mul(n(model.fc(q, r0)), kin.quat_abg(0.5, 0.3, 0.4)))
+    tau, tau_ff, tau_fb = (n(x) for x in ctrl(q, dq, r0, acc0, w3, big, w3d, rt))
+    assert np.all(np.abs(tau) <= params.tau_max + 1e-15)
+    assert np.any(np.abs(tau_ff + tau_fb) > params.tau_max)

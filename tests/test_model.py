@@ -1,0 +1,149 @@
+"""The Euler-Lagrange model against independent references (seeded)."""
+import casadi as ca
+import numpy as np
+import pytest
+
+from gimbalgen import GimbalModel, kinematics as kin
+from gimbalgen.params import Body
+from gimbalgen.sim import simulate_free
+from tests.conftest import random_quat
+from tests.reference import newton_euler as ne
+
+
+def n(x):
+    return kin.numeric(x)
+
+
+def test_D_symmetric_positive_definite(model, rng):
+    for _ in range(500):
+        D = n(model.D(rng.uniform(-np.pi, np.pi, 3)))
+        np.testing.assert_allclose(D, D.T, atol=1e-16)
+        assert np.linalg.eigvalsh(D)[0] > 1e-4
+
+
+def test_D_depends_on_q2_q3_only(model, rng):
+    q, r0 = model.sym["q"], model.sym["r0"]
+    D = model.expr["D"]
+    assert not ca.depends_on(D, q[0])
+    assert not ca.depends_on(D, r0)
+    assert ca.depends_on(D, q[1]) and ca.depends_on(D, q[2])
+    qa = rng.normal(size=3)
+    qb = qa.copy()
+    qb[0] += 1.234
+    np.testing.assert_allclose(n(model.D(qa)), n(model.D(qb)), atol=1e-15)
+
+
+def test_Ddot_minus_2C_skew(model, rng):
+    for _ in range(50):
+        q, dq = rng.normal(size=3), rng.normal(size=3) * 3
+        h = 1e-6
+        Ddot = (n(model.D(q + h * dq)) - n(model.D(q - h * dq))) / (2 * h)
+        N = Ddot - 2 * n(model.C(q, dq))
+        np.testing.assert_allclose(N + N.T, 0, atol=1e-9)
+
+
+def test_Gamma_vb_equals_the_lagrange_remainder(model, rng):
+    """Gamma v_b reproduces h1 + h2 exactly (Euler split of eq. 16's base-velocity terms)."""
+    e = model.expr
+    s = model.sym
+    vb = ca.vertcat(s["omega0"], s["dp"])
+    f = ca.Function("chk", [s["q"], s["dq"], s["r0"], s["omega0"], s["dp"], s["camera"]],
+                    [e["Gamma"] @ vb - e["h1"] - e["h2"]])
+    for _ in range(20):
+        r = f(rng.normal(size=3), rng.normal(size=3), random_quat(rng), rng.normal(size=3),
+              rng.normal(size=3), rng.uniform(0.5, 2, 10))
+        assert np.abs(n(r)).max() < 1e-13
+
+
+def _random_params(params, rng):
+    def body(mass):
+        L = rng.uniform(0.05, 0.3, 3)
+        J = mass / 12 * np.diag([L[1] ** 2 + L[2] ** 2, L[0] ** 2 + L[2] ** 2,
+                                 L[0] ** 2 + L[1] ** 2])
+        Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        return Body(mass, rng.uniform(-0.05, 0.05, 3), Q @ J @ Q.T)
+    return params.replace(p1=body(rng.uniform(0.5, 2)), p2=body(rng.uniform(0.3, 1)),
+                          p3=body(rng.uniform(0.1, 0.5)), camera=body(rng.uniform(0.5, 3)))
+
+
+def _ref_dict(p):
+    b = [p.p1, p.p2, p.p3, p.camera]
+    return ne.make_params([x.mass for x in b], [x.com for x in b], [x.inertia for x in b],
+                          p.gravity, p.friction.viscous, p.friction.coulomb,
+                          p.friction.tanh_shape)
+
+
+def _random_base_motion(rng):
+    r0 = random_quat(rng)
+    w, dw = rng.normal(size=3) * 3, rng.normal(size=3) * 20
+    dr0 = n(kin.quat_rate(r0, w))
+    # ddr0 consistent with omega0 = w and domega0 = dw
+    ddr0 = n(0.5 * kin.quat_mul(dr0, kin.quat_vec(w)) + 0.5 * kin.quat_mul(r0, kin.quat_vec(dw)))
+    return r0, dr0, ddr0, rng.normal(size=3), rng.normal(size=3) * 5
+
+
+@pytest.mark.parametrize("which", ["packaged", "random"])
+def test_inverse_dynamics_equals_newton_euler(params, which, rng):
+    p = params if which == "packaged" else _random_params(params, rng)
+    m = GimbalModel(p)
+    ref = _ref_dict(p)
+    worst = 0.0
+    for _ in range(200):
+        q = rng.uniform(-np.pi, np.pi, 3)
+        dq, ddq = rng.normal(size=3) * 3, rng.normal(size=3) * 30
+        base = _random_base_motion(rng)
+        tau = m.inverse_dynamics(q, dq, ddq, *base)
+        tau_ref = ne.inverse_dynamics_rne(ref, q, dq, ddq, *base)
+        worst = max(worst, np.abs(tau - tau_ref).max() / max(1.0, np.abs(tau_ref).max()))
+    assert worst < 1e-10, worst
+
+
+def test_mass_matrix_equals_newton_euler(model, params, rng):
+    ref = _ref_dict(params)
+    for _ in range(50):
+        q = rng.uniform(-np.pi, np.pi, 3)
+        np.testing.assert_allclose(n(model.D(q)), ne.mass_matrix_rne(ref, q), atol=1e-14)
+
+
+def test_forward_dynamics_inverts_inverse_dynamics(model, rng):
+    for _ in range(50):
+        q, dq, tau = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+        r0, dr0, ddr0, dp, ddp = _random_base_motion(rng)
+        w = n(kin.omega_from_quat_rate(r0, dr0))
+        dw = n(kin.domega_from_quat_rate(r0, dr0, ddr0))
+        ddq = n(model.forward_dynamics(q, dq, tau, r0, w, dw, dp, ddp))
+        np.testing.assert_allclose(model.inverse_dynamics(q, dq, ddq, r0, dr0, ddr0, dp, ddp),
+                                   tau, atol=1e-12)
+
+
+def test_g_is_gradient_of_potential_and_Et_identity(model, params, rng):
+    ref = _ref_dict(params)
+    for _ in range(20):
+        q, r0 = rng.normal(size=3), random_quat(rng)
+        z = np.zeros(3)
+        tau_static = ne.inverse_dynamics_rne(ref, q, z, z, r0, np.zeros(4), np.zeros(4), z, z,
+                                             friction=False)
+        np.testing.assert_allclose(n(model.g(q, r0)), tau_static, atol=1e-13)
+        # g = -E_t g_I and E_t R_I^0 depends on q alone (issue 2, section 4)
+        np.testing.assert_allclose(n(model.g(q, r0)),
+                                   n(model.Et(q, r0)) @ [0, 0, params.gravity], atol=1e-13)
+        EtR = n(model.Et(q, r0)) @ n(kin.quat_rotmat(r0))
+        np.testing.assert_allclose(EtR, n(model.Et(q, [1, 0, 0, 0])), atol=1e-13)
+
+
+def test_energy_conserved_unactuated_fixed_base(model, rng):
+    """tau = 0, no friction, fixed base: 10 s of RK4 (0.2 ms) keep T + V to 1e-8 relative."""
+    r0 = random_quat(rng)
+    q0, dq0 = rng.uniform(-1, 1, 3), rng.uniform(-3, 3, 3)
+    X = simulate_free(model, q0, dq0, r0, 10.0, 2e-4)
+    z = np.zeros(3)
+    E = np.array([float(model.energy(x[:3], x[3:], r0, z, z, z)) for x in X[::50]])
+    T0 = 0.5 * dq0 @ n(model.D(q0)) @ dq0
+    scale = max(abs(E[0]), T0)
+    assert np.abs(E - E[0]).max() / scale < 1e-8
+    # ... and it really moved: the joints travelled well over a radian
+    assert np.abs(X[:, :3] - q0).max() > 1.0
+    # with friction the energy must fall
+    Xf = simulate_free(model, q0, dq0, r0, 2.0, 2e-4, friction=True)
+    Ef = float(model.energy(Xf[-1, :3], Xf[-1, 3:], r0, z, z, z))
+    assert Ef < E[0] - 1e-3 * T0
