@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 OUT    ?= out/paper
 
-.PHONY: install run test bench clean
+.PHONY: install run test bench generate check clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -15,11 +15,18 @@ $(BIN)/.installed: pyproject.toml
 install: $(BIN)/.installed
 
 run: install
+	$(BIN)/gimbalgen generate
 	$(BIN)/gimbalgen simulate --scenario paper --out $(OUT)
 	@echo "report: $(OUT)/report.md"
 
 test: install
 	$(BIN)/python -m pytest -q
+
+generate: install
+	$(BIN)/gimbalgen generate
+
+check: install
+	$(BIN)/gimbalgen generate --check
 
 bench: install
 	$(BIN)/gimbalgen bench

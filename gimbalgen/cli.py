@@ -55,6 +55,27 @@ def _cmd_bench(a) -> int:
     return 0
 
 
+def _cmd_generate(a) -> int:
+    from .codegen import build_spec, compare_trees, write_tree
+    t0 = time.perf_counter()
+    spec = build_spec(load_params(a.params))
+    reals = (a.real,) if a.real else ("float", "double")
+    out = Path(a.out)
+    if a.check:
+        diff = compare_trees(spec, out, reals)
+        if diff:
+            sys.stdout.write(diff)
+            print(f"gimbalgen: {out} is stale: run `gimbalgen generate`", file=sys.stderr)
+            return 1
+        print(f"{out} is up to date ({', '.join(reals)}; {time.perf_counter() - t0:.1f} s)")
+        return 0
+    files = write_tree(spec, out, reals)
+    for f in files:
+        print(f"wrote {f}")
+    print(f"generated {len(files)} files in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="gimbalgen", description=__doc__)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -66,6 +87,13 @@ def main(argv=None) -> int:
     s.add_argument("--no-plots", action="store_true")
     s.add_argument("--no-integration-check", action="store_true")
     s.set_defaults(func=_cmd_simulate)
+    g = sub.add_parser("generate", help="emit the C controller into generated/")
+    g.add_argument("--params", help="parameter TOML (default: the packaged prototype)")
+    g.add_argument("--real", choices=("float", "double"), help="only this precision")
+    g.add_argument("--out", default="generated")
+    g.add_argument("--check", action="store_true",
+                   help="regenerate into a temporary folder; fail with a diff if --out differs")
+    g.set_defaults(func=_cmd_generate)
     b = sub.add_parser("bench", help="simulation speed benchmark")
     b.add_argument("--params")
     b.add_argument("--repeat", type=int, default=5)

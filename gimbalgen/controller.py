@@ -25,7 +25,8 @@ import casadi as ca
 import numpy as np
 
 from . import kinematics as kin
-from .model import N_CAMERA, N_FRICTION, GimbalModel, _damped_pinv, camera_vector, friction_vector
+from .model import (N_CAMERA, N_FRICTION, SINGULAR_COS2, GimbalModel, _damped_pinv,
+                    camera_vector, friction_vector)
 from .params import Gains, Params
 
 __all__ = ["CTRL_INPUTS", "VARIANTS", "controller_terms", "controller_function",
@@ -94,12 +95,14 @@ def controller_terms(model: GimbalModel, u: dict, rt, weights=None) -> dict:
 
 def controller_function(model: GimbalModel, variant: str = "proposed",
                         lambda1_conv: float = 0.0) -> ca.Function:
-    """gimbal_ctrl(q, dq, r0, acc0, omega3, r3d, omega3d, rt) -> (tau, tau_ff, tau_fb)."""
+    """gimbal_ctrl(q, dq, r0, acc0, omega3, r3d, omega3d, rt) -> (tau, tau_ff, tau_fb, singular)."""
     u = {n: ca.SX.sym(n, k) for n, k in CTRL_INPUTS}
     rt = ca.SX.sym("rt", N_RUNTIME)
     w = VARIANTS[variant] + (float(lambda1_conv),)
     t = controller_terms(model, u, rt, w)
     names = [n for n, _ in CTRL_INPUTS]
+    # 1 where the damped pseudo-inverse is active (|q2| beyond 80 deg), for the status word
+    singular = ca.cos(u["q"][1]) ** 2 < SINGULAR_COS2
     return ca.Function("gimbal_ctrl", [u[n] for n in names] + [rt],
-                       [t["tau"], t["tau_ff"], t["tau_fb"]], names + ["rt"],
-                       ["tau", "tau_ff", "tau_fb"])
+                       [t["tau"], t["tau_ff"], t["tau_fb"], singular], names + ["rt"],
+                       ["tau", "tau_ff", "tau_fb", "singular"])

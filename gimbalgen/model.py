@@ -140,7 +140,13 @@ class GimbalModel:
         f_c = kin.fc(q, r0)
         Jr = ca.jacobian(f_c, q)                                    # eq. (24)
         J3w = ca.jacobian(kin.omega3_I3(q, dq, ca.DM.zeros(3)), dq)  # omega_3^{03} = J3w dq
-        A = _damped_pinv(Jr, q)                                      # eq. (29)
+        # Eq. (29), A = (J_r^T J_r)^-1 J_r^T, in closed form: column i of J_r is 1/2 r_I^3 (x) [0, a_i]
+        # with a_i the joint axes in frame 3 (the columns of J3w), so for a unit r_I^3
+        # A v = 2 J3w^-1 vec(r_I^3* (x) v). Same map, a third of the operations, and no products of
+        # r_I^0 inside a 3x3 inverse (float error of A: 3e-7 instead of 3e-6).
+        v4 = S("v", 4)
+        Lc = ca.jacobian(kin.quat_mul(kin.quat_conj(f_c), v4)[1:], v4)
+        A = 2 * _damped_pinv(J3w, q, 4 * MU2_MAX) @ Lc
 
         self.expr = dict(T=Ttot, T0=T0, T1=T1, T2=T2, V=V, D=D, C=C, E=E, Er=Er, Et=Et,
                          Gamma=Gamma, g=g, tau_f=tau_f, tau_id=tau_id, ddq=ddq_fd, fc=f_c, Jr=Jr,
@@ -206,10 +212,11 @@ SINGULAR_COS2 = float(np.cos(np.deg2rad(80.0)) ** 2)
 MU2_MAX = 0.01
 
 
-def _damped_pinv(J, q):
+def _damped_pinv(J, q, mu2_max=MU2_MAX):
+    """(J^T J + mu^2 I)^-1 J^T for a joint-axes Jacobian whose Gram determinant is cos^2(q2)."""
     JtJ = J.T @ J
-    # det(4 J^T J) = cos^2(q2) for a unit r_I^0; computed from q so the damping is exact and cheap.
+    # det(J3w^T J3w) = det(4 J_r^T J_r) = cos^2(q2); taken from q so the damping is cheap.
     c2 = ca.cos(q[1]) ** 2
     s = ca.fmax(0, 1 - c2 / SINGULAR_COS2)
-    mu2 = MU2_MAX * s * s
+    mu2 = mu2_max * s * s
     return _solve_spd3(JtJ + mu2 * ca.DM.eye(3), J.T)

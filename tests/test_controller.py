@@ -27,7 +27,7 @@ def test_stationary_base_feedforward_is_gravity_plus_friction(ctrl, rt, model, p
         q, dq, r0 = rng.uniform(-1.4, 1.4, 3), rng.normal(size=3), random_quat(rng)
         acc0 = n(kin.quat_rotmat(r0)).T @ [0, 0, params.gravity]
         r3 = n(model.fc(q, r0))
-        _, tau_ff, _ = ctrl(q, dq, r0, acc0, rng.normal(size=3), r3, rng.normal(size=3), rt)
+        tau_ff = ctrl(q, dq, r0, acc0, rng.normal(size=3), r3, rng.normal(size=3), rt)[1]
         expect = n(model.g(q, r0)) + n(model.tau_f(dq))
         np.testing.assert_allclose(n(tau_ff), expect, rtol=0, atol=1e-14)
 
@@ -94,7 +94,7 @@ def test_feedback_drives_attitude_error_down(ctrl, rt, model, params, rng):
     e_q = np.array([0.01, -0.02, 0.015])
     r3d = n(model.fc(q - e_q, r0))
     w3 = n(kin.omega3_I3(q, np.zeros(3), np.zeros(3)))
-    _, _, tau_fb = ctrl(q, np.zeros(3), r0, acc0, w3, r3d, np.zeros(3), rt)
+    tau_fb = ctrl(q, np.zeros(3), r0, acc0, w3, r3d, np.zeros(3), rt)[2]
     expect = -n(model.D(q)) @ (params.gains.Lambda0 * e_q)
     np.testing.assert_allclose(n(tau_fb), expect, rtol=2e-2)
 
@@ -102,6 +102,15 @@ def test_feedback_drives_attitude_error_down(ctrl, rt, model, params, rng):
 def test_saturation(ctrl, rt, model, params, rng):
     q, dq, r0, acc0, w3, r3d, w3d = _inputs(model, params, rng)
     big = n(kin.quat_mul(n(model.fc(q, r0)), kin.quat_abg(0.5, 0.3, 0.4)))
-    tau, tau_ff, tau_fb = (n(x) for x in ctrl(q, dq, r0, acc0, w3, big, w3d, rt))
+    tau, tau_ff, tau_fb = (n(x) for x in ctrl(q, dq, r0, acc0, w3, big, w3d, rt)[:3])
     assert np.all(np.abs(tau) <= params.tau_max + 1e-15)
     assert np.any(np.abs(tau_ff + tau_fb) > params.tau_max)
+
+
+def test_A_is_eq29_literally(model, rng):
+    """The closed form of A equals (J_r^T J_r)^-1 J_r^T computed numerically from J_r."""
+    for _ in range(200):
+        q, r0 = rng.uniform(-1.3, 1.3, 3), random_quat(rng)
+        Jr = n(model.Jr(q, r0))
+        np.testing.assert_allclose(n(model.A(q, r0)), np.linalg.solve(Jr.T @ Jr, Jr.T),
+                                   atol=1e-12)

@@ -1,0 +1,78 @@
+"""Build the generated C as a Python extension with cffi (API mode), for tests and SIL runs.
+
+The cdef is written from the same spec the templates render, so it cannot drift from the header;
+cffi's API mode then checks every struct layout against the real header with the C compiler.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import sys
+from pathlib import Path
+
+from .spec import RUNTIME_FIELDS, GenSpec
+
+__all__ = ["cdef_text", "build_extension"]
+
+
+def cdef_text(spec: GenSpec, real: str) -> str:
+    fields = "\n".join(f"  gimbal_real {n}{f'[{s}]' if s > 1 else ''};"
+                       for n, s, _ in RUNTIME_FIELDS)
+    kern = []
+    for k in spec.kernels:
+        if not k.public:
+            continue
+        args = ["const gimbal_params *p"]
+        args += [f"const gimbal_real {a.name}[{a.size}]" for a in k.inputs if not a.is_param]
+        args += [f"gimbal_real {a.name}[{a.size}]" for a in k.outputs]
+        kern.append(f"void {k.name}({', '.join(args)});")
+    return f"""
+typedef {real} gimbal_real;
+typedef struct {{
+{fields}
+}} gimbal_params;
+void gimbal_params_default(gimbal_params *p);
+typedef struct {{
+  gimbal_real q[3], dq[3]; gimbal_real r0[4]; gimbal_real acc0[3]; gimbal_real omega3[3];
+  gimbal_real r3d[4], omega3d[3];
+}} gimbal_ctrl_input;
+typedef struct {{
+  gimbal_real tau[3], tau_ff[3], tau_fb[3]; uint32_t status;
+}} gimbal_ctrl_output;
+#define GIMBALGEN_ABI_VERSION ...
+#define GIMBAL_STATUS_SATURATED ...
+#define GIMBAL_STATUS_SINGULAR ...
+#define GIMBAL_STATUS_NONFINITE ...
+#define GIMBAL_STATUS_NONUNIT ...
+int gimbal_ctrl_step(const gimbal_params *p, const gimbal_ctrl_input *in, gimbal_ctrl_output *out);
+{chr(10).join(kern)}
+"""
+
+
+def build_extension(spec: GenSpec, gen_dir: Path, real: str, build_dir: Path,
+                    opt: str = "-O2"):
+    """Compile ``gen_dir/real/gimbal.c`` into a cffi module and import it (cached by content)."""
+    import cffi
+    src_dir = (gen_dir / real).resolve()
+    cdef = cdef_text(spec, real)
+    key = hashlib.sha256((cdef + (src_dir / "gimbal.c").read_text()
+                          + (src_dir / "gimbal.h").read_text() + opt).encode()).hexdigest()[:12]
+    name = f"_gimbal_{real}_{key}"
+    build_dir.mkdir(parents=True, exist_ok=True)
+    if name in sys.modules:
+        return sys.modules[name]
+    found = sorted(build_dir.glob(f"{name}*.so"))
+    if not found:
+        ffi = cffi.FFI()
+        ffi.cdef(cdef)
+        ffi.set_source(name, '#include "gimbal.h"', sources=[str(src_dir / "gimbal.c")],
+                       include_dirs=[str(src_dir)],
+                       extra_compile_args=["-std=c99", opt, "-Wall", "-Wextra", "-Werror",
+                                           "-Wno-unused-parameter"],
+                       libraries=["m"])
+        found = [Path(ffi.compile(tmpdir=str(build_dir)))]
+    spec_ = importlib.util.spec_from_file_location(name, found[0])
+    mod = importlib.util.module_from_spec(spec_)
+    spec_.loader.exec_module(mod)
+    sys.modules[name] = mod
+    return mod

@@ -1,0 +1,137 @@
+"""What gets generated, separate from how it is rendered (SymForce-style spec objects).
+
+A :class:`Kernel` is one SX Function (taken from the model/controller graphs, then CSE'd) plus
+how its inputs bind to C: a plain array argument, or the fields of ``gimbal_params``.
+:func:`build_spec` collects the kernels and the data the templates need.
+"""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+from ..controller import controller_function, runtime_vector
+from ..model import GimbalModel
+from ..params import Params
+
+__all__ = ["RUNTIME_FIELDS", "Arg", "Kernel", "GenSpec", "build_spec", "ABI_VERSION"]
+
+# Bump when the C API or the layout of a struct changes (firmware_c checks it).
+ABI_VERSION = 1
+
+# gimbal_params: (field, size, comment). Order = the runtime vector of controller.runtime_vector.
+RUNTIME_FIELDS = [
+    ("camera_mass", 1, "camera mass [kg]"),
+    ("camera_com", 3, "camera centre of gravity, frame 3 [m]"),
+    ("camera_inertia", 6, "camera inertia about its COG, frame 3: xx yy zz xy xz yz [kg m^2]"),
+    ("friction_viscous", 3, "viscous friction v_n, eq. (17) [N m s/rad]"),
+    ("friction_coulomb", 3, "Coulomb friction c_n, eq. (17) [N m]"),
+    ("friction_shape", 3, "tanh shape alpha_n, eq. (17) [s/rad]"),
+    ("lambda0", 3, "feedback gain Lambda0, eq. (22) [1/s^2]"),
+    ("lambda1", 3, "feedback gain Lambda1, eq. (22) [1/s]"),
+    ("tau_max", 3, "torque limit per joint [N m]"),
+]
+
+
+def _param_refs(offset: int, size: int) -> list[str]:
+    """C expressions of nonzeros offset..offset+size-1 of the runtime vector."""
+    refs, k = [], 0
+    for name, n, _ in RUNTIME_FIELDS:
+        for j in range(n):
+            refs.append(f"p->{name}" if n == 1 else f"p->{name}[{j}]")
+            k += 1
+    return refs[offset:offset + size]
+
+
+@dataclass
+class Arg:
+    name: str
+    size: int
+    comment: str = ""
+    params_offset: int | None = None     # bound to gimbal_params fields instead of an argument
+
+    @property
+    def is_param(self) -> bool:
+        return self.params_offset is not None
+
+
+@dataclass
+class Kernel:
+    name: str
+    function: ca.Function
+    inputs: list[Arg]
+    outputs: list[Arg]
+    doc: str
+    public: bool = True
+
+    def input_refs(self, access=lambda a, j: f"{a.name}[{j}]") -> list[list[str]]:
+        return [_param_refs(a.params_offset, a.size) if a.is_param else
+                [access(a, j) for j in range(a.size)] for a in self.inputs]
+
+    def output_refs(self, access=lambda a, j: f"{a.name}[{j}]") -> list[list[str]]:
+        return [[access(a, j) for j in range(a.size)] for a in self.outputs]
+
+
+@dataclass
+class GenSpec:
+    params: Params
+    params_sha256: str
+    params_name: str
+    kernels: list[Kernel]
+    defaults: dict = field(default_factory=dict)    # field -> list of floats
+    abi_version: int = ABI_VERSION
+
+
+def _row_major(M):
+    return ca.vec(ca.densify(M).T)
+
+
+def _kernel_from(name, fn: ca.Function, args: list[Arg], out: list[Arg], doc, transform=None,
+                 public=True) -> Kernel:
+    sx = [ca.SX.sym(a.name, a.size) for a in args]
+    res = fn.call(sx)
+    res = [(transform or _row_major)(r) for r in res]
+    res = [ca.cse(r) for r in res]
+    for o, r in zip(out, res):
+        assert r.numel() == o.size, (name, o.name, r.shape)
+    return Kernel(name, ca.Function(name, sx, res), args, out, doc, public)
+
+
+def build_spec(params: Params) -> GenSpec:
+    model = GimbalModel(params)
+    cam = Arg("camera", 10, params_offset=0)
+    fric = Arg("friction", 9, params_offset=10)
+    q = Arg("q", 3, "joint angles q [rad]")
+    r0 = Arg("r0", 4, "base attitude r_I^0 (w x y z)")
+    K = [
+        _kernel_from("gimbal_D", model.D_rt, [q, cam, fric], [Arg("D", 9)],
+                     "Generalised mass matrix D(q), eq. (14a), row-major 3x3 [kg m^2]."),
+        _kernel_from("gimbal_Et", model.Et_rt, [q, r0, cam, fric], [Arg("Et", 9)],
+                     "Translational base coupling E_t(q, r_I^0), eqs. (14b), (20), row-major 3x3 "
+                     "[kg m]."),
+        _kernel_from("gimbal_g", model.g_rt, [q, r0, cam, fric], [Arg("g", 3)],
+                     "Gravity torques g(q, r_I^0), eq. (16) [N m]."),
+        _kernel_from("gimbal_Jr", model.Jr_rt, [q, r0, cam, fric], [Arg("Jr", 12)],
+                     "J_r = d f_c / d q, eq. (24), row-major 4x3 [1/rad]."),
+        _kernel_from("gimbal_A", model.A_rt, [q, r0, cam, fric], [Arg("A", 12)],
+                     "A = (J_r^T J_r)^-1 J_r^T, eq. (29) (damped near q2 = +-pi/2), row-major "
+                     "3x4 [rad]."),
+    ]
+    ctrl = controller_function(model)
+    u_args = [Arg(n, ctrl.numel_in(i)) for i, n in enumerate(ctrl.name_in()[:-1])]
+    rt = Arg("rt", ctrl.numel_in(len(u_args)), params_offset=0)
+    K.append(_kernel_from("gimbal_ctrl_kernel", ctrl, u_args + [rt],
+                          [Arg("tau", 3), Arg("tau_ff", 3), Arg("tau_fb", 3),
+                           Arg("singular", 1)],
+                          "Control law (21)+(22), saturated.", transform=lambda r: r,
+                          public=False))
+    src = Path(params.source)
+    sha = hashlib.sha256(src.read_bytes()).hexdigest() if src.exists() else "in-memory"
+    rv = runtime_vector(params)
+    defaults, k = {}, 0
+    for name, n, _ in RUNTIME_FIELDS:
+        defaults[name] = [float(x) for x in rv[k:k + n]]
+        k += n
+    return GenSpec(params, sha, src.name, K, defaults)
+
