@@ -31,7 +31,7 @@ def spec(params):
 
 
 @pytest.fixture(scope="module", params=["double", "float"])
-def c(request, spec, tmp_path_factory):
+def c(request, spec):
     mod = build_extension(spec, GEN, request.param, ROOT / "build" / "cffi")
     return request.param, mod.ffi, mod.lib
 

@@ -36,11 +36,8 @@ RUNTIME_FIELDS = [
 
 def _param_refs(offset: int, size: int) -> list[str]:
     """C expressions of nonzeros offset..offset+size-1 of the runtime vector."""
-    refs, k = [], 0
-    for name, n, _ in RUNTIME_FIELDS:
-        for j in range(n):
-            refs.append(f"p->{name}" if n == 1 else f"p->{name}[{j}]")
-            k += 1
+    refs = [f"p->{name}" if n == 1 else f"p->{name}[{j}]"
+            for name, n, _ in RUNTIME_FIELDS for j in range(n)]
     return refs[offset:offset + size]
 
 
