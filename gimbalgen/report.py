@@ -11,7 +11,7 @@ from . import kinematics as kin
 from .model import GimbalModel
 from .params import Params
 from .scenario import Scenario
-from .sim import SimResult, VariantSpec, paper_variants, run_closed_loop
+from .sim import SimResult, paper_variants, run_closed_loop
 
 __all__ = ["simulate_paper", "write_plots", "PAPER_FIGURES"]
 

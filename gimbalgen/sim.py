@@ -25,7 +25,7 @@ from .model import GimbalModel, camera_vector, friction_vector
 from .params import Params
 from .scenario import Scenario
 
-__all__ = ["LOG_FIELDS", "VariantSpec", "paper_variants", "build_closed_loop", "run_closed_loop",
+__all__ = ["LOG_FIELDS", "VariantSpec", "paper_variants", "run_closed_loop",
            "SimResult", "wrap_angle", "simulate_free"]
 
 # Logged at each controller sample t_k (before the plant moves on).
@@ -126,11 +126,6 @@ def _compiled(model: GimbalModel, scenario_name: str, n_sub: int, n_steps: int):
     chain = ca.Function(f"gg_{scenario_name}_{n_sub}_{n_steps}", chain.mx_in(),
                         chain.call(chain.mx_in()))
     return compile_function(chain)
-
-
-def build_closed_loop(model: GimbalModel, scenario: Scenario, n_sub: int = 5):
-    """The uncompiled one-period Function (for tests and inspection)."""
-    return _period_function(model, scenario, n_sub)
 
 
 @dataclass
