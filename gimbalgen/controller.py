@@ -25,8 +25,7 @@ import casadi as ca
 import numpy as np
 
 from . import kinematics as kin
-from .model import (N_CAMERA, N_FRICTION, SINGULAR_COS2, GimbalModel, _damped_pinv,
-                    camera_vector, friction_vector)
+from .model import N_CAMERA, N_FRICTION, SINGULAR_COS2, GimbalModel, camera_vector, friction_vector
 from .params import Gains, Params
 
 __all__ = ["CTRL_INPUTS", "VARIANTS", "controller_terms", "controller_function",
@@ -64,27 +63,36 @@ def controller_terms(model: GimbalModel, u: dict, rt, weights=None) -> dict:
     w_ff, w_fb, w_conv, lam1c = weights if weights is not None else (1.0, 1.0, 0.0, 0.0)
     g_I = ca.vertcat(0, 0, -model.params.gravity)
 
-    # Feedforward, eq. (21) (sign convention in the module docstring).
-    ddp_hat = kin.quat_rotmat(r0) @ acc0 + g_I
-    tau_e = model.Et_rt(q, r0, cam, fric) @ ddp_hat
+    # Feedforward, eq. (21) (sign convention in the module docstring). Since g = -E_t g_I and
+    # E_t(q, r0) R(r0) = E_t(q, 1) for a unit r0, tau_e + tau_g = E_t(q, 1) a~: the torque the
+    # controller applies needs no attitude estimate. tau_e and tau_g are kept for the plots.
+    tau_e = model.Et_rt(q, r0, cam, fric) @ (kin.quat_rotmat(r0) @ acc0 + g_I)
     tau_g = model.g_rt(q, r0, cam, fric)
+    tau_eg = model.Et_rt(q, ca.DM([1, 0, 0, 0]), cam, fric) @ acc0
     tau_fr = model.tau_f_rt(dq, cam, fric)
-    tau_ff = w_ff * (tau_e + tau_g + tau_fr)
+    tau_ff = w_ff * (tau_eg + tau_fr)
 
-    # Feedback on the quaternion error, eqs. (22)-(29).
+    # Feedback on the quaternion error, eqs. (22)-(29), evaluated as follows. With
+    # delta = r_I^3* (x) r_{I,d}^3 and A = 2 J3w^+ vec(r_I^3* (x) .) (see GimbalModel):
+    #   e_q  = A e_r  = -2 s J3w^+ vec(delta)                         (29a)
+    #   de_q = A de_r = J3w^+ (|r_I^3|^2 omega_3 - s vec(delta (x) [0, omega_3d]))   (29b, 10)
+    # where s = sign(delta_w) picks the representative of r_{I,d}^3 nearest r_I^3. Algebraically
+    # identical to A (r_I^3 - s r_{I,d}^3), but the small error is formed in one product instead of
+    # as a difference of two unit quaternions, and J_r is never built.
+    # delta is associated as r_0^3(q)* (x) (r_I^0* (x) r_{I,d}^3): two roundings fewer on the long
+    # factor than forming r_I^3 first, which halves its float error.
     r3 = model.fc_rt(q, r0, cam, fric)                              # eq. (18)
-    sgn = ca.if_else(ca.dot(r3, r3d) < 0, -1, 1)
-    r3d_s = sgn * r3d
-    e_r = r3 - r3d_s
-    de_r = kin.quat_rate(r3, omega3) - kin.quat_rate(r3d_s, omega3d)
-    A = model.A_rt(q, r0, cam, fric)
-    e_q, de_q = A @ e_r, A @ de_r
+    delta = kin.quat_mul(kin.quat_conj(kin.r03(q)), kin.quat_mul(kin.quat_conj(r0), r3d))
+    sgn = ca.if_else(delta[0] < 0, -1, 1)
+    Jp = model.J3w_pinv_rt(q, cam, fric)
+    e_q = -2 * sgn * (Jp @ delta[1:])
+    de_q = Jp @ (ca.dot(r0, r0) * omega3 - sgn * kin.quat_mul(delta, kin.quat_vec(omega3d))[1:])
+    e_r = r3 - sgn * r3d                                            # eq. (25), for the logs
     D = model.D_rt(q, cam, fric)
     tau_fb_prop = D @ (-lam1 * de_q - lam0 * e_q)
     # Conventional law of section 4 (eq. 1 form), only built when asked for.
     if not (isinstance(w_conv, float) and w_conv == 0.0):
-        J = model.J3w_rt(q, cam, fric)
-        tau_fb_conv = lam1c * (_damped_pinv(J, q) @ (omega3d - omega3))
+        tau_fb_conv = lam1c * (Jp @ (omega3d - omega3))
     else:
         tau_fb_conv = ca.SX.zeros(3)
     tau_fb = w_fb * tau_fb_prop + w_conv * tau_fb_conv
@@ -102,7 +110,7 @@ def controller_function(model: GimbalModel, variant: str = "proposed",
     t = controller_terms(model, u, rt, w)
     names = [n for n, _ in CTRL_INPUTS]
     # 1 where the damped pseudo-inverse is active (|q2| beyond 80 deg), for the status word
-    singular = ca.cos(u["q"][1]) ** 2 < SINGULAR_COS2
+    singular = (1 - 2 * ca.sin(u["q"][1] / 2) ** 2) ** 2 < SINGULAR_COS2
     return ca.Function("gimbal_ctrl", [u[n] for n in names] + [rt],
                        [t["tau"], t["tau_ff"], t["tau_fb"], singular], names + ["rt"],
                        ["tau", "tau_ff", "tau_fb", "singular"])

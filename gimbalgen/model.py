@@ -146,11 +146,12 @@ class GimbalModel:
         # r_I^0 inside a 3x3 inverse (float error of A: 3e-7 instead of 3e-6).
         v4 = S("v", 4)
         Lc = ca.jacobian(kin.quat_mul(kin.quat_conj(f_c), v4)[1:], v4)
-        A = 2 * _damped_pinv(J3w, q, 4 * MU2_MAX) @ Lc
+        J3w_pinv = _damped_pinv(J3w, q, 4 * MU2_MAX)
+        A = 2 * J3w_pinv @ Lc
 
         self.expr = dict(T=Ttot, T0=T0, T1=T1, T2=T2, V=V, D=D, C=C, E=E, Er=Er, Et=Et,
                          Gamma=Gamma, g=g, tau_f=tau_f, tau_id=tau_id, ddq=ddq_fd, fc=f_c, Jr=Jr,
-                         A=A, J3w=J3w, h1=h1, h2=h2)
+                         A=A, J3w=J3w, J3w_pinv=J3w_pinv, h1=h1, h2=h2)
 
         def fn(name, ins, out, names):
             rt = ca.Function(name + "_rt", ins + [cam, fric], [out], names + ["camera", "friction"],
@@ -172,6 +173,7 @@ class GimbalModel:
         fn("Jr", [q, r0], Jr, ["q", "r0"])
         fn("A", [q, r0], A, ["q", "r0"])
         fn("J3w", [q], J3w, ["q"])
+        fn("J3w_pinv", [q], J3w_pinv, ["q"])
         fn("energy", [q, dq, r0, omega0, dp, p], Ttot + V, ["q", "dq", "r0", "omega0", "dp", "p"])
         fn("inverse_dynamics_qb", [q, dq, ddq, r0, omega0, domega0, dp, ddp], tau_id,
            ["q", "dq", "ddq", "r0", "omega0", "domega0", "dp", "ddp"])
@@ -216,7 +218,8 @@ def _damped_pinv(J, q, mu2_max=MU2_MAX):
     """(J^T J + mu^2 I)^-1 J^T for a joint-axes Jacobian whose Gram determinant is cos^2(q2)."""
     JtJ = J.T @ J
     # det(J3w^T J3w) = det(4 J_r^T J_r) = cos^2(q2); taken from q so the damping is cheap.
-    c2 = ca.cos(q[1]) ** 2
+    # cos q2 through the half angle, whose sine and cosine the kinematics already computes
+    c2 = (1 - 2 * ca.sin(q[1] / 2) ** 2) ** 2
     s = ca.fmax(0, 1 - c2 / SINGULAR_COS2)
     mu2 = mu2_max * s * s
     return _solve_spd3(JtJ + mu2 * ca.DM.eye(3), J.T)

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 from ..controller import controller_function, runtime_vector
 from ..model import GimbalModel
 from ..params import Params
@@ -89,7 +90,8 @@ def _kernel_from(name, fn: ca.Function, args: list[Arg], out: list[Arg], doc, tr
     sx = [ca.SX.sym(a.name, a.size) for a in args]
     res = fn.call(sx)
     res = [(transform or _row_major)(r) for r in res]
-    res = [ca.cse(r) for r in res]
+    # CSE across all outputs at once, so that subexpressions shared between outputs are shared.
+    res = ca.vertsplit(ca.cse(ca.vertcat(*res)), list(np.cumsum([0] + [r.numel() for r in res])))
     for o, r in zip(out, res):
         assert r.numel() == o.size, (name, o.name, r.shape)
     return Kernel(name, ca.Function(name, sx, res), args, out, doc, public)
