@@ -114,3 +114,24 @@ def test_A_is_eq29_literally(model, rng):
         Jr = n(model.Jr(q, r0))
         np.testing.assert_allclose(n(model.A(q, r0)), np.linalg.solve(Jr.T @ Jr, Jr.T),
                                    atol=1e-12)
+
+
+def test_control_law_equals_the_literal_equations(ctrl, rt, model, params, rng):
+    """The graph's restatement equals eqs. (21), (22), (25), (29), (10) evaluated literally with
+    numpy from the model's E_t, g, tau_f, f_c, J_r and D (unit quaternions)."""
+    g_I = np.array([0, 0, -params.gravity])
+    lam0, lam1 = params.gains.Lambda0, params.gains.Lambda1
+    for _ in range(200):
+        q, dq, r0, acc0, w3, r3d, w3d = _inputs(model, params, rng)
+        R = n(kin.quat_rotmat(r0))
+        tau_ff = n(model.Et(q, r0)) @ (R @ acc0 + g_I) + n(model.g(q, r0)) + n(model.tau_f(dq))
+        r3 = n(model.fc(q, r0))
+        r3d_s = r3d if r3 @ r3d >= 0 else -r3d
+        Jr = n(model.Jr(q, r0))
+        A = np.linalg.solve(Jr.T @ Jr, Jr.T)
+        e_q = A @ (r3 - r3d_s)
+        de_q = A @ (n(kin.quat_rate(r3, w3)) - n(kin.quat_rate(r3d_s, w3d)))
+        tau_fb = n(model.D(q)) @ (-lam1 * de_q - lam0 * e_q)
+        out = ctrl(q, dq, r0, acc0, w3, r3d, w3d, rt)
+        np.testing.assert_allclose(n(out[1]), tau_ff, atol=1e-12)
+        np.testing.assert_allclose(n(out[2]), tau_fb, atol=1e-10 * max(1, np.abs(tau_fb).max()))
