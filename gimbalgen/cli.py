@@ -19,7 +19,8 @@ def _cmd_simulate(a) -> int:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     summary, results = simulate_paper(model, scenario, a.variant or None,
-                                      integration_check=not a.no_integration_check)
+                                      integration_check=not a.no_integration_check,
+                                      controller=a.controller)
     summary_to_json(summary, out / "summary.json")
     files = [] if a.no_plots or "proposed" not in results else write_plots(out, scenario, results)
     report = write_report(out, summary, files, params)
@@ -27,6 +28,10 @@ def _cmd_simulate(a) -> int:
         m = v["max_abs_error_deg"]
         print(f"{n:24s} max |error| alpha {m['alpha']:7.3f}  beta {m['beta']:7.3f}  "
               f"gamma {m['gamma']:7.3f} deg")
+    for n, v in summary.get("sil", {}).items():
+        d = v["max_abs_diff_vs_reference_deg"]
+        print(f"{n:24s} {a.controller} vs Python reference: max |diff| "
+              + "  ".join(f"{k} {x:.1e}" for k, x in d.items()) + " deg")
     print(f"wrote {out / 'summary.json'} and {report}")
     return 0
 
@@ -84,6 +89,8 @@ def main(argv=None) -> int:
     s.add_argument("--scenario", default="paper")
     s.add_argument("--out", default="out")
     s.add_argument("--variant", action="append", help="only this variant (repeatable)")
+    s.add_argument("--controller", default="python", choices=("python", "c-float", "c-double"),
+                   help="reference graph, or the generated C in the loop (SIL)")
     s.add_argument("--no-plots", action="store_true")
     s.add_argument("--no-integration-check", action="store_true")
     s.set_defaults(func=_cmd_simulate)

@@ -11,7 +11,7 @@ from . import kinematics as kin
 from .model import GimbalModel
 from .params import Params
 from .scenario import Scenario
-from .sim import SimResult, paper_variants, run_closed_loop
+from .sim import SimResult, paper_variants, run_closed_loop, run_closed_loop_c
 
 __all__ = ["simulate_paper", "write_plots", "PAPER_FIGURES"]
 
@@ -25,16 +25,35 @@ PAPER_FIGURES = {
 }
 
 
+CONTROLLERS = ("python", "c-float", "c-double")
+AX = ("alpha", "beta", "gamma")
+
+
 def simulate_paper(model: GimbalModel, scenario: Scenario, variants=None,
-                   integration_check: bool = True) -> tuple[dict, dict[str, SimResult]]:
-    """Run every variant; returns (summary dict, results)."""
+                   integration_check: bool = True, controller: str = "python"
+                   ) -> tuple[dict, dict[str, SimResult]]:
+    """Run every variant; returns (summary dict, results).
+
+    ``controller`` "c-float"/"c-double" puts the generated C in the loop (software in the loop)
+    for the variants that are the proposed law, and compares each with the Python reference."""
+    if controller not in CONTROLLERS:
+        raise ValueError(f"unknown controller {controller!r} (known: {', '.join(CONTROLLERS)})")
     specs = paper_variants(model.params)
     if variants:
         specs = {k: v for k, v in specs.items() if k in variants}
+    sil = {}
     results, timing = {}, {}
     for name, spec in specs.items():
         t0 = time.perf_counter()
-        results[name] = run_closed_loop(model, scenario, spec)
+        ref = run_closed_loop(model, scenario, spec)
+        if controller != "python" and tuple(spec.weights) == (1.0, 1.0, 0.0, 0.0):
+            results[name] = run_closed_loop_c(model, scenario, spec, controller[2:])
+            d = np.rad2deg(np.abs(results[name].log["err_abg"] - ref.log["err_abg"]))
+            sil[name] = {"max_abs_diff_vs_reference_deg": dict(zip(AX, map(float, d.max(0)))),
+                         "status_flags_seen": int(np.bitwise_or.reduce(
+                             results[name].log["status"]))}
+        else:
+            results[name] = ref
         timing[name] = time.perf_counter() - t0
     summary = {
         "scenario": scenario.name,
@@ -43,7 +62,10 @@ def simulate_paper(model: GimbalModel, scenario: Scenario, variants=None,
         "variants": {n: dict(r.summary(), description=specs[n].description)
                      for n, r in results.items()},
         "wall_time_s": {n: round(t, 3) for n, t in timing.items()},
+        "controller": controller,
     }
+    if sil:
+        summary["sil"] = sil
     if integration_check and "proposed" in specs:
         # The same run with 4x finer RK4 sub-steps (0.05 ms): the difference bounds the error.
         fine = run_closed_loop(model, scenario, specs["proposed"], n_sub=20)
@@ -60,9 +82,6 @@ def _plt():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
-
-
-AX = ("alpha", "beta", "gamma")
 
 
 def write_plots(out: Path, scenario: Scenario, results: dict[str, SimResult]) -> list[str]:

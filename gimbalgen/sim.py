@@ -26,7 +26,8 @@ from .params import Params
 from .scenario import Scenario
 
 __all__ = ["LOG_FIELDS", "VariantSpec", "paper_variants", "run_closed_loop",
-           "SimResult", "wrap_angle", "simulate_free"]
+           "SimResult", "wrap_angle", "simulate_free",
+           "run_closed_loop_c"]
 
 # Logged at each controller sample t_k (before the plant moves on).
 LOG_FIELDS = [("t", 1), ("q", 3), ("dq", 3), ("err_abg", 3), ("abg", 3), ("abg_d", 3),
@@ -67,9 +68,10 @@ def paper_variants(params: Params) -> dict[str, VariantSpec]:
     return {s.name: s for s in v}
 
 
-def _period_function(model: GimbalModel, scenario: Scenario, n_sub: int) -> ca.Function:
+def _pieces(model: GimbalModel, scenario: Scenario):
+    """The SX building blocks of a closed loop: the plant right-hand side, the ideal sensors at a
+    sample instant, and the reference controller with everything it logs."""
     p = model.params
-    Ts = p.controller.Ts
     g_I = ca.DM([0, 0, -p.gravity])
     S = ca.SX.sym
     x, t, tau = S("x", N_X), S("t"), S("tau", 3)
@@ -88,19 +90,20 @@ def _period_function(model: GimbalModel, scenario: Scenario, n_sub: int) -> ca.F
     omega3 = kin.omega3_I3(q, dq, omega0)                # eq. (9)
     u = dict(q=q, dq=dq, r0=r0, acc0=acc0, omega3=omega3, r3d=r3d, omega3d=omega3d)
     assert set(u) == {n for n, _ in CTRL_INPUTS}
+    sensors = ca.Function("sensors", [x, t], [ca.vertcat(*[u[n] for n, _ in CTRL_INPUTS])])
     c = controller_terms(model, u, rt, (w[0], w[1], w[2], w[3]))
     r3 = c["r3"]
     abg, abg_d = kin.abg_from_quat(r3), kin.abg_from_quat(r3d)
     log = dict(t=t, q=q, dq=dq, err_abg=wrap_angle(abg - abg_d), abg=abg, abg_d=abg_d,
                rate_err=omega3d - omega3, tau=c["tau"], tau_ff=c["tau_ff"], tau_fb=c["tau_fb"],
                tau_e=c["tau_e"], tau_g=c["tau_g"], tau_f=c["tau_fr"], e_r=c["e_r"])
-    ctrl = ca.Function("sample", [x, t, rt, w],
-                       [c["tau"], ca.vertcat(*[log[n] for n, _ in LOG_FIELDS])])
+    sample = ca.Function("sample", [x, t, rt, w],
+                         [c["tau"], ca.vertcat(*[log[n] for n, _ in LOG_FIELDS])])
+    return rhs, sensors, sample
 
-    # One period as an MX graph calling the two SX Functions (keeps the C small).
-    X, Tk, RT, W = ca.MX.sym("x", N_X), ca.MX.sym("t"), ca.MX.sym("rt", N_RUNTIME), \
-        ca.MX.sym("w", N_W)
-    TAU, LOG = ctrl(X, Tk, RT, W)
+
+def _rk4(rhs, X, Tk, TAU, Ts: float, n_sub: int):
+    """The plant across one period with the torque held (zero-order hold), as an MX graph."""
     h = Ts / n_sub
     xk = X
     for i in range(n_sub):
@@ -111,7 +114,15 @@ def _period_function(model: GimbalModel, scenario: Scenario, n_sub: int) -> ca.F
         k4 = rhs(xk + h * k3, ti + h, TAU)
         xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     # r_{I,d}^3 is integrated alongside; keep it on the unit sphere.
-    xk = ca.vertcat(xk[0:6], xk[6:10] / ca.norm_2(xk[6:10]))
+    return ca.vertcat(xk[0:6], xk[6:10] / ca.norm_2(xk[6:10]))
+
+
+def _period_function(model: GimbalModel, scenario: Scenario, n_sub: int) -> ca.Function:
+    rhs, _, sample = _pieces(model, scenario)
+    X, Tk, RT, W = ca.MX.sym("x", N_X), ca.MX.sym("t"), ca.MX.sym("rt", N_RUNTIME), \
+        ca.MX.sym("w", N_W)
+    TAU, LOG = sample(X, Tk, RT, W)
+    xk = _rk4(rhs, X, Tk, TAU, model.params.controller.Ts, n_sub)
     return ca.Function("period", [X, Tk, RT, W], [xk, LOG], ["x", "t", "rt", "w"],
                        ["x_next", "log"])
 
@@ -188,3 +199,74 @@ def simulate_free(model: GimbalModel, q0, dq0, r0, duration: float, h: float,
     chain = compile_function(ca.Function(f"gg_free_{n}", chain.mx_in(), chain.call(chain.mx_in())))
     X = np.array(chain(np.r_[q0, dq0]))
     return np.vstack([np.r_[q0, dq0], X.T])
+
+
+@functools.lru_cache(maxsize=4)
+def _compiled_sil(model: GimbalModel, scenario_name: str, n_sub: int):
+    from .scenario import get_scenario
+    sc = get_scenario(scenario_name)
+    Ts = model.params.controller.Ts
+    rhs, sensors, sample = _pieces(model, sc)
+    X, Tk, TAU = ca.MX.sym("x", N_X), ca.MX.sym("t"), ca.MX.sym("tau", 3)
+    RT, W = ca.MX.sym("rt", N_RUNTIME), ca.MX.sym("w", N_W)
+    _, LOG = sample(X, Tk, RT, W)
+    xn = _rk4(rhs, X, Tk, TAU, Ts, n_sub)
+    step = ca.Function(f"gg_sil_{scenario_name}_{n_sub}", [X, Tk, TAU, RT, W],
+                       [xn, sensors(xn, Tk + Ts), LOG])
+    return compile_function(step), sensors
+
+
+def run_closed_loop_c(model: GimbalModel, scenario: Scenario, spec: VariantSpec,
+                      real: str = "float", n_sub: int = 5) -> SimResult:
+    """Software in the loop: the generated C controller (through cffi) drives the same plant.
+
+    The C implements the proposed law (21)+(22); variants differing only in runtime parameters
+    (gains, camera) run through its gimbal_params struct."""
+    from .codegen.cffi_build import load_generated
+    from .codegen.spec import RUNTIME_FIELDS
+    if tuple(spec.weights) != (1.0, 1.0, 0.0, 0.0):
+        raise ValueError(f"variant {spec.name!r} is not the proposed law: the generated C "
+                         "implements only eqs. (21)+(22)")
+    mod = load_generated(model.params, real)
+    ffi, lib = mod.ffi, mod.lib
+    dtype = np.float32 if real == "float" else np.float64
+    p = ffi.new("gimbal_params*")
+    k = 0
+    for name, size, _ in RUNTIME_FIELDS:
+        vals = [float(v) for v in spec.runtime[k:k + size]]
+        if size == 1:
+            setattr(p, name, vals[0])
+        else:
+            getattr(p, name)[0:size] = vals
+        k += size
+    step, sensors = _compiled_sil(model, scenario.name, n_sub)
+    Ts = model.params.controller.Ts
+    n = int(round(scenario.duration / Ts))
+    x = initial_state(model, scenario)
+    s = np.array(sensors(x, 0.0)).ravel()
+    inp, out = ffi.new("gimbal_ctrl_input*"), ffi.new("gimbal_ctrl_output*")
+    in_buf = ffi.buffer(inp)
+    out_view = np.frombuffer(ffi.buffer(out, 9 * np.dtype(dtype).itemsize), dtype=dtype)
+    offs = {}
+    i = 0
+    for name, size in LOG_FIELDS:
+        offs[name] = i
+        i += size
+    rows, statuses = np.empty((n, i)), np.empty(n, dtype=np.uint32)
+    w = np.asarray(spec.weights, float)
+    for kk in range(n):
+        in_buf[:] = s.astype(dtype).tobytes()
+        statuses[kk] = lib.gimbal_ctrl_step(p, inp, out)
+        tau_all = out_view.astype(float)
+        x, s, log = step(x, kk * Ts, tau_all[0:3], spec.runtime, w)
+        x, s = np.array(x).ravel(), np.array(s).ravel()
+        row = np.array(log).ravel()
+        for j, name in enumerate(("tau", "tau_ff", "tau_fb")):
+            row[offs[name]:offs[name] + 3] = tau_all[3 * j:3 * j + 3]
+        rows[kk] = row
+    log, i = {}, 0
+    for name, size in LOG_FIELDS:
+        log[name] = rows[:, i] if size == 1 else rows[:, i:i + size]
+        i += size
+    log["status"] = statuses
+    return SimResult(spec.name + f"_c_{real}", log, x)

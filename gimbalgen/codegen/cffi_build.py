@@ -76,3 +76,22 @@ def build_extension(spec: GenSpec, gen_dir: Path, real: str, build_dir: Path,
     spec_.loader.exec_module(mod)
     sys.modules[name] = mod
     return mod
+
+
+def load_generated(params, real: str):
+    """Render the C for ``params`` (``real`` precision), compile it with cffi and import it.
+
+    Rendering costs ~0.1 s; the library is cached by content under the gimbalgen cache."""
+    from ..jit import cache_dir
+    from .render import render_variant
+    from .spec import build_spec
+    spec = build_spec(params)
+    files = render_variant(spec, real)
+    key = hashlib.sha256("".join(files[k] for k in sorted(files)).encode()).hexdigest()[:12]
+    root = cache_dir() / "generated" / key
+    d = root / real
+    d.mkdir(parents=True, exist_ok=True)
+    for name, text in files.items():
+        if not (d / name).exists():
+            (d / name).write_text(text)
+    return build_extension(spec, root, real, cache_dir() / "cffi")

@@ -1,0 +1,26 @@
+"""Software in the loop: the generated C controller drives the full plant (issue 3, section 4)."""
+import numpy as np
+import pytest
+
+from gimbalgen.scenario import get_scenario
+from gimbalgen.sim import paper_variants, run_closed_loop, run_closed_loop_c
+
+
+@pytest.fixture(scope="module")
+def reference(model):
+    return run_closed_loop(model, get_scenario("paper"), paper_variants(model.params)["proposed"])
+
+
+@pytest.mark.parametrize("real,bound_deg", [("float", 0.01), ("double", 1e-9)])
+def test_generated_c_in_the_loop_tracks_the_reference(model, reference, real, bound_deg):
+    spec = paper_variants(model.params)["proposed"]
+    c = run_closed_loop_c(model, get_scenario("paper"), spec, real)
+    d = np.rad2deg(np.abs(c.log["err_abg"] - reference.log["err_abg"])).max()
+    assert d < bound_deg
+    assert max(c.summary()["max_abs_error_deg"].values()) <= 0.3
+    assert not np.any(c.log["status"] & ~np.uint32(1))   # at most saturation, never bad input
+
+
+def test_only_the_proposed_law_is_generated(model):
+    with pytest.raises(ValueError, match="proposed law"):
+        run_closed_loop_c(model, get_scenario("paper"), paper_variants(model.params)["no_feedforward"])
