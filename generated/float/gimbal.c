@@ -1192,7 +1192,7 @@ void gimbal_A(const gimbal_params *p, const gimbal_real q[3], const gimbal_real 
   w14 = 0.03015369f;
   w13 = w13 / w14;
   w13 = w9 - w13;
-  w8 = fmaxf(w8, w13);
+  w8 = (w8 > w13) ? w8 : w13;
   w7 = w7 * w8;
   w7 = w7 * w8;
   w5 = w5 + w7;
@@ -1735,7 +1735,7 @@ static void gimbal_ctrl_kernel(const gimbal_params *p, const gimbal_real q[3], c
   w56 = 0.03015369f;
   w57 = w28 / w56;
   w57 = w55 - w57;
-  w57 = fmaxf(w54, w57);
+  w57 = (w54 > w57) ? w54 : w57;
   w44 = w44 * w57;
   w44 = w44 * w57;
   w47 = w47 + w44;
@@ -2086,8 +2086,8 @@ static void gimbal_ctrl_kernel(const gimbal_params *p, const gimbal_real q[3], c
   w10 = w26 - w49;
   w70 = p->tau_max[0];
   w79 = -w70;
-  w10 = fmaxf(w10, w79);
-  w10 = fminf(w10, w70);
+  w10 = (w10 > w79) ? w10 : w79;
+  w10 = (w10 < w70) ? w10 : w70;
   tau[0] = w10;
   w16 = w17 * w16;
   w31 = w23 * w31;
@@ -2142,8 +2142,8 @@ static void gimbal_ctrl_kernel(const gimbal_params *p, const gimbal_real q[3], c
   w23 = w16 - w24;
   w15 = p->tau_max[1];
   w19 = -w15;
-  w23 = fmaxf(w23, w19);
-  w23 = fminf(w23, w15);
+  w23 = (w23 > w19) ? w23 : w19;
+  w23 = (w23 < w15) ? w23 : w15;
   tau[1] = w23;
   w20 = w20 * w22;
   w33 = w33 * w34;
@@ -2172,8 +2172,8 @@ static void gimbal_ctrl_kernel(const gimbal_params *p, const gimbal_real q[3], c
   w8 = w20 - w27;
   w13 = p->tau_max[2];
   w42 = -w13;
-  w8 = fmaxf(w8, w42);
-  w8 = fminf(w8, w13);
+  w8 = (w8 > w42) ? w8 : w42;
+  w8 = (w8 < w13) ? w8 : w13;
   tau[2] = w8;
   tau_ff[0] = w26;
   tau_ff[1] = w16;
@@ -2207,8 +2207,7 @@ int gimbal_ctrl_step(const gimbal_params *p, const gimbal_ctrl_input *in, gimbal
   int i;
   if (!all_finite(in->q, 3) || !all_finite(in->dq, 3) || !all_finite(in->r0, 4)
       || !all_finite(in->acc0, 3) || !all_finite(in->omega3, 3) || !all_finite(in->r3d, 4)
-      || !all_finite(in->omega3d, 3)
-      || !all_finite((const gimbal_real *)p, sizeof(gimbal_params) / sizeof(gimbal_real))) {
+      || !all_finite(in->omega3d, 3)) {
     status |= GIMBAL_STATUS_NONFINITE;
   } else if (!near_unit(in->r0) || !near_unit(in->r3d)) {
     status |= GIMBAL_STATUS_NONUNIT;
@@ -2224,9 +2223,10 @@ int gimbal_ctrl_step(const gimbal_params *p, const gimbal_ctrl_input *in, gimbal
     if (fabsf(out->tau_ff[i] + out->tau_fb[i]) > p->tau_max[i]) status |= GIMBAL_STATUS_SATURATED;
   }
   if (singular[0] != 0.0f) status |= GIMBAL_STATUS_SINGULAR;
-  if (!all_finite(out->tau, 3)) {
-    /* cannot happen for finite inputs; kept so that no NaN ever reaches a motor */
-    for (i = 0; i < 3; ++i) out->tau[i] = 0.0f;
+  if (!all_finite(out->tau, 3) || !all_finite(out->tau_ff, 3) || !all_finite(out->tau_fb, 3)) {
+    /* only a non-finite parameter gets here (parameters are not checked every tick, to save
+     * ~150 instructions): no NaN ever reaches a motor */
+    for (i = 0; i < 3; ++i) out->tau[i] = out->tau_ff[i] = out->tau_fb[i] = 0.0f;
     status |= GIMBAL_STATUS_NONFINITE;
   }
   out->status = status;

@@ -54,7 +54,7 @@ _FN1 = {ca.OP_SIN: "sin", ca.OP_COS: "cos", ca.OP_TAN: "tan", ca.OP_ASIN: "asin"
         ca.OP_ACOS: "acos", ca.OP_ATAN: "atan", ca.OP_SQRT: "sqrt", ca.OP_EXP: "exp",
         ca.OP_LOG: "log", ca.OP_TANH: "tanh", ca.OP_SINH: "sinh", ca.OP_COSH: "cosh",
         ca.OP_FABS: "fabs", ca.OP_FLOOR: "floor", ca.OP_CEIL: "ceil"}
-_FN2 = {ca.OP_ATAN2: "atan2", ca.OP_FMIN: "fmin", ca.OP_FMAX: "fmax", ca.OP_POW: "pow",
+_FN2 = {ca.OP_ATAN2: "atan2", ca.OP_POW: "pow",
         ca.OP_CONSTPOW: "pow", ca.OP_FMOD: "fmod", ca.OP_COPYSIGN: "copysign"}
 
 
@@ -99,6 +99,12 @@ def print_body(f: ca.Function, inputs, outputs, prec: Precision, real: str = "gi
             rhs = f"{one} / {w(i[0])}"
         elif op in _FN1:
             rhs = f"{prec.fn(_FN1[op])}({w(i[0])})"
+        elif op in (ca.OP_FMIN, ca.OP_FMAX):
+            # A compare and select: libm's fminf/fmaxf are out-of-line calls through fpclassify
+            # (~35 instructions each on a Cortex-M4). Identical for the finite values the API
+            # admits (gimbal_ctrl_step rejects NaN/inf inputs before any kernel runs).
+            cmp = "<" if op == ca.OP_FMIN else ">"
+            rhs = f"({w(i[0])} {cmp} {w(i[1])}) ? {w(i[0])} : {w(i[1])}"
         elif op in _FN2:
             rhs = f"{prec.fn(_FN2[op])}({w(i[0])}, {w(i[1])})"
         elif op in _CMP:

@@ -1,0 +1,52 @@
+# gimbalgen firmware skeleton: host library (tests, demos) and a Cortex-M4F image.
+#   make -C firmware_c m4      image for an STM32F407-class Cortex-M4F (arm-none-eabi-gcc)
+#   make -C firmware_c host    host static library + host benchmark
+GEN     ?= ../generated/float
+BUILD   ?= build
+STRICT  := -std=c99 -Wall -Wextra -Wpedantic -Wdouble-promotion -Wfloat-conversion -Wconversion -Werror
+INC     := -Iapp -I$(GEN)
+
+ARM     ?= arm-none-eabi-
+M4CPU   := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
+M4FLAGS := $(M4CPU) $(STRICT) -O2 -ffunction-sections -fdata-sections -fstack-usage -Im4 $(INC)
+M4SRC   := $(GEN)/gimbal.c app/gimbal_app.c m4/startup.c m4/board_stub.c m4/main.c
+M4OBJ   := $(patsubst %.c,$(BUILD)/m4/%.o,$(notdir $(M4SRC)))
+ELF     := $(BUILD)/m4/gimbal_fw.elf
+
+HOSTCC  ?= cc
+HOSTOBJ := $(BUILD)/host/gimbal.o $(BUILD)/host/gimbal_app.o $(BUILD)/host/hal_host.o
+
+.PHONY: all m4 host clean
+all: m4 host
+
+vpath %.c $(GEN) app m4 host
+
+$(BUILD)/m4/%.o: %.c | $(BUILD)/m4
+	$(ARM)gcc $(M4FLAGS) -c $< -o $@
+
+$(ELF): $(M4OBJ) m4/stm32f4.ld
+	$(ARM)gcc $(M4CPU) -T m4/stm32f4.ld -nostartfiles --specs=nano.specs --specs=nosys.specs \
+	  -Wl,--gc-sections -Wl,-Map=$(BUILD)/m4/gimbal_fw.map -o $@ $(M4OBJ) -lm
+	@$(ARM)size $@
+	@if $(ARM)nm $@ | grep -q ' __aeabi_d'; then \
+	  echo "error: double-precision soft-float routines linked:"; $(ARM)nm $@ | grep __aeabi_d; exit 1; \
+	else echo "no __aeabi_d* symbol in $@"; fi
+
+m4: $(ELF)
+
+$(BUILD)/host/%.o: %.c | $(BUILD)/host
+	$(HOSTCC) $(STRICT) -O2 -fPIC -Ihost $(INC) -c $< -o $@
+
+$(BUILD)/host/libgimbal_fw.a: $(HOSTOBJ)
+	ar rcs $@ $^
+
+$(BUILD)/host/bench_host: host/bench_host.c $(BUILD)/host/gimbal.o
+	$(HOSTCC) -std=c99 -O2 -I$(GEN) -o $@ $^ -lm
+
+host: $(BUILD)/host/libgimbal_fw.a $(BUILD)/host/bench_host
+
+$(BUILD)/m4 $(BUILD)/host:
+	mkdir -p $@
+
+clean:
+	rm -rf $(BUILD)

@@ -1,0 +1,25 @@
+/* gimbalgen firmware: the hardware abstraction the 1 kHz application tick talks to.
+ * A board provides one of these; firmware_c/host/ has a host implementation used by the tests,
+ * firmware_c/m4/ a stub board for the Cortex-M4F target. */
+#ifndef GIMBAL_HAL_H
+#define GIMBAL_HAL_H
+
+#include "gimbal.h"
+
+typedef struct {
+  void *ctx;
+  /* encoder angles q [rad]; returns 0 on success */
+  int (*read_encoders)(void *ctx, gimbal_real q[3]);
+  /* IMU0 on the handle: gyro [rad/s] and specific force [m/s^2], frame 0 */
+  int (*read_imu0)(void *ctx, gimbal_real omega0[3], gimbal_real acc0[3]);
+  /* IMU3 on the camera mount: gyro [rad/s] and specific force [m/s^2], frame 3 */
+  int (*read_imu3)(void *ctx, gimbal_real omega3[3], gimbal_real acc3[3]);
+  /* base attitude estimate r_I^0 (w x y z), until the MEKF runs on board (issue 4) */
+  int (*read_attitude)(void *ctx, gimbal_real r0[4]);
+  /* operator set-point: desired camera attitude r_{I,d}^3 and rate (frame 3) */
+  int (*read_setpoint)(void *ctx, gimbal_real r3d[4], gimbal_real omega3d[3]);
+  /* motor torque commands [N m] */
+  void (*write_torques)(void *ctx, const gimbal_real tau[3]);
+} gimbal_hal;
+
+#endif /* GIMBAL_HAL_H */

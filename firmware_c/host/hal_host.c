@@ -1,0 +1,63 @@
+#include "hal_host.h"
+
+#include "gimbal_app.h"
+
+static void copy(gimbal_real *dst, const gimbal_real *src, int n) {
+  int i;
+  for (i = 0; i < n; ++i) dst[i] = src[i];
+}
+
+static int rd_enc(void *c, gimbal_real q[3]) {
+  hal_host_state *s = (hal_host_state *)c;
+  copy(q, s->q, 3);
+  return s->fail;
+}
+
+static int rd_imu0(void *c, gimbal_real w[3], gimbal_real a[3]) {
+  hal_host_state *s = (hal_host_state *)c;
+  copy(w, s->omega0, 3);
+  copy(a, s->acc0, 3);
+  return s->fail;
+}
+
+static int rd_imu3(void *c, gimbal_real w[3], gimbal_real a[3]) {
+  hal_host_state *s = (hal_host_state *)c;
+  copy(w, s->omega3, 3);
+  copy(a, s->acc3, 3);
+  return s->fail;
+}
+
+static int rd_att(void *c, gimbal_real r0[4]) {
+  hal_host_state *s = (hal_host_state *)c;
+  copy(r0, s->r0, 4);
+  return s->fail;
+}
+
+static int rd_sp(void *c, gimbal_real r3d[4], gimbal_real w3d[3]) {
+  hal_host_state *s = (hal_host_state *)c;
+  copy(r3d, s->r3d, 4);
+  copy(w3d, s->omega3d, 3);
+  return s->fail;
+}
+
+static void wr_tau(void *c, const gimbal_real tau[3]) {
+  hal_host_state *s = (hal_host_state *)c;
+  copy(s->tau, tau, 3);
+  s->writes++;
+}
+
+void hal_host_init(gimbal_hal *hal, hal_host_state *s) {
+  hal->ctx = s;
+  hal->read_encoders = rd_enc;
+  hal->read_imu0 = rd_imu0;
+  hal->read_imu3 = rd_imu3;
+  hal->read_attitude = rd_att;
+  hal->read_setpoint = rd_sp;
+  hal->write_torques = wr_tau;
+}
+
+unsigned hal_host_tick(void *app, hal_host_state *s) {
+  gimbal_hal hal;
+  hal_host_init(&hal, s);
+  return gimbal_app_tick((gimbal_app *)app, &hal);
+}

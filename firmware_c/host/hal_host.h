@@ -1,0 +1,18 @@
+/* Host HAL: sensor values come from, and torques go to, plain memory (for tests and demos). */
+#ifndef HAL_HOST_H
+#define HAL_HOST_H
+
+#include "gimbal_hal.h"
+
+typedef struct {
+  gimbal_real q[3], omega0[3], acc0[3], omega3[3], acc3[3], r0[4], r3d[4], omega3d[3];
+  gimbal_real tau[3];       /* last torque written */
+  int fail;                 /* nonzero: every read fails (fault injection) */
+  unsigned writes;          /* number of torque writes */
+} hal_host_state;
+
+void hal_host_init(gimbal_hal *hal, hal_host_state *s);
+/* Convenience for tests: init an app, then run one tick on the given state. */
+unsigned hal_host_tick(void *app, hal_host_state *s);
+
+#endif /* HAL_HOST_H */
