@@ -1,10 +1,20 @@
-# gimbalgen: `make run` (install, simulate the paper scenario, write the report) and `make test`.
+# gimbalgen: `make run` (install, regenerate, build, simulate the paper scenario, write the report)
+# and `make test`.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 OUT    ?= out/paper
+APT_PACKAGES := gcc make gcc-arm-none-eabi libnewlib-arm-none-eabi binutils-arm-none-eabi
 
-.PHONY: install run test bench generate check clean
+.PHONY: deps install run test bench generate check firmware clean
+
+# System packages (Debian): the host C compiler and the Cortex-M4F cross toolchain.
+deps:
+	@if ! command -v arm-none-eabi-gcc >/dev/null || ! command -v cc >/dev/null; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q $(APT_PACKAGES); \
+	  else echo "please install: $(APT_PACKAGES)"; exit 1; fi; \
+	fi
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -12,11 +22,15 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/pip install -q -e '.[dev]'
 	touch $@
 
-install: $(BIN)/.installed
+install: deps $(BIN)/.installed
 
 run: install
 	$(BIN)/gimbalgen generate
+	$(MAKE) -s -C firmware_c all
 	$(BIN)/gimbalgen simulate --scenario paper --out $(OUT)
+	$(BIN)/gimbalgen simulate --scenario paper --controller c-float --variant proposed \
+	  --no-integration-check --out $(OUT)/sil-c-float
+	$(BIN)/gimbalgen bench --out $(OUT)/bench.json
 	@echo "report: $(OUT)/report.md"
 
 test: install
@@ -28,8 +42,11 @@ generate: install
 check: install
 	$(BIN)/gimbalgen generate --check
 
+firmware: install
+	$(MAKE) -C firmware_c all
+
 bench: install
 	$(BIN)/gimbalgen bench
 
 clean:
-	rm -rf out build .pytest_cache
+	rm -rf out build .pytest_cache firmware_c/build

@@ -37,26 +37,11 @@ def _cmd_simulate(a) -> int:
 
 
 def _cmd_bench(a) -> int:
-    from .model import GimbalModel
-    from .scenario import get_scenario
-    from .sim import paper_variants, run_closed_loop
-    params = load_params(a.params)
-    model = GimbalModel(params)
-    sc = get_scenario("paper")
-    spec = paper_variants(params)["proposed"]
-    t0 = time.perf_counter()
-    run_closed_loop(model, sc, spec)          # includes the one-off build (cached on disk)
-    t_first = time.perf_counter() - t0
-    runs = []
-    for _ in range(a.repeat):
-        t0 = time.perf_counter()
-        run_closed_loop(model, sc, spec)
-        runs.append(time.perf_counter() - t0)
-    n = int(round(sc.duration / params.controller.Ts))
-    print(f"paper scenario, {sc.duration:g} s, {n} controller steps, RK4 5 sub-steps per step")
-    print(f"  first run (derive + build or load from cache): {t_first:.2f} s")
-    print(f"  simulation wall time: best {min(runs):.3f} s, median "
-          f"{sorted(runs)[len(runs) // 2]:.3f} s over {len(runs)} runs")
+    from .bench import print_bench, run_bench
+    parts = tuple(a.only) if a.only else ("sim", "generate", "host", "m4")
+    res = run_bench(a.params, Path(a.out), parts)
+    print_bench(res)
+    print(f"wrote {a.out}")
     return 0
 
 
@@ -101,9 +86,10 @@ def main(argv=None) -> int:
     g.add_argument("--check", action="store_true",
                    help="regenerate into a temporary folder; fail with a diff if --out differs")
     g.set_defaults(func=_cmd_generate)
-    b = sub.add_parser("bench", help="simulation speed benchmark")
+    b = sub.add_parser("bench", help="cost figures: simulation, generation, host, Cortex-M4F")
     b.add_argument("--params")
-    b.add_argument("--repeat", type=int, default=5)
+    b.add_argument("--out", default="out/bench.json")
+    b.add_argument("--only", action="append", choices=("sim", "generate", "host", "m4"))
     b.set_defaults(func=_cmd_bench)
     a = ap.parse_args(argv)
     try:

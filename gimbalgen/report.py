@@ -156,6 +156,8 @@ def write_plots(out: Path, scenario: Scenario, results: dict[str, SimResult]) ->
 
     # Fig. 7: the comparison laws (and the rest of the variants).
     others = [n for n in results if n != "proposed"]
+    if not others:
+        return files
     fig, ax = plt.subplots(len(others), 1, figsize=(8, 2.4 * len(others)), sharex=True,
                            squeeze=False)
     for a, n in zip(ax[:, 0], others):

@@ -32,7 +32,7 @@ __all__ = ["LOG_FIELDS", "VariantSpec", "paper_variants", "run_closed_loop",
 # Logged at each controller sample t_k (before the plant moves on).
 LOG_FIELDS = [("t", 1), ("q", 3), ("dq", 3), ("err_abg", 3), ("abg", 3), ("abg_d", 3),
               ("rate_err", 3), ("tau", 3), ("tau_ff", 3), ("tau_fb", 3), ("tau_e", 3),
-              ("tau_g", 3), ("tau_f", 3), ("e_r", 4)]
+              ("tau_g", 3), ("tau_f", 3), ("e_r", 4), ("r3d", 4)]
 N_X = 10   # q, dq, r3d
 N_W = 4    # w_ff, w_fb, w_conv, lambda1_conv
 
@@ -96,7 +96,7 @@ def _pieces(model: GimbalModel, scenario: Scenario):
     abg, abg_d = kin.abg_from_quat(r3), kin.abg_from_quat(r3d)
     log = dict(t=t, q=q, dq=dq, err_abg=wrap_angle(abg - abg_d), abg=abg, abg_d=abg_d,
                rate_err=omega3d - omega3, tau=c["tau"], tau_ff=c["tau_ff"], tau_fb=c["tau_fb"],
-               tau_e=c["tau_e"], tau_g=c["tau_g"], tau_f=c["tau_fr"], e_r=c["e_r"])
+               tau_e=c["tau_e"], tau_g=c["tau_g"], tau_f=c["tau_fr"], e_r=c["e_r"], r3d=r3d)
     sample = ca.Function("sample", [x, t, rt, w],
                          [c["tau"], ca.vertcat(*[log[n] for n, _ in LOG_FIELDS])])
     return rhs, sensors, sample

@@ -1,0 +1,158 @@
+"""Cost of the generated C on a Cortex-M4F, measured by emulation (unicorn).
+
+The firmware image built by ``make -C firmware_c m4`` is loaded into an emulated Cortex-M4 (its
+FPU included); ``gimbal_ctrl_step`` is called with real inputs and every instruction from call to
+return is counted (newlib's sinf/cosf/tanhf included). The stack is painted before each call and
+its high-water mark read afterwards, so the stack figure includes the library calls too, unlike
+``-fstack-usage``. Instruction counts are exact and repeatable; cycles are not modelled (on a
+Cortex-M4F most of these instructions take one cycle, VDIV/VSQRT 14).
+"""
+from __future__ import annotations
+
+import bisect
+import collections
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["M4Emulator", "bench_ctrl_step", "image_sizes", "linked_bytes"]
+
+FLASH, FLASH_SIZE = 0x08000000, 1 << 20
+RAM, RAM_SIZE = 0x20000000, 128 << 10
+RETURN_ADDR = FLASH + FLASH_SIZE - 0x100      # an unused flash address the callee "returns" to
+SCRATCH = RAM + 0x10000                       # params, input, output structs live here
+STACK_TOP, STACK_SIZE = RAM + RAM_SIZE, 0x4000
+PAINT = 0xA5A5A5A5
+
+
+@dataclass
+class CallResult:
+    instructions: int
+    stack_bytes: int
+    per_function: dict
+
+
+class M4Emulator:
+    """A Cortex-M4F running functions of an ELF image, one call at a time."""
+
+    def __init__(self, elf_path: Path):
+        from elftools.elf.elffile import ELFFile
+        from unicorn import UC_ARCH_ARM, UC_HOOK_CODE, UC_MODE_MCLASS, UC_MODE_THUMB, Uc
+        from unicorn.arm_const import UC_CPU_ARM_CORTEX_M4
+        with open(elf_path, "rb") as fh:
+            elf = ELFFile(fh)
+            symtab = elf.get_section_by_name(".symtab")
+            self.symbols = {s.name: s["st_value"] for s in symtab.iter_symbols()}
+            funcs = sorted((s["st_value"] & ~1, s["st_size"], s.name)
+                           for s in symtab.iter_symbols()
+                           if s["st_info"]["type"] == "STT_FUNC" and s["st_size"] > 0)
+            sections = [(sec["sh_addr"], sec.data()) for sec in elf.iter_sections()
+                        if sec["sh_flags"] & 2 and sec["sh_type"] != "SHT_NOBITS"
+                        and sec["sh_size"]]
+        self._funcs, self._starts = funcs, [f[0] for f in funcs]
+        uc = Uc(UC_ARCH_ARM, UC_MODE_THUMB | UC_MODE_MCLASS)
+        uc.ctl_set_cpu_model(UC_CPU_ARM_CORTEX_M4)
+        uc.mem_map(FLASH, FLASH_SIZE)
+        uc.mem_map(RAM, RAM_SIZE)
+        for addr, data in sections:      # .data at its RAM address, as the start-up code would
+            uc.mem_write(addr, data)
+        self.uc = uc
+        self._count = collections.Counter()
+        uc.hook_add(UC_HOOK_CODE, self._on_instruction)
+
+    def _on_instruction(self, uc, address, size, data):
+        i = bisect.bisect_right(self._starts, address) - 1
+        f = self._funcs[i] if i >= 0 else None
+        self._count[f[2] if f and address < f[0] + f[1] else "?"] += 1
+
+    def write(self, addr: int, data: bytes):
+        self.uc.mem_write(addr, data)
+
+    def read(self, addr: int, n: int) -> bytes:
+        return bytes(self.uc.mem_read(addr, n))
+
+    def call(self, name: str, *args: int) -> CallResult:
+        from unicorn.arm_const import (UC_ARM_REG_LR, UC_ARM_REG_R0, UC_ARM_REG_R1,
+                                       UC_ARM_REG_R2, UC_ARM_REG_R3, UC_ARM_REG_SP)
+        uc = self.uc
+        base = STACK_TOP - STACK_SIZE
+        uc.mem_write(base, PAINT.to_bytes(4, "little") * (STACK_SIZE // 4))
+        for reg, v in zip((UC_ARM_REG_R0, UC_ARM_REG_R1, UC_ARM_REG_R2, UC_ARM_REG_R3), args):
+            uc.reg_write(reg, v)
+        uc.reg_write(UC_ARM_REG_SP, STACK_TOP)
+        uc.reg_write(UC_ARM_REG_LR, RETURN_ADDR | 1)
+        self._count.clear()
+        uc.emu_start(self.symbols[name] | 1, RETURN_ADDR)
+        words = np.frombuffer(self.read(base, STACK_SIZE), dtype="<u4")
+        used = STACK_SIZE - 4 * int(np.argmax(words != PAINT))
+        return CallResult(sum(self._count.values()), used, dict(self._count))
+
+
+def _ctrl_inputs(n: int, seed: int = 3):
+    """Controller inputs sampled along the paper scenario (reference closed loop)."""
+    from .model import GimbalModel
+    from .params import load_params
+    from .scenario import get_scenario
+    from .sim import _pieces, paper_variants, run_closed_loop
+    params = load_params()
+    model = GimbalModel(params)
+    sc = get_scenario("paper")
+    res = run_closed_loop(model, sc, paper_variants(params)["proposed"])
+    _, sensors, _ = _pieces(model, sc)
+    rng = np.random.default_rng(seed)
+    steps = np.sort(rng.choice(len(res.log["t"]), size=n, replace=False))
+    L = res.log
+    return [np.array(sensors(np.concatenate([L["q"][k], L["dq"][k], L["r3d"][k]]),
+                             L["t"][k])).ravel() for k in steps]
+
+
+def bench_ctrl_step(elf: Path, n_states: int = 50) -> dict:
+    """Instructions and stack of gimbal_ctrl_step on the emulated Cortex-M4F, float build."""
+    emu = M4Emulator(elf)
+    P, I, O = SCRATCH, SCRATCH + 0x400, SCRATCH + 0x800
+    emu.call("gimbal_params_default", P)
+    counts, stacks, per = [], [], collections.Counter()
+    for u in _ctrl_inputs(n_states):
+        emu.write(I, np.asarray(u, np.float32).tobytes())
+        r = emu.call("gimbal_ctrl_step", P, I, O)
+        counts.append(r.instructions)
+        stacks.append(r.stack_bytes)
+        per.update(r.per_function)
+    return {"instructions": {"min": int(min(counts)), "mean": float(np.mean(counts)),
+                             "max": int(max(counts))},
+            "stack_bytes_max": int(max(stacks)),
+            "per_function_mean": {k: v / len(counts) for k, v in per.most_common()},
+            "n_states": len(counts)}
+
+
+def _size(tool: str, path: Path) -> dict:
+    out = subprocess.run([tool, str(path)], capture_output=True, text=True, check=True).stdout
+    text, data, bss = (int(x) for x in out.splitlines()[1].split()[:3])
+    return {"text": text, "data": data, "bss": bss}
+
+
+def image_sizes(elf: Path, size_tool: str = "arm-none-eabi-size") -> dict:
+    return _size(size_tool, elf)
+
+
+def linked_bytes(map_path: Path) -> dict:
+    """Bytes the linker kept, by origin, from a GNU ld map file: the controller (gimbal.o),
+    newlib's libm, and the rest (start-up, application, board, libc)."""
+    import re
+    text = map_path.read_text()
+    text = text[text.index("Linker script and memory map"):]
+    pat = re.compile(r"^ (\.(?:text|rodata|data|bss)[^\s]*)\s*\n?\s+0x([0-9a-f]+)\s+0x([0-9a-f]+)"
+                     r"\s+(\S+)", re.M)
+    out = collections.defaultdict(lambda: collections.Counter())
+    for sec, addr, size, origin in pat.findall(text):
+        if int(addr, 16) == 0:
+            continue
+        kind = "ram" if sec.startswith((".data", ".bss")) else "flash"
+        who = ("controller" if origin.endswith("/gimbal.o") else
+               "libm" if "libm.a" in origin else "other")
+        out[who][kind] += int(size, 16)
+        if sec.startswith(".data"):
+            out[who]["flash"] += int(size, 16)       # initial values live in flash
+    return {k: dict(v) for k, v in out.items()}

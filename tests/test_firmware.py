@@ -1,0 +1,165 @@
+"""firmware_c/: the host application tick, the ABI guard, and the Cortex-M4F image."""
+import importlib.util
+import subprocess
+from pathlib import Path
+
+import cffi
+import numpy as np
+import pytest
+
+from tests.conftest import random_quat, require_tool
+
+ROOT = Path(__file__).resolve().parents[1]
+FW = ROOT / "firmware_c"
+GEN = ROOT / "generated" / "float"
+
+CDEF = """
+typedef float gimbal_real;
+typedef struct { ...; } gimbal_params;
+typedef struct {
+  gimbal_real q[3], dq[3]; gimbal_real r0[4]; gimbal_real acc0[3]; gimbal_real omega3[3];
+  gimbal_real r3d[4], omega3d[3];
+} gimbal_ctrl_input;
+typedef struct { gimbal_real tau[3], tau_ff[3], tau_fb[3]; uint32_t status; } gimbal_ctrl_output;
+typedef struct { gimbal_params params; ...; } gimbal_app;
+typedef struct {
+  gimbal_real q[3], omega0[3], acc0[3], omega3[3], acc3[3], r0[4], r3d[4], omega3d[3];
+  gimbal_real tau[3]; int fail; unsigned writes;
+} hal_host_state;
+#define GIMBAL_APP_SENSOR_FAULT ...
+#define GIMBAL_APP_FIRST_TICK ...
+void gimbal_app_init(gimbal_app *app, gimbal_real Ts);
+unsigned hal_host_tick(void *app, hal_host_state *s);
+void gimbal_params_default(gimbal_params *p);
+int gimbal_ctrl_step(const gimbal_params *p, const gimbal_ctrl_input *in, gimbal_ctrl_output *out);
+"""
+
+
+@pytest.fixture(scope="module")
+def host(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fwhost")
+    ffi = cffi.FFI()
+    ffi.cdef(CDEF)
+    ffi.set_source("_fwhost", '#include "gimbal_app.h"\n#include "hal_host.h"\n',
+                   sources=[str(GEN / "gimbal.c"), str(FW / "app" / "gimbal_app.c"),
+                            str(FW / "host" / "hal_host.c")],
+                   include_dirs=[str(GEN), str(FW / "app"), str(FW / "host")],
+                   extra_compile_args=["-std=c99", "-O2"], libraries=["m"])
+    so = ffi.compile(tmpdir=str(d))
+    spec = importlib.util.spec_from_file_location("_fwhost", so)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.ffi, mod.lib
+
+
+def _fill(s, model, rng):
+    q = rng.uniform(-0.8, 0.8, 3)
+    r0 = random_quat(rng)
+    s.q[0:3] = list(q)
+    s.r0[0:4] = list(r0)
+    s.acc0[0:3] = list(rng.normal(size=3) + [0, 0, 9.81])
+    s.omega0[0:3] = list(rng.normal(size=3))
+    s.omega3[0:3] = list(rng.normal(size=3))
+    r3 = np.array(model.fc(q, r0)).ravel()
+    s.r3d[0:4] = list(r3 + rng.normal(size=4) * 1e-3)
+    s.omega3d[0:3] = list(rng.normal(size=3) * 0.1)
+
+
+def test_tick_runs_the_controller_on_hal_data(host, model, rng):
+    ffi, lib = host
+    app = ffi.new("gimbal_app*")
+    lib.gimbal_app_init(app, 0.001)
+    s = ffi.new("hal_host_state*")
+    _fill(s, model, rng)
+    st = lib.hal_host_tick(app, s)
+    assert st & lib.GIMBAL_APP_FIRST_TICK and s.writes == 1
+    q_prev = list(s.q)
+    s.q[0:3] = [q_prev[0] + 1e-4, q_prev[1] - 2e-4, q_prev[2] + 3e-4]
+    st = lib.hal_host_tick(app, s)
+    assert not st & lib.GIMBAL_APP_FIRST_TICK and s.writes == 2
+    # the same step through gimbal_ctrl_step directly, with the rates a backward difference gives
+    inp, out = ffi.new("gimbal_ctrl_input*"), ffi.new("gimbal_ctrl_output*")
+    for name in ("q", "r0", "acc0", "omega3", "r3d", "omega3d"):
+        src = getattr(s, name)
+        getattr(inp, name)[0:len(src)] = list(src)
+    inp.dq[0:3] = [(np.float32(a) - np.float32(b)) / np.float32(0.001) for a, b in zip(s.q, q_prev)]
+    lib.gimbal_ctrl_step(ffi.addressof(app, "params"), inp, out)
+    np.testing.assert_allclose(list(s.tau), list(out.tau), rtol=1e-5, atol=1e-6)
+    assert any(abs(x) > 1e-3 for x in s.tau)
+
+
+def test_sensor_fault_zeroes_the_torque(host, model, rng):
+    ffi, lib = host
+    app = ffi.new("gimbal_app*")
+    lib.gimbal_app_init(app, 0.001)
+    s = ffi.new("hal_host_state*")
+    _fill(s, model, rng)
+    lib.hal_host_tick(app, s)
+    s.fail = 1
+    st = lib.hal_host_tick(app, s)
+    assert st & lib.GIMBAL_APP_SENSOR_FAULT
+    assert list(s.tau) == [0.0, 0.0, 0.0] and s.writes == 2
+
+
+def test_abi_mismatch_is_a_compile_error(tmp_path):
+    hdr = (GEN / "gimbal.h").read_text()
+    assert "#define GIMBALGEN_ABI_VERSION 1\n" in hdr
+    (tmp_path / "gimbal.h").write_text(hdr.replace("#define GIMBALGEN_ABI_VERSION 1\n",
+                                                   "#define GIMBALGEN_ABI_VERSION 999\n"))
+    r = subprocess.run(["cc", "-std=c99", "-I", str(tmp_path), "-I", str(FW / "app"), "-c",
+                        str(FW / "app" / "gimbal_app.c"), "-o", str(tmp_path / "a.o")],
+                       capture_output=True, text=True)
+    assert r.returncode != 0 and "another gimbalgen ABI version" in r.stderr
+
+
+def test_host_build_is_strict_clean(tmp_path):
+    subprocess.run(["make", "-s", "-C", str(FW), "host", f"BUILD={tmp_path}"], check=True,
+                   capture_output=True)
+
+
+@pytest.fixture(scope="module")
+def m4_elf(tmp_path_factory):
+    require_tool("arm-none-eabi-gcc")
+    d = tmp_path_factory.mktemp("fwm4")
+    r = subprocess.run(["make", "-C", str(FW), "m4", f"BUILD={d}"], capture_output=True,
+                       text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "no __aeabi_d* symbol" in r.stdout
+    return d / "m4" / "gimbal_fw.elf"
+
+
+def test_m4_image_has_no_double_arithmetic(m4_elf):
+    nm = subprocess.run(["arm-none-eabi-nm", str(m4_elf)], capture_output=True, text=True,
+                        check=True).stdout
+    assert "gimbal_ctrl_step" in nm and "SysTick_Handler" in nm and "Reset_Handler" in nm
+    assert "__aeabi_d" not in nm
+
+
+def test_emulated_m4_agrees_with_the_host_float_build(m4_elf, model, params, rng):
+    """The cross-compiled controller, run on the emulated Cortex-M4F, computes what the host
+    float build computes (up to libm differences), so its instruction counts are of real work."""
+    from gimbalgen.bench_m4 import SCRATCH, M4Emulator
+    from gimbalgen.codegen.cffi_build import load_generated
+    mod = load_generated(params, "float")
+    ffi, lib = mod.ffi, mod.lib
+    p = ffi.new("gimbal_params*")
+    lib.gimbal_params_default(p)
+    emu = M4Emulator(m4_elf)
+    P, I, O = SCRATCH, SCRATCH + 0x400, SCRATCH + 0x800
+    emu.call("gimbal_params_default", P)
+    assert emu.read(P, ffi.sizeof("gimbal_params")) == bytes(ffi.buffer(p))
+    inp, out = ffi.new("gimbal_ctrl_input*"), ffi.new("gimbal_ctrl_output*")
+    for _ in range(20):
+        q, r0 = rng.uniform(-0.8, 0.8, 3), random_quat(rng)
+        r3 = np.array(model.fc(q, r0)).ravel()
+        vals = np.concatenate([q, rng.normal(size=3), r0, rng.normal(size=3) + [0, 0, 9.81],
+                               rng.normal(size=3), r3 + rng.normal(size=4) * 1e-3,
+                               rng.normal(size=3) * 0.1]).astype(np.float32)
+        ffi.buffer(inp)[:] = vals.tobytes()
+        lib.gimbal_ctrl_step(p, inp, out)
+        emu.write(I, vals.tobytes())
+        r = emu.call("gimbal_ctrl_step", P, I, O)
+        got = np.frombuffer(emu.read(O, 36), dtype="<f4")
+        host = np.frombuffer(bytes(ffi.buffer(out))[:36], dtype="<f4")
+        assert np.abs(got - host).max() <= 1e-4 * max(1.0, np.abs(host).max())
+        assert 500 < r.instructions < 5000 and 0 < r.stack_bytes < 2048
