@@ -129,7 +129,8 @@ def print_bench(res: dict) -> None:
         lk, img = m["linked_bytes"], m["image_bytes"]
         print(f"cortex-m4f: gimbal_ctrl_step {i['mean']:.0f} instructions mean (min {i['min']}, "
               f"max {i['max']}, {c['n_states']} paper-scenario states); stack "
-              f"{c['stack_bytes_max']} B measured")
+              f"{c['stack_bytes_max']} B measured (-fstack-usage: gimbal_ctrl_step "
+              f"{m['fstack_usage_bytes'].get('gimbal_ctrl_step', '?')} B, libm not included)")
         ctl, lm = lk.get("controller", {}), lk.get("libm", {})
         print(f"cortex-m4f: controller flash {ctl.get('flash', 0)} B, static RAM "
               f"{ctl.get('ram', 0)} B; newlib libm {lm.get('flash', 0)} B flash; whole image "
