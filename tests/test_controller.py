@@ -135,3 +135,19 @@ def test_control_law_equals_the_literal_equations(ctrl, rt, model, params, rng):
         out = ctrl(q, dq, r0, acc0, w3, r3d, w3d, rt)
         np.testing.assert_allclose(n(out[1]), tau_ff, atol=1e-12)
         np.testing.assert_allclose(n(out[2]), tau_fb, atol=1e-10 * max(1, np.abs(tau_fb).max()))
+
+
+def test_torque_bounded_and_continuous_through_the_singularity(ctrl, rt, model, params, rng):
+    """Sweeping q2 across pi/2 (gimbal lock) with everything else fixed: tau_fb stays bounded and
+    changes in steps that shrink with the sweep step (no jump, no blow-up)."""
+    q0, dq, r0, acc0, w3, _, w3d = _inputs(model, params, rng)
+    r3d_fixed = None
+    taus = []
+    for a in np.linspace(np.pi / 2 - 0.2, np.pi / 2 + 0.2, 801):
+        q = np.array([q0[0], a, q0[2]])
+        if r3d_fixed is None:
+            r3d_fixed = n(kin.quat_mul(n(model.fc(q, r0)), kin.quat_abg(0.01, -0.01, 0.02)))
+        taus.append(n(ctrl(q, dq, r0, acc0, w3, r3d_fixed, w3d, rt)[2]))
+    taus = np.array(taus)
+    assert np.all(np.isfinite(taus)) and np.abs(taus).max() < 1e3
+    assert np.abs(np.diff(taus, axis=0)).max() < 0.05 * np.abs(taus).max()
