@@ -12,6 +12,8 @@ M4FLAGS := $(M4CPU) $(STRICT) -O2 -ffunction-sections -fdata-sections -fstack-us
 M4SRC   := $(GEN)/gimbal.c app/gimbal_app.c m4/startup.c m4/board_stub.c m4/main.c
 M4OBJ   := $(patsubst %.c,$(BUILD)/m4/%.o,$(notdir $(M4SRC)))
 ELF     := $(BUILD)/m4/gimbal_fw.elf
+# The tick calls gimbal_step; the stand-alone entry points stay in the image for `make bench`.
+KEEP    := -Wl,--undefined=gimbal_ctrl_step -Wl,--undefined=gimbal_mekf_step
 
 HOSTCC  ?= cc
 HOSTOBJ := $(BUILD)/host/gimbal.o $(BUILD)/host/gimbal_app.o $(BUILD)/host/hal_host.o
@@ -26,7 +28,7 @@ $(BUILD)/m4/%.o: %.c | $(BUILD)/m4
 
 $(ELF): $(M4OBJ) m4/stm32f4.ld
 	$(ARM)gcc $(M4CPU) -T m4/stm32f4.ld -nostartfiles --specs=nano.specs --specs=nosys.specs \
-	  -Wl,--gc-sections -Wl,-Map=$(BUILD)/m4/gimbal_fw.map -o $@ $(M4OBJ) -lm
+	  -Wl,--gc-sections $(KEEP) -Wl,-Map=$(BUILD)/m4/gimbal_fw.map -o $@ $(M4OBJ) -lm
 	@$(ARM)size $@
 	@if $(ARM)nm $@ | grep -q ' __aeabi_d'; then \
 	  echo "error: double-precision soft-float routines linked:"; $(ARM)nm $@ | grep __aeabi_d; exit 1; \

@@ -81,7 +81,12 @@ class M4Emulator:
         uc.mem_write(base, PAINT.to_bytes(4, "little") * (STACK_SIZE // 4))
         for reg, v in zip((UC_ARM_REG_R0, UC_ARM_REG_R1, UC_ARM_REG_R2, UC_ARM_REG_R3), args):
             uc.reg_write(reg, v)
-        uc.reg_write(UC_ARM_REG_SP, STACK_TOP)
+        # AAPCS: arguments beyond the fourth go on the stack, 8-byte aligned
+        extra = list(args[4:])
+        sp = STACK_TOP - 8 * ((len(extra) + 1) // 2)
+        for i, v in enumerate(extra):
+            uc.mem_write(sp + 4 * i, int(v).to_bytes(4, "little"))
+        uc.reg_write(UC_ARM_REG_SP, sp)
         uc.reg_write(UC_ARM_REG_LR, RETURN_ADDR | 1)
         self._count.clear()
         uc.emu_start(self.symbols[name] | 1, RETURN_ADDR)

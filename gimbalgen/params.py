@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ParamError", "Body", "Friction", "Gains", "Controller", "Params", "load_params",
-           "default_params_path"]
+__all__ = ["ParamError", "Body", "Friction", "Gains", "Controller", "Sensors", "Estimator",
+           "Params", "load_params", "default_params_path"]
 
 
 class ParamError(ValueError):
@@ -65,6 +65,40 @@ class Controller:
 
 
 @dataclass(frozen=True)
+class Sensors:
+    """The simulated sensors (issue 4): ADIS16480/16485-class IMUs and 18-bit encoders.
+    Datasheet units, converted where used."""
+    imu0_position: np.ndarray          # m, frame 0, from the joint-axes intersection
+    imu3_position: np.ndarray          # m, frame 3
+    gyro_arw: float                    # deg/sqrt(h), angle random walk
+    gyro_bias_instability: float       # deg/h, modelled as a bias random walk (see sensors.py)
+    gyro_turn_on_bias: float           # deg/s, per axis, uniform in +-this, unknown to the filter
+    accel_vrw: float                   # m/s/sqrt(h), velocity random walk
+    accel_bias_instability: float      # mg, as a random walk
+    accel_turn_on_bias: float          # mg, per axis, uniform in +-this
+    gyro_range: float                  # deg/s, saturation
+    accel_range: float                 # m/s^2, saturation
+    encoder_bits: int
+    seed: int
+
+
+@dataclass(frozen=True)
+class Estimator:
+    """MEKF tuning (docs/mekf.md); runtime fields of gimbal_params."""
+    gyro_noise: float          # rad/s/sqrt(Hz)
+    gyro_bias_rw: float        # rad/s/sqrt(s)
+    accel_noise: float         # m/s^2/sqrt(Hz)
+    accel_gm_sigma: float      # m/s^2, handle acceleration (Gauss-Markov) standard deviation
+    accel_gm_tau: float        # s, its correlation time
+    accel_inflation: float     # -, R_acc grows with (accel_inflation * (|f| - g))^2
+    rate_inflation: float      # m, R_acc grows with (rate_inflation * |omega|^2)^2
+    dq_filter_tau: float       # s, time constant of the encoder differentiator
+    init_tilt_sigma: float     # rad
+    init_bias_sigma: float     # rad/s
+    init_accel_sigma: float    # m/s^2
+
+
+@dataclass(frozen=True)
 class Params:
     gravity: float           # m/s^2
     p1: Body
@@ -75,6 +109,8 @@ class Params:
     controller: Controller
     tau_max: np.ndarray      # N m
     source: str = "<memory>"
+    sensors: Sensors | None = None
+    estimator: Estimator | None = None
 
     @property
     def bodies(self) -> tuple[Body, Body, Body]:
@@ -174,10 +210,48 @@ def _gains(v, key):
                  _vector(v["Lambda1"], f"{key}.Lambda1", positive=True))
 
 
+SENSOR_KEYS = ("imu0_position", "imu3_position", "gyro_arw", "gyro_bias_instability",
+               "gyro_turn_on_bias", "accel_vrw", "accel_bias_instability", "accel_turn_on_bias",
+               "gyro_range", "accel_range", "encoder_bits", "seed")
+ESTIMATOR_KEYS = tuple(f.name for f in dataclasses.fields(Estimator))
+
+
+def _sensors(v, key="sensors"):
+    _table(v, key, SENSOR_KEYS)
+    out = {}
+    for k in SENSOR_KEYS:
+        if k.endswith("_position"):
+            out[k] = _vector(v[k], f"{key}.{k}")
+        elif k in ("encoder_bits", "seed"):
+            x = v[k]
+            if isinstance(x, bool) or not isinstance(x, int) or x < (1 if k == "encoder_bits" else 0):
+                raise ParamError(f"{key}.{k}", f"expected a non-negative integer, got {x!r}")
+            out[k] = x
+        elif k in ("gyro_turn_on_bias", "accel_turn_on_bias"):
+            out[k] = _number(v[k], f"{key}.{k}")
+            if out[k] < 0:
+                raise ParamError(f"{key}.{k}", f"must be >= 0, got {out[k]!r}")
+        else:
+            out[k] = _positive(v[k], f"{key}.{k}")
+    return Sensors(**out)
+
+
+def _estimator(v, key="estimator"):
+    _table(v, key, ESTIMATOR_KEYS)
+    out = {}
+    for k in ESTIMATOR_KEYS:
+        out[k] = (_number(v[k], f"{key}.{k}") if k in ("accel_inflation", "rate_inflation")
+                  else _positive(v[k], f"{key}.{k}"))
+        if out[k] < 0:
+            raise ParamError(f"{key}.{k}", f"must be >= 0, got {out[k]!r}")
+    return Estimator(**out)
+
+
 def params_from_dict(d: dict, source: str = "<memory>") -> Params:
     """Validate a parsed TOML document and build :class:`Params` (raises :class:`ParamError`)."""
     try:
-        _table(d, "", ("gravity", "bodies", "camera", "friction", "controller", "actuators"))
+        _table(d, "", ("gravity", "bodies", "camera", "friction", "controller", "actuators"),
+               ("sensors", "estimator"))
         bodies = _table(d["bodies"], "bodies", ("p1", "p2", "p3"))
         fr = _table(d["friction"], "friction", ("viscous", "coulomb", "tanh_shape"))
         ctl = _table(d["controller"], "controller", ("Lambda0", "Lambda1", "Ts"), ("tuned",))
@@ -197,7 +271,9 @@ def params_from_dict(d: dict, source: str = "<memory>") -> Params:
                 g.Lambda0, g.Lambda1, _positive(ctl["Ts"], "controller.Ts"),
                 _gains(ctl["tuned"], "controller.tuned") if "tuned" in ctl else None),
             tau_max=_vector(act["tau_max"], "actuators.tau_max", positive=True),
-            source=source)
+            source=source,
+            sensors=_sensors(d["sensors"]) if "sensors" in d else None,
+            estimator=_estimator(d["estimator"]) if "estimator" in d else None)
     except ParamError as e:
         if e.source is None:
             raise ParamError(e.key, e.problem, source) from None

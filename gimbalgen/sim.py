@@ -231,8 +231,11 @@ def run_closed_loop_c(model: GimbalModel, scenario: Scenario, spec: VariantSpec,
     ffi, lib = mod.ffi, mod.lib
     dtype = np.float32 if real == "float" else np.float64
     p = ffi.new("gimbal_params*")
+    lib.gimbal_params_default(p)
     k = 0
     for name, size, _ in RUNTIME_FIELDS:
+        if k >= len(spec.runtime):
+            break                                    # the estimator's fields keep the defaults
         vals = [float(v) for v in spec.runtime[k:k + size]]
         if size == 1:
             setattr(p, name, vals[0])

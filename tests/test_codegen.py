@@ -8,7 +8,7 @@ import pytest
 from gimbalgen import kinematics as kin
 from gimbalgen.codegen import build_spec, compare_trees, render_variant
 from gimbalgen.codegen.cffi_build import build_extension
-from gimbalgen.codegen.spec import RUNTIME_FIELDS
+from gimbalgen.codegen.spec import N_CTRL_RT, RUNTIME_FIELDS
 from gimbalgen.controller import controller_function
 from tests.conftest import random_quat
 
@@ -135,7 +135,7 @@ def test_ctrl_step_matches_reference(c, model, params, rng, kind):
     real, ffi, lib = c
     p = ffi.new("gimbal_params*")
     lib.gimbal_params_default(p)
-    rt = _params_from_c(ffi, p)
+    rt = _params_from_c(ffi, p)[:N_CTRL_RT]
     ref = controller_function(model)
     tol = TOL[real][0 if kind == "random" else 1]
     n = 1000 if kind == "random" else 200

@@ -13,25 +13,21 @@ ROOT = Path(__file__).resolve().parents[1]
 FW = ROOT / "firmware_c"
 GEN = ROOT / "generated" / "float"
 
-CDEF = """
-typedef float gimbal_real;
-typedef struct { ...; } gimbal_params;
+def _cdef():
+    from gimbalgen import load_params
+    from gimbalgen.codegen import build_spec
+    from gimbalgen.codegen.cffi_build import cdef_text
+    return cdef_text(build_spec(load_params()), "float") + """
+typedef struct { gimbal_params params; gimbal_state state; ...; } gimbal_app;
 typedef struct {
-  gimbal_real q[3], dq[3]; gimbal_real r0[4]; gimbal_real acc0[3]; gimbal_real omega3[3];
-  gimbal_real r3d[4], omega3d[3];
-} gimbal_ctrl_input;
-typedef struct { gimbal_real tau[3], tau_ff[3], tau_fb[3]; uint32_t status; } gimbal_ctrl_output;
-typedef struct { gimbal_params params; ...; } gimbal_app;
-typedef struct {
-  gimbal_real q[3], omega0[3], acc0[3], omega3[3], acc3[3], r0[4], r3d[4], omega3d[3];
-  gimbal_real tau[3]; int fail; unsigned writes;
+  gimbal_real q[3], omega0[3], acc0[3], omega3[3], acc3[3], r3d[4], omega3d[3];
+  gimbal_real tau[3]; int fail; int fail_setpoint; unsigned writes;
 } hal_host_state;
 #define GIMBAL_APP_SENSOR_FAULT ...
-#define GIMBAL_APP_FIRST_TICK ...
-void gimbal_app_init(gimbal_app *app, gimbal_real Ts);
+#define GIMBAL_APP_SETPOINT_FAULT ...
+#define GIMBAL_APP_STARTED ...
+void gimbal_app_init(gimbal_app *app);
 unsigned hal_host_tick(void *app, hal_host_state *s);
-void gimbal_params_default(gimbal_params *p);
-int gimbal_ctrl_step(const gimbal_params *p, const gimbal_ctrl_input *in, gimbal_ctrl_output *out);
 """
 
 
@@ -39,7 +35,7 @@ int gimbal_ctrl_step(const gimbal_params *p, const gimbal_ctrl_input *in, gimbal
 def host(tmp_path_factory):
     d = tmp_path_factory.mktemp("fwhost")
     ffi = cffi.FFI()
-    ffi.cdef(CDEF)
+    ffi.cdef(_cdef())
     ffi.set_source("_fwhost", '#include "gimbal_app.h"\n#include "hal_host.h"\n',
                    sources=[str(GEN / "gimbal.c"), str(FW / "app" / "gimbal_app.c"),
                             str(FW / "host" / "hal_host.c")],
@@ -54,57 +50,76 @@ def host(tmp_path_factory):
 
 def _fill(s, model, rng):
     q = rng.uniform(-0.8, 0.8, 3)
-    r0 = random_quat(rng)
+    r0 = np.array([np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0])
+    from gimbalgen import kinematics as kin
+    Rm = kin.numeric(kin.quat_rotmat(r0))
     s.q[0:3] = list(q)
-    s.r0[0:4] = list(r0)
-    s.acc0[0:3] = list(rng.normal(size=3) + [0, 0, 9.81])
-    s.omega0[0:3] = list(rng.normal(size=3))
-    s.omega3[0:3] = list(rng.normal(size=3))
+    s.acc0[0:3] = list(Rm.T @ [0, 0, 9.81] + rng.normal(size=3) * 0.01)
+    R03 = kin.numeric(kin.quat_rotmat(kin.r03(q)))
+    s.acc3[0:3] = list(R03.T @ Rm.T @ [0, 0, 9.81])
+    s.omega0[0:3] = list(rng.normal(size=3) * 0.01)
+    s.omega3[0:3] = list(rng.normal(size=3) * 0.01)
     r3 = np.array(model.fc(q, r0)).ravel()
     s.r3d[0:4] = list(r3 + rng.normal(size=4) * 1e-3)
     s.omega3d[0:3] = list(rng.normal(size=3) * 0.1)
 
 
-def test_tick_runs_the_controller_on_hal_data(host, model, rng):
+def _sensors_from(ffi, s):
+    sens = ffi.new("gimbal_sensors*")
+    for n in ("omega0", "acc0", "omega3", "acc3", "q"):
+        getattr(sens, n)[0:3] = list(getattr(s, n))
+    return sens
+
+
+def test_tick_runs_estimator_and_controller_on_hal_data(host, model, rng):
     ffi, lib = host
     app = ffi.new("gimbal_app*")
-    lib.gimbal_app_init(app, 0.001)
+    lib.gimbal_app_init(app)
     s = ffi.new("hal_host_state*")
     _fill(s, model, rng)
     st = lib.hal_host_tick(app, s)
-    assert st & lib.GIMBAL_APP_FIRST_TICK and s.writes == 1
-    q_prev = list(s.q)
-    s.q[0:3] = [q_prev[0] + 1e-4, q_prev[1] - 2e-4, q_prev[2] + 3e-4]
-    st = lib.hal_host_tick(app, s)
-    assert not st & lib.GIMBAL_APP_FIRST_TICK and s.writes == 2
-    # the same step through gimbal_ctrl_step directly, with the rates a backward difference gives
-    inp, out = ffi.new("gimbal_ctrl_input*"), ffi.new("gimbal_ctrl_output*")
-    for name in ("q", "r0", "acc0", "omega3", "r3d", "omega3d"):
-        src = getattr(s, name)
-        getattr(inp, name)[0:len(src)] = list(src)
-    inp.dq[0:3] = [(np.float32(a) - np.float32(b)) / np.float32(0.001) for a, b in zip(s.q, q_prev)]
-    lib.gimbal_ctrl_step(ffi.addressof(app, "params"), inp, out)
-    np.testing.assert_allclose(list(s.tau), list(out.tau), rtol=1e-5, atol=1e-6)
+    assert st & lib.GIMBAL_APP_STARTED and s.writes == 1
+    # the same ticks through gimbal_state_init + gimbal_step directly
+    state, p = ffi.new("gimbal_state*"), ffi.new("gimbal_params*")
+    lib.gimbal_params_default(p)
+    sens = _sensors_from(ffi, s)
+    sens.valid = lib.GIMBAL_VALID_ALL
+    lib.gimbal_state_init(state, p, sens)
+    sp, out = ffi.new("gimbal_setpoint*"), ffi.new("gimbal_ctrl_output*")
+    sp.r3d[0:4] = list(s.r3d)
+    sp.omega3d[0:3] = list(s.omega3d)
+    lib.gimbal_step(state, p, sens, sp, out)
+    assert list(s.tau) == list(out.tau)
+    for k in range(25):
+        s.q[0] += 1e-4
+        st = lib.hal_host_tick(app, s)
+        sens.q[0] = s.q[0]
+        lib.gimbal_step(state, p, sens, sp, out)
+        assert list(s.tau) == list(out.tau), k
+        assert not st & (lib.GIMBAL_APP_STARTED | lib.GIMBAL_APP_SENSOR_FAULT)
     assert any(abs(x) > 1e-3 for x in s.tau)
 
 
-def test_sensor_fault_zeroes_the_torque(host, model, rng):
+def test_sensor_fault_is_survived(host, model, rng):
     ffi, lib = host
     app = ffi.new("gimbal_app*")
-    lib.gimbal_app_init(app, 0.001)
+    lib.gimbal_app_init(app)
     s = ffi.new("hal_host_state*")
     _fill(s, model, rng)
     lib.hal_host_tick(app, s)
     s.fail = 1
     st = lib.hal_host_tick(app, s)
-    assert st & lib.GIMBAL_APP_SENSOR_FAULT
-    assert list(s.tau) == [0.0, 0.0, 0.0] and s.writes == 2
+    assert st & lib.GIMBAL_APP_SENSOR_FAULT and st & lib.GIMBAL_MEKF_COASTING
+    assert all(np.isfinite(list(s.tau)))
+    s.fail, s.fail_setpoint = 0, 1
+    st = lib.hal_host_tick(app, s)
+    assert st & lib.GIMBAL_APP_SETPOINT_FAULT and list(s.tau) == [0.0, 0.0, 0.0]
 
 
 def test_abi_mismatch_is_a_compile_error(tmp_path):
     hdr = (GEN / "gimbal.h").read_text()
-    assert "#define GIMBALGEN_ABI_VERSION 1\n" in hdr
-    (tmp_path / "gimbal.h").write_text(hdr.replace("#define GIMBALGEN_ABI_VERSION 1\n",
+    assert "#define GIMBALGEN_ABI_VERSION 2\n" in hdr
+    (tmp_path / "gimbal.h").write_text(hdr.replace("#define GIMBALGEN_ABI_VERSION 2\n",
                                                    "#define GIMBALGEN_ABI_VERSION 999\n"))
     r = subprocess.run(["cc", "-std=c99", "-I", str(tmp_path), "-I", str(FW / "app"), "-c",
                         str(FW / "app" / "gimbal_app.c"), "-o", str(tmp_path / "a.o")],

@@ -1,4 +1,4 @@
-/* gimbalgen firmware: the 1 kHz application tick around the generated controller. */
+/* gimbalgen firmware: the 1 kHz application tick around the generated estimator and controller. */
 #ifndef GIMBAL_APP_H
 #define GIMBAL_APP_H
 
@@ -8,28 +8,29 @@
 #include "gimbal_hal.h"
 
 /* This firmware was written against this API of the generated code. */
-#define GIMBAL_APP_EXPECTS_ABI 1
+#define GIMBAL_APP_EXPECTS_ABI 2
 #if GIMBALGEN_ABI_VERSION != GIMBAL_APP_EXPECTS_ABI
 #error "generated/ comes from another gimbalgen ABI version: regenerate or update firmware_c"
 #endif
 
-/* The tick's own flags, above the controller's GIMBAL_STATUS_* bits. */
-#define GIMBAL_APP_SENSOR_FAULT (1u << 16) /* a HAL read failed: torques zeroed */
-#define GIMBAL_APP_FIRST_TICK   (1u << 17) /* no previous encoder sample: rates taken as zero */
+/* The tick's own flags, above the generated GIMBAL_* bits. */
+#define GIMBAL_APP_SENSOR_FAULT (1u << 16) /* a HAL read failed: that sensor marked invalid */
+#define GIMBAL_APP_SETPOINT_FAULT (1u << 17) /* no set-point: torques zeroed */
+#define GIMBAL_APP_STARTED      (1u << 18) /* this tick initialised the estimator */
 
 typedef struct {
   gimbal_params params;      /* runtime parameters (gimbal_params_default at init) */
-  gimbal_real q_prev[3];     /* last encoder sample, for the joint rates [rad] */
-  gimbal_real Ts;            /* tick period [s] */
+  gimbal_state state;        /* estimator state (MEKF, joint-rate differentiator) */
+  uint32_t started;
   uint32_t ticks;            /* ticks run */
-  uint32_t have_prev;
-  gimbal_ctrl_input in;      /* last controller input (for telemetry) */
+  gimbal_sensors sensors;    /* last samples (for telemetry) */
+  gimbal_setpoint setpoint;
   gimbal_ctrl_output out;    /* last controller output */
 } gimbal_app;
 
-void gimbal_app_init(gimbal_app *app, gimbal_real Ts);
-/* One tick: read sensors, joint rates by a backward difference of the encoders,
- * run gimbal_ctrl_step, write torques. Returns the status word. */
+void gimbal_app_init(gimbal_app *app);
+/* One tick: read the sensors (a failed read clears that sensor's valid bit), run gimbal_step
+ * (estimator, then controller), write torques. Returns the status word. */
 uint32_t gimbal_app_tick(gimbal_app *app, const gimbal_hal *hal);
 
 #endif /* GIMBAL_APP_H */

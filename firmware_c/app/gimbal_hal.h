@@ -14,8 +14,6 @@ typedef struct {
   int (*read_imu0)(void *ctx, gimbal_real omega0[3], gimbal_real acc0[3]);
   /* IMU3 on the camera mount: gyro [rad/s] and specific force [m/s^2], frame 3 */
   int (*read_imu3)(void *ctx, gimbal_real omega3[3], gimbal_real acc3[3]);
-  /* base attitude estimate r_I^0 (w x y z), until the MEKF runs on board (issue 4) */
-  int (*read_attitude)(void *ctx, gimbal_real r0[4]);
   /* operator set-point: desired camera attitude r_{I,d}^3 and rate (frame 3) */
   int (*read_setpoint)(void *ctx, gimbal_real r3d[4], gimbal_real omega3d[3]);
   /* motor torque commands [N m] */

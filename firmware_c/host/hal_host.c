@@ -27,17 +27,11 @@ static int rd_imu3(void *c, gimbal_real w[3], gimbal_real a[3]) {
   return s->fail;
 }
 
-static int rd_att(void *c, gimbal_real r0[4]) {
-  hal_host_state *s = (hal_host_state *)c;
-  copy(r0, s->r0, 4);
-  return s->fail;
-}
-
 static int rd_sp(void *c, gimbal_real r3d[4], gimbal_real w3d[3]) {
   hal_host_state *s = (hal_host_state *)c;
   copy(r3d, s->r3d, 4);
   copy(w3d, s->omega3d, 3);
-  return s->fail;
+  return s->fail_setpoint;
 }
 
 static void wr_tau(void *c, const gimbal_real tau[3]) {
@@ -51,7 +45,6 @@ void hal_host_init(gimbal_hal *hal, hal_host_state *s) {
   hal->read_encoders = rd_enc;
   hal->read_imu0 = rd_imu0;
   hal->read_imu3 = rd_imu3;
-  hal->read_attitude = rd_att;
   hal->read_setpoint = rd_sp;
   hal->write_torques = wr_tau;
 }

@@ -5,9 +5,10 @@
 #include "gimbal_hal.h"
 
 typedef struct {
-  gimbal_real q[3], omega0[3], acc0[3], omega3[3], acc3[3], r0[4], r3d[4], omega3d[3];
+  gimbal_real q[3], omega0[3], acc0[3], omega3[3], acc3[3], r3d[4], omega3d[3];
   gimbal_real tau[3];       /* last torque written */
-  int fail;                 /* nonzero: every read fails (fault injection) */
+  int fail;                 /* nonzero: every sensor read fails (fault injection) */
+  int fail_setpoint;        /* nonzero: the set-point read fails */
   unsigned writes;          /* number of torque writes */
 } hal_host_state;
 

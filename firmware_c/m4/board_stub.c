@@ -24,15 +24,6 @@ static int rd_imu3(void *c, gimbal_real w[3], gimbal_real a[3]) {
   return 0;
 }
 
-static int rd_att(void *c, gimbal_real r0[4]) {
-  (void)c;
-  r0[0] = 0.70710678f;
-  r0[1] = 0.0f;
-  r0[2] = 0.70710678f;
-  r0[3] = 0.0f;
-  return 0;
-}
-
 static int rd_sp(void *c, gimbal_real r3d[4], gimbal_real w3d[3]) {
   (void)c;
   r3d[0] = 0.70710678f;
@@ -57,7 +48,6 @@ void board_hal(gimbal_hal *hal) {
   hal->read_encoders = rd_enc;
   hal->read_imu0 = rd_imu0;
   hal->read_imu3 = rd_imu3;
-  hal->read_attitude = rd_att;
   hal->read_setpoint = rd_sp;
   hal->write_torques = wr_tau;
 }

@@ -21,7 +21,7 @@ void SysTick_Handler(void) {
 int main(void) {
   gimbal_hal hal;
   board_hal(&hal);
-  gimbal_app_init(&g_app, 0.001f);
+  gimbal_app_init(&g_app);
   SYST_RVR = BOARD_CPU_HZ / 1000u - 1u; /* 1 kHz */
   SYST_CVR = 0;
   SYST_CSR = 7u;                        /* processor clock, interrupt, enable */

@@ -15,22 +15,17 @@ from .spec import RUNTIME_FIELDS, GenSpec
 __all__ = ["cdef_text", "build_extension"]
 
 
+def _struct(name, fields):
+    body = "\n".join(f"  gimbal_real {n}{f'[{k}]' if k > 1 else ''};" for n, k, *_ in fields)
+    return f"typedef struct {{\n{body}\n}} {name};"
+
+
 def cdef_text(spec: GenSpec, real: str) -> str:
-    fields = "\n".join(f"  gimbal_real {n}{f'[{s}]' if s > 1 else ''};"
-                       for n, s, _ in RUNTIME_FIELDS)
-    kern = []
-    for k in spec.kernels:
-        if not k.public:
-            continue
-        args = ["const gimbal_params *p"]
-        args += [f"const gimbal_real {a.name}[{a.size}]" for a in k.inputs if not a.is_param]
-        args += [f"gimbal_real {a.name}[{a.size}]" for a in k.outputs]
-        kern.append(f"void {k.name}({', '.join(args)});")
-    return f"""
+    from ..mekf import OUTPUT_FIELDS, STATE_FIELDS
+    kern = [f"void {k.name}({k.c_signature()});" for k in spec.kernels if k.public]
+    text = f"""
 typedef {real} gimbal_real;
-typedef struct {{
-{fields}
-}} gimbal_params;
+{_struct("gimbal_params", RUNTIME_FIELDS)}
 void gimbal_params_default(gimbal_params *p);
 typedef struct {{
   gimbal_real q[3], dq[3]; gimbal_real r0[4]; gimbal_real acc0[3]; gimbal_real omega3[3];
@@ -47,6 +42,32 @@ typedef struct {{
 int gimbal_ctrl_step(const gimbal_params *p, const gimbal_ctrl_input *in, gimbal_ctrl_output *out);
 {chr(10).join(kern)}
 """
+    if spec.has_estimator:
+        outs = "\n".join(f"  gimbal_real {n}[{k}];" for n, k in OUTPUT_FIELDS)
+        flags = "\n".join(f"#define {n} ..." for n in (
+            "GIMBAL_VALID_OMEGA0", "GIMBAL_VALID_ACC0", "GIMBAL_VALID_OMEGA3", "GIMBAL_VALID_ACC3",
+            "GIMBAL_VALID_Q", "GIMBAL_VALID_ALL", "GIMBAL_MEKF_REJECT_OMEGA0",
+            "GIMBAL_MEKF_REJECT_ACC0", "GIMBAL_MEKF_REJECT_OMEGA3", "GIMBAL_MEKF_REJECT_ACC3",
+            "GIMBAL_MEKF_REJECT_Q", "GIMBAL_MEKF_COASTING", "GIMBAL_MEKF_REINIT",
+            "GIMBAL_STATUS_BAD_SETPOINT"))
+        text += f"""
+typedef struct {{
+  gimbal_real omega0[3], acc0[3], omega3[3], acc3[3], q[3]; uint32_t valid;
+}} gimbal_sensors;
+typedef struct {{ gimbal_real r3d[4], omega3d[3]; }} gimbal_setpoint;
+typedef struct {{
+{outs}
+  uint32_t status;
+}} gimbal_mekf_output;
+{_struct("gimbal_state", STATE_FIELDS)}
+{flags}
+void gimbal_state_init(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *first);
+int gimbal_mekf_step(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *in,
+                     gimbal_mekf_output *out);
+int gimbal_step(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *in,
+                const gimbal_setpoint *sp, gimbal_ctrl_output *out);
+"""
+    return text
 
 
 def build_extension(spec: GenSpec, gen_dir: Path, real: str, build_dir: Path,

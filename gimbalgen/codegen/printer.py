@@ -59,12 +59,17 @@ _FN2 = {ca.OP_ATAN2: "atan2", ca.OP_POW: "pow",
 
 
 def print_body(f: ca.Function, inputs, outputs, prec: Precision, real: str = "gimbal_real",
-               indent: str = "  ") -> list[str]:
+               indent: str = "  ", in_place: bool = False) -> list[str]:
     """C statements evaluating SX Function ``f``.
 
     ``inputs[i][nz]`` and ``outputs[i][nz]`` are C lvalue/rvalue texts for the nonzeros of input
     and output i. Outputs must be dense (densify before building ``f``). Work variables are
-    locals w0..w{n-1} (CasADi's live-variable reuse keeps n small)."""
+    locals w0..w{n-1} (CasADi's live-variable reuse keeps n small).
+
+    ``in_place``: outputs may name the same C lvalue as an input (a state struct updated in
+    place). A write that would come before the read of the same lvalue is parked in a temporary
+    and stored right after that read; an output that is just its own input, unchanged, is not
+    written at all."""
     if not f.is_a("SXFunction"):
         raise TypeError("print_body needs an SX Function")
     for i in range(f.n_out()):
@@ -74,12 +79,29 @@ def print_body(f: ca.Function, inputs, outputs, prec: Precision, real: str = "gi
     n_w = f.sz_w()
     lines = [f"{indent}{real} " + ", ".join(f"w{i}" for i in range(n_w)) + ";"] if n_w else []
     w = lambda k: f"w{k}"   # noqa: E731
+    read_at = {}
+    if in_place:
+        for k in range(f.n_instructions()):
+            if f.instruction_id(k) == ca.OP_INPUT:
+                i = f.instruction_input(k)
+                read_at[inputs[i[0]][i[1]]] = k
+    holds = {}          # work variable -> the input lvalue it still holds unchanged
+    parked = {}         # instruction index of a read -> [(lvalue, temporary)] to store after it
+    n_tmp = 0
     for k in range(f.n_instructions()):
         op = f.instruction_id(k)
         i = f.instruction_input(k)
         o = f.instruction_output(k)
         if op == ca.OP_OUTPUT:
-            lines.append(f"{indent}{outputs[o[0]][o[1]]} = {w(i[0])};")
+            dst = outputs[o[0]][o[1]]
+            if in_place and holds.get(i[0]) == dst:
+                continue                                   # unchanged: nothing to write
+            if in_place and read_at.get(dst, -1) > k:      # its old value is still to be read
+                lines.append(f"{indent}const {real} t{n_tmp} = {w(i[0])};")
+                parked.setdefault(read_at[dst], []).append((dst, f"t{n_tmp}"))
+                n_tmp += 1
+                continue
+            lines.append(f"{indent}{dst} = {w(i[0])};")
             continue
         if op == ca.OP_CONST:
             rhs = literal(f.instruction_constant(k), prec)
@@ -125,4 +147,10 @@ def print_body(f: ca.Function, inputs, outputs, prec: Precision, real: str = "gi
             raise NotImplementedError(f"{f.name()}: SX operation {names.get(op, op)} "
                                       "has no C spelling yet")
         lines.append(f"{indent}{w(o[0])} = {rhs};")
+        if in_place:
+            holds = {v: r for v, r in holds.items() if v != o[0]}
+            if op == ca.OP_INPUT:
+                holds[o[0]] = rhs
+            for dst, tmp in parked.pop(k, []):
+                lines.append(f"{indent}{dst} = {tmp};")
     return lines

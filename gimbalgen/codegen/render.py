@@ -50,16 +50,30 @@ def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
     prec = PRECISIONS[real]
     kernels = []
     for k in spec.kernels:
-        body = print_body(k.function, k.input_refs(), k.output_refs(), prec)
-        kernels.append(dict(name=k.name, doc=k.doc, public=k.public, inputs=k.inputs,
-                            outputs=k.outputs, body=body,
-                            uses_params=any("p->" in line for line in body)))
+        body = print_body(k.function, k.input_refs(), k.output_refs(), prec, in_place=k.in_place)
+        kernels.append(dict(name=k.name, doc=k.doc, public=k.public, signature=k.c_signature(),
+                            in_place=k.in_place,
+                            body=body, uses_params=any("p->" in line for line in body),
+                            has_params="gimbal_params *p" in k.c_signature()))
     width = max(len(n) + (len(str(s)) + 2 if s > 1 else 0) for n, s, _ in RUNTIME_FIELDS)
     fields = [dict(name=n, size=s, comment=c,
                    pad=1 + width - len(n) - (len(str(s)) + 2 if s > 1 else 0),
                    vals=[literal(v, prec) for v in spec.defaults[n]])
               for n, s, c in RUNTIME_FIELDS]
+    from ..mekf import STATE_FIELDS
+    sw = max(len(n) + (len(str(k)) + 2 if k > 1 else 0) for n, k, _ in STATE_FIELDS)
+    state_fields = [dict(name=n, size=k, comment=c,
+                         pad=1 + sw - len(n) - (len(str(k)) + 2 if k > 1 else 0))
+                    for n, k, c in STATE_FIELDS]
+    # entries of gimbal_state checked for finiteness: r0 .. P, contiguous at its start
+    n_check = 0
+    for n, k, _ in STATE_FIELDS:
+        n_check += k
+        if n == "P":
+            break
     ctx = dict(real=real, fsuffix=prec.suffix, abi_version=spec.abi_version,
+               has_estimator=spec.has_estimator, state_fields=state_fields, n_check=n_check,
+               schedule=spec.schedule, one=literal(1.0, prec), q_range=literal(100.0, prec),
                params_name=spec.params_name, fields=fields, kernels=kernels,
                zero=literal(0.0, prec), unit_tol=f"{UNIT_TOL:g}",
                unit_lo=literal((1 - UNIT_TOL) ** 2, prec),

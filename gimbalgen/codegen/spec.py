@@ -12,14 +12,17 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+
 from ..controller import controller_function, runtime_vector
+from ..mekf import (ESTIMATOR_FIELDS, N_EST, N_STATE, OUTPUT_FIELDS, SCHEDULE, STATE_FIELDS,
+                    estimator_vector, gimbal_step_function, mekf_functions)
 from ..model import GimbalModel
 from ..params import Params
 
 __all__ = ["RUNTIME_FIELDS", "Arg", "Kernel", "GenSpec", "build_spec", "ABI_VERSION"]
 
 # Bump when the C API or the layout of a struct changes (firmware_c checks it).
-ABI_VERSION = 1
+ABI_VERSION = 2
 
 # gimbal_params: (field, size, comment). Order = the runtime vector of controller.runtime_vector.
 RUNTIME_FIELDS = [
@@ -32,7 +35,8 @@ RUNTIME_FIELDS = [
     ("lambda0", 3, "feedback gain Lambda0, eq. (22) [1/s^2]"),
     ("lambda1", 3, "feedback gain Lambda1, eq. (22) [1/s]"),
     ("tau_max", 3, "torque limit per joint [N m]"),
-]
+] + ESTIMATOR_FIELDS
+N_CTRL_RT = 28     # the controller's part of gimbal_params (controller.runtime_vector)
 
 
 def _param_refs(offset: int, size: int) -> list[str]:
@@ -48,10 +52,19 @@ class Arg:
     size: int
     comment: str = ""
     params_offset: int | None = None     # bound to gimbal_params fields instead of an argument
+    refs: list[str] | None = None        # bound to these C lvalues/rvalues (struct fields)
 
     @property
     def is_param(self) -> bool:
-        return self.params_offset is not None
+        """Not an array argument of the C function (read from a struct instead)."""
+        return self.params_offset is not None or self.refs is not None
+
+    def c_refs(self) -> list[str]:
+        if self.refs is not None:
+            return self.refs
+        if self.params_offset is not None:
+            return _param_refs(self.params_offset, self.size)
+        return [f"{self.name}[{j}]" for j in range(self.size)]
 
 
 @dataclass
@@ -62,13 +75,22 @@ class Kernel:
     outputs: list[Arg]
     doc: str
     public: bool = True
+    signature: str | None = None         # C parameter list; default: params + array arguments
+    in_place: bool = False               # outputs share lvalues with inputs (state structs)
 
-    def input_refs(self, access=lambda a, j: f"{a.name}[{j}]") -> list[list[str]]:
-        return [_param_refs(a.params_offset, a.size) if a.is_param else
-                [access(a, j) for j in range(a.size)] for a in self.inputs]
+    def c_signature(self) -> str:
+        if self.signature is not None:
+            return self.signature
+        parts = ["const gimbal_params *p"]
+        parts += [f"const gimbal_real {a.name}[{a.size}]" for a in self.inputs if not a.is_param]
+        parts += [f"gimbal_real {a.name}[{a.size}]" for a in self.outputs if not a.is_param]
+        return ", ".join(parts)
 
-    def output_refs(self, access=lambda a, j: f"{a.name}[{j}]") -> list[list[str]]:
-        return [[access(a, j) for j in range(a.size)] for a in self.outputs]
+    def input_refs(self) -> list[list[str]]:
+        return [a.c_refs() for a in self.inputs]
+
+    def output_refs(self) -> list[list[str]]:
+        return [a.c_refs() for a in self.outputs]
 
 
 @dataclass
@@ -79,6 +101,8 @@ class GenSpec:
     kernels: list[Kernel]
     defaults: dict = field(default_factory=dict)    # field -> list of floats
     abi_version: int = ABI_VERSION
+    has_estimator: bool = False
+    schedule: dict = field(default_factory=dict)    # window phase -> kernel name
 
 
 def _row_major(M):
@@ -86,7 +110,7 @@ def _row_major(M):
 
 
 def _kernel_from(name, fn: ca.Function, args: list[Arg], out: list[Arg], doc, transform=None,
-                 public=True) -> Kernel:
+                 public=True, signature=None, in_place=False) -> Kernel:
     sx = [ca.SX.sym(a.name, a.size) for a in args]
     res = fn.call(sx)
     res = [(transform or _row_major)(r) for r in res]
@@ -94,7 +118,7 @@ def _kernel_from(name, fn: ca.Function, args: list[Arg], out: list[Arg], doc, tr
     res = ca.vertsplit(ca.cse(ca.vertcat(*res)), list(np.cumsum([0] + [r.numel() for r in res])))
     for o, r in zip(out, res):
         assert r.numel() == o.size, (name, o.name, r.shape)
-    return Kernel(name, ca.Function(name, sx, res), args, out, doc, public)
+    return Kernel(name, ca.Function(name, sx, res), args, out, doc, public, signature, in_place)
 
 
 def build_spec(params: Params) -> GenSpec:
@@ -125,12 +149,64 @@ def build_spec(params: Params) -> GenSpec:
                            Arg("singular", 1)],
                           "Control law (21)+(22), saturated.", transform=lambda r: r,
                           public=False))
+    has_est = params.estimator is not None and params.sensors is not None
+    if has_est:
+        K += _mekf_kernels(model)
     src = Path(params.source)
     sha = hashlib.sha256(src.read_bytes()).hexdigest() if src.exists() else "in-memory"
     rv = runtime_vector(params)
+    rv = np.concatenate([rv, estimator_vector(params) if has_est else np.zeros(N_EST)])
     defaults, k = {}, 0
     for name, n, _ in RUNTIME_FIELDS:
         defaults[name] = [float(x) for x in rv[k:k + n]]
         k += n
-    return GenSpec(params, sha, src.name, K, defaults)
+    return GenSpec(params, sha, src.name, K, defaults, ABI_VERSION, has_est,
+                   {ph: f"gimbal_{name}_kernel" for ph, name in SCHEDULE.items()})
+
+
+def _struct_refs(var: str, fields) -> list[str]:
+    return [f"{var}->{n}" if size == 1 else f"{var}->{n}[{j}]"
+            for n, size, *_ in fields for j in range(size)]
+
+
+def _mekf_kernels(model: GimbalModel) -> list[Kernel]:
+    """The estimator kernels: state in place in a gimbal_state, outputs in gimbal_mekf_output."""
+    f = mekf_functions(model)
+    # The state is updated in place (the printer orders each write after the read it replaces).
+    st_in = Arg("state", N_STATE, refs=_struct_refs("s", STATE_FIELDS))
+    st = Arg("state_next", N_STATE, refs=_struct_refs("s", STATE_FIELDS))
+    sens = Arg("sens", 15)
+    flags = Arg("flags", 5)
+    est = Arg("est", N_EST, params_offset=N_CTRL_RT)
+    out = Arg("out", sum(n for _, n in OUTPUT_FIELDS), refs=_struct_refs("o", OUTPUT_FIELDS))
+    flat = lambda r: ca.densify(ca.vec(r))   # noqa: E731  (state vectors are already flat)
+    sig_tick = ("gimbal_state *s, const gimbal_real sens[15], const gimbal_real flags[5], "
+                "const gimbal_params *p, gimbal_mekf_output *o")
+    K = [_kernel_from("gimbal_mekf_init_kernel", f["mekf_init"], [sens, flags, est], [st],
+                      "MEKF initialisation from the first sample (docs/mekf.md).", flat, False,
+                      "gimbal_state *s, const gimbal_real sens[15], const gimbal_real flags[5], "
+                      "const gimbal_params *p"),
+         _kernel_from("gimbal_mekf_tick_kernel", f["mekf_tick"], [st_in, sens, flags, est],
+                      [st, out], "MEKF tick: propagation and accumulation (docs/mekf.md).",
+                      flat, False, sig_tick, in_place=True)]
+    for name, doc in (("mekf_cov", "covariance propagation over the window"),
+                      ("mekf_gyro", "IMU3-gyro update (Joseph form)"),
+                      ("mekf_acc", "accelerometer update (Joseph form)")):
+        K.append(_kernel_from(f"gimbal_{name}_kernel", f[name], [st_in, est], [st],
+                              f"MEKF {doc} (docs/mekf.md).", flat, False,
+                              "gimbal_state *s, const gimbal_params *p", in_place=True))
+    step = gimbal_step_function(model, f)
+    rt = Arg("rt", N_CTRL_RT, params_offset=0)
+    sp_r = Arg("r3d", 4, refs=[f"sp->r3d[{j}]" for j in range(4)])
+    sp_w = Arg("omega3d", 3, refs=[f"sp->omega3d[{j}]" for j in range(3)])
+    c_out = [Arg(n, 3, refs=[f"c->{n}[{j}]" for j in range(3)]) for n in ("tau", "tau_ff",
+                                                                         "tau_fb")]
+    K.append(_kernel_from(
+        "gimbal_step_kernel", step, [st_in, sens, flags, rt, est, sp_r, sp_w],
+        [st, out] + c_out + [Arg("singular", 1, refs=["singular[0]"])],
+        "The 1 kHz tick in one graph: MEKF tick, then the controller (21)+(22).", flat, False,
+        "gimbal_state *s, const gimbal_real sens[15], const gimbal_real flags[5], "
+        "const gimbal_params *p, const gimbal_setpoint *sp, gimbal_mekf_output *o, "
+        "gimbal_ctrl_output *c, gimbal_real singular[1]", in_place=True))
+    return K
 

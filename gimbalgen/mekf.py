@@ -1,0 +1,366 @@
+"""The two-IMU multiplicative extended Kalman filter (docs/mekf.md), as CasADi graphs.
+
+Error state (12): attitude error dtheta of r_I^0 in frame 0, IMU0 gyro bias b0, IMU3 gyro bias
+b3, handle acceleration a (inertial frame, Gauss-Markov). Multi-rate: the attitude is propagated
+every 1 ms tick; the covariance and the two measurement blocks run once per window of
+``WINDOW`` ticks, each on its own tick of the window (``SCHEDULE``), so no tick carries more than
+one of them. Each piece is one CasADi graph serving the Python reference and the generated C:
+
+* ``mekf_tick`` (every tick): encoders and the joint-rate differentiator; propagation with IMU0's
+  gyro (fallback: IMU3's gyro through the encoders, eq. 9), r0 <- r0 (x) exp(omega0 Ts),
+  renormalised; a <- (1 - Ts/tau) a; accumulation of the window's measurements, the accelerometer
+  sums rotated along with the body so they stay in the current frame 0; at the window's end a
+  snapshot of the sums.
+* ``mekf_cov``: P <- Phi P Phi^T + Q over the window.
+* ``mekf_gyro``: IMU3's gyro through the encoders, trapezoidal per tick so the encoder increment
+  needs no differentiation: z = sum(mean(omega3~ - R_3^0 omega0~) - mean(J3w) dq_inc / Ts) / n
+  = -mean(R_3^0) b0 + b3 + noise.
+* ``mekf_acc``: both accelerometers (centripetal lever-arm terms removed) as one gravity
+  reference z = mean(f0, R_0^3 f3) = R_I^0^T (a - g_I) + noise, with a covariance that grows
+  with | |z| - g | and |omega|^2.
+Updates are Joseph-form (gated by the valid flags), followed by the reset of the error state
+into r0 (renormalised), b0, b3, a.
+"""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from . import kinematics as kin
+from .model import GimbalModel, _solve_spd3
+from .params import Params
+
+__all__ = ["STATE_FIELDS", "ESTIMATOR_FIELDS", "SENSOR_FIELDS", "OUTPUT_FIELDS", "N_ERR",
+           "N_STATE", "N_EST", "estimator_vector", "mekf_functions", "unpack_P", "VALID_BITS",
+           "state_slice", "WINDOW", "SCHEDULE", "MekfReference"]
+
+N_ERR = 12
+N_P = N_ERR * (N_ERR + 1) // 2
+
+# gimbal_state (field, size, comment): everything that persists between ticks.
+STATE_FIELDS = [
+    ("r0", 4, "base attitude estimate r_I^0 (w x y z)"),
+    ("b0", 3, "IMU0 gyro bias [rad/s]"),
+    ("b3", 3, "IMU3 gyro bias [rad/s]"),
+    ("acc", 3, "handle acceleration estimate, inertial frame [m/s^2]"),
+    ("P", N_P, "error covariance, upper triangle row by row (dtheta, b0, b3, a)"),
+    ("q_prev", 3, "last encoder sample [rad]"),
+    ("dq", 3, "filtered joint rates [rad/s]"),
+    ("m_prev", 3, "last omega3~ - R_3^0 omega0~ [rad/s]"),
+    ("R30_prev", 9, "last R_3^0 (row-major)"),
+    ("J_prev", 9, "last J3w (row-major)"),
+    ("omega0", 3, "last bias-corrected base rate, frame 0 [rad/s]"),
+    ("prev_ok", 1, "1 when the *_prev gyro terms are valid"),
+    ("phase", 1, "tick within the update window (0 .. WINDOW-1)"),
+    ("own_gyro", 1, "1 while propagating with IMU0's gyro, 0 on the IMU3 fallback"),
+    ("gz", 3, "window sum of IMU3-gyro residuals [rad/s]"),
+    ("gR", 9, "window sum of mean R_3^0 (row-major)"),
+    ("gn", 1, "window count of IMU3-gyro samples"),
+    ("fa", 3, "window sum of specific forces, current frame 0 [m/s^2]"),
+    ("fn", 1, "window count of accelerometer samples"),
+    ("fw", 1, "window sum of |omega0|^2 [rad^2/s^2]"),
+    ("gz_w", 3, "snapshot of gz at the last window end"),
+    ("gR_w", 9, "snapshot of gR"),
+    ("gn_w", 1, "snapshot of gn"),
+    ("fa_w", 3, "snapshot of fa, kept in the current frame 0"),
+    ("fn_w", 1, "snapshot of fn"),
+    ("fw_w", 1, "snapshot of fw"),
+]
+WINDOW = 10                      # ticks per update window (100 Hz updates at Ts = 1 ms)
+# window phase -> the kernel run after mekf_tick on that tick
+SCHEDULE = {1: "mekf_cov", 2: "mekf_gyro", 3: "mekf_acc"}
+N_STATE = sum(n for _, n, _ in STATE_FIELDS)
+
+# estimator part of gimbal_params (field, size, comment)
+ESTIMATOR_FIELDS = [
+    ("imu0_position", 3, "IMU0 position, frame 0 [m]"),
+    ("imu3_position", 3, "IMU3 position, frame 3 [m]"),
+    ("gyro_noise", 1, "gyro noise density [rad/s/sqrt(Hz)]"),
+    ("gyro_bias_rw", 1, "gyro bias random walk [rad/s/sqrt(s)]"),
+    ("accel_noise", 1, "accelerometer noise density [m/s^2/sqrt(Hz)]"),
+    ("accel_gm_sigma", 1, "handle acceleration std (Gauss-Markov) [m/s^2]"),
+    ("accel_gm_tau", 1, "handle acceleration correlation time [s]"),
+    ("accel_inflation", 1, "R_acc growth with | |f| - g | [-]"),
+    ("rate_inflation", 1, "R_acc growth with |omega|^2 [m]"),
+    ("dq_filter_tau", 1, "encoder differentiator time constant [s]"),
+    ("init_tilt_sigma", 1, "initial tilt std [rad]"),
+    ("init_bias_sigma", 1, "initial gyro bias std [rad/s]"),
+    ("init_accel_sigma", 1, "initial handle acceleration std [m/s^2]"),
+    ("gyro_range", 1, "gyro full scale: larger samples are rejected [rad/s]"),
+    ("accel_range", 1, "accelerometer full scale: larger samples are rejected [m/s^2]"),
+    ("encoder_resolution", 1, "encoder step [rad]"),
+]
+N_EST = sum(n for _, n, _ in ESTIMATOR_FIELDS)
+
+SENSOR_FIELDS = [("omega0", 3), ("acc0", 3), ("omega3", 3), ("acc3", 3), ("q", 3)]
+# gimbal_sensors.valid: one bit per sensor
+VALID_BITS = {"omega0": 0, "acc0": 1, "omega3": 2, "acc3": 3, "q": 4}
+OUTPUT_FIELDS = [("r0", 4), ("omega0", 3), ("dr0", 4), ("r3", 4), ("omega3", 3), ("dq", 3),
+                 ("acc0", 3), ("q", 3)]
+
+
+def estimator_vector(params: Params) -> np.ndarray:
+    e, s = params.estimator, params.sensors
+    if e is None or s is None:
+        raise ValueError(f"{params.source}: no [estimator] and [sensors] tables")
+    d2r = np.pi / 180
+    vals = dict(imu0_position=s.imu0_position, imu3_position=s.imu3_position,
+                gyro_range=s.gyro_range * d2r, accel_range=s.accel_range,
+                encoder_resolution=2 * np.pi / 2 ** s.encoder_bits,
+                **{f: getattr(e, f) for f in ("gyro_noise", "gyro_bias_rw", "accel_noise",
+                                              "accel_gm_sigma", "accel_gm_tau",
+                                              "accel_inflation", "rate_inflation",
+                                              "dq_filter_tau", "init_tilt_sigma",
+                                              "init_bias_sigma", "init_accel_sigma")})
+    return np.concatenate([np.atleast_1d(np.asarray(vals[n], float)) for n, _, _ in
+                           ESTIMATOR_FIELDS])
+
+
+def state_slice(name: str) -> slice:
+    k = 0
+    for n, size, _ in STATE_FIELDS:
+        if n == name:
+            return slice(k, k + size)
+        k += size
+    raise KeyError(name)
+
+
+def _split(v, fields):
+    out, k = {}, 0
+    for f in fields:
+        n, size = f[0], f[1]
+        out[n] = v[k:k + size]
+        k += size
+    return out
+
+
+def _triu_index():
+    return [(i, j) for i in range(N_ERR) for j in range(i, N_ERR)]
+
+
+def unpack_P(packed):
+    """Symmetric 12x12 from the packed upper triangle (SX or numpy)."""
+    if isinstance(packed, np.ndarray):
+        P = np.zeros((N_ERR, N_ERR))
+        for k, (i, j) in enumerate(_triu_index()):
+            P[i, j] = P[j, i] = packed[k]
+        return P
+    P = ca.SX.zeros(N_ERR, N_ERR)
+    for k, (i, j) in enumerate(_triu_index()):
+        P[i, j] = packed[k]
+        P[j, i] = packed[k]
+    return P
+
+
+def _pack(P):
+    return ca.vertcat(*[P[i, j] for i, j in _triu_index()])
+
+
+def _rotmat_rows(R):
+    return ca.vec(R.T)
+
+
+
+def _block_update(P, H, R, innov, gate):
+    """One 3-dim measurement block: gated gain, Joseph-form covariance, error-state correction.
+
+    Joseph form (I - KH) P (I - KH)^T + K R K^T, expanded with U = P H^T and S = H U + R as
+    P - K U^T - U K^T + (K S) K^T: the same expression for any K, so rounding in K cannot make P
+    lose symmetry (packed storage) or definiteness, at a cost linear in the entries of P."""
+    U = P @ H.T
+    S = H @ U + R
+    K = gate * _solve_spd3(S, U.T).T
+    Pn = P - K @ U.T - U @ K.T + (K @ S) @ K.T
+    return Pn, K @ innov
+
+
+def _reset(st, dx):
+    """Fold the error-state correction into the nominal state (quaternion renormalised)."""
+    r0 = kin.quat_mul(st["r0"], ca.vertcat(1, dx[0:3] / 2))
+    return dict(st, r0=r0 / ca.norm_2(r0), b0=st["b0"] + dx[3:6], b3=st["b3"] + dx[6:9],
+                acc=st["acc"] + dx[9:12])
+
+
+def _pack_state(d):
+    return ca.vertcat(*[d[n] for n, _, _ in STATE_FIELDS])
+
+
+def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
+    """The MEKF graphs: mekf_tick, mekf_cov, mekf_gyro, mekf_acc, mekf_init (module docstring)."""
+    params = model.params
+    Ts = params.controller.Ts
+    Tw = WINDOW * Ts
+    g = params.gravity
+    g_I = ca.DM([0, 0, -g])
+    S = ca.SX.sym
+    xs, sens, flags, est = S("state", N_STATE), S("sensors", 15), S("flags", 5), S("est", N_EST)
+    st, sn, e = _split(xs, STATE_FIELDS), _split(sens, SENSOR_FIELDS), _split(est, ESTIMATOR_FIELDS)
+    ug0, ua0, ug3, ua3, ue = (flags[i] for i in range(5))
+    I3, Z3 = ca.SX.eye(3), ca.SX.zeros(3, 3)
+    sg2 = e["gyro_noise"] ** 2 / Ts                                   # per-sample variances
+    sa2 = e["accel_noise"] ** 2 / Ts
+    senc2 = (e["encoder_resolution"] ** 2 / 6) / Ts ** 2              # of dq_inc / Ts
+
+    # ---- mekf_tick -----------------------------------------------------------------------
+    q = ca.if_else(ue > 0, sn["q"], st["q_prev"])
+    dq_inc = q - st["q_prev"]
+    alpha = Ts / (e["dq_filter_tau"] + Ts)
+    dq = st["dq"] + ue * alpha * (dq_inc / Ts - st["dq"])
+    R03 = kin.quat_rotmat(kin.r03(q))
+    R30 = R03.T
+    J = model.J3w_rt(q, ca.DM.zeros(10), ca.DM.zeros(9))
+    b0, b3 = st["b0"], st["b3"]
+    w_from3 = R03 @ (sn["omega3"] - b3 - J @ dq)                      # eq. (9) solved for omega0
+    w0 = ca.if_else(ug0 > 0, sn["omega0"] - b0,
+                    ca.if_else(ug3 * ue > 0, w_from3, st["omega0"]))
+    th = w0 * Ts
+    th2 = ca.dot(th, th)
+    dquat = ca.vertcat(1 - th2 / 8, th / 2 * (1 - th2 / 24))          # exp(th/2) to 4th order
+    r0 = kin.quat_mul(st["r0"], dquat)
+    r0 = r0 / ca.norm_2(r0)
+    dRt = kin.quat_rotmat(dquat).T                                    # old frame 0 -> new
+    # IMU3 gyro residual of this tick (trapezoid over [k-1, k])
+    m = sn["omega3"] - R30 @ sn["omega0"]
+    R30_prev = ca.reshape(st["R30_prev"], 3, 3).T
+    J_prev = ca.reshape(st["J_prev"], 3, 3).T
+    g1 = ug0 * ug3 * ue * st["prev_ok"]
+    z1 = (m + st["m_prev"]) / 2 - (J + J_prev) / 2 @ dq_inc / Ts
+    Rbar = (R30 + R30_prev) / 2
+    # both accelerometers, centripetal lever-arm terms removed, in frame 0
+    w3 = sn["omega3"] - b3
+    f0 = sn["acc0"] - ca.cross(w0, ca.cross(w0, e["imu0_position"]))
+    f3 = sn["acc3"] - ca.cross(w3, ca.cross(w3, e["imu3_position"]))
+    u3 = ua3 * ue * ug3
+    n_acc = ua0 + u3
+    g2 = ca.if_else(n_acc > 0, 1, 0)
+    f = (ua0 * f0 + u3 * (R03 @ f3)) / ca.fmax(n_acc, 1)
+    acc = (1 - Ts / e["accel_gm_tau"]) * st["acc"]
+    sums = dict(gz=st["gz"] + g1 * z1, gR=st["gR"] + g1 * _rotmat_rows(Rbar), gn=st["gn"] + g1,
+                fa=dRt @ st["fa"] + g2 * f, fn=st["fn"] + g2, fw=st["fw"] + g2 * ca.dot(w0, w0))
+    phase = st["phase"] + 1
+    wrap = phase >= WINDOW
+    new = dict(st, r0=r0, acc=acc, q_prev=q, dq=dq, m_prev=m, R30_prev=_rotmat_rows(R30),
+               J_prev=_rotmat_rows(J), prev_ok=ug0 * ug3 * ue, own_gyro=ug0,
+               phase=ca.if_else(wrap, 0, phase))
+    new["omega0"] = ca.if_else(ug0 > 0, sn["omega0"] - b0, w0)
+    for k, v in sums.items():
+        new[k] = ca.if_else(wrap, ca.DM.zeros(v.shape), v)
+        new[k + "_w"] = ca.if_else(wrap, v, dRt @ st["fa_w"] if k == "fa" else st[k + "_w"])
+    r3 = kin.quat_mul(r0, kin.r03(q))                                  # eq. (18)
+    w3_out = ca.if_else(ug3 > 0, w3, R30 @ w0 + J @ dq)
+    # IMU0's specific force moved to the joint-axes intersection (centripetal term; the
+    # angular-acceleration term is left, as the paper leaves E_r domega0): the controller's acc0.
+    acc0_O = ca.if_else(ua0 > 0, f0, ca.if_else(u3 > 0, R03 @ f3,
+                                                 kin.quat_rotmat(r0).T @ (-g_I)))
+    out = ca.vertcat(r0, w0, kin.quat_rate(r0, w0), r3, w3_out, dq, acc0_O, q)
+    tick = ca.Function("mekf_tick", [xs, sens, flags, est], [_pack_state(new), out],
+                       ["state", "sensors", "flags", "est"], ["state_next", "out"])
+
+    # ---- mekf_cov: P <- Phi P Phi^T + Q over the window --------------------------------------
+    P = unpack_P(st["P"])
+    own = st["own_gyro"]
+    R03s = kin.quat_rotmat(kin.r03(st["q_prev"]))
+    F = ca.vertcat(ca.horzcat(-kin.skew(st["omega0"]), -own * I3, (own - 1) * R03s, Z3),
+                   ca.SX.zeros(6, N_ERR),
+                   ca.horzcat(Z3, Z3, Z3, -I3 / e["accel_gm_tau"]))
+    Phi = ca.SX.eye(N_ERR) + F * Tw
+    qg = e["gyro_noise"] ** 2 * Tw
+    qb = e["gyro_bias_rw"] ** 2 * Tw
+    qa = e["accel_gm_sigma"] ** 2 * (2 * Tw / e["accel_gm_tau"])      # 1 - phi^2, first order
+    Q = ca.diag(ca.vertcat(qg, qg, qg, qb, qb, qb, qb, qb, qb, qa, qa, qa))
+    cov = ca.Function("mekf_cov", [xs, est], [_pack_state(dict(st, P=_pack(Phi @ P @ Phi.T + Q)))],
+                      ["state", "est"], ["state_next"])
+
+    # ---- mekf_gyro: IMU3's gyro through the encoders ----------------------------------------
+    n1 = ca.fmax(st["gn_w"], 1)
+    Rm = ca.reshape(st["gR_w"], 3, 3).T / n1
+    H1 = ca.horzcat(Z3, -Rm, I3, Z3)
+    innov1 = st["gz_w"] / n1 - (-Rm @ b0 + b3)
+    R1 = (sg2 + senc2) / n1 * I3
+    P1, dx1 = _block_update(P, H1, R1, innov1, ca.if_else(st["gn_w"] > 0, 1, 0))
+    gyro = ca.Function("mekf_gyro", [xs, est],
+                       [_pack_state(dict(_reset(st, dx1), P=_pack(P1), gn_w=0))],
+                       ["state", "est"], ["state_next"])
+
+    # ---- mekf_acc: gravity reference --------------------------------------------------------
+    n2 = ca.fmax(st["fn_w"], 1)
+    z2 = st["fa_w"] / n2
+    R0 = kin.quat_rotmat(st["r0"])
+    v = R0.T @ (st["acc"] - g_I)
+    H2 = ca.horzcat(kin.skew(v), Z3, Z3, R0.T)
+    dev = e["accel_inflation"] * (ca.norm_2(z2) - g)
+    rate = e["rate_inflation"] * st["fw_w"] / n2
+    R2 = (sa2 / n2 + dev ** 2 + rate ** 2) * I3
+    P2, dx2 = _block_update(P, H2, R2, z2 - v, ca.if_else(st["fn_w"] > 0, 1, 0))
+    accf = ca.Function("mekf_acc", [xs, est],
+                       [_pack_state(dict(_reset(st, dx2), P=_pack(P2), fn_w=0))],
+                       ["state", "est"], ["state_next"])
+
+    # ---- mekf_init: tilt from the accelerometer(s), yaw zero -------------------------------
+    # eq. (6) with psi = 0: f/|f| = [-sin(theta) cos(phi), sin(phi), cos(theta) cos(phi)]
+    q0 = ca.if_else(ue > 0, sn["q"], ca.DM.zeros(3))
+    R03_0 = kin.quat_rotmat(kin.r03(q0))
+    n0 = ua0 + ua3 * ue
+    fi = (ua0 * sn["acc0"] + ua3 * ue * (R03_0 @ sn["acc3"])) / ca.fmax(n0, 1)
+    fi = ca.if_else(n0 > 0, fi, ca.vertcat(-g, 0, 0))                 # none: nominal, x0 down
+    fnrm = fi / ca.norm_2(fi)
+    phi0 = ca.asin(ca.fmin(ca.fmax(fnrm[1], -1), 1))
+    theta0 = ca.atan2(-fnrm[0], fnrm[2])
+    r00 = kin.r_I0_euler(phi0, theta0, 0)
+    s_t, s_b, s_a = e["init_tilt_sigma"], e["init_bias_sigma"], e["init_accel_sigma"]
+    yaw_sigma = 1e-3                                                   # yaw is defined as 0
+    R0i = kin.quat_rotmat(r00)
+    P0 = ca.SX.zeros(N_ERR, N_ERR)
+    P0[0:3, 0:3] = R0i.T @ ca.diag(ca.vertcat(s_t ** 2, s_t ** 2, yaw_sigma ** 2)) @ R0i
+    for i in range(3, 9):
+        P0[i, i] = s_b ** 2
+    for i in range(9, 12):
+        P0[i, i] = s_a ** 2
+    zero = {n: ca.SX.zeros(k) for n, k, _ in STATE_FIELDS}
+    x0 = _pack_state(dict(zero, r0=r00, P=_pack(P0), q_prev=q0, own_gyro=1))
+    initf = ca.Function("mekf_init", [sens, flags, est], [x0], ["sensors", "flags", "est"],
+                        ["state"])
+    return {"mekf_tick": tick, "mekf_cov": cov, "mekf_gyro": gyro, "mekf_acc": accf,
+            "mekf_init": initf}
+
+
+class MekfReference:
+    """The MEKF on numbers: the CasADi graphs run in the order of SCHEDULE (as the C does)."""
+
+    def __init__(self, model: GimbalModel, est: np.ndarray | None = None):
+        self.f = mekf_functions(model)
+        self.est = estimator_vector(model.params) if est is None else est
+        self._phase = state_slice("phase")
+
+    def init(self, sensors, flags) -> np.ndarray:
+        return np.array(self.f["mekf_init"](sensors, flags, self.est)).ravel()
+
+    def step(self, state, sensors, flags):
+        state, out = self.f["mekf_tick"](state, sensors, flags, self.est)
+        state = np.array(state).ravel()
+        k = SCHEDULE.get(int(round(state[self._phase][0])))
+        if k:
+            state = np.array(self.f[k](state, self.est)).ravel()
+        return state, np.array(out).ravel()
+
+
+def gimbal_step_function(model: GimbalModel, mekf: dict | None = None) -> ca.Function:
+    """The whole 1 kHz tick as one graph: mekf_tick, then the controller on its outputs.
+
+    (state, sensors, flags, rt, est, r3d, omega3d) -> (state', out, tau, tau_ff, tau_fb, singular)
+    One graph so that the two share the trigonometry of q; the scheduled MEKF kernels run after
+    it, exactly as in MekfReference.step."""
+    from .controller import N_RUNTIME, controller_function
+    mekf = mekf or mekf_functions(model)
+    ctrl = controller_function(model)
+    S = ca.SX.sym
+    xs, sens, flags, est = S("state", N_STATE), S("sensors", 15), S("flags", 5), S("est", N_EST)
+    rt, r3d, w3d = S("rt", N_RUNTIME), S("r3d", 4), S("omega3d", 3)
+    x1, out = mekf["mekf_tick"](xs, sens, flags, est)
+    o = _split(out, OUTPUT_FIELDS)
+    tau, tau_ff, tau_fb, sing = ctrl(o["q"], o["dq"], o["r0"], o["acc0"], o["omega3"], r3d, w3d,
+                                     rt)
+    return ca.Function("gimbal_step", [xs, sens, flags, rt, est, r3d, w3d],
+                       [x1, out, tau, tau_ff, tau_fb, sing],
+                       ["state", "sensors", "flags", "rt", "est", "r3d", "omega3d"],
+                       ["state_next", "out", "tau", "tau_ff", "tau_fb", "singular"])
