@@ -1,7 +1,11 @@
 """The two-IMU multiplicative extended Kalman filter (docs/mekf.md), as CasADi graphs.
 
-Error state (12): attitude error dtheta of r_I^0 in frame 0, IMU0 gyro bias b0, IMU3 gyro bias
-b3, handle acceleration a (inertial frame, Gauss-Markov). Multi-rate: the attitude is propagated
+Error state (15): attitude error dtheta of r_I^0 in frame 0, IMU0 gyro bias b0, IMU3 gyro bias
+b3, and the handle's velocity v and position p (inertial frame). The accelerometers drive v and p
+(strapdown: dv/dt = R_I^0 f + g_I), and the handle's translation is bounded: a pseudo-measurement
+p = 0 each window, whose covariance grows when the operator accelerates. A tilt error makes p run
+away quadratically (g dtheta t^2 / 2), so tilt is observed without ever mistaking a handle
+acceleration, however long it lasts, for gravity. Multi-rate: the attitude is propagated
 every 1 ms tick; the covariance and the two measurement blocks run once per window of
 ``WINDOW`` ticks, each on its own tick of the window (``SCHEDULE``), so no tick carries more than
 one of them. Each piece is one CasADi graph serving the Python reference and the generated C:
@@ -34,7 +38,7 @@ __all__ = ["STATE_FIELDS", "ESTIMATOR_FIELDS", "SENSOR_FIELDS", "OUTPUT_FIELDS",
            "N_STATE", "N_EST", "estimator_vector", "mekf_functions", "unpack_P", "VALID_BITS",
            "state_slice", "WINDOW", "SCHEDULE", "MekfReference"]
 
-N_ERR = 12
+N_ERR = 15
 N_P = N_ERR * (N_ERR + 1) // 2
 
 # gimbal_state (field, size, comment): everything that persists between ticks.
@@ -42,7 +46,8 @@ STATE_FIELDS = [
     ("r0", 4, "base attitude estimate r_I^0 (w x y z)"),
     ("b0", 3, "IMU0 gyro bias [rad/s]"),
     ("b3", 3, "IMU3 gyro bias [rad/s]"),
-    ("acc", 3, "handle acceleration estimate, inertial frame [m/s^2]"),
+    ("vel", 3, "handle velocity, inertial frame [m/s]"),
+    ("pos", 3, "handle position, inertial frame [m]"),
     ("P", N_P, "error covariance, upper triangle row by row (dtheta, b0, b3, a)"),
     ("q_prev", 3, "last encoder sample [rad]"),
     ("dq", 3, "filtered joint rates [rad/s]"),
@@ -50,6 +55,7 @@ STATE_FIELDS = [
     ("R30_prev", 9, "last R_3^0 (row-major)"),
     ("J_prev", 9, "last J3w (row-major)"),
     ("omega0", 3, "last bias-corrected base rate, frame 0 [rad/s]"),
+    ("omega3_prev", 3, "last bias-corrected camera rate, frame 3 [rad/s]"),
     ("prev_ok", 1, "1 when the *_prev gyro terms are valid"),
     ("phase", 1, "tick within the update window (0 .. WINDOW-1)"),
     ("own_gyro", 1, "1 while propagating with IMU0's gyro, 0 on the IMU3 fallback"),
@@ -78,14 +84,14 @@ ESTIMATOR_FIELDS = [
     ("gyro_noise", 1, "gyro noise density [rad/s/sqrt(Hz)]"),
     ("gyro_bias_rw", 1, "gyro bias random walk [rad/s/sqrt(s)]"),
     ("accel_noise", 1, "accelerometer noise density [m/s^2/sqrt(Hz)]"),
-    ("accel_gm_sigma", 1, "handle acceleration std (Gauss-Markov) [m/s^2]"),
-    ("accel_gm_tau", 1, "handle acceleration correlation time [s]"),
-    ("accel_inflation", 1, "R_acc growth with | |f| - g | [-]"),
-    ("rate_inflation", 1, "R_acc growth with |omega|^2 [m]"),
+    ("accel_model_noise", 1, "unmodelled acceleration (lever arms) [m/s^2/sqrt(Hz)]"),
+    ("handle_position_sigma", 1, "bound on the handle's excursion [m]"),
+    ("accel_inflation", 1, "growth of the bound with | |f| - g | [s^2]"),
+    ("rate_inflation", 1, "growth of the bound with |omega|^2 [m s^2]"),
     ("dq_filter_tau", 1, "encoder differentiator time constant [s]"),
     ("init_tilt_sigma", 1, "initial tilt std [rad]"),
     ("init_bias_sigma", 1, "initial gyro bias std [rad/s]"),
-    ("init_accel_sigma", 1, "initial handle acceleration std [m/s^2]"),
+    ("init_velocity_sigma", 1, "initial handle velocity std [m/s]"),
     ("gyro_range", 1, "gyro full scale: larger samples are rejected [rad/s]"),
     ("accel_range", 1, "accelerometer full scale: larger samples are rejected [m/s^2]"),
     ("encoder_resolution", 1, "encoder step [rad]"),
@@ -108,10 +114,10 @@ def estimator_vector(params: Params) -> np.ndarray:
                 gyro_range=s.gyro_range * d2r, accel_range=s.accel_range,
                 encoder_resolution=2 * np.pi / 2 ** s.encoder_bits,
                 **{f: getattr(e, f) for f in ("gyro_noise", "gyro_bias_rw", "accel_noise",
-                                              "accel_gm_sigma", "accel_gm_tau",
+                                              "accel_model_noise", "handle_position_sigma",
                                               "accel_inflation", "rate_inflation",
                                               "dq_filter_tau", "init_tilt_sigma",
-                                              "init_bias_sigma", "init_accel_sigma")})
+                                              "init_bias_sigma", "init_velocity_sigma")})
     return np.concatenate([np.atleast_1d(np.asarray(vals[n], float)) for n, _, _ in
                            ESTIMATOR_FIELDS])
 
@@ -178,7 +184,7 @@ def _reset(st, dx):
     """Fold the error-state correction into the nominal state (quaternion renormalised)."""
     r0 = kin.quat_mul(st["r0"], ca.vertcat(1, dx[0:3] / 2))
     return dict(st, r0=r0 / ca.norm_2(r0), b0=st["b0"] + dx[3:6], b3=st["b3"] + dx[6:9],
-                acc=st["acc"] + dx[9:12])
+                vel=st["vel"] + dx[9:12], pos=st["pos"] + dx[12:15])
 
 
 def _pack_state(d):
@@ -234,15 +240,23 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     n_acc = ua0 + u3
     g2 = ca.if_else(n_acc > 0, 1, 0)
     f = (ua0 * f0 + u3 * (R03 @ f3)) / ca.fmax(n_acc, 1)
-    acc = (1 - Ts / e["accel_gm_tau"]) * st["acc"]
+    # Strapdown translation of the joint-axes intersection. The lever-arm term domega x r
+    # integrates exactly over the tick to (omega_k - omega_{k-1}) x r, so no differentiated gyro
+    # is needed. (Held when no accelerometer is valid.)
+    dv0 = f0 * Ts - ca.cross(w0 - st["omega0"], e["imu0_position"])
+    dv3 = R03 @ (f3 * Ts - ca.cross(w3 - st["omega3_prev"], e["imu3_position"]))
+    dv = (ua0 * dv0 + u3 * dv3) / ca.fmax(n_acc, 1)
+    vel = st["vel"] + g2 * (kin.quat_rotmat(r0) @ dv + g_I * Ts)
+    pos = st["pos"] + Ts * vel
     sums = dict(gz=st["gz"] + g1 * z1, gR=st["gR"] + g1 * _rotmat_rows(Rbar), gn=st["gn"] + g1,
                 fa=dRt @ st["fa"] + g2 * f, fn=st["fn"] + g2, fw=st["fw"] + g2 * ca.dot(w0, w0))
     phase = st["phase"] + 1
     wrap = phase >= WINDOW
-    new = dict(st, r0=r0, acc=acc, q_prev=q, dq=dq, m_prev=m, R30_prev=_rotmat_rows(R30),
+    new = dict(st, r0=r0, pos=pos, vel=vel, q_prev=q, dq=dq, m_prev=m, R30_prev=_rotmat_rows(R30),
                J_prev=_rotmat_rows(J), prev_ok=ug0 * ug3 * ue, own_gyro=ug0,
                phase=ca.if_else(wrap, 0, phase))
     new["omega0"] = ca.if_else(ug0 > 0, sn["omega0"] - b0, w0)
+    new["omega3_prev"] = w3
     for k, v in sums.items():
         new[k] = ca.if_else(wrap, ca.DM.zeros(v.shape), v)
         new[k + "_w"] = ca.if_else(wrap, v, dRt @ st["fa_w"] if k == "fa" else st[k + "_w"])
@@ -260,21 +274,24 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     P = unpack_P(st["P"])
     own = st["own_gyro"]
     R03s = kin.quat_rotmat(kin.r03(st["q_prev"]))
-    F = ca.vertcat(ca.horzcat(-kin.skew(st["omega0"]), -own * I3, (own - 1) * R03s, Z3),
+    R0c = kin.quat_rotmat(st["r0"])
+    fbar = st["fa_w"] / ca.fmax(st["fn_w"], 1)                        # window mean, frame 0
+    F = ca.vertcat(ca.horzcat(-kin.skew(st["omega0"]), -own * I3, (own - 1) * R03s, Z3, Z3),
                    ca.SX.zeros(6, N_ERR),
-                   ca.horzcat(Z3, Z3, Z3, -I3 / e["accel_gm_tau"]))
+                   ca.horzcat(-R0c @ kin.skew(fbar), Z3, Z3, Z3, Z3),    # dv' = -R [f]x dtheta
+                   ca.horzcat(Z3, Z3, Z3, I3, Z3))                      # dp' = dv
     Phi = ca.SX.eye(N_ERR) + F * Tw
     qg = e["gyro_noise"] ** 2 * Tw
     qb = e["gyro_bias_rw"] ** 2 * Tw
-    qa = e["accel_gm_sigma"] ** 2 * (2 * Tw / e["accel_gm_tau"])      # 1 - phi^2, first order
-    Q = ca.diag(ca.vertcat(qg, qg, qg, qb, qb, qb, qb, qb, qb, qa, qa, qa))
+    qv = (e["accel_noise"] ** 2 + e["accel_model_noise"] ** 2) * Tw
+    Q = ca.diag(ca.vertcat(qg, qg, qg, qb, qb, qb, qb, qb, qb, qv, qv, qv, 0, 0, 0))
     cov = ca.Function("mekf_cov", [xs, est], [_pack_state(dict(st, P=_pack(Phi @ P @ Phi.T + Q)))],
                       ["state", "est"], ["state_next"])
 
     # ---- mekf_gyro: IMU3's gyro through the encoders ----------------------------------------
     n1 = ca.fmax(st["gn_w"], 1)
     Rm = ca.reshape(st["gR_w"], 3, 3).T / n1
-    H1 = ca.horzcat(Z3, -Rm, I3, Z3)
+    H1 = ca.horzcat(Z3, -Rm, I3, Z3, Z3)
     innov1 = st["gz_w"] / n1 - (-Rm @ b0 + b3)
     R1 = (sg2 + senc2) / n1 * I3
     P1, dx1 = _block_update(P, H1, R1, innov1, ca.if_else(st["gn_w"] > 0, 1, 0))
@@ -282,16 +299,13 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
                        [_pack_state(dict(_reset(st, dx1), P=_pack(P1), gn_w=0))],
                        ["state", "est"], ["state_next"])
 
-    # ---- mekf_acc: gravity reference --------------------------------------------------------
+    # ---- mekf_acc: the accelerometers' gravity reference, through the bounded translation ----
     n2 = ca.fmax(st["fn_w"], 1)
-    z2 = st["fa_w"] / n2
-    R0 = kin.quat_rotmat(st["r0"])
-    v = R0.T @ (st["acc"] - g_I)
-    H2 = ca.horzcat(kin.skew(v), Z3, Z3, R0.T)
-    dev = e["accel_inflation"] * (ca.norm_2(z2) - g)
+    dev = e["accel_inflation"] * (ca.norm_2(st["fa_w"] / n2) - g)
     rate = e["rate_inflation"] * st["fw_w"] / n2
-    R2 = (sa2 / n2 + dev ** 2 + rate ** 2) * I3
-    P2, dx2 = _block_update(P, H2, R2, z2 - v, ca.if_else(st["fn_w"] > 0, 1, 0))
+    R2 = (e["handle_position_sigma"] ** 2 + dev ** 2 + rate ** 2) * I3
+    H2 = ca.horzcat(Z3, Z3, Z3, Z3, I3)
+    P2, dx2 = _block_update(P, H2, R2, -st["pos"], ca.if_else(st["fn_w"] > 0, 1, 0))
     accf = ca.Function("mekf_acc", [xs, est],
                        [_pack_state(dict(_reset(st, dx2), P=_pack(P2), fn_w=0))],
                        ["state", "est"], ["state_next"])
@@ -307,15 +321,16 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     phi0 = ca.asin(ca.fmin(ca.fmax(fnrm[1], -1), 1))
     theta0 = ca.atan2(-fnrm[0], fnrm[2])
     r00 = kin.r_I0_euler(phi0, theta0, 0)
-    s_t, s_b, s_a = e["init_tilt_sigma"], e["init_bias_sigma"], e["init_accel_sigma"]
+    s_t, s_b, s_a = e["init_tilt_sigma"], e["init_bias_sigma"], e["init_velocity_sigma"]
     yaw_sigma = 1e-3                                                   # yaw is defined as 0
     R0i = kin.quat_rotmat(r00)
     P0 = ca.SX.zeros(N_ERR, N_ERR)
     P0[0:3, 0:3] = R0i.T @ ca.diag(ca.vertcat(s_t ** 2, s_t ** 2, yaw_sigma ** 2)) @ R0i
     for i in range(3, 9):
         P0[i, i] = s_b ** 2
-    for i in range(9, 12):
-        P0[i, i] = s_a ** 2
+    for i in range(9, 12):                  # held still at power-up
+        P0[i, i] = s_a ** 2                 # velocity [m/s]
+        P0[i + 3, i + 3] = (s_a * 0.1) ** 2  # position [m]
     zero = {n: ca.SX.zeros(k) for n, k, _ in STATE_FIELDS}
     x0 = _pack_state(dict(zero, r0=r00, P=_pack(P0), q_prev=q0, own_gyro=1))
     initf = ca.Function("mekf_init", [sens, flags, est], [x0], ["sensors", "flags", "est"],

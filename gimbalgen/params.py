@@ -88,14 +88,14 @@ class Estimator:
     gyro_noise: float          # rad/s/sqrt(Hz)
     gyro_bias_rw: float        # rad/s/sqrt(s)
     accel_noise: float         # m/s^2/sqrt(Hz)
-    accel_gm_sigma: float      # m/s^2, handle acceleration (Gauss-Markov) standard deviation
-    accel_gm_tau: float        # s, its correlation time
-    accel_inflation: float     # -, R_acc grows with (accel_inflation * (|f| - g))^2
-    rate_inflation: float      # m, R_acc grows with (rate_inflation * |omega|^2)^2
+    accel_model_noise: float   # m/s^2/sqrt(Hz), unmodelled acceleration (lever-arm terms)
+    handle_position_sigma: float  # m, bound on the handle's excursion (pseudo-measurement)
+    accel_inflation: float     # s^2, the bound grows with (accel_inflation * (|f| - g))^2
+    rate_inflation: float      # m s^2, the bound grows with (rate_inflation * |omega|^2)^2
     dq_filter_tau: float       # s, time constant of the encoder differentiator
     init_tilt_sigma: float     # rad
     init_bias_sigma: float     # rad/s
-    init_accel_sigma: float    # m/s^2
+    init_velocity_sigma: float  # m/s
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,188 @@
+"""Closed loop with everything real (issue 4): simulated sensors -> generated MEKF -> generated
+controller -> full plant; plus the estimator comparisons on the same sensor stream.
+
+The run starts with the handle held still for ``t_still`` seconds (power-up: the filter
+initialises from the first sample and converges); errors count from the start of the motion.
+"""
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from . import kinematics as kin
+from .jit import compile_function
+from .mekf import state_slice
+from .model import GimbalModel
+from .scenario import Scenario, get_scenario
+from .sensors import TRUTH_FIELDS, SensorSim, split_truth, truth_expressions
+from .sim import N_X, _pieces, _rk4, initial_state, wrap_angle
+
+__all__ = ["EstRun", "run_closed_loop_mekf", "estimator_errors", "mahony", "run_mekf_offline",
+           "jitter_rms", "summarise_camera"]
+
+N_TRUTH = sum(n for _, n in TRUTH_FIELDS)
+DEG = 180 / np.pi
+
+
+@functools.lru_cache(maxsize=4)
+def _compiled(model: GimbalModel, scenario_name: str, n_sub: int):
+    sc = get_scenario(scenario_name)
+    Ts = model.params.controller.Ts
+    rhs, _, _ = _pieces(model, sc)
+    x, t, tau = ca.SX.sym("x", N_X), ca.SX.sym("t"), ca.SX.sym("tau", 3)
+    tr = truth_expressions(model, sc, x, t, tau)
+    r3 = tr[N_TRUTH - 4:]
+    err = wrap_angle(kin.abg_from_quat(r3) - kin.abg_from_quat(x[6:10]))
+    truth = ca.Function("truth", [x, t, tau], [tr, sc.omega3d(t), err])
+    X, Tk, TAU = ca.MX.sym("x", N_X), ca.MX.sym("t"), ca.MX.sym("tau", 3)
+    xn = _rk4(rhs, X, Tk, TAU, Ts, n_sub)
+    step = ca.Function(f"gg_est_{scenario_name}_{n_sub}", [X, Tk, TAU],
+                       [xn, *truth(xn, Tk + Ts, TAU)])
+    return compile_function(step), compile_function(
+        ca.Function(f"gg_truth_{scenario_name}", [x, t, tau], truth.call([x, t, tau])))
+
+
+@dataclass
+class EstRun:
+    t: np.ndarray            # s, negative during the still start
+    err_abg: np.ndarray      # rad, camera attitude error (true r_I^3 vs r_{I,d}^3)
+    r0_true: np.ndarray
+    r0_est: np.ndarray
+    tau: np.ndarray
+    status: np.ndarray
+    sensors: np.ndarray      # the sensor stream, (n, 15)
+    turn_on: dict
+
+
+def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "float",
+                         t_still: float = 2.0, valid: int | None = None, seed: int | None = None,
+                         n_sub: int = 5) -> EstRun:
+    from .codegen.cffi_build import load_generated
+    params = model.params
+    Ts = params.controller.Ts
+    mod = load_generated(params, real)
+    ffi, lib = mod.ffi, mod.lib
+    p = ffi.new("gimbal_params*")
+    lib.gimbal_params_default(p)
+    st, sens = ffi.new("gimbal_state*"), ffi.new("gimbal_sensors*")
+    sp, out = ffi.new("gimbal_setpoint*"), ffi.new("gimbal_ctrl_output*")
+    valid = lib.GIMBAL_VALID_ALL if valid is None else valid
+    step, truth_fn = _compiled(model, scenario.name, n_sub)
+    sim = SensorSim(params, seed)
+    n = int(round((scenario.duration + t_still) / Ts))
+    t0 = -t_still
+    x = initial_state(model, scenario)
+    tr, w3d, err = (np.array(v).ravel() for v in truth_fn(x, t0, np.zeros(3)))
+    dtype = np.float32 if real == "float" else np.float64
+    sens_buf = np.frombuffer(ffi.buffer(sens, 15 * np.dtype(dtype).itemsize), dtype=dtype)
+    r0_view = np.frombuffer(ffi.buffer(st, 4 * np.dtype(dtype).itemsize), dtype=dtype)
+    assert state_slice("r0") == slice(0, 4)
+    sens.valid = valid
+    T, E, R0t, R0e, TAU, STA, SEN = (np.empty(n), np.empty((n, 3)), np.empty((n, 4)),
+                                     np.empty((n, 4)), np.empty((n, 3)),
+                                     np.empty(n, np.uint32), np.empty((n, 15)))
+    for k in range(n):
+        t = t0 + k * Ts
+        truth = split_truth(tr)
+        z = sim.sample(truth)
+        sens_buf[:] = z
+        if k == 0:
+            lib.gimbal_state_init(st, p, sens)
+        sp.r3d[0:4] = [float(v) for v in x[6:10]]
+        sp.omega3d[0:3] = [float(v) for v in w3d]
+        STA[k] = lib.gimbal_step(st, p, sens, sp, out)
+        tau = np.array(list(out.tau))
+        T[k], E[k], R0t[k], R0e[k], TAU[k], SEN[k] = t, err, truth["r0"], r0_view, tau, z
+        x, tr, w3d, err = (np.array(v).ravel() for v in step(x, t, tau))
+    return EstRun(T, E, R0t, R0e, TAU, STA, SEN, sim.turn_on)
+
+
+def estimator_errors(t, r0_true, r0_est, t_from: float = 0.0) -> dict:
+    """Attitude error of r_I^0 as a rotation vector in the inertial frame: horizontal (about x_I,
+    y_I: the tilt) RMS and max, and the drift about the vertical z_I (slope of a line fit)."""
+    sel = t >= t_from
+    e = []
+    for rt, re in zip(r0_true[sel], r0_est[sel]):
+        d = kin.numeric(kin.quat_mul(kin.quat_conj(rt), re))
+        d = d if d[0] >= 0 else -d
+        e.append(kin.numeric(kin.quat_rotmat(rt)) @ (2 * d[1:]))
+    e = np.array(e) * DEG
+    h = np.hypot(e[:, 0], e[:, 1])
+    slope = np.polyfit(t[sel], e[:, 2], 1)[0] * 60
+    return {"horizontal_rms_deg": float(np.sqrt(np.mean(h ** 2))),
+            "horizontal_max_deg": float(h.max()),
+            "vertical_drift_deg_per_min": float(slope)}
+
+
+def run_mekf_offline(model: GimbalModel, sensors: np.ndarray, valid: int, real: str = "double"):
+    """The generated MEKF alone on a recorded sensor stream; returns r_I^0 per sample."""
+    from .codegen.cffi_build import load_generated
+    mod = load_generated(model.params, real)
+    ffi, lib = mod.ffi, mod.lib
+    p, st = ffi.new("gimbal_params*"), ffi.new("gimbal_state*")
+    sens, out = ffi.new("gimbal_sensors*"), ffi.new("gimbal_mekf_output*")
+    lib.gimbal_params_default(p)
+    dtype = np.float32 if real == "float" else np.float64
+    sens_buf = np.frombuffer(ffi.buffer(sens, 15 * np.dtype(dtype).itemsize), dtype=dtype)
+    r0_view = np.frombuffer(ffi.buffer(st, 4 * np.dtype(dtype).itemsize), dtype=dtype)
+    sens.valid = valid
+    r0 = np.empty((len(sensors), 4))
+    for k, z in enumerate(sensors):
+        sens_buf[:] = z
+        if k == 0:
+            lib.gimbal_state_init(st, p, sens)
+        lib.gimbal_mekf_step(st, p, sens, out)
+        r0[k] = r0_view
+    return r0
+
+
+def mahony(sensors: np.ndarray, Ts: float, g: float, kp: float = 0.5, ki: float = 0.05,
+           gate: float = 0.1) -> np.ndarray:
+    """Mahony's complementary filter on IMU0 alone, as in the usual open-source gimbal firmware:
+    proportional-integral correction of the gyro by the accelerometer's gravity direction,
+    applied only while | |f| - g | < gate g. Initialised like the MEKF (tilt from the first
+    sample, yaw zero). Returns r_I^0 per sample."""
+    f = sensors[0, 3:6] / np.linalg.norm(sensors[0, 3:6])
+    r = kin.numeric(kin.r_I0_euler(np.arcsin(np.clip(f[1], -1, 1)), np.arctan2(-f[0], f[2]), 0))
+    b = np.zeros(3)
+    out = np.empty((len(sensors), 4))
+    for k, z in enumerate(sensors):
+        w, a = z[0:3], z[3:6]
+        w0, x, y, zz = r
+        up = np.array([2 * (x * zz - w0 * y), 2 * (y * zz + w0 * x), w0 * w0 - x * x - y * y + zz * zz])
+        na = np.linalg.norm(a)
+        e = np.cross(a / na, up) if abs(na - g) < gate * g else np.zeros(3)
+        b -= ki * e * Ts
+        om = w - b + kp * e
+        th = om * Ts
+        dq = np.r_[1 - th @ th / 8, th / 2]
+        r = np.array([r[0] * dq[0] - r[1:] @ dq[1:],
+                      *(r[0] * dq[1:] + dq[0] * r[1:] + np.cross(r[1:], dq[1:]))])
+        r /= np.linalg.norm(r)
+        out[k] = r
+    return out
+
+
+def jitter_rms(t, e, f_cut: float = 1.0) -> np.ndarray:
+    """RMS of each column of e above f_cut [Hz] (FFT brick-wall high-pass, mean removed)."""
+    dt = t[1] - t[0]
+    E = np.fft.rfft(e - e.mean(axis=0), axis=0)
+    fr = np.fft.rfftfreq(len(t), dt)
+    E[fr < f_cut] = 0
+    hp = np.fft.irfft(E, n=len(t), axis=0)
+    return np.sqrt(np.mean(hp ** 2, axis=0))
+
+
+def summarise_camera(run: EstRun, t_from: float = 0.0) -> dict:
+    sel = run.t >= t_from
+    e = run.err_abg[sel] * DEG
+    names = ("alpha", "beta", "gamma")
+    drift = np.polyfit(run.t[sel], e[:, 2], 1)[0] * 60
+    return {"max_abs_error_deg": dict(zip(names, map(float, np.abs(e).max(axis=0)))),
+            "rms_error_deg": dict(zip(names, map(float, np.sqrt((e ** 2).mean(axis=0))))),
+            "max_abs_tau_Nm": [float(v) for v in np.abs(run.tau[sel]).max(axis=0)],
+            "jitter_rms_deg": dict(zip(names, map(float, jitter_rms(run.t[sel], e)))),
+            "gamma_drift_deg_per_min": float(drift)}

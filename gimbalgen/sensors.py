@@ -1,0 +1,103 @@
+"""Simulated sensors (issue 4): two ADIS16480/16485-class IMUs and 18-bit encoders, seeded.
+
+Truth comes from the exact kinematics of the plant (``truth_function``); this module adds what
+real sensors add. Per 1 kHz sample (Ts):
+* gyros: white noise of the angle random walk ARW [rad/sqrt(s)], sigma = ARW / sqrt(Ts); a
+  turn-on bias uniform in +-gyro_turn_on_bias per axis (not told to the filter); a bias random
+  walk whose 100 s spread equals the bias instability B: sigma_rw = B / sqrt(100 s) per sqrt(s);
+* accelerometers: white noise of the velocity random walk VRW, sigma = VRW / sqrt(Ts); a turn-on
+  bias uniform in +-accel_turn_on_bias, and a random walk of the bias instability the same way;
+* both clipped at full scale;
+* encoders: quantised to 2 pi / 2^bits.
+The specific forces include the lever arms exactly: f = R^T (ddp - g_I) + domega x r +
+omega x (omega x r) at each IMU's position (IMU3's angular acceleration includes ddq).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from . import kinematics as kin
+from .model import GimbalModel
+from .params import Params
+from .scenario import Scenario
+
+__all__ = ["TRUTH_FIELDS", "truth_expressions", "SensorSim"]
+
+TRUTH_FIELDS = [("r0", 4), ("omega0", 3), ("f0", 3), ("omega3", 3), ("f3", 3), ("q", 3),
+                ("dq", 3), ("r3", 4)]
+D2R = np.pi / 180
+
+
+def truth_expressions(model: GimbalModel, scenario: Scenario, x, t, tau):
+    """Exact sensor quantities at (x, t) with the torque tau acting (for ddq)."""
+    p = model.params
+    s = p.sensors
+    g_I = ca.DM([0, 0, -p.gravity])
+    r0, omega0, domega0, _, dp, ddp = scenario.base(t)
+    q, dq = x[0:3], x[3:6]
+    ddq = model.forward_dynamics(q, dq, tau, r0, omega0, domega0, dp, ddp)
+    R0 = kin.quat_rotmat(r0)
+    R03 = kin.quat_rotmat(kin.r03(q))
+    qs, dqs, ws = ca.SX.sym("q", 3), ca.SX.sym("dq", 3), ca.SX.sym("w", 3)
+    w3s = kin.omega3_I3(qs, dqs, ws)
+    # d/dt omega_3^{I3}(q, dq, omega0), the camera's angular acceleration in frame 3
+    ddqs, dws = ca.SX.sym("ddq", 3), ca.SX.sym("dw", 3)
+    dw3f = ca.Function("dw3", [qs, dqs, ws, ddqs, dws],
+                       [ca.jtimes(w3s, qs, dqs) + ca.jtimes(w3s, dqs, ddqs)
+                        + ca.jtimes(w3s, ws, dws)])
+    w3 = kin.omega3_I3(q, dq, omega0)
+    dw3 = dw3f(q, dq, omega0, ddq, domega0)
+    r_0, r_3 = ca.DM(s.imu0_position), ca.DM(s.imu3_position)
+    f0 = R0.T @ (ddp - g_I) + ca.cross(domega0, r_0) + ca.cross(omega0, ca.cross(omega0, r_0))
+    f3 = (R03.T @ R0.T @ (ddp - g_I) + ca.cross(dw3, r_3) + ca.cross(w3, ca.cross(w3, r_3)))
+    r3 = kin.fc(q, r0)
+    d = dict(r0=r0, omega0=omega0, f0=f0, omega3=w3, f3=f3, q=q, dq=dq, r3=r3)
+    return ca.vertcat(*[d[n] for n, _ in TRUTH_FIELDS])
+
+
+def split_truth(v: np.ndarray) -> dict:
+    out, k = {}, 0
+    for n, size in TRUTH_FIELDS:
+        out[n] = v[..., k:k + size]
+        k += size
+    return out
+
+
+@dataclass
+class SensorSim:
+    """Seeded noise, biases and quantisation on top of the truth (module docstring)."""
+    params: Params
+    seed: int | None = None
+
+    def __post_init__(self):
+        s = self.params.sensors
+        self.Ts = self.params.controller.Ts
+        self.rng = np.random.default_rng(s.seed if self.seed is None else self.seed)
+        g0 = 9.80665e-3                                     # m/s^2 per mg
+        self.sg = s.gyro_arw * D2R / 60 / np.sqrt(self.Ts)
+        self.sa = s.accel_vrw / 60 / np.sqrt(self.Ts)
+        self.sgb = s.gyro_bias_instability * D2R / 3600 / np.sqrt(100.0) * np.sqrt(self.Ts)
+        self.sab = s.accel_bias_instability * g0 / np.sqrt(100.0) * np.sqrt(self.Ts)
+        u = lambda a: self.rng.uniform(-a, a, 3)            # noqa: E731
+        self.bg0, self.bg3 = u(s.gyro_turn_on_bias * D2R), u(s.gyro_turn_on_bias * D2R)
+        self.ba0, self.ba3 = u(s.accel_turn_on_bias * g0), u(s.accel_turn_on_bias * g0)
+        self.turn_on = dict(gyro0=self.bg0.copy(), gyro3=self.bg3.copy(), acc0=self.ba0.copy(),
+                            acc3=self.ba3.copy())
+        self.res = 2 * np.pi / 2 ** s.encoder_bits
+        self.wmax, self.amax = s.gyro_range * D2R, s.accel_range
+
+    def sample(self, truth: dict) -> np.ndarray:
+        """One sample: [omega0, acc0, omega3, acc3, q] (15) as the sensors report them."""
+        n = self.rng.normal
+        for b, sd in ((self.bg0, self.sgb), (self.bg3, self.sgb), (self.ba0, self.sab),
+                      (self.ba3, self.sab)):
+            b += n(0, sd, 3)
+        w0 = np.clip(truth["omega0"] + self.bg0 + n(0, self.sg, 3), -self.wmax, self.wmax)
+        w3 = np.clip(truth["omega3"] + self.bg3 + n(0, self.sg, 3), -self.wmax, self.wmax)
+        a0 = np.clip(truth["f0"] + self.ba0 + n(0, self.sa, 3), -self.amax, self.amax)
+        a3 = np.clip(truth["f3"] + self.ba3 + n(0, self.sa, 3), -self.amax, self.amax)
+        q = np.round(truth["q"] / self.res) * self.res
+        return np.concatenate([w0, a0, w3, a3, q])
