@@ -21,13 +21,28 @@ def _cmd_simulate(a) -> int:
     summary, results = simulate_paper(model, scenario, a.variant or None,
                                       integration_check=not a.no_integration_check,
                                       controller=a.controller)
-    summary_to_json(summary, out / "summary.json")
     files = [] if a.no_plots or "proposed" not in results else write_plots(out, scenario, results)
+    if a.estimator == "mekf":
+        from .report import simulate_estimators, write_estimator_plot
+        res = simulate_estimators(model, scenario)
+        summary["variants"]["proposed_mekf"] = res["proposed_mekf"]
+        summary["estimators"] = res["estimators"]
+        if not a.no_plots:
+            files.append(write_estimator_plot(out, res["series"]))
+    summary_to_json(summary, out / "summary.json")
     report = write_report(out, summary, files, params)
     for n, v in summary["variants"].items():
         m = v["max_abs_error_deg"]
         print(f"{n:24s} max |error| alpha {m['alpha']:7.3f}  beta {m['beta']:7.3f}  "
               f"gamma {m['gamma']:7.3f} deg")
+    for n, v in summary.get("estimators", {}).items():
+        print(f"estimator {n:16s} horizontal RMS {v['horizontal_rms_deg']:.3f} deg, max "
+              f"{v['horizontal_max_deg']:.3f} deg, vertical drift "
+              f"{v['vertical_drift_deg_per_min']:+.2f} deg/min")
+    if "proposed_mekf" in summary["variants"]:
+        j = summary["variants"]["proposed_mekf"]["jitter_rms_deg"]
+        print("proposed_mekf jitter above 1 Hz " + "  ".join(f"{k} {x:.3f}" for k, x in j.items())
+              + f" deg; gamma drift {summary['variants']['proposed_mekf']['gamma_drift_deg_per_min']:+.2f} deg/min")
     for n, v in summary.get("sil", {}).items():
         d = v["max_abs_diff_vs_reference_deg"]
         print(f"{n:24s} {a.controller} vs Python reference: max |diff| "
@@ -76,6 +91,8 @@ def main(argv=None) -> int:
     s.add_argument("--variant", action="append", help="only this variant (repeatable)")
     s.add_argument("--controller", default="python", choices=("python", "c-float", "c-double"),
                    help="reference graph, or the generated C in the loop (SIL)")
+    s.add_argument("--estimator", default="ideal", choices=("ideal", "mekf"),
+                   help="mekf: also run the closed loop with simulated sensors and the MEKF")
     s.add_argument("--no-plots", action="store_true")
     s.add_argument("--no-integration-check", action="store_true")
     s.set_defaults(func=_cmd_simulate)

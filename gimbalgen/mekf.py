@@ -36,7 +36,7 @@ from .params import Params
 
 __all__ = ["STATE_FIELDS", "ESTIMATOR_FIELDS", "SENSOR_FIELDS", "OUTPUT_FIELDS", "N_ERR",
            "N_STATE", "N_EST", "estimator_vector", "mekf_functions", "unpack_P", "VALID_BITS",
-           "state_slice", "WINDOW", "SCHEDULE", "MekfReference"]
+           "state_slice", "WINDOW", "SCHEDULE", "MekfReference", "N_P", "gimbal_step_function"]
 
 N_ERR = 15
 N_P = N_ERR * (N_ERR + 1) // 2

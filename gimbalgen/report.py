@@ -191,6 +191,16 @@ def write_report(out: Path, summary: dict, files: list[str], params: Params) -> 
         lines += ["", f"Integration error: RK4 with {ic['rk4_substep_s'][0] * 1e3:g} ms against "
                       f"{ic['rk4_substep_s'][1] * 1e3:g} ms sub-steps differs by at most "
                       f"{ic['max_abs_diff_error_deg']:.2e} deg in the angle errors."]
+    if "estimators" in summary:
+        lines += ["", "| estimator (r_I^0) | horizontal RMS [deg] | horizontal max [deg] | "
+                      "vertical drift [deg/min] |", "|---|---|---|---|"]
+        for n, v in summary["estimators"].items():
+            lines.append(f"| {n} | {v['horizontal_rms_deg']:.3f} | {v['horizontal_max_deg']:.3f} | "
+                         f"{v['vertical_drift_deg_per_min']:+.2f} |")
+        pm = summary["variants"]["proposed_mekf"]
+        lines += ["", "proposed_mekf jitter above 1 Hz [deg]: " + ", ".join(
+            f"{k} {x:.3f}" for k, x in pm["jitter_rms_deg"].items())
+            + f"; gamma drift {pm['gamma_drift_deg_per_min']:+.2f} deg/min"]
     lines += [""] + [f"![{f}]({f})" for f in files]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
@@ -199,3 +209,59 @@ def write_report(out: Path, summary: dict, files: list[str], params: Params) -> 
 
 def summary_to_json(summary: dict, path: Path) -> None:
     path.write_text(json.dumps(summary, indent=2) + "\n")
+
+
+def simulate_estimators(model: GimbalModel, scenario: Scenario, real: str = "float") -> dict:
+    """Issue 4: the closed loop with everything real and the three estimators on its sensors.
+
+    Returns {"proposed_mekf": {...}, "estimators": {...}, "series": {...} (for the plots)}."""
+    from .estsim import (estimator_errors, mahony, run_closed_loop_mekf, run_mekf_offline,
+                         summarise_camera)
+    from .mekf import VALID_BITS
+    run = run_closed_loop_mekf(model, scenario, real)
+    imu0 = sum(1 << VALID_BITS[n] for n in ("omega0", "acc0", "q"))
+    r_imu0 = run_mekf_offline(model, run.sensors, imu0, real)
+    r_mah = mahony(run.sensors, model.params.controller.Ts, model.params.gravity)
+    est = {"mekf": estimator_errors(run.t, run.r0_true, run.r0_est),
+           "mekf_imu0_only": estimator_errors(run.t, run.r0_true, r_imu0),
+           "mahony_imu0": estimator_errors(run.t, run.r0_true, r_mah)}
+    cam = dict(summarise_camera(run), description=f"sensors -> generated MEKF ({real}) -> "
+               "generated controller -> plant; errors from the start of the motion")
+    return {"proposed_mekf": cam, "estimators": est,
+            "series": {"run": run, "r0": {"mekf": run.r0_est, "mekf_imu0_only": r_imu0,
+                                          "mahony_imu0": r_mah}}}
+
+
+def write_estimator_plot(out: Path, series: dict) -> str:
+    plt = _plt()
+    run = series["run"]
+    fig, ax = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    for k, (name, r0) in enumerate(series["r0"].items()):
+        e = []
+        for rt, re in zip(run.r0_true, r0):
+            d = kin.numeric(kin.quat_mul(kin.quat_conj(rt), re))
+            d = d if d[0] >= 0 else -d
+            e.append(kin.numeric(kin.quat_rotmat(rt)) @ (2 * d[1:]))
+        e = np.rad2deg(np.array(e))
+        ax[k].plot(run.t, e[:, 0], label="about x_I")
+        ax[k].plot(run.t, e[:, 1], label="about y_I")
+        ax[k].plot(run.t, e[:, 2], label="about z_I (vertical)")
+        ax[k].set_ylabel("error [deg]")
+        ax[k].set_title(f"estimate of r_I^0: {name}", fontsize=9)
+        if name == "mahony_imu0":
+            ax[k].set_ylim(-6, 6)
+        else:
+            ax[k].set_ylim(-0.6, 0.6)
+    for i in range(3):
+        ax[3].plot(run.t, np.rad2deg(run.err_abg[:, i]), label=AX[i])
+    ax[3].set_ylabel("camera error [deg]")
+    ax[3].set_title("camera attitude error, proposed_mekf (everything real)", fontsize=9)
+    ax[3].set_xlabel("t [s] (handle still until 0)")
+    for a in ax:
+        a.legend(loc="upper right", fontsize=7)
+        a.grid(alpha=.3)
+        a.axvline(0, color="k", lw=0.5)
+    fig.tight_layout()
+    fig.savefig(out / "fig8_estimators.png", dpi=110)
+    plt.close(fig)
+    return "fig8_estimators.png"

@@ -101,3 +101,47 @@ class SensorSim:
         a3 = np.clip(truth["f3"] + self.ba3 + n(0, self.sa, 3), -self.amax, self.amax)
         q = np.round(truth["q"] / self.res) * self.res
         return np.concatenate([w0, a0, w3, a3, q])
+
+
+def open_loop_truth(model: GimbalModel, scenario: Scenario, t: np.ndarray) -> np.ndarray:
+    """Truth (rows of TRUTH_FIELDS) for the scenario's base motion with the joints moving on a
+    prescribed analytic path instead of under control: for long estimator runs, where only the
+    sensors matter. q(t) mixes slow sweeps: 0.2, 0.15, 0.5 rad at 0.3, 0.5, 0.1 Hz."""
+    ts = ca.SX.sym("t")
+    w = 2 * np.pi
+    q = ca.vertcat(0.2 * ca.sin(w * 0.3 * ts), 0.15 * ca.sin(w * 0.5 * ts + 1.0),
+                   0.5 * ca.sin(w * 0.1 * ts))
+    dq, ddq = ca.jacobian(q, ts), ca.jacobian(ca.jacobian(q, ts), ts)
+    x = ca.vertcat(q, dq, ca.DM([1, 0, 0, 0]))
+    # a torque that produces exactly this ddq, so truth_expressions' forward dynamics return it
+    r0, omega0, domega0, _, dp, ddp = scenario.base(ts)
+    tau = model.inverse_dynamics_qb(q, dq, ddq, r0, omega0, domega0, dp, ddp)
+    f = ca.Function("ol_truth", [ts], [truth_expressions(model, scenario, x, ts, tau)])
+    from .jit import compile_function
+    fm = compile_function(ca.Function(f"gg_ol_truth_{scenario.name}", [ts],
+                                      [f(ts)]).map(20000))
+    out = []
+    for k in range(0, len(t), 20000):
+        chunk = np.zeros(20000)
+        n = min(20000, len(t) - k)
+        chunk[:n] = t[k:k + n]
+        out.append(np.array(fm(chunk)).T[:n])
+    return np.vstack(out)
+
+
+def sample_many(sim: "SensorSim", truth: np.ndarray) -> np.ndarray:
+    """sim.sample over many rows at once (same noise model, vectorised)."""
+    n = len(truth)
+    tr = split_truth(truth)
+    rng = sim.rng
+
+    def walk(b0, sd):
+        return b0 + np.cumsum(rng.normal(0, sd, (n, 3)), axis=0)
+    bg0, bg3 = walk(sim.bg0, sim.sgb), walk(sim.bg3, sim.sgb)
+    ba0, ba3 = walk(sim.ba0, sim.sab), walk(sim.ba3, sim.sab)
+    w0 = np.clip(tr["omega0"] + bg0 + rng.normal(0, sim.sg, (n, 3)), -sim.wmax, sim.wmax)
+    w3 = np.clip(tr["omega3"] + bg3 + rng.normal(0, sim.sg, (n, 3)), -sim.wmax, sim.wmax)
+    a0 = np.clip(tr["f0"] + ba0 + rng.normal(0, sim.sa, (n, 3)), -sim.amax, sim.amax)
+    a3 = np.clip(tr["f3"] + ba3 + rng.normal(0, sim.sa, (n, 3)), -sim.amax, sim.amax)
+    q = np.round(tr["q"] / sim.res) * sim.res
+    return np.hstack([w0, a0, w3, a3, q])
