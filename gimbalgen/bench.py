@@ -79,13 +79,13 @@ def _host(params) -> dict:
 
 
 def _m4() -> dict:
-    from .bench_m4 import bench_ctrl_step, image_sizes, linked_bytes
+    from .bench_m4 import bench_ctrl_step, bench_step, image_sizes, linked_bytes
     _make("m4")
     elf = FW / "build" / "m4" / "gimbal_fw.elf"
     ctrl = bench_ctrl_step(elf)
     su = (FW / "build" / "m4" / "gimbal.su").read_text().splitlines()
     stack_su = {line.split("\t")[0].rsplit(":", 1)[-1]: int(line.split("\t")[1]) for line in su}
-    return {"gimbal_ctrl_step": ctrl,
+    return {"gimbal_ctrl_step": ctrl, **bench_step(elf),
             "linked_bytes": linked_bytes(FW / "build" / "m4" / "gimbal_fw.map"),
             "image_bytes": image_sizes(elf),
             "fstack_usage_bytes": stack_su}
@@ -126,13 +126,19 @@ def print_bench(res: dict) -> None:
         m = res["cortex_m4f"]
         c = m["gimbal_ctrl_step"]
         i = c["instructions"]
+        for fn in ("gimbal_mekf_step", "gimbal_step"):
+            c2 = m[fn]
+            i2 = c2["instructions"]
+            print(f"cortex-m4f: {fn} {i2['mean']:.0f} instructions per tick mean, worst tick "
+                  f"{i2['max']} (min {i2['min']}, {c2['n_ticks']} ticks); stack "
+                  f"{c2['stack_bytes_max']} B measured")
         lk, img = m["linked_bytes"], m["image_bytes"]
         print(f"cortex-m4f: gimbal_ctrl_step {i['mean']:.0f} instructions mean (min {i['min']}, "
               f"max {i['max']}, {c['n_states']} paper-scenario states); stack "
               f"{c['stack_bytes_max']} B measured (-fstack-usage: gimbal_ctrl_step "
               f"{m['fstack_usage_bytes'].get('gimbal_ctrl_step', '?')} B, libm not included)")
         ctl, lm = lk.get("controller", {}), lk.get("libm", {})
-        print(f"cortex-m4f: controller flash {ctl.get('flash', 0)} B, static RAM "
+        print(f"cortex-m4f: generated C (controller + MEKF) flash {ctl.get('flash', 0)} B, static RAM "
               f"{ctl.get('ram', 0)} B; newlib libm {lm.get('flash', 0)} B flash; whole image "
               f"text {img['text']} B, data {img['data']} B, bss {img['bss']} B (8 KiB stack)")
     if os.environ.get("GIMBALGEN_BENCH_VERBOSE"):

@@ -161,3 +161,40 @@ def linked_bytes(map_path: Path) -> dict:
         if sec.startswith(".data"):
             out[who]["flash"] += int(size, 16)       # initial values live in flash
     return {k: dict(v) for k, v in out.items()}
+
+
+def bench_step(elf: Path, n_ticks: int = 100) -> dict:
+    """Instructions and stack of gimbal_mekf_step and gimbal_step per tick, over whole update
+    windows of simulated sensor data (paper scenario, moving)."""
+    from .model import GimbalModel
+    from .params import load_params
+    from .scenario import get_scenario
+    from .sensors import SensorSim, open_loop_truth, sample_many
+    params = load_params()
+    model = GimbalModel(params)
+    t = 3.0 + np.arange(n_ticks) * params.controller.Ts
+    sens = sample_many(SensorSim(params), open_loop_truth(model, get_scenario("paper"), t))
+    emu = M4Emulator(elf)
+    P, S, I, SP, O = SCRATCH, SCRATCH + 0x400, SCRATCH + 0x1000, SCRATCH + 0x1400, SCRATCH + 0x1800
+    emu.call("gimbal_params_default", P)
+    emu.write(SP, np.array([np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0, 0, 0.1, 0],
+                           np.float32).tobytes())
+    valid = np.uint32(0x1F).tobytes()
+    res = {}
+    for fn, args in (("gimbal_mekf_step", (S, P, I, O)), ("gimbal_step", (S, P, I, SP, O))):
+        emu.write(I, sens[0].astype(np.float32).tobytes() + valid)
+        init = emu.call("gimbal_state_init", S, P, I)
+        counts, stacks, per = [], [], collections.Counter()
+        for z in sens:
+            emu.write(I, z.astype(np.float32).tobytes() + valid)
+            r = emu.call(fn, *args)
+            counts.append(r.instructions)
+            stacks.append(r.stack_bytes)
+            per.update(r.per_function)
+        res[fn] = {"instructions": {"mean": float(np.mean(counts)), "max": int(max(counts)),
+                                    "min": int(min(counts))},
+                   "stack_bytes_max": int(max(stacks)), "n_ticks": n_ticks,
+                   "per_function_mean": {k: v / n_ticks for k, v in per.most_common(8)}}
+    res["gimbal_state_init"] = {"instructions": init.instructions,
+                                "stack_bytes_max": init.stack_bytes}
+    return res

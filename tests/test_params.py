@@ -59,6 +59,10 @@ CASES = [
     (("controller", "Lambda0"), [10, 10, -1], "controller.Lambda0", "> 0"),
     (("actuators", "tau_max"), [1, 1, 1, 1], "actuators.tau_max", "list of 3"),
     (("friction",), 3, "friction", "table"),
+    (("estimator", "gyro_noise"), KeyError, "estimator.gyro_noise", "missing"),
+    (("estimator", "dq_filter_tau"), -1.0, "estimator.dq_filter_tau", "> 0"),
+    (("sensors", "encoder_bits"), 0, "sensors.encoder_bits", "integer"),
+    (("sensors", "imu0_position"), [0.1, 0.0], "sensors.imu0_position", "list of 3"),
 ]
 
 
