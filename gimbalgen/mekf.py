@@ -314,9 +314,10 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     # eq. (6) with psi = 0: f/|f| = [-sin(theta) cos(phi), sin(phi), cos(theta) cos(phi)]
     q0 = ca.if_else(ue > 0, sn["q"], ca.DM.zeros(3))
     R03_0 = kin.quat_rotmat(kin.r03(q0))
-    n0 = ua0 + ua3 * ue
-    fi = (ua0 * sn["acc0"] + ua3 * ue * (R03_0 @ sn["acc3"])) / ca.fmax(n0, 1)
-    fi = ca.if_else(n0 > 0, fi, ca.vertcat(-g, 0, 0))                 # none: nominal, x0 down
+    # IMU0 first: the handle is held still at power-up, while the gimbal (and IMU3 on it) may
+    # still be moving before the first torque; IMU3 through the encoders only as the fallback.
+    fi = ca.if_else(ua0 > 0, sn["acc0"],
+                    ca.if_else(ua3 * ue > 0, R03_0 @ sn["acc3"], ca.vertcat(-g, 0, 0)))
     fnrm = fi / ca.norm_2(fi)
     phi0 = ca.asin(ca.fmin(ca.fmax(fnrm[1], -1), 1))
     theta0 = ca.atan2(-fnrm[0], fnrm[2])
