@@ -71,10 +71,17 @@ STATE_FIELDS = [
     ("fa_w", 3, "snapshot of fa, kept in the current frame 0"),
     ("fn_w", 1, "snapshot of fn"),
     ("fw_w", 1, "snapshot of fw"),
+    ("jK", 3 * 15, "gain of the block being applied (row-major 15x3)"),
+    ("jU", 3 * 15, "P H^T of that block (row-major 15x3)"),
+    ("jS", 9, "its innovation covariance S (row-major 3x3)"),
 ]
 WINDOW = 10                      # ticks per update window (100 Hz updates at Ts = 1 ms)
 # window phase -> the kernel run after mekf_tick on that tick
-SCHEDULE = {1: "mekf_cov", 2: "mekf_gyro", 3: "mekf_acc"}
+# Each measurement block: its gain and state correction on one tick, then the Joseph-form
+# covariance update split over two ticks (the entries of P are independent given K, U, S).
+SCHEDULE = {1: "mekf_cov", 2: "mekf_gyro", 3: "mekf_joseph_a", 4: "mekf_joseph_b",
+            5: "mekf_acc", 6: "mekf_joseph_a", 7: "mekf_joseph_b"}
+JOSEPH_SPLIT = 60     # packed entries of P updated on the first Joseph tick (of 120)
 N_STATE = sum(n for _, n, _ in STATE_FIELDS)
 
 # estimator part of gimbal_params (field, size, comment)
@@ -167,17 +174,20 @@ def _rotmat_rows(R):
 
 
 
-def _block_update(P, H, R, innov, gate):
-    """One 3-dim measurement block: gated gain, Joseph-form covariance, error-state correction.
-
-    Joseph form (I - KH) P (I - KH)^T + K R K^T, expanded with U = P H^T and S = H U + R as
-    P - K U^T - U K^T + (K S) K^T: the same expression for any K, so rounding in K cannot make P
-    lose symmetry (packed storage) or definiteness, at a cost linear in the entries of P."""
+def _block_gain(P, H, R, innov, gate):
+    """One 3-dim measurement block: U = P H^T, S = H U + R, the gated gain K = U S^-1 and the
+    error-state correction K innov."""
     U = P @ H.T
     S = H @ U + R
     K = gate * _solve_spd3(S, U.T).T
-    Pn = P - K @ U.T - U @ K.T + (K @ S) @ K.T
-    return Pn, K @ innov
+    return K, U, S, K @ innov
+
+
+def _joseph(P, K, U, S):
+    """Joseph form (I - KH) P (I - KH)^T + K R K^T, expanded with U = P H^T and S = H U + R as
+    P - K U^T - U K^T + (K S) K^T: the same expression for any K, so rounding in K cannot make P
+    lose symmetry (packed storage) or definiteness, at a cost linear in the entries of P."""
+    return P - K @ U.T - U @ K.T + (K @ S) @ K.T
 
 
 def _reset(st, dx):
@@ -289,15 +299,18 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
                       ["state", "est"], ["state_next"])
 
     # ---- mekf_gyro: IMU3's gyro through the encoders ----------------------------------------
+    def gain_kernel(name, H, R, innov, gate, consumed):
+        K, U, Sm, dx = _block_gain(P, H, R, innov, gate)
+        new = dict(_reset(st, dx), jK=_rotmat_rows(K), jU=_rotmat_rows(U), jS=_rotmat_rows(Sm))
+        new[consumed] = ca.DM(0)
+        return ca.Function(name, [xs, est], [_pack_state(new)], ["state", "est"], ["state_next"])
+
     n1 = ca.fmax(st["gn_w"], 1)
     Rm = ca.reshape(st["gR_w"], 3, 3).T / n1
     H1 = ca.horzcat(Z3, -Rm, I3, Z3, Z3)
     innov1 = st["gz_w"] / n1 - (-Rm @ b0 + b3)
     R1 = (sg2 + senc2) / n1 * I3
-    P1, dx1 = _block_update(P, H1, R1, innov1, ca.if_else(st["gn_w"] > 0, 1, 0))
-    gyro = ca.Function("mekf_gyro", [xs, est],
-                       [_pack_state(dict(_reset(st, dx1), P=_pack(P1), gn_w=0))],
-                       ["state", "est"], ["state_next"])
+    gyro = gain_kernel("mekf_gyro", H1, R1, innov1, ca.if_else(st["gn_w"] > 0, 1, 0), "gn_w")
 
     # ---- mekf_acc: the accelerometers' gravity reference, through the bounded translation ----
     n2 = ca.fmax(st["fn_w"], 1)
@@ -305,10 +318,19 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     rate = e["rate_inflation"] * st["fw_w"] / n2
     R2 = (e["handle_position_sigma"] ** 2 + dev ** 2 + rate ** 2) * I3
     H2 = ca.horzcat(Z3, Z3, Z3, Z3, I3)
-    P2, dx2 = _block_update(P, H2, R2, -st["pos"], ca.if_else(st["fn_w"] > 0, 1, 0))
-    accf = ca.Function("mekf_acc", [xs, est],
-                       [_pack_state(dict(_reset(st, dx2), P=_pack(P2), fn_w=0))],
-                       ["state", "est"], ["state_next"])
+    accf = gain_kernel("mekf_acc", H2, R2, -st["pos"], ca.if_else(st["fn_w"] > 0, 1, 0), "fn_w")
+
+    # ---- mekf_joseph_a / _b: the covariance update of the last block, in two halves ---------
+    Kj = ca.reshape(st["jK"], 3, N_ERR).T
+    Uj = ca.reshape(st["jU"], 3, N_ERR).T
+    Sj = ca.reshape(st["jS"], 3, 3).T
+    Pj = _pack(_joseph(P, Kj, Uj, Sj))
+    Pa = ca.vertcat(Pj[:JOSEPH_SPLIT], st["P"][JOSEPH_SPLIT:])
+    Pb = ca.vertcat(st["P"][:JOSEPH_SPLIT], Pj[JOSEPH_SPLIT:])
+    jos_a = ca.Function("mekf_joseph_a", [xs, est], [_pack_state(dict(st, P=Pa))],
+                        ["state", "est"], ["state_next"])
+    jos_b = ca.Function("mekf_joseph_b", [xs, est], [_pack_state(dict(st, P=Pb))],
+                        ["state", "est"], ["state_next"])
 
     # ---- mekf_init: tilt from the accelerometer(s), yaw zero -------------------------------
     # eq. (6) with psi = 0: f/|f| = [-sin(theta) cos(phi), sin(phi), cos(theta) cos(phi)]
@@ -337,6 +359,7 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     initf = ca.Function("mekf_init", [sens, flags, est], [x0], ["sensors", "flags", "est"],
                         ["state"])
     return {"mekf_tick": tick, "mekf_cov": cov, "mekf_gyro": gyro, "mekf_acc": accf,
+            "mekf_joseph_a": jos_a, "mekf_joseph_b": jos_b,
             "mekf_init": initf}
 
 

@@ -56,6 +56,12 @@ def _random_state(ref, rng):
     x[sl("fa")], x[sl("fn")], x[sl("fw")] = rng.normal(0, 1, 3) + [-9.81 * n, 0, 0], n, n * 0.3
     for k in ("gz", "gR", "gn", "fa", "fn", "fw"):
         x[sl(k + "_w")] = x[sl(k)] * 1.01
+    # a pending Joseph update (phases 3, 4, 6, 7): a gain with its U and S
+    Hs = rng.normal(size=(3, 15))
+    U = P @ Hs.T
+    S = Hs @ U + np.eye(3) * 1e-4
+    x[sl("jK")] = np.linalg.solve(S, U.T).T.ravel()
+    x[sl("jU")], x[sl("jS")] = U.ravel(), S.ravel()
     q_meas = q + rng.normal(0, 1e-3, 3)
     sens = np.r_[rng.normal(0, 0.5, 3), rng.normal(0, 2, 3) + [-9.81, 0, 0],
                  rng.normal(0, 0.5, 3), rng.normal(0, 2, 3) + [-9.81, 0, 0], q_meas]
@@ -251,7 +257,7 @@ def test_ten_minutes_in_float(model, params, tmp_path):
     """600,000 steps through the float C: P stays symmetric positive definite (packed storage
     keeps it symmetric), |r0| within 1e-6 of 1, tilt within 0.01 deg of the double C.
 
-    Issue 4 asks the whole attitude within 0.01 deg; reached: 0.022 deg over the 10 min, all of it
+    Issue 4 asks the whole attitude within 0.01 deg; reached: 0.018 deg over the 10 min, all of it
     about the vertical, which no sensor observes (the yaw of both runs random-walks apart, as it
     drifts from the truth by ~1 deg/min). The total is only guarded against blowing up (0.05 deg);
     README reports the measured figure."""

@@ -138,6 +138,9 @@ typedef struct {
   gimbal_real fa_w[3];        /* snapshot of fa, kept in the current frame 0 */
   gimbal_real fn_w;           /* snapshot of fn */
   gimbal_real fw_w;           /* snapshot of fw */
+  gimbal_real jK[45];         /* gain of the block being applied (row-major 15x3) */
+  gimbal_real jU[45];         /* P H^T of that block (row-major 15x3) */
+  gimbal_real jS[9];          /* its innovation covariance S (row-major 3x3) */
 } gimbal_state;
 
 /* Estimator status flags (gimbal_mekf_output.status; or'ed into gimbal_ctrl_output.status by

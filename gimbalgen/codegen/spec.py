@@ -190,8 +190,10 @@ def _mekf_kernels(model: GimbalModel) -> list[Kernel]:
                       [st, out], "MEKF tick: propagation and accumulation (docs/mekf.md).",
                       flat, False, sig_tick, in_place=True)]
     for name, doc in (("mekf_cov", "covariance propagation over the window"),
-                      ("mekf_gyro", "IMU3-gyro update (Joseph form)"),
-                      ("mekf_acc", "accelerometer update (Joseph form)")):
+                      ("mekf_gyro", "IMU3-gyro block: gain and state correction"),
+                      ("mekf_acc", "accelerometer block: gain and state correction"),
+                      ("mekf_joseph_a", "Joseph-form covariance update, first half of P"),
+                      ("mekf_joseph_b", "Joseph-form covariance update, second half of P")):
         K.append(_kernel_from(f"gimbal_{name}_kernel", f[name], [st_in, est], [st],
                               f"MEKF {doc} (docs/mekf.md).", flat, False,
                               "gimbal_state *s, const gimbal_params *p", in_place=True))
