@@ -213,8 +213,7 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     st, sn, e = _split(xs, STATE_FIELDS), _split(sens, SENSOR_FIELDS), _split(est, ESTIMATOR_FIELDS)
     ug0, ua0, ug3, ua3, ue = (flags[i] for i in range(5))
     I3, Z3 = ca.SX.eye(3), ca.SX.zeros(3, 3)
-    sg2 = e["gyro_noise"] ** 2 / Ts                                   # per-sample variances
-    sa2 = e["accel_noise"] ** 2 / Ts
+    sg2 = e["gyro_noise"] ** 2 / Ts                                   # per-sample variance
     senc2 = (e["encoder_resolution"] ** 2 / 6) / Ts ** 2              # of dq_inc / Ts
 
     # ---- mekf_tick -----------------------------------------------------------------------

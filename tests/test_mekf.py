@@ -81,7 +81,7 @@ def _struct_to_array(ffi, s, n):
                          else np.float64)[:n].astype(float)
 
 
-def test_mekf_step_matches_reference(c, ref, rng):
+def test_mekf_step_matches_reference(c, model, ref, rng):
     """1,000 random states through gimbal_mekf_step (tick plus the scheduled kernel of the
     phase): double within 1e-10, float within 1e-5 of each field's scale over the set."""
     real, ffi, lib = c
@@ -92,6 +92,7 @@ def test_mekf_step_matches_reference(c, ref, rng):
     st, sens, out = ffi.new("gimbal_state*"), ffi.new("gimbal_sensors*"), \
         ffi.new("gimbal_mekf_output*")
     dtype = np.float32 if real == "float" else np.float64
+    ref_ = MekfReference(model, est)          # on the parameters as the C holds them
     got, want, got_o, want_o = [], [], [], []
     for _ in range(1000):
         x, z = _random_state(ref, rng)
@@ -101,8 +102,6 @@ def test_mekf_step_matches_reference(c, ref, rng):
         sens.valid = lib.GIMBAL_VALID_ALL
         status = lib.gimbal_mekf_step(st, p, sens, out)
         assert status == 0
-        ref_ = MekfReference.__new__(MekfReference)
-        ref_.f, ref_.est, ref_._phase = ref.f, est, ref._phase
         xr, outr = ref_.step(x, z, np.ones(5))
         got.append(_struct_to_array(ffi, st, N_STATE))
         want.append(xr)
@@ -130,8 +129,7 @@ def test_gimbal_step_matches_reference(c, model, ref, params, rng):
     st, sens, sp = ffi.new("gimbal_state*"), ffi.new("gimbal_sensors*"), ffi.new("gimbal_setpoint*")
     out = ffi.new("gimbal_ctrl_output*")
     dtype = np.float32 if real == "float" else np.float64
-    ref_ = MekfReference.__new__(MekfReference)
-    ref_.f, ref_.est, ref_._phase = ref.f, est, ref._phase
+    ref_ = MekfReference(model, est)
     tol = 1e-10 if real == "double" else 1e-5
     got, want = [], []
     for _ in range(200):
