@@ -76,8 +76,7 @@ def print_body(f: ca.Function, inputs, outputs, prec: Precision, real: str = "gi
         if f.nnz_out(i) != f.numel_out(i):
             raise ValueError(f"output {f.name_out(i)} of {f.name()} is sparse; densify it")
     one, zero = literal(1.0, prec), literal(0.0, prec)
-    n_w = f.sz_w()
-    lines = [f"{indent}{real} " + ", ".join(f"w{i}" for i in range(n_w)) + ";"] if n_w else []
+    lines, written = [], set()
     w = lambda k: f"w{k}"   # noqa: E731
     read_at = {}
     if in_place:
@@ -85,6 +84,7 @@ def print_body(f: ca.Function, inputs, outputs, prec: Precision, real: str = "gi
             if f.instruction_id(k) == ca.OP_INPUT:
                 i = f.instruction_input(k)
                 read_at[inputs[i[0]][i[1]]] = k
+    dead = _pass_through_reads(f, inputs, outputs) if in_place else set()
     holds = {}          # work variable -> the input lvalue it still holds unchanged
     parked = {}         # instruction index of a read -> [(lvalue, temporary)] to store after it
     n_tmp = 0
@@ -146,11 +146,37 @@ def print_body(f: ca.Function, inputs, outputs, prec: Precision, real: str = "gi
             names = {getattr(ca, n): n for n in dir(ca) if n.startswith("OP_")}
             raise NotImplementedError(f"{f.name()}: SX operation {names.get(op, op)} "
                                       "has no C spelling yet")
-        lines.append(f"{indent}{w(o[0])} = {rhs};")
+        if k not in dead:
+            lines.append(f"{indent}{w(o[0])} = {rhs};")
+            written.add(o[0])
         if in_place:
             holds = {v: r for v, r in holds.items() if v != o[0]}
             if op == ca.OP_INPUT:
                 holds[o[0]] = rhs
             for dst, tmp in parked.pop(k, []):
                 lines.append(f"{indent}{dst} = {tmp};")
-    return lines
+    decl = [f"{indent}{real} " + ", ".join(f"w{i}" for i in sorted(written)) + ";"] if written else []
+    return decl + lines
+
+
+def _pass_through_reads(f: ca.Function, inputs, outputs) -> set[int]:
+    """Input instructions whose value only goes to outputs naming the same lvalue (in place:
+    nothing to write, so the read would be dead code)."""
+    dead, pending = set(), {}     # work variable -> index of the input read it holds
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        i, o = f.instruction_input(k), f.instruction_output(k)
+        if op == ca.OP_OUTPUT:
+            src = pending.get(i[0])
+            if src is not None and outputs[o[0]][o[1]] != inputs[f.instruction_input(src)[0]][
+                    f.instruction_input(src)[1]]:
+                pending.pop(i[0])
+            continue
+        if op not in (ca.OP_CONST, ca.OP_INPUT):
+            for v in i:
+                pending.pop(v, None)              # used by an operation: live
+        if o and o[0] in pending:
+            dead.add(pending.pop(o[0]))           # overwritten, never used
+        if op == ca.OP_INPUT:
+            pending[o[0]] = k
+    return dead | set(pending.values())
