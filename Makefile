@@ -27,7 +27,7 @@ install: deps $(BIN)/.installed
 run: install
 	$(BIN)/gimbalgen generate
 	$(MAKE) -s -C firmware_c all
-	$(BIN)/gimbalgen simulate --scenario paper --estimator mekf --out $(OUT)
+	$(BIN)/gimbalgen simulate --scenario paper --estimator mekf --seeds 8 --out $(OUT)
 	$(BIN)/gimbalgen simulate --scenario paper --controller c-float --variant proposed \
 	  --no-integration-check --out $(OUT)/sil-c-float
 	$(BIN)/gimbalgen bench --out $(OUT)/bench.json

@@ -24,11 +24,17 @@ def _cmd_simulate(a) -> int:
     files = [] if a.no_plots or "proposed" not in results else write_plots(out, scenario, results)
     if a.estimator == "mekf":
         from .report import simulate_estimators, write_estimator_plot
-        res = simulate_estimators(model, scenario)
-        summary["variants"]["proposed_mekf"] = res["proposed_mekf"]
+        res = simulate_estimators(model, scenario, bandwidth_hz=a.bandwidth)
+        name = "proposed_mekf" if a.bandwidth is None else f"proposed_mekf_{a.bandwidth:g}hz"
+        summary["variants"][name] = res["proposed_mekf"]
         summary["estimators"] = res["estimators"]
         if not a.no_plots:
             files.append(write_estimator_plot(out, res["series"]))
+        if a.seeds:
+            from .report import monte_carlo_estimators
+            summary["monte_carlo"] = monte_carlo_estimators(model, scenario,
+                                                            range(1, a.seeds + 1),
+                                                            bandwidth_hz=a.bandwidth)
     summary_to_json(summary, out / "summary.json")
     report = write_report(out, summary, files, params)
     for n, v in summary["variants"].items():
@@ -39,10 +45,25 @@ def _cmd_simulate(a) -> int:
         print(f"estimator {n:16s} horizontal RMS {v['horizontal_rms_deg']:.3f} deg, max "
               f"{v['horizontal_max_deg']:.3f} deg, vertical drift "
               f"{v['vertical_drift_deg_per_min']:+.2f} deg/min")
-    if "proposed_mekf" in summary["variants"]:
-        j = summary["variants"]["proposed_mekf"]["jitter_rms_deg"]
-        print("proposed_mekf jitter above 1 Hz " + "  ".join(f"{k} {x:.3f}" for k, x in j.items())
-              + f" deg; gamma drift {summary['variants']['proposed_mekf']['gamma_drift_deg_per_min']:+.2f} deg/min")
+    for n, v in summary["variants"].items():
+        if n.startswith("proposed_mekf"):
+            print(f"{n} jitter above 1 Hz " + "  ".join(
+                f"{k} {x:.3f}" for k, x in v["jitter_rms_deg"].items())
+                + f" deg; gamma drift {v['gamma_drift_deg_per_min']:+.2f} deg/min")
+    if "monte_carlo" in summary:
+        mc = summary["monte_carlo"]
+        print(f"over sensor seeds {mc['seeds'][0]}..{mc['seeds'][-1]} (mean / max):")
+        for n, v in mc["estimators"].items():
+            print(f"  estimator {n:14s} horizontal RMS {v['horizontal_rms_deg']['mean']:.3f} / "
+                  f"{v['horizontal_rms_deg']['max']:.3f}, max {v['horizontal_max_deg']['mean']:.3f}"
+                  f" / {v['horizontal_max_deg']['max']:.3f} deg, |drift| "
+                  f"{v['vertical_drift_deg_per_min']['mean']:.2f} / "
+                  f"{v['vertical_drift_deg_per_min']['max']:.2f} deg/min")
+        c = mc["proposed_mekf"]
+        print("  proposed_mekf max |error| " + "  ".join(
+            f"{k} {x['mean']:.3f} / {x['max']:.3f}" for k, x in c["max_abs_error_deg"].items())
+            + " deg; jitter " + "  ".join(f"{k} {x['mean']:.3f} / {x['max']:.3f}"
+                                         for k, x in c["jitter_rms_deg"].items()) + " deg")
     for n, v in summary.get("sil", {}).items():
         d = v["max_abs_diff_vs_reference_deg"]
         print(f"{n:24s} {a.controller} vs Python reference: max |diff| "
@@ -93,6 +114,11 @@ def main(argv=None) -> int:
                    help="reference graph, or the generated C in the loop (SIL)")
     s.add_argument("--estimator", default="ideal", choices=("ideal", "mekf"),
                    help="mekf: also run the closed loop with simulated sensors and the MEKF")
+    s.add_argument("--seeds", type=int, default=0, metavar="N",
+                   help="with --estimator mekf: also over sensor seeds 1..N (Monte Carlo)")
+    s.add_argument("--bandwidth", type=float, metavar="HZ",
+                   help="with --estimator mekf: feedback gains for this bandwidth (zeta 0.8) "
+                        "set at run time, variant proposed_mekf_<HZ>hz")
     s.add_argument("--no-plots", action="store_true")
     s.add_argument("--no-integration-check", action="store_true")
     s.set_defaults(func=_cmd_simulate)

@@ -14,14 +14,13 @@ import numpy as np
 
 from . import kinematics as kin
 from .jit import compile_function
-from .mekf import state_slice
 from .model import GimbalModel
 from .scenario import Scenario, get_scenario
 from .sensors import TRUTH_FIELDS, SensorSim, split_truth, truth_expressions
 from .sim import N_X, _pieces, _rk4, initial_state, wrap_angle
 
 __all__ = ["EstRun", "run_closed_loop_mekf", "estimator_errors", "mahony", "run_mekf_offline",
-           "jitter_rms", "summarise_camera"]
+           "jitter_rms", "summarise_camera", "offline_monte_carlo", "bandwidth_gains"]
 
 N_TRUTH = sum(n for _, n in TRUTH_FIELDS)
 DEG = 180 / np.pi
@@ -55,11 +54,19 @@ class EstRun:
     status: np.ndarray
     sensors: np.ndarray      # the sensor stream, (n, 15)
     turn_on: dict
+    truth: np.ndarray        # the exact sensor quantities (rows of TRUTH_FIELDS)
+
+
+def bandwidth_gains(f_hz: float, zeta: float = 0.8) -> tuple[np.ndarray, np.ndarray]:
+    """Lambda0 = w^2, Lambda1 = 2 zeta w per joint for a feedback bandwidth f_hz [Hz] (eq. 30)."""
+    w = 2 * np.pi * f_hz
+    return np.full(3, w * w), np.full(3, 2 * zeta * w)
 
 
 def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "float",
                          t_still: float = 2.0, valid: int | None = None, seed: int | None = None,
-                         n_sub: int = 5) -> EstRun:
+                         n_sub: int = 5, gains: tuple | None = None) -> EstRun:
+    """``gains``: (Lambda0, Lambda1) set in gimbal_params at run time instead of the defaults."""
     from .codegen.cffi_build import load_generated
     params = model.params
     Ts = params.controller.Ts
@@ -67,6 +74,9 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
     ffi, lib = mod.ffi, mod.lib
     p = ffi.new("gimbal_params*")
     lib.gimbal_params_default(p)
+    if gains is not None:
+        p.lambda0[0:3] = [float(v) for v in gains[0]]
+        p.lambda1[0:3] = [float(v) for v in gains[1]]
     st, sens = ffi.new("gimbal_state*"), ffi.new("gimbal_sensors*")
     sp, out = ffi.new("gimbal_setpoint*"), ffi.new("gimbal_ctrl_output*")
     valid = lib.GIMBAL_VALID_ALL if valid is None else valid
@@ -78,14 +88,15 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
     tr, w3d, err = (np.array(v).ravel() for v in truth_fn(x, t0, np.zeros(3)))
     dtype = np.float32 if real == "float" else np.float64
     sens_buf = np.frombuffer(ffi.buffer(sens, 15 * np.dtype(dtype).itemsize), dtype=dtype)
-    r0_view = np.frombuffer(ffi.buffer(st, 4 * np.dtype(dtype).itemsize), dtype=dtype)
-    assert state_slice("r0") == slice(0, 4)
     sens.valid = valid
+    r0_est = ffi.new("gimbal_real[4]")
     T, E, R0t, R0e, TAU, STA, SEN = (np.empty(n), np.empty((n, 3)), np.empty((n, 4)),
                                      np.empty((n, 4)), np.empty((n, 3)),
                                      np.empty(n, np.uint32), np.empty((n, 15)))
+    TR = np.empty((n, N_TRUTH))
     for k in range(n):
         t = t0 + k * Ts
+        TR[k] = tr
         truth = split_truth(tr)
         z = sim.sample(truth)
         sens_buf[:] = z
@@ -95,9 +106,27 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
         sp.omega3d[0:3] = [float(v) for v in w3d]
         STA[k] = lib.gimbal_step(st, p, sens, sp, out)
         tau = np.array(list(out.tau))
-        T[k], E[k], R0t[k], R0e[k], TAU[k], SEN[k] = t, err, truth["r0"], r0_view, tau, z
+        lib.gimbal_state_attitude(st, r0_est)
+        T[k], E[k], R0t[k], R0e[k], TAU[k], SEN[k] = t, err, truth["r0"], list(r0_est), tau, z
         x, tr, w3d, err = (np.array(v).ravel() for v in step(x, t, tau))
-    return EstRun(T, E, R0t, R0e, TAU, STA, SEN, sim.turn_on)
+    return EstRun(T, E, R0t, R0e, TAU, STA, SEN, sim.turn_on, TR)
+
+
+def offline_monte_carlo(model: GimbalModel, run: EstRun, seeds, real: str = "double") -> dict:
+    """The MEKF with both IMUs and with IMU0 only on other sensor realisations of the same
+    motion (run.truth): per seed a new power-up (turn-on biases, noise). Returns
+    {"mekf" | "mekf_imu0_only": [estimator_errors per seed]}."""
+    from .mekf import VALID_BITS
+    from .sensors import sample_many
+    imu0 = sum(1 << VALID_BITS[n] for n in ("omega0", "acc0", "q"))
+    both = imu0 | (1 << VALID_BITS["omega3"]) | (1 << VALID_BITS["acc3"])
+    out = {"mekf": [], "mekf_imu0_only": []}
+    for sd in seeds:
+        z = sample_many(SensorSim(model.params, sd), run.truth)
+        for name, v in (("mekf", both), ("mekf_imu0_only", imu0)):
+            out[name].append(estimator_errors(run.t, run.r0_true,
+                                              run_mekf_offline(model, z, v, real)))
+    return out
 
 
 def estimator_errors(t, r0_true, r0_est, t_from: float = 0.0) -> dict:
@@ -117,17 +146,20 @@ def estimator_errors(t, r0_true, r0_est, t_from: float = 0.0) -> dict:
             "vertical_drift_deg_per_min": float(slope)}
 
 
-def run_mekf_offline(model: GimbalModel, sensors: np.ndarray, valid: int, real: str = "double"):
-    """The generated MEKF alone on a recorded sensor stream; returns r_I^0 per sample."""
+def run_mekf_offline(model: GimbalModel, sensors: np.ndarray, valid: int, real: str = "double",
+                     overrides: dict | None = None):
+    """The generated MEKF alone on a recorded sensor stream; returns r_I^0 per sample.
+    ``overrides``: gimbal_params fields set after the defaults (tuning studies)."""
     from .codegen.cffi_build import load_generated
     mod = load_generated(model.params, real)
     ffi, lib = mod.ffi, mod.lib
     p, st = ffi.new("gimbal_params*"), ffi.new("gimbal_state*")
     sens, out = ffi.new("gimbal_sensors*"), ffi.new("gimbal_mekf_output*")
     lib.gimbal_params_default(p)
+    for k, v in (overrides or {}).items():
+        setattr(p, k, v)
     dtype = np.float32 if real == "float" else np.float64
     sens_buf = np.frombuffer(ffi.buffer(sens, 15 * np.dtype(dtype).itemsize), dtype=dtype)
-    r0_view = np.frombuffer(ffi.buffer(st, 4 * np.dtype(dtype).itemsize), dtype=dtype)
     sens.valid = valid
     r0 = np.empty((len(sensors), 4))
     for k, z in enumerate(sensors):
@@ -135,7 +167,7 @@ def run_mekf_offline(model: GimbalModel, sensors: np.ndarray, valid: int, real: 
         if k == 0:
             lib.gimbal_state_init(st, p, sens)
         lib.gimbal_mekf_step(st, p, sens, out)
-        r0[k] = r0_view
+        r0[k] = list(out.r0)
     return r0
 
 
@@ -167,12 +199,16 @@ def mahony(sensors: np.ndarray, Ts: float, g: float, kp: float = 0.5, ki: float 
 
 
 def jitter_rms(t, e, f_cut: float = 1.0) -> np.ndarray:
-    """RMS of each column of e above f_cut [Hz] (FFT brick-wall high-pass, mean removed)."""
+    """RMS of each column of e above f_cut [Hz]: FFT brick-wall high-pass of the even (mirrored)
+    extension, mean removed. Mirroring leaves no jump at the ends, so a slow drift is not read as
+    the sawtooth that the plain periodic extension makes of it (which leaks into every band)."""
     dt = t[1] - t[0]
-    E = np.fft.rfft(e - e.mean(axis=0), axis=0)
-    fr = np.fft.rfftfreq(len(t), dt)
+    x = e - e.mean(axis=0)
+    x = np.concatenate([x, x[::-1]], axis=0)
+    E = np.fft.rfft(x, axis=0)
+    fr = np.fft.rfftfreq(len(x), dt)
     E[fr < f_cut] = 0
-    hp = np.fft.irfft(E, n=len(t), axis=0)
+    hp = np.fft.irfft(E, n=len(x), axis=0)[:len(t)]
     return np.sqrt(np.mean(hp ** 2, axis=0))
 
 

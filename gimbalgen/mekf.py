@@ -43,7 +43,9 @@ N_P = N_ERR * (N_ERR + 1) // 2
 
 # gimbal_state (field, size, comment): everything that persists between ticks.
 STATE_FIELDS = [
-    ("r0", 4, "base attitude estimate r_I^0 (w x y z)"),
+    ("r0", 4, "attitude estimate r_I^0 (w x y z) at the last fold; now: r0 (x) (1 - rot_c, rot_v)"),
+    ("rot_c", 1, "rotation since the fold as the quaternion (1 - rot_c, rot_v): 1 - its scalar"),
+    ("rot_v", 3, "its vector part"),
     ("b0", 3, "IMU0 gyro bias [rad/s]"),
     ("b3", 3, "IMU3 gyro bias [rad/s]"),
     ("vel", 3, "handle velocity, inertial frame [m/s]"),
@@ -71,6 +73,7 @@ STATE_FIELDS = [
     ("fa_w", 3, "snapshot of fa, kept in the current frame 0"),
     ("fn_w", 1, "snapshot of fn"),
     ("fw_w", 1, "snapshot of fw"),
+    ("motion", 1, "operator-motion part of the position bound's variance [m^2]"),
     ("jK", 3 * 15, "gain of the block being applied (row-major 15x3)"),
     ("jU", 3 * 15, "P H^T of that block (row-major 15x3)"),
     ("jS", 9, "its innovation covariance S (row-major 3x3)"),
@@ -93,8 +96,9 @@ ESTIMATOR_FIELDS = [
     ("accel_noise", 1, "accelerometer noise density [m/s^2/sqrt(Hz)]"),
     ("accel_model_noise", 1, "unmodelled acceleration (lever arms) [m/s^2/sqrt(Hz)]"),
     ("handle_position_sigma", 1, "bound on the handle's excursion [m]"),
-    ("accel_inflation", 1, "growth of the bound with | |f| - g | [s^2]"),
+    ("accel_inflation", 1, "growth of the bound with |f - R^T (-g_I)| [s^2]"),
     ("rate_inflation", 1, "growth of the bound with |omega|^2 [m s^2]"),
+    ("motion_release_tau", 1, "release time constant of the grown bound [s]"),
     ("dq_filter_tau", 1, "encoder differentiator time constant [s]"),
     ("init_tilt_sigma", 1, "initial tilt std [rad]"),
     ("init_bias_sigma", 1, "initial gyro bias std [rad/s]"),
@@ -123,7 +127,7 @@ def estimator_vector(params: Params) -> np.ndarray:
                 **{f: getattr(e, f) for f in ("gyro_noise", "gyro_bias_rw", "accel_noise",
                                               "accel_model_noise", "handle_position_sigma",
                                               "accel_inflation", "rate_inflation",
-                                              "dq_filter_tau", "init_tilt_sigma",
+                                              "motion_release_tau", "dq_filter_tau", "init_tilt_sigma",
                                               "init_bias_sigma", "init_velocity_sigma")})
     return np.concatenate([np.atleast_1d(np.asarray(vals[n], float)) for n, _, _ in
                            ESTIMATOR_FIELDS])
@@ -174,11 +178,16 @@ def _rotmat_rows(R):
 
 
 
-def _block_gain(P, H, R, innov, gate):
-    """One 3-dim measurement block: U = P H^T, S = H U + R, the gated gain K = U S^-1 and the
-    error-state correction K innov."""
+def _block_gain(P, H, R, innov, gate, C=None):
+    """One 3-dim measurement block: U = P H^T (+ C), S = H U + R (+ C^T H^T), the gated gain
+    K = U S^-1 and the error-state correction K innov. C = E[dx v^T] is the correlation of the
+    error state with the measurement noise v (zero for an independent measurement); with it, the
+    same U and S serve the Joseph form below (Simon, Optimal State Estimation, sec. 7.1)."""
     U = P @ H.T
     S = H @ U + R
+    if C is not None:
+        U = U + C
+        S = S + H @ C + C.T @ H.T
     K = gate * _solve_spd3(S, U.T).T
     return K, U, S, K @ innov
 
@@ -190,10 +199,26 @@ def _joseph(P, K, U, S):
     return P - K @ U.T - U @ K.T + (K @ S) @ K.T
 
 
+def _compose_small(r, c, v):
+    """r (x) (1 - c, v) for a small rotation, as r + r (x) (-c, v): the increment is formed from
+    small numbers, so in float it keeps its relative precision and only the final sum rounds."""
+    inc = ca.vertcat(-r[0] * c - ca.dot(r[1:], v), r[0] * v - c * r[1:] + ca.cross(r[1:], v))
+    return r + inc
+
+
+def _attitude(st):
+    """The current r_I^0: the base r0 times the rotation accumulated since the last fold,
+    renormalised."""
+    r = _compose_small(st["r0"], st["rot_c"], st["rot_v"])
+    return r / ca.norm_2(r)
+
+
 def _reset(st, dx):
-    """Fold the error-state correction into the nominal state (quaternion renormalised)."""
-    r0 = kin.quat_mul(st["r0"], ca.vertcat(1, dx[0:3] / 2))
-    return dict(st, r0=r0 / ca.norm_2(r0), b0=st["b0"] + dx[3:6], b3=st["b3"] + dx[6:9],
+    """Fold the accumulated rotation and the error-state correction into the nominal state
+    (quaternion renormalised)."""
+    r0 = kin.quat_mul(_attitude(st), ca.vertcat(1, dx[0:3] / 2))
+    return dict(st, r0=r0 / ca.norm_2(r0), rot_c=ca.DM(0), rot_v=ca.DM.zeros(3),
+                b0=st["b0"] + dx[3:6], b3=st["b3"] + dx[6:9],
                 vel=st["vel"] + dx[9:12], pos=st["pos"] + dx[12:15])
 
 
@@ -228,11 +253,22 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     w_from3 = R03 @ (sn["omega3"] - b3 - J @ dq)                      # eq. (9) solved for omega0
     w0 = ca.if_else(ug0 > 0, sn["omega0"] - b0,
                     ca.if_else(ug3 * ue > 0, w_from3, st["omega0"]))
-    th = w0 * Ts
+    # r0 is the attitude at this sample's instant t_k: propagate over [t_{k-1}, t_k] with the
+    # rate at both ends (trapezoid plus the coning term of a linearly varying rate), not
+    # r0 (x) exp(omega_k Ts), which would run one tick ahead of the encoders it is combined with.
+    w_prev = st["omega0"]
+    th = (w_prev + w0) * (Ts / 2) + ca.cross(w_prev, w0) * (Ts ** 2 / 12)
     th2 = ca.dot(th, th)
-    dquat = ca.vertcat(1 - th2 / 8, th / 2 * (1 - th2 / 24))          # exp(th/2) to 4th order
-    r0 = kin.quat_mul(st["r0"], dquat)
-    r0 = r0 / ca.norm_2(r0)
+    # exp(th/2) to 4th order, as (1 - c, v). Float: a unit quaternion rounded every tick walks
+    # off by ~0.06 deg in 10 min (one-sided rounding in the products and the renormalisation).
+    # So the tick's rotation is accumulated exactly in the small quantities (rot_c, rot_v), which keep
+    # their relative precision, and folded into r0 once per window (by the mekf_acc reset).
+    c, v = th2 / 8, th / 2 * (1 - th2 / 24)
+    dquat = ca.vertcat(1 - c, v)
+    rc, rv = st["rot_c"], st["rot_v"]                  # (1 - rc, rv) (x) (1 - c, v):
+    rot_c = rc + c - rc * c + ca.dot(rv, v)
+    rot_v = rv + v - rc * v - c * rv + ca.cross(rv, v)
+    r0 = _attitude(dict(st, rot_c=rot_c, rot_v=rot_v))
     dRt = kin.quat_rotmat(dquat).T                                    # old frame 0 -> new
     # IMU3 gyro residual of this tick (trapezoid over [k-1, k])
     m = sn["omega3"] - R30 @ sn["omega0"]
@@ -248,7 +284,6 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     u3 = ua3 * ue * ug3
     n_acc = ua0 + u3
     g2 = ca.if_else(n_acc > 0, 1, 0)
-    f = (ua0 * f0 + u3 * (R03 @ f3)) / ca.fmax(n_acc, 1)
     # Strapdown translation of the joint-axes intersection. The lever-arm term domega x r
     # integrates exactly over the tick to (omega_k - omega_{k-1}) x r, so no differentiated gyro
     # is needed. (Held when no accelerometer is valid.)
@@ -258,10 +293,10 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     vel = st["vel"] + g2 * (kin.quat_rotmat(r0) @ dv + g_I * Ts)
     pos = st["pos"] + Ts * vel
     sums = dict(gz=st["gz"] + g1 * z1, gR=st["gR"] + g1 * _rotmat_rows(Rbar), gn=st["gn"] + g1,
-                fa=dRt @ st["fa"] + g2 * f, fn=st["fn"] + g2, fw=st["fw"] + g2 * ca.dot(w0, w0))
+                fa=dRt @ st["fa"] + g2 * dv / Ts, fn=st["fn"] + g2, fw=st["fw"] + g2 * ca.dot(w0, w0))
     phase = st["phase"] + 1
     wrap = phase >= WINDOW
-    new = dict(st, r0=r0, pos=pos, vel=vel, q_prev=q, dq=dq, m_prev=m, R30_prev=_rotmat_rows(R30),
+    new = dict(st, rot_c=rot_c, rot_v=rot_v, pos=pos, vel=vel, q_prev=q, dq=dq, m_prev=m, R30_prev=_rotmat_rows(R30),
                J_prev=_rotmat_rows(J), prev_ok=ug0 * ug3 * ue, own_gyro=ug0,
                phase=ca.if_else(wrap, 0, phase))
     new["omega0"] = ca.if_else(ug0 > 0, sn["omega0"] - b0, w0)
@@ -283,7 +318,7 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     P = unpack_P(st["P"])
     own = st["own_gyro"]
     R03s = kin.quat_rotmat(kin.r03(st["q_prev"]))
-    R0c = kin.quat_rotmat(st["r0"])
+    R0c = kin.quat_rotmat(_attitude(st))
     fbar = st["fa_w"] / ca.fmax(st["fn_w"], 1)                        # window mean, frame 0
     F = ca.vertcat(ca.horzcat(-kin.skew(st["omega0"]), -own * I3, (own - 1) * R03s, Z3, Z3),
                    ca.SX.zeros(6, N_ERR),
@@ -298,9 +333,13 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
                       ["state", "est"], ["state_next"])
 
     # ---- mekf_gyro: IMU3's gyro through the encoders ----------------------------------------
-    def gain_kernel(name, H, R, innov, gate, consumed):
-        K, U, Sm, dx = _block_gain(P, H, R, innov, gate)
-        new = dict(_reset(st, dx), jK=_rotmat_rows(K), jU=_rotmat_rows(U), jS=_rotmat_rows(Sm))
+    def gain_kernel(name, H, R, innov, gate, consumed, C=None, rows=None, extra=None):
+        K, U, Sm, dx = _block_gain(P, H, R, innov, gate, C)
+        if rows is not None:             # only the error states selected by ``rows`` are corrected
+            K = rows @ K
+            dx = K @ innov
+        new = dict(_reset(st, dx), jK=_rotmat_rows(K), jU=_rotmat_rows(U), jS=_rotmat_rows(Sm),
+                   **(extra or {}))
         new[consumed] = ca.DM(0)
         return ca.Function(name, [xs, est], [_pack_state(new)], ["state", "est"], ["state_next"])
 
@@ -308,16 +347,41 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     Rm = ca.reshape(st["gR_w"], 3, 3).T / n1
     H1 = ca.horzcat(Z3, -Rm, I3, Z3, Z3)
     innov1 = st["gz_w"] / n1 - (-Rm @ b0 + b3)
-    R1 = (sg2 + senc2) / n1 * I3
-    gyro = gain_kernel("mekf_gyro", H1, R1, innov1, ca.if_else(st["gn_w"] > 0, 1, 0), "gn_w")
+    # Noise of the window mean v = mean(n3 - R_3^0 n0) with trapezoid weights (sum of squares
+    # n - 1/2): both gyros' white noise, and the encoders' quantisation, which telescopes over
+    # the window (one difference over n Ts).
+    wsq = (n1 - 0.5) / n1 ** 2
+    R1 = (2 * sg2 * wsq + senc2 / n1 ** 2) * I3
+    # IMU0's gyro noise in v is the very noise that drove the attitude propagation over the
+    # window (same trapezoid weights): E[dtheta v^T] = Ts sg2 (n - 1/2)/n mean(R_3^0)^T, kept in
+    # U (and so in the Joseph update of P's attitude-bias terms).
+    C1 = ca.vertcat(Ts * sg2 * wsq * n1 * Rm.T, ca.SX.zeros(N_ERR - 3, 3))
+    # Biases only (a Schmidt-style partial update: the attitude and translation rows of K are
+    # zero). The innovation is mostly gyro noise; through P's attitude-bias terms the full gain
+    # would turn each window's bias correction into an attitude step (~0.01 deg RMS per window
+    # about the vertical, which no sensor here observes): jitter the camera would show. The
+    # attitude is corrected by the accelerometer block alone; the Joseph form keeps P right for
+    # this gain.
+    bias_only = ca.diag(ca.DM([0.0] * 3 + [1.0] * 6 + [0.0] * 6))
+    gyro = gain_kernel("mekf_gyro", H1, R1, innov1, ca.if_else(st["gn_w"] > 0, 1, 0), "gn_w",
+                       C=C1, rows=bias_only)
 
     # ---- mekf_acc: the accelerometers' gravity reference, through the bounded translation ----
     n2 = ca.fmax(st["fn_w"], 1)
-    dev = e["accel_inflation"] * (ca.norm_2(st["fa_w"] / n2) - g)
+    # The operator's acceleration: the window's specific force less the gravity the estimate
+    # predicts, |f - R^T (-g_I)|. (| |f| - g | would see a horizontal acceleration a only as
+    # a^2 / 2g: the bound would stay tight while the handle moves sideways.)
+    dev = e["accel_inflation"] * ca.norm_2(st["fa_w"] / n2 - R0c.T @ (-g_I))
     rate = e["rate_inflation"] * st["fw_w"] / n2
-    R2 = (e["handle_position_sigma"] ** 2 + dev ** 2 + rate ** 2) * I3
+    # The operator's acceleration is zero-mean and passes through zero all the time: the bound
+    # attacks at once and releases slowly (motion_release_tau), so it stays wide through those
+    # crossings and shrinks to handle_position_sigma only when the handle is really held still.
+    rel = Tw / (e["motion_release_tau"] + Tw)
+    motion = ca.fmax(dev ** 2 + rate ** 2, (1 - rel) * st["motion"])
+    R2 = (e["handle_position_sigma"] ** 2 + motion) * I3
     H2 = ca.horzcat(Z3, Z3, Z3, Z3, I3)
-    accf = gain_kernel("mekf_acc", H2, R2, -st["pos"], ca.if_else(st["fn_w"] > 0, 1, 0), "fn_w")
+    accf = gain_kernel("mekf_acc", H2, R2, -st["pos"], ca.if_else(st["fn_w"] > 0, 1, 0), "fn_w",
+                       extra=dict(motion=ca.if_else(st["fn_w"] > 0, motion, st["motion"])))
 
     # ---- mekf_joseph_a / _b: the covariance update of the last block, in two halves ---------
     Kj = ca.reshape(st["jK"], 3, N_ERR).T
@@ -354,10 +418,14 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
         P0[i, i] = s_a ** 2                 # velocity [m/s]
         P0[i + 3, i + 3] = (s_a * 0.1) ** 2  # position [m]
     zero = {n: ca.SX.zeros(k) for n, k, _ in STATE_FIELDS}
-    x0 = _pack_state(dict(zero, r0=r00, P=_pack(P0), q_prev=q0, own_gyro=1))
+    # the first rate sample, so that the first propagation (trapezoid) starts from it
+    w00 = ca.if_else(ug0 > 0, sn["omega0"], ca.DM.zeros(3))
+    x0 = _pack_state(dict(zero, r0=r00, P=_pack(P0), q_prev=q0, own_gyro=1, omega0=w00))
     initf = ca.Function("mekf_init", [sens, flags, est], [x0], ["sensors", "flags", "est"],
                         ["state"])
+    attitude = ca.Function("mekf_attitude", [xs], [_attitude(st)], ["state"], ["r0"])
     return {"mekf_tick": tick, "mekf_cov": cov, "mekf_gyro": gyro, "mekf_acc": accf,
+            "mekf_attitude": attitude,
             "mekf_joseph_a": jos_a, "mekf_joseph_b": jos_b,
             "mekf_init": initf}
 

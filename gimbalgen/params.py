@@ -90,8 +90,9 @@ class Estimator:
     accel_noise: float         # m/s^2/sqrt(Hz)
     accel_model_noise: float   # m/s^2/sqrt(Hz), unmodelled acceleration (lever-arm terms)
     handle_position_sigma: float  # m, bound on the handle's excursion (pseudo-measurement)
-    accel_inflation: float     # s^2, the bound grows with (accel_inflation * (|f| - g))^2
+    accel_inflation: float     # s^2, the bound grows with (accel_inflation * |f - R^T(-g_I)|)^2
     rate_inflation: float      # m s^2, the bound grows with (rate_inflation * |omega|^2)^2
+    motion_release_tau: float  # s, the grown bound relaxes with this time constant
     dq_filter_tau: float       # s, time constant of the encoder differentiator
     init_tilt_sigma: float     # rad
     init_bias_sigma: float     # rad/s

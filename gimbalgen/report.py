@@ -197,10 +197,28 @@ def write_report(out: Path, summary: dict, files: list[str], params: Params) -> 
         for n, v in summary["estimators"].items():
             lines.append(f"| {n} | {v['horizontal_rms_deg']:.3f} | {v['horizontal_max_deg']:.3f} | "
                          f"{v['vertical_drift_deg_per_min']:+.2f} |")
-        pm = summary["variants"]["proposed_mekf"]
-        lines += ["", "proposed_mekf jitter above 1 Hz [deg]: " + ", ".join(
-            f"{k} {x:.3f}" for k, x in pm["jitter_rms_deg"].items())
-            + f"; gamma drift {pm['gamma_drift_deg_per_min']:+.2f} deg/min"]
+        for n, pm in summary["variants"].items():
+            if n.startswith("proposed_mekf"):
+                lines += ["", f"{n} jitter above 1 Hz [deg]: " + ", ".join(
+                    f"{k} {x:.3f}" for k, x in pm["jitter_rms_deg"].items())
+                    + f"; gamma drift {pm['gamma_drift_deg_per_min']:+.2f} deg/min"]
+    if "monte_carlo" in summary:
+        mc = summary["monte_carlo"]
+        lines += ["", f"Over sensor seeds {mc['seeds'][0]}..{mc['seeds'][-1]} (each a power-up "
+                      "with its own turn-on biases and noise), mean / max:", "",
+                  "| estimator (r_I^0) | horizontal RMS [deg] | horizontal max [deg] | "
+                  "abs vertical drift [deg/min] |", "|---|---|---|---|"]
+        for n, v in mc["estimators"].items():
+            lines.append(f"| {n} | " + " | ".join(
+                f"{v[k]['mean']:.3f} / {v[k]['max']:.3f}" for k in
+                ("horizontal_rms_deg", "horizontal_max_deg", "vertical_drift_deg_per_min")) + " |")
+        c = mc["proposed_mekf"]
+        lines += ["", "| proposed_mekf | alpha | beta | gamma |", "|---|---|---|---|"]
+        for k in ("max_abs_error_deg", "jitter_rms_deg"):
+            lines.append(f"| {k} | " + " | ".join(f"{c[k][a]['mean']:.3f} / {c[k][a]['max']:.3f}"
+                                                  for a in ("alpha", "beta", "gamma")) + " |")
+        lines.append(f"\nMEKF horizontal RMS below the IMU0-only filter's in "
+                     f"{mc['mekf_beats_imu0_only_horizontal_rms']} seeds.")
     lines += [""] + [f"![{f}]({f})" for f in files]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
@@ -211,25 +229,58 @@ def summary_to_json(summary: dict, path: Path) -> None:
     path.write_text(json.dumps(summary, indent=2) + "\n")
 
 
-def simulate_estimators(model: GimbalModel, scenario: Scenario, real: str = "float") -> dict:
+def simulate_estimators(model: GimbalModel, scenario: Scenario, real: str = "float",
+                        seed: int | None = None, bandwidth_hz: float | None = None) -> dict:
     """Issue 4: the closed loop with everything real and the three estimators on its sensors.
 
     Returns {"proposed_mekf": {...}, "estimators": {...}, "series": {...} (for the plots)}."""
     from .estsim import (estimator_errors, mahony, run_closed_loop_mekf, run_mekf_offline,
                          summarise_camera)
     from .mekf import VALID_BITS
-    run = run_closed_loop_mekf(model, scenario, real)
+    from .estsim import bandwidth_gains
+    gains = None if bandwidth_hz is None else bandwidth_gains(bandwidth_hz)
+    run = run_closed_loop_mekf(model, scenario, real, seed=seed, gains=gains)
     imu0 = sum(1 << VALID_BITS[n] for n in ("omega0", "acc0", "q"))
     r_imu0 = run_mekf_offline(model, run.sensors, imu0, real)
     r_mah = mahony(run.sensors, model.params.controller.Ts, model.params.gravity)
     est = {"mekf": estimator_errors(run.t, run.r0_true, run.r0_est),
            "mekf_imu0_only": estimator_errors(run.t, run.r0_true, r_imu0),
            "mahony_imu0": estimator_errors(run.t, run.r0_true, r_mah)}
+    gain_txt = ("the tuned gains" if bandwidth_hz is None else
+                f"gains for {bandwidth_hz:g} Hz, zeta 0.8, set at run time")
     cam = dict(summarise_camera(run), description=f"sensors -> generated MEKF ({real}) -> "
-               "generated controller -> plant; errors from the start of the motion")
+               f"generated controller ({gain_txt}) -> plant; errors from the start of the motion")
     return {"proposed_mekf": cam, "estimators": est,
             "series": {"run": run, "r0": {"mekf": run.r0_est, "mekf_imu0_only": r_imu0,
                                           "mahony_imu0": r_mah}}}
+
+
+def monte_carlo_estimators(model: GimbalModel, scenario: Scenario, seeds, real: str = "float",
+                           bandwidth_hz: float | None = None) -> dict:
+    """simulate_estimators over sensor seeds (turn-on biases, noise): one seed is one power-up.
+
+    Returns {"seeds": [...], "per_seed": [...], "proposed_mekf": {metric: {angle: {mean, max}}},
+    "estimators": {name: {metric: {mean, max}}}}, with |drift| for the drifts."""
+    per = []
+    for sd in seeds:
+        r = simulate_estimators(model, scenario, real, seed=sd, bandwidth_hz=bandwidth_hz)
+        per.append({"seed": sd, "proposed_mekf": r["proposed_mekf"], "estimators": r["estimators"]})
+
+    def stats(vals):
+        v = np.abs(np.array(vals, float))
+        return {"mean": float(v.mean()), "max": float(v.max())}
+    cam = {}
+    for key in ("max_abs_error_deg", "jitter_rms_deg"):
+        cam[key] = {a: stats([p["proposed_mekf"][key][a] for p in per])
+                    for a in ("alpha", "beta", "gamma")}
+    cam["gamma_drift_deg_per_min"] = stats([p["proposed_mekf"]["gamma_drift_deg_per_min"]
+                                            for p in per])
+    est = {n: {k: stats([p["estimators"][n][k] for p in per]) for k in per[0]["estimators"][n]}
+           for n in per[0]["estimators"]}
+    better = sum(p["estimators"]["mekf"]["horizontal_rms_deg"]
+                 < p["estimators"]["mekf_imu0_only"]["horizontal_rms_deg"] for p in per)
+    return {"seeds": list(seeds), "per_seed": per, "proposed_mekf": cam, "estimators": est,
+            "mekf_beats_imu0_only_horizontal_rms": f"{better}/{len(per)}"}
 
 
 def write_estimator_plot(out: Path, series: dict) -> str:

@@ -22,7 +22,9 @@ def _struct(name, fields):
 
 def cdef_text(spec: GenSpec, real: str) -> str:
     from ..mekf import OUTPUT_FIELDS, STATE_FIELDS
-    kern = [f"void {k.name}({k.c_signature()});" for k in spec.kernels if k.public]
+    proto = [(k, f"void {k.name}({k.c_signature()});") for k in spec.kernels if k.public]
+    kern = [t for k, t in proto if "gimbal_state" not in t]
+    kern_est = [t for k, t in proto if "gimbal_state" in t]      # after the estimator types
     text = f"""
 typedef {real} gimbal_real;
 {_struct("gimbal_params", RUNTIME_FIELDS)}
@@ -66,6 +68,7 @@ int gimbal_mekf_step(gimbal_state *s, const gimbal_params *p, const gimbal_senso
                      gimbal_mekf_output *out);
 int gimbal_step(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *in,
                 const gimbal_setpoint *sp, gimbal_ctrl_output *out);
+{chr(10).join(kern_est)}
 """
     return text
 

@@ -197,6 +197,10 @@ def _mekf_kernels(model: GimbalModel) -> list[Kernel]:
         K.append(_kernel_from(f"gimbal_{name}_kernel", f[name], [st_in, est], [st],
                               f"MEKF {doc} (docs/mekf.md).", flat, False,
                               "gimbal_state *s, const gimbal_params *p", in_place=True))
+    K.append(_kernel_from("gimbal_state_attitude", f["mekf_attitude"], [st_in], [Arg("r0", 4)],
+                          "The current estimate r_I^0 held in a state (for telemetry: the r0 "
+                          "field is the base of the rotation accumulated since the last fold).",
+                          flat, True, "const gimbal_state *s, gimbal_real r0[4]"))
     step = gimbal_step_function(model, f)
     rt = Arg("rt", N_CTRL_RT, params_offset=0)
     sp_r = Arg("r3d", 4, refs=[f"sp->r3d[{j}]" for j in range(4)])
