@@ -10,20 +10,20 @@ every 1 ms tick; the covariance and the two measurement blocks run once per wind
 ``WINDOW`` ticks, each on its own tick of the window (``SCHEDULE``), so no tick carries more than
 one of them. Each piece is one CasADi graph serving the Python reference and the generated C:
 
-* ``mekf_tick`` (every tick): encoders and the joint-rate differentiator; propagation with IMU0's
-  gyro (fallback: IMU3's gyro through the encoders, eq. 9), r0 <- r0 (x) exp(omega0 Ts),
-  renormalised; a <- (1 - Ts/tau) a; accumulation of the window's measurements, the accelerometer
-  sums rotated along with the body so they stay in the current frame 0; at the window's end a
-  snapshot of the sums.
+* ``mekf_tick`` (every tick): encoders and the joint-rate differentiator; propagation of r0 to
+  the sample's instant with IMU0's gyro (fallback: IMU3's gyro through the encoders, eq. 9),
+  trapezoid plus coning, the rotation accumulated in small numbers (rot_c, rot_v) that the next
+  reset folds into r0 (float: no per-tick rounding of a unit quaternion); strapdown velocity and
+  position; accumulation of the window's measurements, the specific-force sum rotated along with
+  the body so it stays in the current frame 0; at the window's end a snapshot of the sums.
 * ``mekf_cov``: P <- Phi P Phi^T + Q over the window.
 * ``mekf_gyro``: IMU3's gyro through the encoders, trapezoidal per tick so the encoder increment
-  needs no differentiation: z = sum(mean(omega3~ - R_3^0 omega0~) - mean(J3w) dq_inc / Ts) / n
-  = -mean(R_3^0) b0 + b3 + noise.
-* ``mekf_acc``: both accelerometers (centripetal lever-arm terms removed) as one gravity
-  reference z = mean(f0, R_0^3 f3) = R_I^0^T (a - g_I) + noise, with a covariance that grows
-  with | |z| - g | and |omega|^2.
+  needs no differentiation: z = mean over the window of the residual = -mean(R_3^0) b0 + b3 + v;
+  the noise's correlation with the attitude error is modelled, and only the biases are corrected.
+* ``mekf_acc``: the bounded handle position, pseudo-measurement p = 0, with a covariance that
+  grows (fast attack, slow release) with the operator's acceleration |f - R^T(-g_I)| and rate.
 Updates are Joseph-form (gated by the valid flags), followed by the reset of the error state
-into r0 (renormalised), b0, b3, a.
+into r0 (renormalised), b0, b3, v, p.
 """
 from __future__ import annotations
 
@@ -261,8 +261,8 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     th2 = ca.dot(th, th)
     # exp(th/2) to 4th order, as (1 - c, v). Float: a unit quaternion rounded every tick walks
     # off by ~0.06 deg in 10 min (one-sided rounding in the products and the renormalisation).
-    # So the tick's rotation is accumulated exactly in the small quantities (rot_c, rot_v), which keep
-    # their relative precision, and folded into r0 once per window (by the mekf_acc reset).
+    # So the tick's rotation is accumulated exactly in the small quantities (rot_c, rot_v),
+    # which keep their relative precision, and folded into r0 by each update's reset.
     c, v = th2 / 8, th / 2 * (1 - th2 / 24)
     dquat = ca.vertcat(1 - c, v)
     rc, rv = st["rot_c"], st["rot_v"]                  # (1 - rc, rv) (x) (1 - c, v):
@@ -293,11 +293,12 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     vel = st["vel"] + g2 * (kin.quat_rotmat(r0) @ dv + g_I * Ts)
     pos = st["pos"] + Ts * vel
     sums = dict(gz=st["gz"] + g1 * z1, gR=st["gR"] + g1 * _rotmat_rows(Rbar), gn=st["gn"] + g1,
-                fa=dRt @ st["fa"] + g2 * dv / Ts, fn=st["fn"] + g2, fw=st["fw"] + g2 * ca.dot(w0, w0))
+                fa=dRt @ st["fa"] + g2 * dv / Ts, fn=st["fn"] + g2,
+                fw=st["fw"] + g2 * ca.dot(w0, w0))
     phase = st["phase"] + 1
     wrap = phase >= WINDOW
-    new = dict(st, rot_c=rot_c, rot_v=rot_v, pos=pos, vel=vel, q_prev=q, dq=dq, m_prev=m, R30_prev=_rotmat_rows(R30),
-               J_prev=_rotmat_rows(J), prev_ok=ug0 * ug3 * ue, own_gyro=ug0,
+    new = dict(st, rot_c=rot_c, rot_v=rot_v, pos=pos, vel=vel, q_prev=q, dq=dq, m_prev=m,
+               R30_prev=_rotmat_rows(R30), J_prev=_rotmat_rows(J), prev_ok=ug0 * ug3 * ue, own_gyro=ug0,
                phase=ca.if_else(wrap, 0, phase))
     new["omega0"] = ca.if_else(ug0 > 0, sn["omega0"] - b0, w0)
     new["omega3_prev"] = w3
