@@ -116,10 +116,9 @@ def offline_monte_carlo(model: GimbalModel, run: EstRun, seeds, real: str = "dou
     """The MEKF with both IMUs and with IMU0 only on other sensor realisations of the same
     motion (run.truth): per seed a new power-up (turn-on biases, noise). Returns
     {"mekf" | "mekf_imu0_only": [estimator_errors per seed]}."""
-    from .mekf import VALID_BITS
+    from .mekf import IMU0_ONLY, VALID_BITS, valid_mask
     from .sensors import sample_many
-    imu0 = sum(1 << VALID_BITS[n] for n in ("omega0", "acc0", "q"))
-    both = imu0 | (1 << VALID_BITS["omega3"]) | (1 << VALID_BITS["acc3"])
+    imu0, both = valid_mask(IMU0_ONLY), valid_mask(VALID_BITS)
     out = {"mekf": [], "mekf_imu0_only": []}
     for sd in seeds:
         z = sample_many(SensorSim(model.params, sd), run.truth)

@@ -36,7 +36,8 @@ from .params import Params
 
 __all__ = ["STATE_FIELDS", "ESTIMATOR_FIELDS", "SENSOR_FIELDS", "OUTPUT_FIELDS", "N_ERR",
            "N_STATE", "N_EST", "estimator_vector", "mekf_functions", "unpack_P", "VALID_BITS",
-           "state_slice", "WINDOW", "SCHEDULE", "MekfReference", "N_P", "gimbal_step_function"]
+           "valid_mask", "IMU0_ONLY", "state_slice", "WINDOW", "SCHEDULE", "MekfReference", "N_P",
+           "gimbal_step_function"]
 
 N_ERR = 15
 N_P = N_ERR * (N_ERR + 1) // 2
@@ -112,6 +113,14 @@ N_EST = sum(n for _, n, _ in ESTIMATOR_FIELDS)
 SENSOR_FIELDS = [("omega0", 3), ("acc0", 3), ("omega3", 3), ("acc3", 3), ("q", 3)]
 # gimbal_sensors.valid: one bit per sensor
 VALID_BITS = {"omega0": 0, "acc0": 1, "omega3": 2, "acc3": 3, "q": 4}
+IMU0_ONLY = ("omega0", "acc0", "q")          # the single-IMU comparison of issue 4
+
+
+def valid_mask(names) -> int:
+    """gimbal_sensors.valid with the bits of these sensors set."""
+    return sum(1 << VALID_BITS[n] for n in names)
+
+
 OUTPUT_FIELDS = [("r0", 4), ("omega0", 3), ("dr0", 4), ("r3", 4), ("omega3", 3), ("dq", 3),
                  ("acc0", 3), ("q", 3)]
 

@@ -234,14 +234,12 @@ def simulate_estimators(model: GimbalModel, scenario: Scenario, real: str = "flo
     """Issue 4: the closed loop with everything real and the three estimators on its sensors.
 
     Returns {"proposed_mekf": {...}, "estimators": {...}, "series": {...} (for the plots)}."""
-    from .estsim import (estimator_errors, mahony, run_closed_loop_mekf, run_mekf_offline,
-                         summarise_camera)
-    from .mekf import VALID_BITS
-    from .estsim import bandwidth_gains
+    from .estsim import (bandwidth_gains, estimator_errors, mahony, run_closed_loop_mekf,
+                         run_mekf_offline, summarise_camera)
+    from .mekf import IMU0_ONLY, valid_mask
     gains = None if bandwidth_hz is None else bandwidth_gains(bandwidth_hz)
     run = run_closed_loop_mekf(model, scenario, real, seed=seed, gains=gains)
-    imu0 = sum(1 << VALID_BITS[n] for n in ("omega0", "acc0", "q"))
-    r_imu0 = run_mekf_offline(model, run.sensors, imu0, real)
+    r_imu0 = run_mekf_offline(model, run.sensors, valid_mask(IMU0_ONLY), real)
     r_mah = mahony(run.sensors, model.params.controller.Ts, model.params.gravity)
     est = {"mekf": estimator_errors(run.t, run.r0_true, run.r0_est),
            "mekf_imu0_only": estimator_errors(run.t, run.r0_true, r_imu0),
