@@ -28,8 +28,8 @@ run: install
 	$(BIN)/gimbalgen generate
 	$(MAKE) -s -C firmware_c all
 	$(BIN)/gimbalgen simulate --scenario paper --estimator mekf --seeds 8 --out $(OUT)
-	$(BIN)/gimbalgen simulate --scenario paper --estimator mekf --bandwidth 20 --seeds 8 \
-	  --variant proposed --no-integration-check --out $(OUT)/bw20
+	$(BIN)/gimbalgen simulate --scenario paper --estimator mekf --rotational-ff 0 \
+	  --variant proposed --no-integration-check --out $(OUT)/paper_ff
 	$(BIN)/gimbalgen simulate --scenario paper --controller c-float --variant proposed \
 	  --no-integration-check --out $(OUT)/sil-c-float
 	$(BIN)/gimbalgen bench --out $(OUT)/bench.json

@@ -24,8 +24,10 @@ def _cmd_simulate(a) -> int:
     files = [] if a.no_plots or "proposed" not in results else write_plots(out, scenario, results)
     if a.estimator == "mekf":
         from .report import simulate_estimators, write_estimator_plot
-        res = simulate_estimators(model, scenario, bandwidth_hz=a.bandwidth)
-        name = "proposed_mekf" if a.bandwidth is None else f"proposed_mekf_{a.bandwidth:g}hz"
+        res = simulate_estimators(model, scenario, bandwidth_hz=a.bandwidth,
+                                  rotational_ff=a.rotational_ff)
+        name = "proposed_mekf" + ("" if a.bandwidth is None else f"_{a.bandwidth:g}hz") + (
+            "" if a.rotational_ff is None else f"_rotff{a.rotational_ff:g}")
         summary["variants"][name] = res["proposed_mekf"]
         summary["estimators"] = res["estimators"]
         if not a.no_plots:
@@ -34,7 +36,8 @@ def _cmd_simulate(a) -> int:
             from .report import monte_carlo_estimators
             summary["monte_carlo"] = monte_carlo_estimators(model, scenario,
                                                             range(1, a.seeds + 1),
-                                                            bandwidth_hz=a.bandwidth)
+                                                            bandwidth_hz=a.bandwidth,
+                                                            rotational_ff=a.rotational_ff)
     summary_to_json(summary, out / "summary.json")
     report = write_report(out, summary, files, params)
     for n, v in summary["variants"].items():
@@ -102,6 +105,12 @@ def _cmd_generate(a) -> int:
     return 0
 
 
+def _cmd_accuracy(a) -> int:
+    from .accuracy import main as accuracy
+    accuracy(a.draws, a.real)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="gimbalgen", description=__doc__)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -119,6 +128,9 @@ def main(argv=None) -> int:
     s.add_argument("--bandwidth", type=float, metavar="HZ",
                    help="with --estimator mekf: feedback gains for this bandwidth (zeta 0.8) "
                         "set at run time, variant proposed_mekf_<HZ>hz")
+    s.add_argument("--rotational-ff", type=float, metavar="W",
+                   help="with --estimator mekf: weight of the handle-rotation feedforward set at "
+                        "run time (0: eq. 21 as published), variant proposed_mekf_rotff<W>")
     s.add_argument("--no-plots", action="store_true")
     s.add_argument("--no-integration-check", action="store_true")
     s.set_defaults(func=_cmd_simulate)
@@ -134,6 +146,10 @@ def main(argv=None) -> int:
     b.add_argument("--out", default="out/bench.json")
     b.add_argument("--only", action="append", choices=("sim", "generate", "host", "m4"))
     b.set_defaults(func=_cmd_bench)
+    c = sub.add_parser("accuracy", help="generated controller vs reference over random draws")
+    c.add_argument("--draws", type=int, default=8)
+    c.add_argument("--real", choices=("float", "double"), default="float")
+    c.set_defaults(func=_cmd_accuracy)
     a = ap.parse_args(argv)
     try:
         return a.func(a)

@@ -33,9 +33,10 @@ __all__ = ["CTRL_INPUTS", "VARIANTS", "controller_terms", "controller_function",
 
 # name, size: the inputs of gimbal_ctrl_step (in this order)
 CTRL_INPUTS = [("q", 3), ("dq", 3), ("r0", 4), ("acc0", 3), ("omega3", 3), ("r3d", 4),
-               ("omega3d", 3)]
-# runtime parameters (a struct in C): camera 10, friction 9, lambda0 3, lambda1 3, tau_max 3
-N_RUNTIME = N_CAMERA + N_FRICTION + 9
+               ("omega3d", 3), ("omega0", 3), ("domega0", 3)]
+# runtime parameters (a struct in C): camera 10, friction 9, lambda0 3, lambda1 3, tau_max 3,
+# the weight of the handle-rotation feedforward 1
+N_RUNTIME = N_CAMERA + N_FRICTION + 10
 
 # variant -> (w_ff, w_fb, w_conv)
 VARIANTS = {
@@ -45,11 +46,14 @@ VARIANTS = {
 }
 
 
-def runtime_vector(params: Params, gains: Gains | None = None) -> np.ndarray:
-    """The runtime parameter vector of the controller: camera, friction, Lambda0, Lambda1, tau_max."""
+def runtime_vector(params: Params, gains: Gains | None = None,
+                   rotational_ff: float | None = None) -> np.ndarray:
+    """The runtime parameter vector of the controller: camera, friction, Lambda0, Lambda1, tau_max,
+    the weight of the handle-rotation feedforward (default: the parameter file's)."""
     g = gains or params.gains
+    w = params.controller.rotational_feedforward if rotational_ff is None else rotational_ff
     return np.concatenate([camera_vector(params), friction_vector(params), g.Lambda0, g.Lambda1,
-                           params.tau_max])
+                           params.tau_max, [float(w)]])
 
 
 def controller_terms(model: GimbalModel, u: dict, rt, weights=None) -> dict:
@@ -59,7 +63,7 @@ def controller_terms(model: GimbalModel, u: dict, rt, weights=None) -> dict:
     omega3, r3d, omega3d = u["omega3"], u["r3d"], u["omega3d"]
     cam, fric = rt[0:N_CAMERA], rt[N_CAMERA:N_CAMERA + N_FRICTION]
     k = N_CAMERA + N_FRICTION
-    lam0, lam1, tau_max = rt[k:k + 3], rt[k + 3:k + 6], rt[k + 6:k + 9]
+    lam0, lam1, tau_max, w_rot = rt[k:k + 3], rt[k + 3:k + 6], rt[k + 6:k + 9], rt[k + 9]
     w_ff, w_fb, w_conv, lam1c = weights if weights is not None else (1.0, 1.0, 0.0, 0.0)
     g_I = ca.vertcat(0, 0, -model.params.gravity)
 
@@ -70,7 +74,11 @@ def controller_terms(model: GimbalModel, u: dict, rt, weights=None) -> dict:
     tau_g = model.g_rt(q, r0, cam, fric)
     tau_eg = model.Et_rt(q, ca.DM([1, 0, 0, 0]), cam, fric) @ acc0
     tau_fr = model.tau_f_rt(dq, cam, fric)
-    tau_ff = w_ff * (tau_eg + tau_fr)
+    # Handle-rotation feedforward (our extension, docs/controller.md; w_rot = 0 is eq. 21 as
+    # published): the inertial torques of the handle's rotation at the joint acceleration that
+    # holds the camera's rate, from the estimated base rate and angular acceleration.
+    tau_rot = model.tau_rot_rt(q, dq, u["omega0"], u["domega0"], cam, fric)
+    tau_ff = w_ff * (tau_eg + tau_fr + w_rot * tau_rot)
 
     # Feedback on the quaternion error, eqs. (22)-(29), evaluated as follows. With
     # delta = r_I^3* (x) r_{I,d}^3 and A = 2 J3w^+ vec(r_I^3* (x) .) (see GimbalModel):
@@ -98,12 +106,14 @@ def controller_terms(model: GimbalModel, u: dict, rt, weights=None) -> dict:
     tau_fb = w_fb * tau_fb_prop + w_conv * tau_fb_conv
     tau = ca.fmin(ca.fmax(tau_ff + tau_fb, -tau_max), tau_max)
     return dict(tau=tau, tau_ff=tau_ff, tau_fb=tau_fb, tau_e=w_ff * tau_e, tau_g=w_ff * tau_g,
-                tau_fr=w_ff * tau_fr, e_r=e_r, e_q=e_q, de_q=de_q, r3=r3)
+                tau_fr=w_ff * tau_fr, tau_rot=w_ff * w_rot * tau_rot, e_r=e_r, e_q=e_q, de_q=de_q,
+                r3=r3)
 
 
 def controller_function(model: GimbalModel, variant: str = "proposed",
                         lambda1_conv: float = 0.0) -> ca.Function:
-    """gimbal_ctrl(q, dq, r0, acc0, omega3, r3d, omega3d, rt) -> (tau, tau_ff, tau_fb, singular)."""
+    """gimbal_ctrl(q, dq, r0, acc0, omega3, r3d, omega3d, omega0, domega0, rt)
+    -> (tau, tau_ff, tau_fb, singular)."""
     u = {n: ca.SX.sym(n, k) for n, k in CTRL_INPUTS}
     rt = ca.SX.sym("rt", N_RUNTIME)
     w = VARIANTS[variant] + (float(lambda1_conv),)

@@ -65,8 +65,10 @@ def bandwidth_gains(f_hz: float, zeta: float = 0.8) -> tuple[np.ndarray, np.ndar
 
 def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "float",
                          t_still: float = 2.0, valid: int | None = None, seed: int | None = None,
-                         n_sub: int = 5, gains: tuple | None = None) -> EstRun:
-    """``gains``: (Lambda0, Lambda1) set in gimbal_params at run time instead of the defaults."""
+                         n_sub: int = 5, gains: tuple | None = None,
+                         rot_ff: float | None = None) -> EstRun:
+    """``gains``: (Lambda0, Lambda1) and ``rot_ff`` (the weight of the handle-rotation
+    feedforward) set in gimbal_params at run time instead of the defaults."""
     from .codegen.cffi_build import load_generated
     params = model.params
     Ts = params.controller.Ts
@@ -77,6 +79,8 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
     if gains is not None:
         p.lambda0[0:3] = [float(v) for v in gains[0]]
         p.lambda1[0:3] = [float(v) for v in gains[1]]
+    if rot_ff is not None:
+        p.rot_ff = float(rot_ff)
     st, sens = ffi.new("gimbal_state*"), ffi.new("gimbal_sensors*")
     sp, out = ffi.new("gimbal_setpoint*"), ffi.new("gimbal_ctrl_output*")
     valid = lib.GIMBAL_VALID_ALL if valid is None else valid
@@ -146,9 +150,11 @@ def estimator_errors(t, r0_true, r0_est, t_from: float = 0.0) -> dict:
 
 
 def run_mekf_offline(model: GimbalModel, sensors: np.ndarray, valid: int, real: str = "double",
-                     overrides: dict | None = None):
-    """The generated MEKF alone on a recorded sensor stream; returns r_I^0 per sample.
+                     overrides: dict | None = None, outputs: bool = False):
+    """The generated MEKF alone on a recorded sensor stream; returns r_I^0 per sample, or with
+    ``outputs`` every field of gimbal_mekf_output per sample (a dict of arrays).
     ``overrides``: gimbal_params fields set after the defaults (tuning studies)."""
+    from .mekf import OUTPUT_FIELDS
     from .codegen.cffi_build import load_generated
     mod = load_generated(model.params, real)
     ffi, lib = mod.ffi, mod.lib
@@ -160,14 +166,16 @@ def run_mekf_offline(model: GimbalModel, sensors: np.ndarray, valid: int, real: 
     dtype = np.float32 if real == "float" else np.float64
     sens_buf = np.frombuffer(ffi.buffer(sens, 15 * np.dtype(dtype).itemsize), dtype=dtype)
     sens.valid = valid
-    r0 = np.empty((len(sensors), 4))
+    names = [n for n, _ in OUTPUT_FIELDS] if outputs else ["r0"]
+    res = {n: np.empty((len(sensors), k)) for n, k in OUTPUT_FIELDS if n in names}
     for k, z in enumerate(sensors):
         sens_buf[:] = z
         if k == 0:
             lib.gimbal_state_init(st, p, sens)
         lib.gimbal_mekf_step(st, p, sens, out)
-        r0[k] = list(out.r0)
-    return r0
+        for n in names:
+            res[n][k] = list(getattr(out, n))
+    return res if outputs else res["r0"]
 
 
 def mahony(sensors: np.ndarray, Ts: float, g: float, kp: float = 0.5, ki: float = 0.05,

@@ -51,6 +51,8 @@ STATE_FIELDS = [
     ("b3", 3, "IMU3 gyro bias [rad/s]"),
     ("vel", 3, "handle velocity, inertial frame [m/s]"),
     ("pos", 3, "handle position, inertial frame [m]"),
+    ("trk_w", 3, "rate tracking loop: base rate, frame 0 [rad/s]"),
+    ("trk_dw", 3, "rate tracking loop: its integrator, base angular acceleration [rad/s^2]"),
     ("P", N_P, "error covariance, upper triangle row by row (dtheta, b0, b3, a)"),
     ("q_prev", 3, "last encoder sample [rad]"),
     ("dq", 3, "filtered joint rates [rad/s]"),
@@ -85,6 +87,7 @@ WINDOW = 10                      # ticks per update window (100 Hz updates at Ts
 # covariance update split over two ticks (the entries of P are independent given K, U, S).
 SCHEDULE = {1: "mekf_cov", 2: "mekf_gyro", 3: "mekf_joseph_a", 4: "mekf_joseph_b",
             5: "mekf_acc", 6: "mekf_joseph_a", 7: "mekf_joseph_b"}
+TRACK_ZETA = 0.8      # damping of the angular-acceleration tracking loop
 JOSEPH_SPLIT = 60     # packed entries of P updated on the first Joseph tick (of 120)
 N_STATE = sum(n for _, n, _ in STATE_FIELDS)
 
@@ -101,6 +104,7 @@ ESTIMATOR_FIELDS = [
     ("rate_inflation", 1, "growth of the bound with |omega|^2 [m s^2]"),
     ("motion_release_tau", 1, "release time constant of the grown bound [s]"),
     ("dq_filter_tau", 1, "encoder differentiator time constant [s]"),
+    ("domega_bandwidth", 1, "bandwidth of the base angular-acceleration tracking loop [Hz]"),
     ("init_tilt_sigma", 1, "initial tilt std [rad]"),
     ("init_bias_sigma", 1, "initial gyro bias std [rad/s]"),
     ("init_velocity_sigma", 1, "initial handle velocity std [m/s]"),
@@ -122,7 +126,7 @@ def valid_mask(names) -> int:
 
 
 OUTPUT_FIELDS = [("r0", 4), ("omega0", 3), ("dr0", 4), ("r3", 4), ("omega3", 3), ("dq", 3),
-                 ("acc0", 3), ("q", 3)]
+                 ("acc0", 3), ("q", 3), ("domega0", 3)]
 
 
 def estimator_vector(params: Params) -> np.ndarray:
@@ -136,7 +140,8 @@ def estimator_vector(params: Params) -> np.ndarray:
                 **{f: getattr(e, f) for f in ("gyro_noise", "gyro_bias_rw", "accel_noise",
                                               "accel_model_noise", "handle_position_sigma",
                                               "accel_inflation", "rate_inflation",
-                                              "motion_release_tau", "dq_filter_tau", "init_tilt_sigma",
+                                              "motion_release_tau", "dq_filter_tau",
+                                              "domega_bandwidth", "init_tilt_sigma",
                                               "init_bias_sigma", "init_velocity_sigma")})
     return np.concatenate([np.atleast_1d(np.asarray(vals[n], float)) for n, _, _ in
                            ESTIMATOR_FIELDS])
@@ -262,6 +267,17 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     w_from3 = R03 @ (sn["omega3"] - b3 - J @ dq)                      # eq. (9) solved for omega0
     w0 = ca.if_else(ug0 > 0, sn["omega0"] - b0,
                     ca.if_else(ug3 * ue > 0, w_from3, st["omega0"]))
+    # The handle's angular acceleration for the controller's rotational feedforward: a type-2
+    # tracking loop on the raw rate (w0 + b0: the bias steps of the updates are no acceleration).
+    # Its rate output y follows a linearly growing rate without lag, so the slope
+    # (y_k - y_{k-1}) / Ts errs only at second order in f / domega_bandwidth (docs/mekf.md).
+    wn = 2 * np.pi * e["domega_bandwidth"]
+    k1, k2 = 2 * TRACK_ZETA * wn * Ts, (wn * Ts) ** 2
+    trk_pred = st["trk_w"] + Ts * st["trk_dw"]
+    trk_e = (w0 + b0) - trk_pred
+    trk_w = trk_pred + k1 * trk_e
+    domega0 = st["trk_dw"] + (k1 / Ts) * trk_e                        # = (trk_w - st.trk_w) / Ts
+    trk_dw = st["trk_dw"] + (k2 / Ts) * trk_e
     # r0 is the attitude at this sample's instant t_k: propagate over [t_{k-1}, t_k] with the
     # rate at both ends (trapezoid plus the coning term of a linearly varying rate), not
     # r0 (x) exp(omega_k Ts), which would run one tick ahead of the encoders it is combined with.
@@ -307,6 +323,7 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     phase = st["phase"] + 1
     wrap = phase >= WINDOW
     new = dict(st, rot_c=rot_c, rot_v=rot_v, pos=pos, vel=vel, q_prev=q, dq=dq, m_prev=m,
+               trk_w=trk_w, trk_dw=trk_dw,
                R30_prev=_rotmat_rows(R30), J_prev=_rotmat_rows(J), prev_ok=ug0 * ug3 * ue, own_gyro=ug0,
                phase=ca.if_else(wrap, 0, phase))
     new["omega0"] = ca.if_else(ug0 > 0, sn["omega0"] - b0, w0)
@@ -316,11 +333,11 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
         new[k + "_w"] = ca.if_else(wrap, v, dRt @ st["fa_w"] if k == "fa" else st[k + "_w"])
     r3 = kin.quat_mul(r0, kin.r03(q))                                  # eq. (18)
     w3_out = ca.if_else(ug3 > 0, w3, R30 @ w0 + J @ dq)
-    # IMU0's specific force moved to the joint-axes intersection (centripetal term; the
-    # angular-acceleration term is left, as the paper leaves E_r domega0): the controller's acc0.
-    acc0_O = ca.if_else(ua0 > 0, f0, ca.if_else(u3 > 0, R03 @ f3,
-                                                 kin.quat_rotmat(r0).T @ (-g_I)))
-    out = ca.vertcat(r0, w0, kin.quat_rate(r0, w0), r3, w3_out, dq, acc0_O, q)
+    # IMU0's specific force moved to the joint-axes intersection (centripetal and, with the
+    # tracked angular acceleration, tangential terms): the controller's acc0.
+    acc0_O = ca.if_else(ua0 > 0, f0 - ca.cross(domega0, e["imu0_position"]),
+                        ca.if_else(u3 > 0, R03 @ f3, kin.quat_rotmat(r0).T @ (-g_I)))
+    out = ca.vertcat(r0, w0, kin.quat_rate(r0, w0), r3, w3_out, dq, acc0_O, q, domega0)
     tick = ca.Function("mekf_tick", [xs, sens, flags, est], [_pack_state(new), out],
                        ["state", "sensors", "flags", "est"], ["state_next", "out"])
 
@@ -430,7 +447,8 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     zero = {n: ca.SX.zeros(k) for n, k, _ in STATE_FIELDS}
     # the first rate sample, so that the first propagation (trapezoid) starts from it
     w00 = ca.if_else(ug0 > 0, sn["omega0"], ca.DM.zeros(3))
-    x0 = _pack_state(dict(zero, r0=r00, P=_pack(P0), q_prev=q0, own_gyro=1, omega0=w00))
+    x0 = _pack_state(dict(zero, r0=r00, P=_pack(P0), q_prev=q0, own_gyro=1, omega0=w00,
+                          trk_w=w00))
     initf = ca.Function("mekf_init", [sens, flags, est], [x0], ["sensors", "flags", "est"],
                         ["state"])
     attitude = ca.Function("mekf_attitude", [xs], [_attitude(st)], ["state"], ["r0"])
@@ -475,7 +493,7 @@ def gimbal_step_function(model: GimbalModel, mekf: dict | None = None) -> ca.Fun
     x1, out = mekf["mekf_tick"](xs, sens, flags, est)
     o = _split(out, OUTPUT_FIELDS)
     tau, tau_ff, tau_fb, sing = ctrl(o["q"], o["dq"], o["r0"], o["acc0"], o["omega3"], r3d, w3d,
-                                     rt)
+                                     o["omega0"], o["domega0"], rt)
     return ca.Function("gimbal_step", [xs, sens, flags, rt, est, r3d, w3d],
                        [x1, out, tau, tau_ff, tau_fb, sing],
                        ["state", "sensors", "flags", "rt", "est", "r3d", "omega3d"],

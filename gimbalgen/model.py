@@ -60,7 +60,8 @@ class GimbalModel:
 
     Numeric Functions (camera and friction from ``params``): ``D(q)``, ``C(q, dq)``, ``Er(q)``,
     ``Et(q, r0)``, ``Gamma(q, dq, r0, omega0, dp)``, ``g(q, r0)``, ``tau_f(dq)``, ``fc(q, r0)``,
-    ``Jr(q, r0)``, ``A(q, r0)``, ``J3w(q)``, ``energy(q, dq, r0, omega0, dp, p)``,
+    ``Jr(q, r0)``, ``A(q, r0)``, ``J3w(q)``, ``tau_rot(q, dq, omega0, domega0)`` and
+    ``ddq_hold(q, dq, omega0, domega0)`` (the handle-rotation feedforward), ``energy(q, dq, r0, omega0, dp, p)``,
     ``forward_dynamics(q, dq, tau, r0, omega0, domega0, dp, ddp)``.
     The same with ``_rt`` appended take the camera vector (10) and friction vector (9) as two
     extra trailing inputs.
@@ -149,9 +150,20 @@ class GimbalModel:
         J3w_pinv = _damped_pinv(J3w, q, 4 * MU2_MAX)
         A = 2 * J3w_pinv @ Lc
 
+        # Handle-rotation feedforward (our extension of eq. 21, docs/controller.md): the inertial
+        # torques of eq. (16) -- D ddq + C dq + E_r domega_0 + Gamma v_b with no translation and
+        # no gravity -- at the joint acceleration ddq_h that holds the camera's rate
+        # (d/dt omega_3^{I3} = 0). Evaluated by a Newton-Euler recursion over the same bodies:
+        # the same torques as the Lagrangian terms (tests/test_controller.py checks it), at a
+        # tenth of the operations, which is what a 1 ms tick on a Cortex-M4F can afford.
+        tau_rot, ddq_h = _rnea_hold(bodies, (R01, R12, R23), (w1, w2, w3), dq, domega0,
+                                    J3w_pinv)
+        self._check_depends(tau_rot, "tau_rot", allowed=[q, dq, omega0, domega0, cam])
+
         self.expr = dict(T=Ttot, T0=T0, T1=T1, T2=T2, V=V, D=D, C=C, E=E, Er=Er, Et=Et,
                          Gamma=Gamma, g=g, tau_f=tau_f, tau_id=tau_id, ddq=ddq_fd, fc=f_c, Jr=Jr,
-                         A=A, J3w=J3w, J3w_pinv=J3w_pinv, h1=h1, h2=h2)
+                         A=A, J3w=J3w, J3w_pinv=J3w_pinv, h1=h1, h2=h2, ddq_h=ddq_h,
+                         tau_rot=tau_rot)
 
         def fn(name, ins, out, names):
             rt = ca.Function(name + "_rt", ins + [cam, fric], [out], names + ["camera", "friction"],
@@ -174,6 +186,8 @@ class GimbalModel:
         fn("A", [q, r0], A, ["q", "r0"])
         fn("J3w", [q], J3w, ["q"])
         fn("J3w_pinv", [q], J3w_pinv, ["q"])
+        fn("tau_rot", [q, dq, omega0, domega0], tau_rot, ["q", "dq", "omega0", "domega0"])
+        fn("ddq_hold", [q, dq, omega0, domega0], ddq_h, ["q", "dq", "omega0", "domega0"])
         fn("energy", [q, dq, r0, omega0, dp, p], Ttot + V, ["q", "dq", "r0", "omega0", "dp", "p"])
         fn("inverse_dynamics_qb", [q, dq, ddq, r0, omega0, domega0, dp, ddp], tau_id,
            ["q", "dq", "ddq", "r0", "omega0", "domega0", "dp", "ddp"])
@@ -194,6 +208,42 @@ class GimbalModel:
         omega0 = kin.omega_from_quat_rate(r0, dr0)
         domega0 = kin.domega_from_quat_rate(r0, dr0, ddr0)
         return kin.numeric(self.inverse_dynamics_qb(q, dq, ddq, r0, omega0, domega0, dp, ddp))
+
+
+_AXES = (1, 2, 0)     # joint n turns about y1, z2, x3 (eq. 4)
+
+
+def _rnea_hold(bodies, rots, omegas, dq, domega0, J3w_pinv):
+    """Newton-Euler on the chain p1, p2, p3 (+ camera) with the base's origin unaccelerated and no
+    gravity: the joint torques that the rotational inertial terms of eq. (16) take at
+    ddq_h = -J3w^+ (d omega_3/dt at ddq = 0), the joint acceleration holding the camera's rate.
+    All frames share the origin O, so a body's moment about O in its own axes is
+    J dw + w x J w + m c x (dw x c + w x (w x c)) with J about its COG.
+    Returns (tau_rot, ddq_h)."""
+    def axis(k, x):
+        return ca.vertcat(*[x if i == _AXES[k] else 0 for i in range(3)])
+
+    def accelerations(ddq):
+        dw, out = domega0, []
+        for k in range(3):
+            R, w = rots[k], omegas[k]
+            dw = R.T @ dw + axis(k, ddq[k]) + ca.cross(w, axis(k, dq[k]))
+            out.append(dw)
+        return out
+
+    ddq_h = -J3w_pinv @ accelerations(ca.DM.zeros(3))[2]
+    dws = accelerations(ddq_h)
+    n_link = [0, 0, 0]
+    for m, c, J, _, w in bodies:
+        k = [o is w for o in omegas].index(True)         # the link this body rides on
+        dw = dws[k]
+        a_c = ca.cross(dw, c) + ca.cross(w, ca.cross(w, c))
+        n_link[k] = n_link[k] + J @ dw + ca.cross(w, J @ w) + m * ca.cross(c, a_c)
+    tau, n = [None] * 3, 0
+    for k in (2, 1, 0):                      # moments of everything beyond joint k, frame k
+        n = n_link[k] + (rots[k + 1] @ n if k < 2 else 0)
+        tau[k] = n[_AXES[k]]
+    return ca.vertcat(*tau), ddq_h
 
 
 def _solve_spd3(D, b):

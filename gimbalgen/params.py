@@ -58,6 +58,8 @@ class Controller:
     Lambda1: np.ndarray
     Ts: float                # s
     tuned: Gains | None = None
+    # weight of the handle-rotation feedforward (0: eq. 21 as published; docs/controller.md)
+    rotational_feedforward: float = 0.0
 
     @property
     def literal(self) -> Gains:
@@ -94,6 +96,7 @@ class Estimator:
     rate_inflation: float      # m s^2, the bound grows with (rate_inflation * |omega|^2)^2
     motion_release_tau: float  # s, the grown bound relaxes with this time constant
     dq_filter_tau: float       # s, time constant of the encoder differentiator
+    domega_bandwidth: float    # Hz, bandwidth of the tracking loop estimating domega_0
     init_tilt_sigma: float     # rad
     init_bias_sigma: float     # rad/s
     init_velocity_sigma: float  # m/s
@@ -255,10 +258,22 @@ def params_from_dict(d: dict, source: str = "<memory>") -> Params:
                ("sensors", "estimator"))
         bodies = _table(d["bodies"], "bodies", ("p1", "p2", "p3"))
         fr = _table(d["friction"], "friction", ("viscous", "coulomb", "tanh_shape"))
-        ctl = _table(d["controller"], "controller", ("Lambda0", "Lambda1", "Ts"), ("tuned",))
+        ctl = _table(d["controller"], "controller", ("Lambda0", "Lambda1", "Ts"),
+                     ("tuned", "rotational_feedforward"))
+        w_rot = _number(ctl.get("rotational_feedforward", 0.0), "controller.rotational_feedforward")
+        if not 0.0 <= w_rot <= 1.0:
+            raise ParamError("controller.rotational_feedforward",
+                             f"must be a weight in [0, 1], got {w_rot!r}")
         act = _table(d["actuators"], "actuators", ("tau_max",))
         g = Gains(_vector(ctl["Lambda0"], "controller.Lambda0", positive=True),
                   _vector(ctl["Lambda1"], "controller.Lambda1", positive=True))
+        est = _estimator(d["estimator"]) if "estimator" in d else None
+        Ts = _positive(ctl["Ts"], "controller.Ts")
+        # The tracking loop's discrete gains 2 zeta w Ts, (w Ts)^2 stay accurate (and far from
+        # the alpha-beta stability bound, about 150 Hz at 1 kHz) below a tenth of the rate.
+        if est is not None and est.domega_bandwidth > 0.1 / Ts:
+            raise ParamError("estimator.domega_bandwidth",
+                             f"must be <= 0.1 / Ts = {0.1 / Ts:g} Hz, got {est.domega_bandwidth!r}")
         return Params(
             gravity=_positive(d["gravity"], "gravity"),
             p1=_body(bodies["p1"], "bodies.p1"),
@@ -270,11 +285,11 @@ def params_from_dict(d: dict, source: str = "<memory>") -> Params:
                               _vector(fr["tanh_shape"], "friction.tanh_shape", positive=True)),
             controller=Controller(
                 g.Lambda0, g.Lambda1, _positive(ctl["Ts"], "controller.Ts"),
-                _gains(ctl["tuned"], "controller.tuned") if "tuned" in ctl else None),
+                _gains(ctl["tuned"], "controller.tuned") if "tuned" in ctl else None, w_rot),
             tau_max=_vector(act["tau_max"], "actuators.tau_max", positive=True),
             source=source,
             sensors=_sensors(d["sensors"]) if "sensors" in d else None,
-            estimator=_estimator(d["estimator"]) if "estimator" in d else None)
+            estimator=est)
     except ParamError as e:
         if e.source is None:
             raise ParamError(e.key, e.problem, source) from None

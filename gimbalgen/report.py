@@ -230,7 +230,8 @@ def summary_to_json(summary: dict, path: Path) -> None:
 
 
 def simulate_estimators(model: GimbalModel, scenario: Scenario, real: str = "float",
-                        seed: int | None = None, bandwidth_hz: float | None = None) -> dict:
+                        seed: int | None = None, bandwidth_hz: float | None = None,
+                        rotational_ff: float | None = None) -> dict:
     """Issue 4: the closed loop with everything real and the three estimators on its sensors.
 
     Returns {"proposed_mekf": {...}, "estimators": {...}, "series": {...} (for the plots)}."""
@@ -238,7 +239,8 @@ def simulate_estimators(model: GimbalModel, scenario: Scenario, real: str = "flo
                          run_mekf_offline, summarise_camera)
     from .mekf import IMU0_ONLY, valid_mask
     gains = None if bandwidth_hz is None else bandwidth_gains(bandwidth_hz)
-    run = run_closed_loop_mekf(model, scenario, real, seed=seed, gains=gains)
+    run = run_closed_loop_mekf(model, scenario, real, seed=seed, gains=gains,
+                               rot_ff=rotational_ff)
     r_imu0 = run_mekf_offline(model, run.sensors, valid_mask(IMU0_ONLY), real)
     r_mah = mahony(run.sensors, model.params.controller.Ts, model.params.gravity)
     est = {"mekf": estimator_errors(run.t, run.r0_true, run.r0_est),
@@ -246,6 +248,10 @@ def simulate_estimators(model: GimbalModel, scenario: Scenario, real: str = "flo
            "mahony_imu0": estimator_errors(run.t, run.r0_true, r_mah)}
     gain_txt = ("the tuned gains" if bandwidth_hz is None else
                 f"gains for {bandwidth_hz:g} Hz, zeta 0.8, set at run time")
+    w_rot = (model.params.controller.rotational_feedforward if rotational_ff is None
+             else rotational_ff)
+    gain_txt += (", eq. (21) as published" if w_rot == 0 else
+                 f", handle-rotation feedforward weight {w_rot:g}")
     cam = dict(summarise_camera(run), description=f"sensors -> generated MEKF ({real}) -> "
                f"generated controller ({gain_txt}) -> plant; errors from the start of the motion")
     return {"proposed_mekf": cam, "estimators": est,
@@ -254,14 +260,16 @@ def simulate_estimators(model: GimbalModel, scenario: Scenario, real: str = "flo
 
 
 def monte_carlo_estimators(model: GimbalModel, scenario: Scenario, seeds, real: str = "float",
-                           bandwidth_hz: float | None = None) -> dict:
+                           bandwidth_hz: float | None = None,
+                           rotational_ff: float | None = None) -> dict:
     """simulate_estimators over sensor seeds (turn-on biases, noise): one seed is one power-up.
 
     Returns {"seeds": [...], "per_seed": [...], "proposed_mekf": {metric: {angle: {mean, max}}},
     "estimators": {name: {metric: {mean, max}}}}, with |drift| for the drifts."""
     per = []
     for sd in seeds:
-        r = simulate_estimators(model, scenario, real, seed=sd, bandwidth_hz=bandwidth_hz)
+        r = simulate_estimators(model, scenario, real, seed=sd, bandwidth_hz=bandwidth_hz,
+                                rotational_ff=rotational_ff)
         per.append({"seed": sd, "proposed_mekf": r["proposed_mekf"], "estimators": r["estimators"]})
 
     def stats(vals):

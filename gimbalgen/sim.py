@@ -4,7 +4,8 @@ Plant: the complete eq. (16) of :class:`GimbalModel` with the true parameters --
 rotational base acceleration included -- under the analytic base motion of a scenario. Controller:
 the reference graph of :mod:`controller`, sampled every Ts with zero-order hold; the plant is
 integrated between samples by fixed-step RK4 (``n_sub`` sub-steps per period, default 5, i.e.
-0.2 ms). Sensors are ideal and attitudes exact, as in section 4 of the paper.
+0.2 ms). Sensors are ideal and attitudes exact, as in section 4 of the paper (the base rate and
+angular acceleration too, for the handle-rotation feedforward of variant proposed_rotational_ff).
 
 One period (controller, then RK4 across Ts) is a single CasADi graph; ``mapaccum`` chains all
 periods of a run, and the chain is compiled to C once (see :mod:`jit`), so a 10 s run takes one
@@ -55,16 +56,21 @@ def paper_variants(params: Params) -> dict[str, VariantSpec]:
     lit = params.controller.literal
     lam1_conv = 20.0 * float(lit.Lambda1[0])        # "approximately 20 times" Lambda1, N m s/rad
     wrong = params.with_camera(mass=1.1 * params.camera.mass, com=1.1 * params.camera.com)
-    v = [VariantSpec("proposed", (1.0, 1.0, 0.0, 0.0), runtime_vector(params),
+    paper = functools.partial(runtime_vector, rotational_ff=0.0)     # the published law
+    v = [VariantSpec("proposed", (1.0, 1.0, 0.0, 0.0), paper(params),
                      "eqs. (21)+(22), tuned gains [controller.tuned]"),
-         VariantSpec("proposed_literal_gains", (1.0, 1.0, 0.0, 0.0), runtime_vector(params, lit),
+         VariantSpec("proposed_literal_gains", (1.0, 1.0, 0.0, 0.0), paper(params, lit),
                      "eqs. (21)+(22), the paper's Lambda0 = 10, Lambda1 = 0.13"),
-         VariantSpec("no_feedforward", (0.0, 1.0, 0.0, 0.0), runtime_vector(params),
+         VariantSpec("no_feedforward", (0.0, 1.0, 0.0, 0.0), paper(params),
                      "tau_ff = 0, feedback (22) with the tuned gains"),
-         VariantSpec("conventional_feedback", (1.0, 0.0, 1.0, lam1_conv), runtime_vector(params),
+         VariantSpec("conventional_feedback", (1.0, 0.0, 1.0, lam1_conv), paper(params),
                      f"feedforward (21) + {lam1_conv:g} N m s/rad J^-1 (omega_d - omega), eq. (1)"),
-         VariantSpec("camera_error_10pct", (1.0, 1.0, 0.0, 0.0), runtime_vector(wrong),
-                     "proposed, controller's camera mass and COG 10% too large")]
+         VariantSpec("camera_error_10pct", (1.0, 1.0, 0.0, 0.0), paper(wrong),
+                     "proposed, controller's camera mass and COG 10% too large"),
+         VariantSpec("proposed_rotational_ff", (1.0, 1.0, 0.0, 0.0),
+                     runtime_vector(params, rotational_ff=1.0),
+                     "proposed + handle-rotation feedforward (our extension, exact base rate and "
+                     "angular acceleration)")]
     return {s.name: s for s in v}
 
 
@@ -88,7 +94,8 @@ def _pieces(model: GimbalModel, scenario: Scenario):
     # Ideal sensors at the sample instant, then the controller.
     acc0 = kin.quat_rotmat(r0).T @ (ddp - g_I)           # IMU0 specific force, frame 0
     omega3 = kin.omega3_I3(q, dq, omega0)                # eq. (9)
-    u = dict(q=q, dq=dq, r0=r0, acc0=acc0, omega3=omega3, r3d=r3d, omega3d=omega3d)
+    u = dict(q=q, dq=dq, r0=r0, acc0=acc0, omega3=omega3, r3d=r3d, omega3d=omega3d,
+             omega0=omega0, domega0=domega0)
     assert set(u) == {n for n, _ in CTRL_INPUTS}
     sensors = ca.Function("sensors", [x, t], [ca.vertcat(*[u[n] for n, _ in CTRL_INPUTS])])
     c = controller_terms(model, u, rt, (w[0], w[1], w[2], w[3]))

@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 from gimbalgen import kinematics as kin
+from gimbalgen.accuracy import ctrl_case
 from gimbalgen.codegen import build_spec, compare_trees, render_variant
 from gimbalgen.codegen.cffi_build import build_extension
 from gimbalgen.codegen.spec import N_CTRL_RT, RUNTIME_FIELDS
-from gimbalgen.controller import controller_function
+from gimbalgen.controller import CTRL_INPUTS, controller_function
 from tests.conftest import random_quat
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -107,32 +108,18 @@ def test_kernels_match_reference(c, model, rng):
             assert err < tol, (name, err)
 
 
-def _ctrl_case(model, params, rng, kind):
-    q = rng.uniform(-1.2, 1.2, 3)
-    dq = rng.normal(size=3) * 2
-    r0 = random_quat(rng)
-    acc0 = kin.numeric(kin.quat_rotmat(r0)).T @ ([0, 0, 9.81] + rng.normal(size=3) * 5)
-    w3, w3d = rng.normal(size=3), rng.normal(size=3)
-    dist = 0.02
-    if kind == "singular":
-        q[1] = np.pi / 2 * rng.choice([-1, 1]) + rng.uniform(-0.05, 0.05)
-    elif kind == "zero_rates":
-        dq[:], w3[:], w3d[:] = 0, 0, 0
-    elif kind == "large_rates":
-        dq, w3, w3d = dq * 10, w3 * 10, w3d * 10
-    elif kind == "saturation":
-        dist = 0.5
-    r3 = kin.numeric(model.fc(q, r0))
-    r3d = kin.numeric(kin.quat_mul(r3, kin.quat_abg(*(rng.normal(size=3) * dist))))
-    if kind == "flip" or rng.uniform() < 0.5:
-        r3d = -r3d
-    return q, dq, r0, acc0, w3, r3d, w3d
+CTRL_NAMES = tuple(n for n, _ in CTRL_INPUTS)
 
 
 @pytest.mark.parametrize("kind", ["random", "singular", "flip", "zero_rates", "large_rates",
                                   "saturation"])
 def test_ctrl_step_matches_reference(c, model, params, rng, kind):
+    """gimbal_ctrl_step against the reference graph at the same (rounded) inputs. The float
+    torque's error sits at a floor set by float's resolution of a unit quaternion (README): on
+    other draws of 1,000 random states than this test's, the worst tau error is 0.92-1.11e-5 of
+    tau_max (``gimbalgen accuracy``), so this target has no margin."""
     real, ffi, lib = c
+    rng_base = np.random.default_rng(1)
     p = ffi.new("gimbal_params*")
     lib.gimbal_params_default(p)
     rt = _params_from_c(ffi, p)[:N_CTRL_RT]
@@ -143,12 +130,12 @@ def test_ctrl_step_matches_reference(c, model, params, rng, kind):
     flags = 0
     got, want = [], []
     for _ in range(n):
-        vals = _ctrl_case(model, params, rng, kind)
-        for name, v in zip(("q", "dq", "r0", "acc0", "omega3", "r3d", "omega3d"), vals):
+        vals = ctrl_case(model, rng, kind, rng_base)
+        for name, v in zip(CTRL_NAMES, vals):
             getattr(inp, name)[0:len(v)] = [float(x) for x in v]
         status = lib.gimbal_ctrl_step(p, inp, out)
         seen = [np.array(list(getattr(inp, nm))) for nm in
-                ("q", "dq", "r0", "acc0", "omega3", "r3d", "omega3d")]
+                CTRL_NAMES]
         tau, tau_ff, tau_fb, sing = (kin.numeric(x) for x in ref(*seen, rt))
         got.append([list(out.tau), list(out.tau_ff), list(out.tau_fb)])
         want.append([tau, tau_ff, tau_fb])
@@ -175,8 +162,8 @@ def test_bad_input_gives_zero_torque_and_a_flag(c, model, params, rng):
     p = ffi.new("gimbal_params*")
     lib.gimbal_params_default(p)
     inp, out = ffi.new("gimbal_ctrl_input*"), ffi.new("gimbal_ctrl_output*")
-    vals = _ctrl_case(model, params, rng, "random")
-    names = ("q", "dq", "r0", "acc0", "omega3", "r3d", "omega3d")
+    vals = ctrl_case(model, rng, "random")
+    names = CTRL_NAMES
 
     def load():
         for name, v in zip(names, vals):

@@ -117,10 +117,11 @@ def test_sensor_fault_is_survived(host, model, rng):
 
 
 def test_abi_mismatch_is_a_compile_error(tmp_path):
+    from gimbalgen.codegen.spec import ABI_VERSION
     hdr = (GEN / "gimbal.h").read_text()
-    assert "#define GIMBALGEN_ABI_VERSION 2\n" in hdr
-    (tmp_path / "gimbal.h").write_text(hdr.replace("#define GIMBALGEN_ABI_VERSION 2\n",
-                                                   "#define GIMBALGEN_ABI_VERSION 999\n"))
+    line = f"#define GIMBALGEN_ABI_VERSION {ABI_VERSION}\n"
+    assert line in hdr
+    (tmp_path / "gimbal.h").write_text(hdr.replace(line, "#define GIMBALGEN_ABI_VERSION 999\n"))
     r = subprocess.run(["cc", "-std=c99", "-I", str(tmp_path), "-I", str(FW / "app"), "-c",
                         str(FW / "app" / "gimbal_app.c"), "-o", str(tmp_path / "a.o")],
                        capture_output=True, text=True)
@@ -169,7 +170,8 @@ def test_emulated_m4_agrees_with_the_host_float_build(m4_elf, model, params, rng
         r3 = np.array(model.fc(q, r0)).ravel()
         vals = np.concatenate([q, rng.normal(size=3), r0, rng.normal(size=3) + [0, 0, 9.81],
                                rng.normal(size=3), r3 + rng.normal(size=4) * 1e-3,
-                               rng.normal(size=3) * 0.1]).astype(np.float32)
+                               rng.normal(size=3) * 0.1, rng.normal(size=3) * 2,
+                               rng.normal(size=3) * 15]).astype(np.float32)
         ffi.buffer(inp)[:] = vals.tobytes()
         lib.gimbal_ctrl_step(p, inp, out)
         emu.write(I, vals.tobytes())

@@ -10,9 +10,10 @@ import pytest
 from gimbalgen import kinematics as kin
 from gimbalgen.codegen import build_spec
 from gimbalgen.codegen.cffi_build import cdef_text, load_generated
+from gimbalgen.codegen.spec import N_CTRL_RT
 from gimbalgen.controller import controller_function, runtime_vector
-from gimbalgen.mekf import (N_P, N_STATE, OUTPUT_FIELDS, STATE_FIELDS, MekfReference,
-                            estimator_vector, state_slice, unpack_P)
+from gimbalgen.mekf import (N_P, N_STATE, OUTPUT_FIELDS, STATE_FIELDS, VALID_BITS,
+                            MekfReference, estimator_vector, state_slice, unpack_P, valid_mask)
 from gimbalgen.scenario import get_scenario
 from gimbalgen.sensors import SensorSim, open_loop_truth, sample_many
 from tests.conftest import random_quat
@@ -91,7 +92,7 @@ def test_mekf_step_matches_reference(c, model, ref, rng):
     p = ffi.new("gimbal_params*")
     lib.gimbal_params_default(p)
     est = _struct_to_array(ffi, p, ffi.sizeof("gimbal_params") // ffi.sizeof("gimbal_real"))
-    est = est[28:]
+    est = est[N_CTRL_RT:]
     st, sens, out = ffi.new("gimbal_state*"), ffi.new("gimbal_sensors*"), \
         ffi.new("gimbal_mekf_output*")
     dtype = np.float32 if real == "float" else np.float64
@@ -131,7 +132,7 @@ def test_gimbal_step_matches_reference(c, model, ref, params, rng):
     p = ffi.new("gimbal_params*")
     lib.gimbal_params_default(p)
     allp = _struct_to_array(ffi, p, ffi.sizeof("gimbal_params") // ffi.sizeof("gimbal_real"))
-    rt, est = allp[:28], allp[28:]
+    rt, est = allp[:N_CTRL_RT], allp[N_CTRL_RT:]
     ctrl = controller_function(model)
     st, sens, sp = ffi.new("gimbal_state*"), ffi.new("gimbal_sensors*"), ffi.new("gimbal_setpoint*")
     out = ffi.new("gimbal_ctrl_output*")
@@ -153,7 +154,7 @@ def test_gimbal_step_matches_reference(c, model, ref, params, rng):
         xr, o = ref_.step(x, z, np.ones(5))
         o = _fields(o)
         tau = kin.numeric(ctrl(o["q"], o["dq"], o["r0"], o["acc0"], o["omega3"], r3d, w3d,
-                               rt)[0])
+                               o["omega0"], o["domega0"], rt)[0])
         got.append(list(out.tau))
         want.append(tau)
     got, want = np.array(got), np.array(want)
@@ -327,24 +328,54 @@ def test_both_imus_over_power_ups(model, paper_mekf):
 
 
 def test_camera_with_everything_real(paper_mekf):
-    """With the tuned 10 Hz gains: beta within 0.3 deg, finite figures, no flag but the
-    (expected) first-tick one. alpha and the jitter need the 20 Hz loop below (README)."""
+    """Issue 4's camera targets with the tuned 10 Hz loop and the handle-rotation feedforward
+    (the defaults): alpha and beta within 0.3 deg, jitter above 1 Hz <= 0.02 deg RMS on every
+    angle; finite drift, no flag but the (expected) first-tick one."""
     cam = paper_mekf["proposed_mekf"]
+    assert cam["max_abs_error_deg"]["alpha"] <= 0.3
     assert cam["max_abs_error_deg"]["beta"] <= 0.3
-    assert set(cam["jitter_rms_deg"]) == {"alpha", "beta", "gamma"}
+    assert max(cam["jitter_rms_deg"].values()) <= 0.02, cam["jitter_rms_deg"]
     assert np.isfinite(cam["gamma_drift_deg_per_min"])
     assert np.all(paper_mekf["series"]["run"].status & ~np.uint32(1) == 0)
 
 
-def test_camera_targets_with_a_20_hz_loop(model):
-    """Issue 4's camera targets (alpha, beta within 0.3 deg; jitter <= 0.02 deg RMS above 1 Hz on
-    every angle) with a stiffer loop than the tuned 10 Hz: gains for 20 Hz, set at run time in
-    gimbal_params. (The 10 Hz loop leaves ~0.05 deg of the 1.0-1.3 Hz handle motion.)"""
-    from gimbalgen.report import simulate_estimators
-    cam = simulate_estimators(model, get_scenario("paper"), bandwidth_hz=20)["proposed_mekf"]
-    assert max(cam["jitter_rms_deg"].values()) <= 0.02, cam["jitter_rms_deg"]
-    assert cam["max_abs_error_deg"]["alpha"] <= 0.3
-    assert cam["max_abs_error_deg"]["beta"] <= 0.3
+def test_camera_targets_over_power_ups(model):
+    """The same targets on four more power-ups (sensor seeds 1-4: other turn-on biases, noise)."""
+    from gimbalgen.estsim import run_closed_loop_mekf, summarise_camera
+    for seed in range(1, 5):
+        cam = summarise_camera(run_closed_loop_mekf(model, get_scenario("paper"), seed=seed))
+        assert cam["max_abs_error_deg"]["alpha"] <= 0.3, (seed, cam["max_abs_error_deg"])
+        assert cam["max_abs_error_deg"]["beta"] <= 0.3, (seed, cam["max_abs_error_deg"])
+        assert max(cam["jitter_rms_deg"].values()) <= 0.02, (seed, cam["jitter_rms_deg"])
+
+
+def test_the_published_law_misses_the_jitter_target(model, paper_mekf):
+    """Why the rotational feedforward: the same run with eq. (21) as published (rot_ff = 0 at run
+    time) leaves the 1.0-1.3 Hz handle rotation in the camera, several times the jitter."""
+    from gimbalgen.estsim import run_closed_loop_mekf, summarise_camera
+    cam0 = summarise_camera(run_closed_loop_mekf(model, get_scenario("paper"), rot_ff=0.0))
+    j0, j1 = cam0["jitter_rms_deg"], paper_mekf["proposed_mekf"]["jitter_rms_deg"]
+    assert j0["alpha"] > 0.02
+    assert j0["alpha"] > 3 * j1["alpha"], (j0, j1)
+    assert cam0["max_abs_error_deg"]["alpha"] > paper_mekf["proposed_mekf"]["max_abs_error_deg"][
+        "alpha"]
+
+
+def test_angular_acceleration_tracking(model, paper_mekf):
+    """The estimate of domega_0 the rotational feedforward uses (docs/mekf.md), against the
+    scenario's exact one: below 5 Hz (where the feedforward acts) within 2 % of the signal, and a
+    broadband noise of well under 1 rad/s^2 RMS from the gyro's white noise."""
+    from gimbalgen.estsim import jitter_rms, run_mekf_offline
+    run = paper_mekf["series"]["run"]
+    sc = get_scenario("paper")
+    out = run_mekf_offline(model, run.sensors, valid_mask(VALID_BITS), outputs=True)
+    sel = run.t >= 0
+    true = np.array([kin.numeric(sc.base(t)[2]) for t in run.t[sel]])
+    err = out["domega0"][sel] - true
+    slow = np.sqrt(np.mean((err - err.mean(axis=0)) ** 2, axis=0) - jitter_rms(run.t[sel], err,
+                                                                                 5.0) ** 2)
+    assert np.all(slow < 0.02 * np.sqrt(np.mean(true ** 2, axis=0))), slow
+    assert np.all(np.sqrt(np.mean(err ** 2, axis=0)) < 1.0)
 
 
 def test_jitter_rms_is_the_content_above_the_cut():
@@ -365,7 +396,7 @@ def test_jitter_rms_is_the_content_above_the_cut():
 
 
 def test_estimator_parameters_are_in_the_params_struct(params):
-    from gimbalgen.codegen.spec import N_CTRL_RT, RUNTIME_FIELDS
+    from gimbalgen.codegen.spec import RUNTIME_FIELDS
     from gimbalgen.mekf import N_EST
     assert len(runtime_vector(params)) == N_CTRL_RT
     assert len(estimator_vector(params)) == N_EST

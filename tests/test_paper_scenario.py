@@ -30,6 +30,14 @@ def test_feedforward_matters(paper):
     assert worst(summary, "conventional_feedback") >= 3 * worst(summary, "proposed")
 
 
+def test_rotational_feedforward_removes_the_handle_rotation(paper):
+    """Our extension (docs/controller.md), ideal sensors: with the inertial torques of the handle's
+    rotation fed forward the 10 Hz loop has next to nothing left to reject -- the error of the
+    published law is almost all the handle's rotation."""
+    summary, _ = paper
+    assert 5 * worst(summary, "proposed_rotational_ff") <= worst(summary, "proposed")
+
+
 def test_camera_error_degrades_but_stays_stable(paper):
     summary, _ = paper
     w = worst(summary, "camera_error_10pct")
@@ -66,7 +74,8 @@ def test_cli_writes_summary_and_plots(tmp_path):
     assert r.returncode == 0, r.stderr
     s = json.loads((out / "summary.json").read_text())
     assert set(s["variants"]) == {"proposed", "proposed_literal_gains", "no_feedforward",
-                                  "conventional_feedback", "camera_error_10pct"}
+                                  "conventional_feedback", "camera_error_10pct",
+                                  "proposed_rotational_ff"}
     for v in s["variants"].values():
         assert set(v["max_abs_error_deg"]) == {"alpha", "beta", "gamma"}
         assert set(v["rms_error_deg"]) == {"alpha", "beta", "gamma"}

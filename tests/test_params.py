@@ -61,6 +61,12 @@ CASES = [
     (("friction",), 3, "friction", "table"),
     (("estimator", "gyro_noise"), KeyError, "estimator.gyro_noise", "missing"),
     (("estimator", "dq_filter_tau"), -1.0, "estimator.dq_filter_tau", "> 0"),
+    (("estimator", "domega_bandwidth"), 0.0, "estimator.domega_bandwidth", "> 0"),
+    (("estimator", "domega_bandwidth"), 250.0, "estimator.domega_bandwidth", "0.1 / Ts"),
+    (("controller", "rotational_feedforward"), 1.5, "controller.rotational_feedforward",
+     "[0, 1]"),
+    (("controller", "rotational_feedforward"), "yes", "controller.rotational_feedforward",
+     "number"),
     (("sensors", "encoder_bits"), 0, "sensors.encoder_bits", "integer"),
     (("sensors", "imu0_position"), [0.1, 0.0], "sensors.imu0_position", "list of 3"),
 ]

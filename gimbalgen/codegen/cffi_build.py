@@ -31,7 +31,7 @@ typedef {real} gimbal_real;
 void gimbal_params_default(gimbal_params *p);
 typedef struct {{
   gimbal_real q[3], dq[3]; gimbal_real r0[4]; gimbal_real acc0[3]; gimbal_real omega3[3];
-  gimbal_real r3d[4], omega3d[3];
+  gimbal_real r3d[4], omega3d[3]; gimbal_real omega0[3]; gimbal_real domega0[3];
 }} gimbal_ctrl_input;
 typedef struct {{
   gimbal_real tau[3], tau_ff[3], tau_fb[3]; uint32_t status;

@@ -22,7 +22,7 @@ from ..params import Params
 __all__ = ["RUNTIME_FIELDS", "Arg", "Kernel", "GenSpec", "build_spec", "ABI_VERSION"]
 
 # Bump when the C API or the layout of a struct changes (firmware_c checks it).
-ABI_VERSION = 2
+ABI_VERSION = 3
 
 # gimbal_params: (field, size, comment). Order = the runtime vector of controller.runtime_vector.
 RUNTIME_FIELDS = [
@@ -35,8 +35,9 @@ RUNTIME_FIELDS = [
     ("lambda0", 3, "feedback gain Lambda0, eq. (22) [1/s^2]"),
     ("lambda1", 3, "feedback gain Lambda1, eq. (22) [1/s]"),
     ("tau_max", 3, "torque limit per joint [N m]"),
+    ("rot_ff", 1, "weight of the handle-rotation feedforward, 0: eq. (21) as published [-]"),
 ] + ESTIMATOR_FIELDS
-N_CTRL_RT = 28     # the controller's part of gimbal_params (controller.runtime_vector)
+N_CTRL_RT = 29     # the controller's part of gimbal_params (controller.runtime_vector)
 
 
 def _param_refs(offset: int, size: int) -> list[str]:
