@@ -85,7 +85,9 @@ def _m4() -> dict:
     ctrl = bench_ctrl_step(elf)
     su = (FW / "build" / "m4" / "gimbal.su").read_text().splitlines()
     stack_su = {line.split("\t")[0].rsplit(":", 1)[-1]: int(line.split("\t")[1]) for line in su}
-    return {"gimbal_ctrl_step": ctrl, **bench_step(elf),
+    return {"gimbal_ctrl_step": ctrl,
+            "gimbal_ctrl_step_rot_ff_0": bench_ctrl_step(elf, rot_ff=0.0),
+            **bench_step(elf),
             "linked_bytes": linked_bytes(FW / "build" / "m4" / "gimbal_fw.map"),
             "image_bytes": image_sizes(elf),
             "fstack_usage_bytes": stack_su}
@@ -137,6 +139,9 @@ def print_bench(res: dict) -> None:
               f"max {i['max']}, {c['n_states']} paper-scenario states); stack "
               f"{c['stack_bytes_max']} B measured (-fstack-usage: gimbal_ctrl_step "
               f"{m['fstack_usage_bytes'].get('gimbal_ctrl_step', '?')} B, libm not included)")
+        i0 = m["gimbal_ctrl_step_rot_ff_0"]["instructions"]
+        print(f"cortex-m4f: gimbal_ctrl_step with rot_ff = 0 (eq. 21 as published) "
+              f"{i0['mean']:.0f} instructions mean (min {i0['min']}, max {i0['max']})")
         ctl, lm = lk.get("controller", {}), lk.get("libm", {})
         print(f"cortex-m4f: generated C (controller + MEKF) flash {ctl.get('flash', 0)} B, static RAM "
               f"{ctl.get('ram', 0)} B; newlib libm {lm.get('flash', 0)} B flash; whole image "

@@ -113,11 +113,25 @@ def _ctrl_inputs(n: int, seed: int = 3):
                              L["t"][k])).ravel() for k in steps]
 
 
-def bench_ctrl_step(elf: Path, n_states: int = 50) -> dict:
-    """Instructions and stack of gimbal_ctrl_step on the emulated Cortex-M4F, float build."""
+def _param_offset(field: str) -> int:
+    """Byte offset of a gimbal_params field in the float build (all members are floats)."""
+    from .codegen.spec import RUNTIME_FIELDS
+    k = 0
+    for name, n, _ in RUNTIME_FIELDS:
+        if name == field:
+            return 4 * k
+        k += n
+    raise KeyError(field)
+
+
+def bench_ctrl_step(elf: Path, n_states: int = 50, rot_ff: float | None = None) -> dict:
+    """Instructions and stack of gimbal_ctrl_step on the emulated Cortex-M4F, float build;
+    ``rot_ff`` overrides the weight of the handle-rotation feedforward (0: eq. 21 as published)."""
     emu = M4Emulator(elf)
     P, I, O = SCRATCH, SCRATCH + 0x400, SCRATCH + 0x800
     emu.call("gimbal_params_default", P)
+    if rot_ff is not None:
+        emu.write(P + _param_offset("rot_ff"), np.float32(rot_ff).tobytes())
     counts, stacks, per = [], [], collections.Counter()
     for u in _ctrl_inputs(n_states):
         emu.write(I, np.asarray(u, np.float32).tobytes())

@@ -56,9 +56,12 @@ def runtime_vector(params: Params, gains: Gains | None = None,
                            params.tau_max, [float(w)]])
 
 
-def controller_terms(model: GimbalModel, u: dict, rt, weights=None) -> dict:
+def controller_terms(model: GimbalModel, u: dict, rt, weights=None, rotational: bool = True
+                     ) -> dict:
     """Every term of the control law as SX expressions of the inputs ``u`` (CTRL_INPUTS) and the
-    runtime parameter vector ``rt``; ``weights`` = (w_ff, w_fb, w_conv, lambda1_conv)."""
+    runtime parameter vector ``rt``; ``weights`` = (w_ff, w_fb, w_conv, lambda1_conv).
+    ``rotational=False`` leaves the handle-rotation feedforward out of the graph (what the law
+    computes at rot_ff = 0, without the work)."""
     q, dq, r0, acc0 = u["q"], u["dq"], u["r0"], u["acc0"]
     omega3, r3d, omega3d = u["omega3"], u["r3d"], u["omega3d"]
     cam, fric = rt[0:N_CAMERA], rt[N_CAMERA:N_CAMERA + N_FRICTION]
@@ -77,7 +80,8 @@ def controller_terms(model: GimbalModel, u: dict, rt, weights=None) -> dict:
     # Handle-rotation feedforward (our extension, docs/controller.md; w_rot = 0 is eq. 21 as
     # published): the inertial torques of the handle's rotation at the joint acceleration that
     # holds the camera's rate, from the estimated base rate and angular acceleration.
-    tau_rot = model.tau_rot_rt(q, dq, u["omega0"], u["domega0"], cam, fric)
+    tau_rot = (model.tau_rot_rt(q, dq, u["omega0"], u["domega0"], cam, fric) if rotational
+               else ca.SX.zeros(3))
     tau_ff = w_ff * (tau_eg + tau_fr + w_rot * tau_rot)
 
     # Feedback on the quaternion error, eqs. (22)-(29), evaluated as follows. With
@@ -111,14 +115,15 @@ def controller_terms(model: GimbalModel, u: dict, rt, weights=None) -> dict:
 
 
 def controller_function(model: GimbalModel, variant: str = "proposed",
-                        lambda1_conv: float = 0.0) -> ca.Function:
+                        lambda1_conv: float = 0.0, rotational: bool = True) -> ca.Function:
     """gimbal_ctrl(q, dq, r0, acc0, omega3, r3d, omega3d, omega0, domega0, rt)
-    -> (tau, tau_ff, tau_fb, singular)."""
+    -> (tau, tau_ff, tau_fb, singular). With ``rotational=False``: the law at rot_ff = 0, whose
+    graph has neither the rotational term nor its inputs omega0, domega0."""
     u = {n: ca.SX.sym(n, k) for n, k in CTRL_INPUTS}
     rt = ca.SX.sym("rt", N_RUNTIME)
     w = VARIANTS[variant] + (float(lambda1_conv),)
-    t = controller_terms(model, u, rt, w)
-    names = [n for n, _ in CTRL_INPUTS]
+    t = controller_terms(model, u, rt, w, rotational)
+    names = [n for n, _ in CTRL_INPUTS if rotational or n not in ("omega0", "domega0")]
     # 1 where the damped pseudo-inverse is active (|q2| beyond 80 deg), for the status word
     singular = (1 - 2 * ca.sin(u["q"][1] / 2) ** 2) ** 2 < SINGULAR_COS2
     return ca.Function("gimbal_ctrl", [u[n] for n in names] + [rt],

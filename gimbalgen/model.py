@@ -157,7 +157,7 @@ class GimbalModel:
         # the same torques as the Lagrangian terms (tests/test_controller.py checks it), at a
         # tenth of the operations, which is what a 1 ms tick on a Cortex-M4F can afford.
         tau_rot, ddq_h = _rnea_hold(bodies, (R01, R12, R23), (w1, w2, w3), dq, domega0,
-                                    J3w_pinv)
+                                    J3w_pinv, J3w)
         self._check_depends(tau_rot, "tau_rot", allowed=[q, dq, omega0, domega0, cam])
 
         self.expr = dict(T=Ttot, T0=T0, T1=T1, T2=T2, V=V, D=D, C=C, E=E, Er=Er, Et=Et,
@@ -213,35 +213,33 @@ class GimbalModel:
 _AXES = (1, 2, 0)     # joint n turns about y1, z2, x3 (eq. 4)
 
 
-def _rnea_hold(bodies, rots, omegas, dq, domega0, J3w_pinv):
+def _rnea_hold(bodies, rots, omegas, dq, domega0, J3w_pinv, J3w):
     """Newton-Euler on the chain p1, p2, p3 (+ camera) with the base's origin unaccelerated and no
     gravity: the joint torques that the rotational inertial terms of eq. (16) take at
     ddq_h = -J3w^+ (d omega_3/dt at ddq = 0), the joint acceleration holding the camera's rate.
-    All frames share the origin O, so a body's moment about O in its own axes is
-    J dw + w x J w + m c x (dw x c + w x (w x c)) with J about its COG.
-    Returns (tau_rot, ddq_h)."""
+    All frames share the origin O, which does not accelerate here, so each link turns about a
+    fixed point: its moment about O in its own axes is I_O dw + w x I_O w, with I_O the link's
+    inertia about O (its bodies' J + m (|c|^2 1 - c c^T)). Returns (tau_rot, ddq_h)."""
     def axis(k, x):
         return ca.vertcat(*[x if i == _AXES[k] else 0 for i in range(3)])
 
-    def accelerations(ddq):
-        dw, out = domega0, []
-        for k in range(3):
-            R, w = rots[k], omegas[k]
-            dw = R.T @ dw + axis(k, ddq[k]) + ca.cross(w, axis(k, dq[k]))
-            out.append(dw)
-        return out
-
-    ddq_h = -J3w_pinv @ accelerations(ca.DM.zeros(3))[2]
-    dws = accelerations(ddq_h)
-    n_link = [0, 0, 0]
+    # angular accelerations outwards at ddq = 0; ddq enters linearly: S_k ddq
+    dw0, dw = [], domega0
+    for k in range(3):
+        dw = rots[k].T @ dw + ca.cross(omegas[k], axis(k, dq[k]))
+        dw0.append(dw)
+    ddq_h = -J3w_pinv @ dw0[2]
+    dws = [dw0[0] + axis(0, ddq_h[0]),
+           dw0[1] + rots[1].T @ axis(0, ddq_h[0]) + axis(1, ddq_h[1]),
+           dw0[2] + J3w @ ddq_h]
+    I_O = [0, 0, 0]
     for m, c, J, _, w in bodies:
         k = [o is w for o in omegas].index(True)         # the link this body rides on
-        dw = dws[k]
-        a_c = ca.cross(dw, c) + ca.cross(w, ca.cross(w, c))
-        n_link[k] = n_link[k] + J @ dw + ca.cross(w, J @ w) + m * ca.cross(c, a_c)
+        I_O[k] = I_O[k] + J + m * (ca.dot(c, c) * ca.DM.eye(3) - c @ c.T)
     tau, n = [None] * 3, 0
     for k in (2, 1, 0):                      # moments of everything beyond joint k, frame k
-        n = n_link[k] + (rots[k + 1] @ n if k < 2 else 0)
+        I, w = I_O[k], omegas[k]
+        n = I @ dws[k] + ca.cross(w, I @ w) + (rots[k + 1] @ n if k < 2 else 0)
         tau[k] = n[_AXES[k]]
     return ca.vertcat(*tau), ddq_h
 

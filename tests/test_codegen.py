@@ -112,7 +112,7 @@ CTRL_NAMES = tuple(n for n, _ in CTRL_INPUTS)
 
 
 @pytest.mark.parametrize("kind", ["random", "singular", "flip", "zero_rates", "large_rates",
-                                  "saturation"])
+                                  "saturation", "rot_ff_0"])
 def test_ctrl_step_matches_reference(c, model, params, rng, kind):
     """gimbal_ctrl_step against the reference graph at the same (rounded) inputs. The float
     torque's error sits at a floor set by float's resolution of a unit quaternion (README): on
@@ -122,10 +122,12 @@ def test_ctrl_step_matches_reference(c, model, params, rng, kind):
     rng_base = np.random.default_rng(1)
     p = ffi.new("gimbal_params*")
     lib.gimbal_params_default(p)
+    if kind == "rot_ff_0":          # eq. (21) as published: the C takes its other kernel
+        p.rot_ff = 0.0
     rt = _params_from_c(ffi, p)[:N_CTRL_RT]
     ref = controller_function(model)
-    tol = TOL[real][0 if kind == "random" else 1]
-    n = 1000 if kind == "random" else 200
+    tol = TOL[real][0 if kind in ("random", "rot_ff_0") else 1]
+    n = 1000 if kind in ("random", "rot_ff_0") else 200
     inp, out = ffi.new("gimbal_ctrl_input*"), ffi.new("gimbal_ctrl_output*")
     flags = 0
     got, want = [], []

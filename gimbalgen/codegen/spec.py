@@ -148,7 +148,16 @@ def build_spec(params: Params) -> GenSpec:
     K.append(_kernel_from("gimbal_ctrl_kernel", ctrl, u_args + [rt],
                           [Arg("tau", 3), Arg("tau_ff", 3), Arg("tau_fb", 3),
                            Arg("singular", 1)],
-                          "Control law (21)+(22), saturated.", transform=lambda r: r,
+                          "Control law (21)+(22) plus rot_ff times the handle-rotation "
+                          "feedforward (docs/controller.md), saturated.", transform=lambda r: r,
+                          public=False))
+    paper = controller_function(model, rotational=False)
+    K.append(_kernel_from("gimbal_ctrl_paper_kernel", paper,
+                          [a for a in u_args if a.name not in ("omega0", "domega0")] + [rt],
+                          [Arg("tau", 3), Arg("tau_ff", 3), Arg("tau_fb", 3),
+                           Arg("singular", 1)],
+                          "Control law (21)+(22) as published (rot_ff = 0: the rotational "
+                          "feedforward's work skipped), saturated.", transform=lambda r: r,
                           public=False))
     has_est = params.estimator is not None and params.sensors is not None
     if has_est:
