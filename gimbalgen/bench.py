@@ -68,7 +68,8 @@ def _host(params) -> dict:
     args = [np.array([0.1, -0.2, 0.3]), np.array([0.5, -0.4, 0.2]),
             np.array([0.7071068, 0, 0.7071068, 0]), np.array([9.81, 0.1, 0.2]),
             np.array([0.1, 0.2, -0.3]), np.array([0.7071068, 0.001, 0.7071068, 0.002]),
-            np.array([0, 0.1, 0]), runtime_vector(params)]
+            np.array([0, 0.1, 0]), np.array([0.5, -1.0, 0.3]), np.array([5.0, -8.0, 3.0]),
+            runtime_vector(params)]         # the inputs of firmware_c/host/bench_host.c
     n = 3000
     t0 = time.perf_counter()
     for _ in range(n):

@@ -180,3 +180,10 @@ def test_emulated_m4_agrees_with_the_host_float_build(m4_elf, model, params, rng
         host = np.frombuffer(bytes(ffi.buffer(out))[:36], dtype="<f4")
         assert np.abs(got - host).max() <= 1e-4 * max(1.0, np.abs(host).max())
         assert 500 < r.instructions < 5000 and 0 < r.stack_bytes < 2048
+
+
+def test_host_benchmark_runs(params):
+    """`gimbalgen bench`'s host part: the C loop and the CasADi call on the same inputs."""
+    from gimbalgen.bench import _host
+    h = _host(params)
+    assert 0 < h["c_float_ns_per_step"] < h["casadi_function_ns_per_call"]
