@@ -38,6 +38,10 @@ def _cmd_simulate(a) -> int:
                                                             range(1, a.seeds + 1),
                                                             bandwidth_hz=a.bandwidth,
                                                             rotational_ff=a.rotational_ff)
+        if a.offline_seeds:
+            from .report import offline_comparison
+            summary["offline_monte_carlo"] = offline_comparison(
+                model, res["series"]["run"], range(1, a.offline_seeds + 1))
     summary_to_json(summary, out / "summary.json")
     report = write_report(out, summary, files, params)
     for n, v in summary["variants"].items():
@@ -67,6 +71,13 @@ def _cmd_simulate(a) -> int:
             f"{k} {x['mean']:.3f} / {x['max']:.3f}" for k, x in c["max_abs_error_deg"].items())
             + " deg; jitter " + "  ".join(f"{k} {x['mean']:.3f} / {x['max']:.3f}"
                                          for k, x in c["jitter_rms_deg"].items()) + " deg")
+    if "offline_monte_carlo" in summary:
+        om = summary["offline_monte_carlo"]
+        print(f"both IMUs vs IMU0 only, {om['n_seeds']} power-ups offline (mean both / IMU0 only,"
+              " both better in):")
+        for k, v in om["metrics"].items():
+            print(f"  {k:28s} {v['mekf_mean']:.3f} / {v['imu0_only_mean']:.3f}, "
+                  f"{v['mekf_better']}/{om['n_seeds']}")
     for n, v in summary.get("sil", {}).items():
         d = v["max_abs_diff_vs_reference_deg"]
         print(f"{n:24s} {a.controller} vs Python reference: max |diff| "
@@ -128,6 +139,9 @@ def main(argv=None) -> int:
     s.add_argument("--bandwidth", type=float, metavar="HZ",
                    help="with --estimator mekf: feedback gains for this bandwidth (zeta 0.8) "
                         "set at run time, variant proposed_mekf_<HZ>hz")
+    s.add_argument("--offline-seeds", type=int, default=0, metavar="N",
+                   help="with --estimator mekf: both IMUs against IMU0 only on sensor seeds 1..N "
+                        "of the same motion (offline, paired)")
     s.add_argument("--rotational-ff", type=float, metavar="W",
                    help="with --estimator mekf: weight of the handle-rotation feedforward set at "
                         "run time (0: eq. 21 as published), variant proposed_mekf_rotff<W>")

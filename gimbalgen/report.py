@@ -219,10 +219,39 @@ def write_report(out: Path, summary: dict, files: list[str], params: Params) -> 
                                                   for a in ("alpha", "beta", "gamma")) + " |")
         lines.append(f"\nMEKF horizontal RMS below the IMU0-only filter's in "
                      f"{mc['mekf_beats_imu0_only_horizontal_rms']} seeds.")
+    if "offline_monte_carlo" in summary:
+        om = summary["offline_monte_carlo"]
+        lines += ["", f"Both IMUs against IMU0 only on {om['n_seeds']} power-ups of the same "
+                      "motion (offline, double), mean and paired difference (IMU0 only minus "
+                      "both, with its standard error):", "",
+                  "| metric | both IMUs | IMU0 only | difference | both better in |",
+                  "|---|---|---|---|---|"]
+        for k, v in om["metrics"].items():
+            lines.append(f"| {k} | {v['mekf_mean']:.3f} | {v['imu0_only_mean']:.3f} | "
+                         f"{v['paired_diff_mean']:+.4f} ± {v['paired_diff_se']:.4f} | "
+                         f"{v['mekf_better']}/{om['n_seeds']} |")
     lines += [""] + [f"![{f}]({f})" for f in files]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def offline_comparison(model: GimbalModel, run, seeds) -> dict:
+    """The two-IMU MEKF against the same filter on IMU0 alone over many power-ups of one motion
+    (estsim.offline_monte_carlo): per metric (|drift| for the drift) the means, the paired
+    difference IMU0-only minus both with its standard error, and on how many seeds both win."""
+    from .estsim import offline_monte_carlo
+    mc = offline_monte_carlo(model, run, seeds)
+    out = {}
+    for k in ("horizontal_rms_deg", "horizontal_max_deg", "vertical_drift_deg_per_min"):
+        a = np.abs([r[k] for r in mc["mekf"]])
+        b = np.abs([r[k] for r in mc["mekf_imu0_only"]])
+        d = b - a
+        out[k] = {"mekf_mean": float(a.mean()), "imu0_only_mean": float(b.mean()),
+                  "paired_diff_mean": float(d.mean()),
+                  "paired_diff_se": float(d.std(ddof=1) / np.sqrt(len(d))),
+                  "mekf_better": int((a < b).sum())}
+    return {"n_seeds": len(list(seeds)), "seeds": [int(s) for s in seeds], "metrics": out}
 
 
 def summary_to_json(summary: dict, path: Path) -> None:
