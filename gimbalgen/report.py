@@ -22,6 +22,8 @@ PAPER_FIGURES = {
     "no_feedforward": "\"drastically increased\" (Fig. 7a)",
     "conventional_feedback": "clearly worse, even at 20x Lambda1 (Fig. 7b)",
     "camera_error_10pct": "about +-1 deg",
+    "proposed_rotational_ff": "(our extension, docs/controller.md)",
+    "proposed_mekf": "(issue 4: alpha, beta within +-0.3 deg)",
 }
 
 
