@@ -46,7 +46,7 @@ def _cmd_simulate(a) -> int:
     report = write_report(out, summary, files, params)
     for n, v in summary["variants"].items():
         m = v["max_abs_error_deg"]
-        print(f"{n:24s} max |error| alpha {m['alpha']:7.3f}  beta {m['beta']:7.3f}  "
+        print(f"{n:32s} max |error| alpha {m['alpha']:7.3f}  beta {m['beta']:7.3f}  "
               f"gamma {m['gamma']:7.3f} deg")
     for n, v in summary.get("estimators", {}).items():
         print(f"estimator {n:16s} horizontal RMS {v['horizontal_rms_deg']:.3f} deg, max "

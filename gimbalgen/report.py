@@ -23,6 +23,7 @@ PAPER_FIGURES = {
     "conventional_feedback": "clearly worse, even at 20x Lambda1 (Fig. 7b)",
     "camera_error_10pct": "about +-1 deg",
     "proposed_rotational_ff": "(our extension, docs/controller.md)",
+    "rotational_ff_camera_error_10pct": "(our extension, with the camera error above)",
     "proposed_mekf": "(issue 4: alpha, beta within +-0.3 deg)",
 }
 

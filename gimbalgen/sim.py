@@ -70,7 +70,10 @@ def paper_variants(params: Params) -> dict[str, VariantSpec]:
          VariantSpec("proposed_rotational_ff", (1.0, 1.0, 0.0, 0.0),
                      runtime_vector(params, rotational_ff=1.0),
                      "proposed + handle-rotation feedforward (our extension, exact base rate and "
-                     "angular acceleration)")]
+                     "angular acceleration)"),
+         VariantSpec("rotational_ff_camera_error_10pct", (1.0, 1.0, 0.0, 0.0),
+                     runtime_vector(wrong, rotational_ff=1.0),
+                     "proposed_rotational_ff, controller's camera mass and COG 10% too large")]
     return {s.name: s for s in v}
 
 

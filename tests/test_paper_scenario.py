@@ -38,6 +38,15 @@ def test_rotational_feedforward_removes_the_handle_rotation(paper):
     assert 5 * worst(summary, "proposed_rotational_ff") <= worst(summary, "proposed")
 
 
+def test_rotational_feedforward_with_a_wrong_camera_model(paper):
+    """With the controller's camera mass and COG 10 % off, the rotational feedforward still helps:
+    no angle worse than the published law with the same error."""
+    summary, _ = paper
+    a = summary["variants"]["rotational_ff_camera_error_10pct"]["max_abs_error_deg"]
+    b = summary["variants"]["camera_error_10pct"]["max_abs_error_deg"]
+    assert all(a[k] <= b[k] for k in a), (a, b)
+
+
 def test_camera_error_degrades_but_stays_stable(paper):
     summary, _ = paper
     w = worst(summary, "camera_error_10pct")
@@ -75,7 +84,7 @@ def test_cli_writes_summary_and_plots(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert set(s["variants"]) == {"proposed", "proposed_literal_gains", "no_feedforward",
                                   "conventional_feedback", "camera_error_10pct",
-                                  "proposed_rotational_ff"}
+                                  "proposed_rotational_ff", "rotational_ff_camera_error_10pct"}
     for v in s["variants"].values():
         assert set(v["max_abs_error_deg"]) == {"alpha", "beta", "gamma"}
         assert set(v["rms_error_deg"]) == {"alpha", "beta", "gamma"}
