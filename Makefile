@@ -27,7 +27,8 @@ install: deps $(BIN)/.installed
 run: install
 	$(BIN)/gimbalgen generate
 	$(MAKE) -s -C firmware_c all
-	$(BIN)/gimbalgen simulate --scenario paper --estimator mekf --seeds 8 --out $(OUT)
+	$(BIN)/gimbalgen simulate --scenario paper --estimator mekf --seeds 8 --offline-seeds 32 \
+	  --out $(OUT)
 	$(BIN)/gimbalgen simulate --scenario paper --estimator mekf --rotational-ff 0 \
 	  --variant proposed --no-integration-check --out $(OUT)/paper_ff
 	$(BIN)/gimbalgen simulate --scenario paper --controller c-float --variant proposed \

@@ -11,7 +11,7 @@ import numpy as np
 
 from . import kinematics as kin
 
-__all__ = ["ctrl_case", "ctrl_step_errors", "KINDS"]
+__all__ = ["ctrl_case", "ctrl_step_errors", "params_vector", "KINDS"]
 
 KINDS = ("random", "singular", "flip", "zero_rates", "large_rates", "saturation")
 
@@ -52,20 +52,26 @@ def ctrl_case(model, rng, kind: str = "random", rng_base=None):
     return q, dq, r0, acc0, w3, r3d, w3d, w0, dw0
 
 
+def params_vector(p) -> np.ndarray:
+    """A gimbal_params struct (cffi) as the runtime vector, in RUNTIME_FIELDS order."""
+    from .codegen.spec import RUNTIME_FIELDS
+    vals = []
+    for name, k, _ in RUNTIME_FIELDS:
+        x = getattr(p, name)
+        vals += [float(x)] if k == 1 else [float(v) for v in x]
+    return np.array(vals)
+
+
 def ctrl_step_errors(model, lib, ffi, rng, kind: str = "random", n: int = 1000, rng_base=None
                      ) -> dict:
     """Errors of gimbal_ctrl_step's tau, tau_ff, tau_fb (relative to each output's scale over the
     set) and the largest absolute torque error [N m], on n cases of ``kind``."""
-    from .codegen.spec import N_CTRL_RT, RUNTIME_FIELDS
+    from .codegen.spec import N_CTRL_RT
     from .controller import CTRL_INPUTS, controller_function
     names = [nm for nm, _ in CTRL_INPUTS]
     p = ffi.new("gimbal_params*")
     lib.gimbal_params_default(p)
-    rt = []
-    for name, k, _ in RUNTIME_FIELDS:
-        x = getattr(p, name)
-        rt += [float(x)] if k == 1 else [float(v) for v in x]
-    rt = np.array(rt[:N_CTRL_RT])
+    rt = params_vector(p)[:N_CTRL_RT]
     ref = controller_function(model)
     inp, out = ffi.new("gimbal_ctrl_input*"), ffi.new("gimbal_ctrl_output*")
     got, want = [], []

@@ -20,7 +20,8 @@ from .sensors import TRUTH_FIELDS, SensorSim, split_truth, truth_expressions
 from .sim import N_X, _pieces, _rk4, initial_state, wrap_angle
 
 __all__ = ["EstRun", "run_closed_loop_mekf", "estimator_errors", "mahony", "run_mekf_offline",
-           "jitter_rms", "summarise_camera", "offline_monte_carlo", "bandwidth_gains"]
+           "jitter_rms", "summarise_camera", "offline_monte_carlo", "bandwidth_gains",
+           "attitude_error_inertial"]
 
 N_TRUTH = sum(n for _, n in TRUTH_FIELDS)
 DEG = 180 / np.pi
@@ -132,16 +133,22 @@ def offline_monte_carlo(model: GimbalModel, run: EstRun, seeds, real: str = "dou
     return out
 
 
+def attitude_error_inertial(r0_true, r0_est) -> np.ndarray:
+    """Per row, the error of r0_est against r0_true as a small rotation vector in the inertial
+    frame [rad]: R(r_true) 2 vec(r_true* (x) r_est) = 2 vec(r_est (x) r_true*) (the rotation of
+    the vector part by r_true), sign of the shorter way. Vectorised numpy."""
+    a, b = np.asarray(r0_est, float), np.asarray(r0_true, float)
+    aw, av, bw, bv = a[:, :1], a[:, 1:], b[:, :1], -b[:, 1:]          # r_est (x) conj(r_true)
+    w = aw * bw - np.sum(av * bv, axis=1, keepdims=True)
+    v = aw * bv + bw * av + np.cross(av, bv)
+    return 2 * np.where(w < 0, -v, v)
+
+
 def estimator_errors(t, r0_true, r0_est, t_from: float = 0.0) -> dict:
     """Attitude error of r_I^0 as a rotation vector in the inertial frame: horizontal (about x_I,
     y_I: the tilt) RMS and max, and the drift about the vertical z_I (slope of a line fit)."""
     sel = t >= t_from
-    e = []
-    for rt, re in zip(r0_true[sel], r0_est[sel]):
-        d = kin.numeric(kin.quat_mul(kin.quat_conj(rt), re))
-        d = d if d[0] >= 0 else -d
-        e.append(kin.numeric(kin.quat_rotmat(rt)) @ (2 * d[1:]))
-    e = np.array(e) * DEG
+    e = attitude_error_inertial(r0_true[sel], r0_est[sel]) * DEG
     h = np.hypot(e[:, 0], e[:, 1])
     slope = np.polyfit(t[sel], e[:, 2], 1)[0] * 60
     return {"horizontal_rms_deg": float(np.sqrt(np.mean(h ** 2))),
@@ -166,15 +173,20 @@ def run_mekf_offline(model: GimbalModel, sensors: np.ndarray, valid: int, real: 
     dtype = np.float32 if real == "float" else np.float64
     sens_buf = np.frombuffer(ffi.buffer(sens, 15 * np.dtype(dtype).itemsize), dtype=dtype)
     sens.valid = valid
-    names = [n for n, _ in OUTPUT_FIELDS] if outputs else ["r0"]
-    res = {n: np.empty((len(sensors), k)) for n, k in OUTPUT_FIELDS if n in names}
+    # gimbal_mekf_output is the OUTPUT_FIELDS reals, then the status word: read them as one view
+    n_out = sum(k for _, k in OUTPUT_FIELDS)
+    out_buf = np.frombuffer(ffi.buffer(out, n_out * np.dtype(dtype).itemsize), dtype=dtype)
+    rows = np.empty((len(sensors), n_out))
     for k, z in enumerate(sensors):
         sens_buf[:] = z
         if k == 0:
             lib.gimbal_state_init(st, p, sens)
         lib.gimbal_mekf_step(st, p, sens, out)
-        for n in names:
-            res[n][k] = list(getattr(out, n))
+        rows[k] = out_buf
+    res, i = {}, 0
+    for n, size in OUTPUT_FIELDS:
+        res[n] = rows[:, i:i + size]
+        i += size
     return res if outputs else res["r0"]
 
 

@@ -322,16 +322,12 @@ def monte_carlo_estimators(model: GimbalModel, scenario: Scenario, seeds, real: 
 
 
 def write_estimator_plot(out: Path, series: dict) -> str:
+    from .estsim import attitude_error_inertial
     plt = _plt()
     run = series["run"]
     fig, ax = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
     for k, (name, r0) in enumerate(series["r0"].items()):
-        e = []
-        for rt, re in zip(run.r0_true, r0):
-            d = kin.numeric(kin.quat_mul(kin.quat_conj(rt), re))
-            d = d if d[0] >= 0 else -d
-            e.append(kin.numeric(kin.quat_rotmat(rt)) @ (2 * d[1:]))
-        e = np.rad2deg(np.array(e))
+        e = np.rad2deg(attitude_error_inertial(run.r0_true, r0))
         ax[k].plot(run.t, e[:, 0], label="about x_I")
         ax[k].plot(run.t, e[:, 1], label="about y_I")
         ax[k].plot(run.t, e[:, 2], label="about z_I (vertical)")

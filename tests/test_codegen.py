@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from gimbalgen import kinematics as kin
-from gimbalgen.accuracy import ctrl_case
+from gimbalgen.accuracy import ctrl_case, params_vector
 from gimbalgen.codegen import build_spec, compare_trees, render_variant
 from gimbalgen.codegen.cffi_build import build_extension
-from gimbalgen.codegen.spec import N_CTRL_RT, RUNTIME_FIELDS
+from gimbalgen.codegen.spec import N_CTRL_RT
 from gimbalgen.controller import CTRL_INPUTS, controller_function
 from tests.conftest import random_quat
 
@@ -65,14 +65,6 @@ def test_strict_compile_and_headers_alone(real, tmp_path):
             assert f" U {fn}\n" not in nm, f"double {fn} called from the float build"
 
 
-def _params_from_c(ffi, p):
-    vals = []
-    for name, n, _ in RUNTIME_FIELDS:
-        x = getattr(p, name)
-        vals += [float(x)] if n == 1 else [float(v) for v in x]
-    return np.array(vals)
-
-
 def _arr(ffi, real, x):
     return ffi.new(f"gimbal_real[{len(x)}]", [float(v) for v in x])
 
@@ -124,7 +116,7 @@ def test_ctrl_step_matches_reference(c, model, params, rng, kind):
     lib.gimbal_params_default(p)
     if kind == "rot_ff_0":          # eq. (21) as published: the C takes its other kernel
         p.rot_ff = 0.0
-    rt = _params_from_c(ffi, p)[:N_CTRL_RT]
+    rt = params_vector(p)[:N_CTRL_RT]
     ref = controller_function(model)
     tol = TOL[real][0 if kind in ("random", "rot_ff_0") else 1]
     n = 1000 if kind in ("random", "rot_ff_0") else 200
