@@ -67,9 +67,10 @@ def bandwidth_gains(f_hz: float, zeta: float = 0.8) -> tuple[np.ndarray, np.ndar
 def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "float",
                          t_still: float = 2.0, valid: int | None = None, seed: int | None = None,
                          n_sub: int = 5, gains: tuple | None = None,
-                         rot_ff: float | None = None) -> EstRun:
+                         rot_ff: float | None = None, overrides: dict | None = None) -> EstRun:
     """``gains``: (Lambda0, Lambda1) and ``rot_ff`` (the weight of the handle-rotation
-    feedforward) set in gimbal_params at run time instead of the defaults."""
+    feedforward) set in gimbal_params at run time instead of the defaults; ``overrides``: other
+    gimbal_params fields (tuning studies)."""
     from .codegen.cffi_build import load_generated
     params = model.params
     Ts = params.controller.Ts
@@ -82,6 +83,8 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
         p.lambda1[0:3] = [float(v) for v in gains[1]]
     if rot_ff is not None:
         p.rot_ff = float(rot_ff)
+    for k, v in (overrides or {}).items():
+        setattr(p, k, v)
     st, sens = ffi.new("gimbal_state*"), ffi.new("gimbal_sensors*")
     sp, out = ffi.new("gimbal_setpoint*"), ffi.new("gimbal_ctrl_output*")
     valid = lib.GIMBAL_VALID_ALL if valid is None else valid

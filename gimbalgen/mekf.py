@@ -63,7 +63,7 @@ STATE_FIELDS = [
     ("omega3_prev", 3, "last bias-corrected camera rate, frame 3 [rad/s]"),
     ("prev_ok", 1, "1 when the *_prev gyro terms are valid"),
     ("phase", 1, "tick within the update window (0 .. WINDOW-1)"),
-    ("own_gyro", 1, "1 while propagating with IMU0's gyro, 0 on the IMU3 fallback"),
+    ("own_gyro", 1, "IMU0 gyro's weight in the propagation: 1/2 with IMU3's, 1 alone, 0 fallback"),
     ("gz", 3, "window sum of IMU3-gyro residuals [rad/s]"),
     ("gR", 9, "window sum of mean R_3^0 (row-major)"),
     ("gn", 1, "window count of IMU3-gyro samples"),
@@ -87,6 +87,7 @@ WINDOW = 10                      # ticks per update window (100 Hz updates at Ts
 # covariance update split over two ticks (the entries of P are independent given K, U, S).
 SCHEDULE = {1: "mekf_cov", 2: "mekf_gyro", 3: "mekf_joseph_a", 4: "mekf_joseph_b",
             5: "mekf_acc", 6: "mekf_joseph_a", 7: "mekf_joseph_b"}
+
 TRACK_ZETA = 0.8      # damping of the angular-acceleration tracking loop
 JOSEPH_SPLIT = 60     # packed entries of P updated on the first Joseph tick (of 120)
 N_STATE = sum(n for _, n, _ in STATE_FIELDS)
@@ -108,6 +109,7 @@ ESTIMATOR_FIELDS = [
     ("init_tilt_sigma", 1, "initial tilt std [rad]"),
     ("init_bias_sigma", 1, "initial gyro bias std [rad/s]"),
     ("init_velocity_sigma", 1, "initial handle velocity std [m/s]"),
+    ("gyro_pair_inflation", 1, "factor on the IMU3-gyro block's noise variance [-]"),
     ("gyro_range", 1, "gyro full scale: larger samples are rejected [rad/s]"),
     ("accel_range", 1, "accelerometer full scale: larger samples are rejected [m/s^2]"),
     ("encoder_resolution", 1, "encoder step [rad]"),
@@ -142,7 +144,8 @@ def estimator_vector(params: Params) -> np.ndarray:
                                               "accel_inflation", "rate_inflation",
                                               "motion_release_tau", "dq_filter_tau",
                                               "domega_bandwidth", "init_tilt_sigma",
-                                              "init_bias_sigma", "init_velocity_sigma")})
+                                              "init_bias_sigma", "init_velocity_sigma",
+                                              "gyro_pair_inflation")})
     return np.concatenate([np.atleast_1d(np.asarray(vals[n], float)) for n, _, _ in
                            ESTIMATOR_FIELDS])
 
@@ -165,26 +168,26 @@ def _split(v, fields):
     return out
 
 
-def _triu_index():
-    return [(i, j) for i in range(N_ERR) for j in range(i, N_ERR)]
+def _triu_index(n=N_ERR):
+    return [(i, j) for i in range(n) for j in range(i, n)]
 
 
-def unpack_P(packed):
-    """Symmetric 12x12 from the packed upper triangle (SX or numpy)."""
+def unpack_P(packed, n=N_ERR):
+    """Symmetric n x n from the packed upper triangle (SX or numpy)."""
     if isinstance(packed, np.ndarray):
-        P = np.zeros((N_ERR, N_ERR))
-        for k, (i, j) in enumerate(_triu_index()):
+        P = np.zeros((n, n))
+        for k, (i, j) in enumerate(_triu_index(n)):
             P[i, j] = P[j, i] = packed[k]
         return P
-    P = ca.SX.zeros(N_ERR, N_ERR)
-    for k, (i, j) in enumerate(_triu_index()):
+    P = ca.SX.zeros(n, n)
+    for k, (i, j) in enumerate(_triu_index(n)):
         P[i, j] = packed[k]
         P[j, i] = packed[k]
     return P
 
 
 def _pack(P):
-    return ca.vertcat(*[P[i, j] for i, j in _triu_index()])
+    return ca.vertcat(*[P[i, j] for i, j in _triu_index(P.shape[0])])
 
 
 def _rotmat_rows(R):
@@ -227,13 +230,31 @@ def _attitude(st):
     return r / ca.norm_2(r)
 
 
-def _reset(st, dx):
-    """Fold the accumulated rotation and the error-state correction into the nominal state
-    (quaternion renormalised)."""
-    r0 = kin.quat_mul(_attitude(st), ca.vertcat(1, dx[0:3] / 2))
-    return dict(st, r0=r0 / ca.norm_2(r0), rot_c=ca.DM(0), rot_v=ca.DM.zeros(3),
+def _rot_compose(rc, rv, c, v):
+    """(1 - rc, rv) (x) (1 - c, v), kept in the small quantities."""
+    return (rc + c - rc * c + ca.dot(rv, v),
+            rv + v - rc * v - c * rv + ca.cross(rv, v))
+
+
+def _reset(st, dx, attitude=True):
+    """The error-state correction into the nominal state. The attitude correction joins the
+    rotation accumulated since the last fold (small quantities, no rounding of r0: each fold
+    rounds r0, and over a periodic motion those roundings add up). ``attitude=False``: a block
+    whose gain has no attitude rows skips that composition."""
+    out = dict(st)
+    if attitude:
+        th = kin.quat_rotmat(_attitude(st)).T @ dx[0:3]     # the inertial-frame error, frame 0
+        out["rot_c"], out["rot_v"] = _rot_compose(st["rot_c"], st["rot_v"], ca.dot(th, th) / 8,
+                                                  th / 2)
+    return dict(out,
                 b0=st["b0"] + dx[3:6], b3=st["b3"] + dx[6:9],
                 vel=st["vel"] + dx[9:12], pos=st["pos"] + dx[12:15])
+
+
+def _fold(st):
+    """r0 <- r0 (x) (1 - rot_c, rot_v) renormalised: once per window (the small quantities lose
+    relative precision as the accumulated rotation grows)."""
+    return dict(st, r0=_attitude(st), rot_c=ca.DM(0), rot_v=ca.DM.zeros(3))
 
 
 def _pack_state(d):
@@ -282,7 +303,21 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     # rate at both ends (trapezoid plus the coning term of a linearly varying rate), not
     # r0 (x) exp(omega_k Ts), which would run one tick ahead of the encoders it is combined with.
     w_prev = st["omega0"]
-    th = (w_prev + w0) * (Ts / 2) + ca.cross(w_prev, w0) * (Ts ** 2 / 12)
+    # IMU3 gyro residual of this tick (trapezoid over [k-1, k]): z1 = b3 - Rbar b0 + noise
+    m = sn["omega3"] - R30 @ sn["omega0"]
+    R30_prev = ca.reshape(st["R30_prev"], 3, 3).T
+    J_prev = ca.reshape(st["J_prev"], 3, 3).T
+    g1 = ug0 * ug3 * ue * st["prev_ok"]
+    z1 = (m + st["m_prev"]) / 2 - (J + J_prev) / 2 @ dq_inc / Ts
+    Rbar = (R30 + R30_prev) / 2
+    # Both gyros drive the attitude when both are valid: IMU3's rate through the encoders
+    # (eq. 9) is a second, independent measurement of omega0. Its tick increment is IMU0's plus
+    # Rbar^T (z1 - (b3 - Rbar b0)) Ts; the equal-weight mean halves the gyro noise variance,
+    # and (sum and difference of two equal-variance noises) leaves the attitude noise
+    # uncorrelated with the gyro block's measurement z1. The encoder increments telescope.
+    own = ug0 * (1 - 0.5 * g1)                          # IMU0's weight in the propagation
+    th = ((w_prev + w0) * (Ts / 2) + ca.cross(w_prev, w0) * (Ts ** 2 / 12)
+          + (0.5 * g1 * Ts) * (Rbar.T @ (z1 - (b3 - Rbar @ b0))))
     th2 = ca.dot(th, th)
     # exp(th/2) to 4th order, as (1 - c, v). Float: a unit quaternion rounded every tick walks
     # off by ~0.06 deg in 10 min (one-sided rounding in the products and the renormalisation).
@@ -291,17 +326,9 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     c, v = th2 / 8, th / 2 * (1 - th2 / 24)
     dquat = ca.vertcat(1 - c, v)
     rc, rv = st["rot_c"], st["rot_v"]                  # (1 - rc, rv) (x) (1 - c, v):
-    rot_c = rc + c - rc * c + ca.dot(rv, v)
-    rot_v = rv + v - rc * v - c * rv + ca.cross(rv, v)
+    rot_c, rot_v = _rot_compose(rc, rv, c, v)
     r0 = _attitude(dict(st, rot_c=rot_c, rot_v=rot_v))
     dRt = kin.quat_rotmat(dquat).T                                    # old frame 0 -> new
-    # IMU3 gyro residual of this tick (trapezoid over [k-1, k])
-    m = sn["omega3"] - R30 @ sn["omega0"]
-    R30_prev = ca.reshape(st["R30_prev"], 3, 3).T
-    J_prev = ca.reshape(st["J_prev"], 3, 3).T
-    g1 = ug0 * ug3 * ue * st["prev_ok"]
-    z1 = (m + st["m_prev"]) / 2 - (J + J_prev) / 2 @ dq_inc / Ts
-    Rbar = (R30 + R30_prev) / 2
     # both accelerometers, centripetal lever-arm terms removed, in frame 0
     w3 = sn["omega3"] - b3
     f0 = sn["acc0"] - ca.cross(w0, ca.cross(w0, e["imu0_position"]))
@@ -324,7 +351,8 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     wrap = phase >= WINDOW
     new = dict(st, rot_c=rot_c, rot_v=rot_v, pos=pos, vel=vel, q_prev=q, dq=dq, m_prev=m,
                trk_w=trk_w, trk_dw=trk_dw,
-               R30_prev=_rotmat_rows(R30), J_prev=_rotmat_rows(J), prev_ok=ug0 * ug3 * ue, own_gyro=ug0,
+               R30_prev=_rotmat_rows(R30), J_prev=_rotmat_rows(J), prev_ok=ug0 * ug3 * ue,
+               own_gyro=own,
                phase=ca.if_else(wrap, 0, phase))
     new["omega0"] = ca.if_else(ug0 > 0, sn["omega0"] - b0, w0)
     new["omega3_prev"] = w3
@@ -347,25 +375,32 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     R03s = kin.quat_rotmat(kin.r03(st["q_prev"]))
     R0c = kin.quat_rotmat(_attitude(st))
     fbar = st["fa_w"] / ca.fmax(st["fn_w"], 1)                        # window mean, frame 0
-    F = ca.vertcat(ca.horzcat(-kin.skew(st["omega0"]), -own * I3, (own - 1) * R03s, Z3, Z3),
+    # dtheta is the attitude error in the inertial frame, so its vertical (the yaw, which no
+    # sensor here observes and whose variance grows to degrees) is one coordinate: in frame-0
+    # coordinates the small tilt variances would be differences of that large one, and in
+    # float the covariance propagation then lost the tilt to rounding (docs/mekf.md).
+    F = ca.vertcat(ca.horzcat(Z3, -own * R0c, (own - 1) * R0c @ R03s, Z3, Z3),
                    ca.SX.zeros(6, N_ERR),
-                   ca.horzcat(-R0c @ kin.skew(fbar), Z3, Z3, Z3, Z3),    # dv' = -R [f]x dtheta
+                   ca.horzcat(-kin.skew(R0c @ fbar), Z3, Z3, Z3, Z3),   # dv' = -[R f]x dtheta
                    ca.horzcat(Z3, Z3, Z3, I3, Z3))                      # dp' = dv
     Phi = ca.SX.eye(N_ERR) + F * Tw
-    qg = e["gyro_noise"] ** 2 * Tw
+    qg = e["gyro_noise"] ** 2 * Tw * (own ** 2 + (1 - own) ** 2)      # weighted mean of gyros
     qb = e["gyro_bias_rw"] ** 2 * Tw
     qv = (e["accel_noise"] ** 2 + e["accel_model_noise"] ** 2) * Tw
     Q = ca.diag(ca.vertcat(qg, qg, qg, qb, qb, qb, qb, qb, qb, qv, qv, qv, 0, 0, 0))
-    cov = ca.Function("mekf_cov", [xs, est], [_pack_state(dict(st, P=_pack(Phi @ P @ Phi.T + Q)))],
+    cov = ca.Function("mekf_cov", [xs, est],
+                      [_pack_state(dict(_fold(st), P=_pack(Phi @ P @ Phi.T + Q)))],
                       ["state", "est"], ["state_next"])
 
     # ---- mekf_gyro: IMU3's gyro through the encoders ----------------------------------------
-    def gain_kernel(name, H, R, innov, gate, consumed, C=None, rows=None, extra=None):
+    def gain_kernel(name, H, R, innov, gate, consumed, C=None, rows=None, extra=None,
+                    attitude=True):
         K, U, Sm, dx = _block_gain(P, H, R, innov, gate, C)
         if rows is not None:             # only the error states selected by ``rows`` are corrected
             K = rows @ K
-            dx = K @ innov
-        new = dict(_reset(st, dx), jK=_rotmat_rows(K), jU=_rotmat_rows(U), jS=_rotmat_rows(Sm),
+        dx = K @ innov
+        new = dict(_reset(st, dx, attitude), jK=_rotmat_rows(K), jU=_rotmat_rows(U),
+                   jS=_rotmat_rows(Sm),
                    **(extra or {}))
         new[consumed] = ca.DM(0)
         return ca.Function(name, [xs, est], [_pack_state(new)], ["state", "est"], ["state_next"])
@@ -378,11 +413,16 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     # n - 1/2): both gyros' white noise, and the encoders' quantisation, which telescopes over
     # the window (one difference over n Ts).
     wsq = (n1 - 0.5) / n1 ** 2
-    R1 = (2 * sg2 * wsq + senc2 / n1 ** 2) * I3
+    # Inflated by gyro_pair_inflation (tuning, docs/mekf.md): the block then separates the
+    # biases over seconds, not within a window, which the Schmidt update below needs.
+    R1 = e["gyro_pair_inflation"] * (2 * sg2 * wsq + senc2 / n1 ** 2) * I3
     # IMU0's gyro noise in v is the very noise that drove the attitude propagation over the
     # window (same trapezoid weights): E[dtheta v^T] = Ts sg2 (n - 1/2)/n mean(R_3^0)^T, kept in
     # U (and so in the Joseph update of P's attitude-bias terms).
-    C1 = ca.vertcat(Ts * sg2 * wsq * n1 * Rm.T, ca.SX.zeros(N_ERR - 3, 3))
+    # With the weights a (IMU0) and 1 - a (IMU3) of the propagation that is (2a - 1) times
+    # this: zero for the equal-weight mean of both gyros.
+    C1 = ca.vertcat((2 * st["own_gyro"] - 1) * Ts * sg2 * wsq * n1 * (R0c @ Rm.T),
+                    ca.SX.zeros(N_ERR - 3, 3))
     # Biases only (a Schmidt-style partial update: the attitude and translation rows of K are
     # zero). The innovation is mostly gyro noise; through P's attitude-bias terms the full gain
     # would turn each window's bias correction into an attitude step (~0.01 deg RMS per window
@@ -391,7 +431,7 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     # this gain.
     bias_only = ca.diag(ca.DM([0.0] * 3 + [1.0] * 6 + [0.0] * 6))
     gyro = gain_kernel("mekf_gyro", H1, R1, innov1, ca.if_else(st["gn_w"] > 0, 1, 0), "gn_w",
-                       C=C1, rows=bias_only)
+                       C=C1, rows=bias_only, attitude=False)
 
     # ---- mekf_acc: the accelerometers' gravity reference, through the bounded translation ----
     n2 = ca.fmax(st["fn_w"], 1)
@@ -436,9 +476,8 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     r00 = kin.r_I0_euler(phi0, theta0, 0)
     s_t, s_b, s_a = e["init_tilt_sigma"], e["init_bias_sigma"], e["init_velocity_sigma"]
     yaw_sigma = 1e-3                                                   # yaw is defined as 0
-    R0i = kin.quat_rotmat(r00)
     P0 = ca.SX.zeros(N_ERR, N_ERR)
-    P0[0:3, 0:3] = R0i.T @ ca.diag(ca.vertcat(s_t ** 2, s_t ** 2, yaw_sigma ** 2)) @ R0i
+    P0[0:3, 0:3] = ca.diag(ca.vertcat(s_t ** 2, s_t ** 2, yaw_sigma ** 2))   # inertial frame
     for i in range(3, 9):
         P0[i, i] = s_b ** 2
     for i in range(9, 12):                  # held still at power-up

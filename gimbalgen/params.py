@@ -100,6 +100,7 @@ class Estimator:
     init_tilt_sigma: float     # rad
     init_bias_sigma: float     # rad/s
     init_velocity_sigma: float  # m/s
+    gyro_pair_inflation: float  # -, factor on the IMU3-gyro block's noise variance
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ from gimbalgen.codegen import build_spec
 from gimbalgen.codegen.cffi_build import cdef_text, load_generated
 from gimbalgen.codegen.spec import N_CTRL_RT
 from gimbalgen.controller import controller_function, runtime_vector
-from gimbalgen.mekf import (N_P, N_STATE, OUTPUT_FIELDS, STATE_FIELDS, VALID_BITS,
+from gimbalgen.mekf import (IMU0_ONLY, N_P, N_STATE, OUTPUT_FIELDS, STATE_FIELDS, VALID_BITS,
                             MekfReference, estimator_vector, state_slice, unpack_P, valid_mask)
 from gimbalgen.scenario import get_scenario
 from gimbalgen.sensors import SensorSim, open_loop_truth, sample_many
@@ -263,35 +263,39 @@ def _harness(params, real, tmp):
 def test_ten_minutes_in_float(model, params, tmp_path):
     """600,000 steps through the float C: P stays symmetric positive definite (packed storage
     keeps it symmetric), |r0| within 1e-6 of 1, the whole attitude within 0.01 deg of the double
-    C (issue 4). What makes it: the per-tick rotation accumulated in small quantities and folded
-    into r0 once per window (a unit quaternion rounded every tick walks off by ~0.06 deg)."""
+    C (issue 4), on two power-ups (sensor seeds) of the same motion. What makes it: the attitude
+    error taken in the inertial frame (the yaw's large variance on a coordinate of its own, not
+    mixed into the tilt's), and the per-tick rotation accumulated in small quantities, folded into
+    r0 once per window (a unit quaternion rounded every tick walks off by ~0.06 deg)."""
     n, every = 600_000, 1000
     t = np.arange(n) * params.controller.Ts - 2.0
-    sens = sample_many(SensorSim(params), open_loop_truth(model, get_scenario("paper"), t))
-    res = {}
-    for real in ("double", "float"):
-        ffi, lib = _harness(params, real, tmp_path)
-        p, st = ffi.new("gimbal_params*"), ffi.new("gimbal_state*")
-        lib.gimbal_params_default(p)
-        r0 = np.zeros(4 * n)
-        P = np.zeros(N_P * (n // every))
-        lib.run_many(st, p, ffi.from_buffer("double[]", np.ascontiguousarray(sens.ravel())), n,
-                     ffi.from_buffer("double[]", r0), ffi.from_buffer("double[]", P), every)
-        res[real] = (r0.reshape(n, 4), P.reshape(-1, N_P))
-    rf, Pf = res["float"]
-    rd, _ = res["double"]
-    assert np.abs(np.linalg.norm(rf, axis=1) - 1).max() < 1e-6
-    for packed in Pf:
-        assert np.linalg.eigvalsh(unpack_P(packed))[0] > 0
-    # angle of rd* (x) rf, robustly (atan2 of the vector part, not arccos of the dot product)
-    w = np.einsum("ij,ij->i", rd, rf)
-    v = rd[:, :1] * rf[:, 1:] - rf[:, :1] * rd[:, 1:] - np.cross(rd[:, 1:], rf[:, 1:])
-    ang = np.rad2deg(2 * np.arctan2(np.linalg.norm(v, axis=1), np.abs(w)))
-    e_I = np.einsum("nij,nj->ni", np.array([unpack_R(r) for r in rd[::100]]),
-                    2 * np.sign(w[::100, None]) * v[::100])
-    tilt = np.rad2deg(np.hypot(e_I[:, 0], e_I[:, 1]))
-    assert tilt.max() < 0.01, tilt.max()
-    assert ang.max() < 0.01, ang.max()
+    truth = open_loop_truth(model, get_scenario("paper"), t)
+    libs = {real: _harness(params, real, tmp_path) for real in ("double", "float")}
+    for seed in (None, 1):
+        sens = sample_many(SensorSim(params, seed), truth)
+        res = {}
+        for real, (ffi, lib) in libs.items():
+            p, st = ffi.new("gimbal_params*"), ffi.new("gimbal_state*")
+            lib.gimbal_params_default(p)
+            r0 = np.zeros(4 * n)
+            P = np.zeros(N_P * (n // every))
+            lib.run_many(st, p, ffi.from_buffer("double[]", np.ascontiguousarray(sens.ravel())),
+                         n, ffi.from_buffer("double[]", r0), ffi.from_buffer("double[]", P), every)
+            res[real] = (r0.reshape(n, 4), P.reshape(-1, N_P))
+        rf, Pf = res["float"]
+        rd, _ = res["double"]
+        assert np.abs(np.linalg.norm(rf, axis=1) - 1).max() < 1e-6
+        for packed in Pf:
+            assert np.linalg.eigvalsh(unpack_P(packed))[0] > 0
+        # angle of rd* (x) rf, robustly (atan2 of the vector part, not arccos of the dot product)
+        w = np.einsum("ij,ij->i", rd, rf)
+        v = rd[:, :1] * rf[:, 1:] - rf[:, :1] * rd[:, 1:] - np.cross(rd[:, 1:], rf[:, 1:])
+        ang = np.rad2deg(2 * np.arctan2(np.linalg.norm(v, axis=1), np.abs(w)))
+        e_I = np.einsum("nij,nj->ni", np.array([unpack_R(r) for r in rd[::100]]),
+                        2 * np.sign(w[::100, None]) * v[::100])
+        tilt = np.rad2deg(np.hypot(e_I[:, 0], e_I[:, 1]))
+        assert tilt.max() < 0.01, (seed, tilt.max())
+        assert ang.max() < 0.01, (seed, ang.max())
 
 
 @pytest.fixture(scope="module")
@@ -316,9 +320,10 @@ def test_both_imus_over_power_ups(model, paper_mekf):
     about the vertical is several times smaller (IMU3 through the encoders observes IMU0's
     vertical bias once the joints move).
 
-    Not asserted, because not reached: a lower horizontal RMS than IMU0 only. On average the two
-    are equal within the Monte-Carlo noise (README); the horizontal error is set by the
-    accelerometer biases, which the second IMU does not remove."""
+    Not asserted, because not reached on every power-up: a lower horizontal RMS than IMU0 only.
+    Both IMUs are ahead on average (README: 0.043 against 0.060 deg over the closed-loop seeds,
+    20 of 32 offline power-ups), not on each; the horizontal error is set by the accelerometer
+    biases and the handle's motion, which both IMUs see alike."""
     from gimbalgen.estsim import offline_monte_carlo
     mc = offline_monte_carlo(model, paper_mekf["series"]["run"], range(1, 9))
     assert max(r["horizontal_rms_deg"] for r in mc["mekf"]) <= 0.1
@@ -359,6 +364,30 @@ def test_the_published_law_misses_the_jitter_target(model, paper_mekf):
     assert j0["alpha"] > 3 * j1["alpha"], (j0, j1)
     assert cam0["max_abs_error_deg"]["alpha"] > paper_mekf["proposed_mekf"]["max_abs_error_deg"][
         "alpha"]
+
+
+def test_both_gyros_halve_the_attitude_noise(model, params):
+    """Handle and joints still, exact gravity, the gyros' white noise alone: the yaw (which no
+    accelerometer corrects) random-walks with the propagation's noise. With both gyros averaged
+    (IMU3's through the encoders) its spread after t is N_g sqrt(t / 2), not N_g sqrt(t): 12
+    seeded power-ups of 20 s."""
+    from gimbalgen.estsim import attitude_error_inertial, run_mekf_offline
+    n, g = 20_000, params.gravity
+    q = np.array([0.3, -0.2, 0.5])
+    R03 = np.array(kin.numeric(kin.quat_rotmat(kin.r03(q))))
+    level = np.tile([1.0, 0, 0, 0], (n, 1))
+    yaw = {"both": [], "imu0": []}
+    for sd in range(12):
+        sim = SensorSim(params, 100 + sd)
+        z = np.hstack([sim.rng.normal(0, sim.sg, (n, 3)), np.tile([0, 0, g], (n, 1)),
+                       sim.rng.normal(0, sim.sg, (n, 3)), np.tile(R03.T @ [0, 0, g], (n, 1)),
+                       np.tile(q, (n, 1))])
+        for name, v in (("both", valid_mask(VALID_BITS)), ("imu0", valid_mask(IMU0_ONLY))):
+            yaw[name].append(attitude_error_inertial(level, run_mekf_offline(model, z, v))[-1, 2])
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in yaw.items()}
+    expected = params.estimator.gyro_noise * np.sqrt(n * params.controller.Ts / 2)
+    assert 0.7 < rms["both"] / expected < 1.3, (rms, expected)
+    assert rms["both"] < rms["imu0"], rms
 
 
 def test_angular_acceleration_tracking(model, paper_mekf):

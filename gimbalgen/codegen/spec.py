@@ -22,7 +22,7 @@ from ..params import Params
 __all__ = ["RUNTIME_FIELDS", "Arg", "Kernel", "GenSpec", "build_spec", "ABI_VERSION"]
 
 # Bump when the C API or the layout of a struct changes (firmware_c checks it).
-ABI_VERSION = 3
+ABI_VERSION = 4
 
 # gimbal_params: (field, size, comment). Order = the runtime vector of controller.runtime_vector.
 RUNTIME_FIELDS = [
