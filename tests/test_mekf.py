@@ -321,9 +321,10 @@ def test_both_imus_over_power_ups(model, paper_mekf):
     vertical bias once the joints move).
 
     Not asserted, because not reached on every power-up: a lower horizontal RMS than IMU0 only.
-    Both IMUs are ahead on average (README: 0.043 against 0.060 deg over the closed-loop seeds,
-    20 of 32 offline power-ups), not on each; the horizontal error is set by the accelerometer
-    biases and the handle's motion, which both IMUs see alike."""
+    Both IMUs are ahead on average (asserted on closed loops in
+    test_camera_targets_over_power_ups; README: 0.037 against 0.057 deg over the closed-loop
+    seeds 1-8, 23 of 32 offline power-ups), not on each: where IMU0's own turn-on biases are tiny,
+    IMU0 alone is ahead."""
     from gimbalgen.estsim import offline_monte_carlo
     mc = offline_monte_carlo(model, paper_mekf["series"]["run"], range(1, 9))
     assert max(r["horizontal_rms_deg"] for r in mc["mekf"]) <= 0.1
@@ -345,13 +346,26 @@ def test_camera_with_everything_real(paper_mekf):
 
 
 def test_camera_targets_over_power_ups(model):
-    """The same targets on four more power-ups (sensor seeds 1-4: other turn-on biases, noise)."""
-    from gimbalgen.estsim import run_closed_loop_mekf, summarise_camera
+    """The same targets on four more power-ups (sensor seeds 1-4: other turn-on biases, noise);
+    and on these closed loops the two-IMU estimate of r_I^0 beats the same filter on IMU0 alone
+    horizontally, on average over the power-ups (RMS and max: measured 0.036 against 0.055 deg
+    RMS, 0.064 against 0.097 max). Not on each: where IMU0's own turn-on biases are tiny, IMU0
+    alone is ahead (seed 1 here; the default seed, README)."""
+    from gimbalgen.estsim import estimator_errors, run_closed_loop_mekf, run_mekf_offline
+    from gimbalgen.estsim import summarise_camera
+    est = {"both": [], "imu0": []}
     for seed in range(1, 5):
-        cam = summarise_camera(run_closed_loop_mekf(model, get_scenario("paper"), seed=seed))
+        run = run_closed_loop_mekf(model, get_scenario("paper"), seed=seed)
+        cam = summarise_camera(run)
         assert cam["max_abs_error_deg"]["alpha"] <= 0.3, (seed, cam["max_abs_error_deg"])
         assert cam["max_abs_error_deg"]["beta"] <= 0.3, (seed, cam["max_abs_error_deg"])
         assert max(cam["jitter_rms_deg"].values()) <= 0.02, (seed, cam["jitter_rms_deg"])
+        r_imu0 = run_mekf_offline(model, run.sensors, valid_mask(IMU0_ONLY), "float")
+        est["both"].append(estimator_errors(run.t, run.r0_true, run.r0_est))
+        est["imu0"].append(estimator_errors(run.t, run.r0_true, r_imu0))
+    for key in ("horizontal_rms_deg", "horizontal_max_deg"):
+        both, imu0 = (np.mean([r[key] for r in est[k]]) for k in ("both", "imu0"))
+        assert both < 0.8 * imu0, (key, both, imu0)
 
 
 def test_the_published_law_misses_the_jitter_target(model, paper_mekf):
@@ -367,27 +381,30 @@ def test_the_published_law_misses_the_jitter_target(model, paper_mekf):
 
 
 def test_both_gyros_halve_the_attitude_noise(model, params):
-    """Handle and joints still, exact gravity, the gyros' white noise alone: the yaw (which no
-    accelerometer corrects) random-walks with the propagation's noise. With both gyros averaged
-    (IMU3's through the encoders) its spread after t is N_g sqrt(t / 2), not N_g sqrt(t): 12
-    seeded power-ups of 20 s."""
+    """Handle and joints still, the gyros' white noise alone, the accelerometers switched off
+    (valid bits clear), so that the attitude error is the propagation's: with both gyros averaged
+    (IMU3's through the encoders) its spread after t is N_g sqrt(t / 2) per axis, with IMU0's
+    alone N_g sqrt(t). 12 seeded power-ups of 20 s. (With the accelerometers on, the position
+    bound corrects the tilt, and through the noise of the horizontal specific force it also
+    nudges the yaw on a still handle.)"""
     from gimbalgen.estsim import attitude_error_inertial, run_mekf_offline
     n, g = 20_000, params.gravity
     q = np.array([0.3, -0.2, 0.5])
     R03 = np.array(kin.numeric(kin.quat_rotmat(kin.r03(q))))
-    level = np.tile([1.0, 0, 0, 0], (n, 1))
-    yaw = {"both": [], "imu0": []}
+    err = {"both": [], "imu0": []}
     for sd in range(12):
         sim = SensorSim(params, 100 + sd)
         z = np.hstack([sim.rng.normal(0, sim.sg, (n, 3)), np.tile([0, 0, g], (n, 1)),
                        sim.rng.normal(0, sim.sg, (n, 3)), np.tile(R03.T @ [0, 0, g], (n, 1)),
                        np.tile(q, (n, 1))])
-        for name, v in (("both", valid_mask(VALID_BITS)), ("imu0", valid_mask(IMU0_ONLY))):
-            yaw[name].append(attitude_error_inertial(level, run_mekf_offline(model, z, v))[-1, 2])
-    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in yaw.items()}
-    expected = params.estimator.gyro_noise * np.sqrt(n * params.controller.Ts / 2)
-    assert 0.7 < rms["both"] / expected < 1.3, (rms, expected)
-    assert rms["both"] < rms["imu0"], rms
+        for name, v in (("both", valid_mask(("omega0", "omega3", "q"))),
+                        ("imu0", valid_mask(("omega0", "q")))):
+            r0 = run_mekf_offline(model, z, v)       # without accelerometers: tilt not set
+            err[name].append(attitude_error_inertial(r0[:1], r0[-1:])[0])   # the rotation since
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in err.items()}   # per axis
+    rw = params.estimator.gyro_noise * np.sqrt(n * params.controller.Ts)
+    assert 0.75 < rms["imu0"] / rw < 1.25, (rms, rw)
+    assert 0.75 < rms["both"] / (rw / np.sqrt(2)) < 1.25, (rms, rw)
 
 
 def test_angular_acceleration_tracking(model, paper_mekf):
