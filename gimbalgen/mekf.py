@@ -168,26 +168,26 @@ def _split(v, fields):
     return out
 
 
-def _triu_index(n=N_ERR):
-    return [(i, j) for i in range(n) for j in range(i, n)]
+def _triu_index():
+    return [(i, j) for i in range(N_ERR) for j in range(i, N_ERR)]
 
 
-def unpack_P(packed, n=N_ERR):
-    """Symmetric n x n from the packed upper triangle (SX or numpy)."""
+def unpack_P(packed):
+    """Symmetric N_ERR x N_ERR from the packed upper triangle (SX or numpy)."""
     if isinstance(packed, np.ndarray):
-        P = np.zeros((n, n))
-        for k, (i, j) in enumerate(_triu_index(n)):
+        P = np.zeros((N_ERR, N_ERR))
+        for k, (i, j) in enumerate(_triu_index()):
             P[i, j] = P[j, i] = packed[k]
         return P
-    P = ca.SX.zeros(n, n)
-    for k, (i, j) in enumerate(_triu_index(n)):
+    P = ca.SX.zeros(N_ERR, N_ERR)
+    for k, (i, j) in enumerate(_triu_index()):
         P[i, j] = packed[k]
         P[j, i] = packed[k]
     return P
 
 
 def _pack(P):
-    return ca.vertcat(*[P[i, j] for i, j in _triu_index(P.shape[0])])
+    return ca.vertcat(*[P[i, j] for i, j in _triu_index()])
 
 
 def _rotmat_rows(R):
@@ -236,14 +236,14 @@ def _rot_compose(rc, rv, c, v):
             rv + v - rc * v - c * rv + ca.cross(rv, v))
 
 
-def _reset(st, dx, attitude=True):
+def _reset(st, dx, R0=None):
     """The error-state correction into the nominal state. The attitude correction joins the
     rotation accumulated since the last fold (small quantities, no rounding of r0: each fold
-    rounds r0, and over a periodic motion those roundings add up). ``attitude=False``: a block
-    whose gain has no attitude rows skips that composition."""
+    rounds r0, and over a periodic motion those roundings add up). ``R0``: the rotation matrix
+    of the current attitude; None for a block whose gain has no attitude rows."""
     out = dict(st)
-    if attitude:
-        th = kin.quat_rotmat(_attitude(st)).T @ dx[0:3]     # the inertial-frame error, frame 0
+    if R0 is not None:
+        th = R0.T @ dx[0:3]                           # the inertial-frame error, in frame 0
         out["rot_c"], out["rot_v"] = _rot_compose(st["rot_c"], st["rot_v"], ca.dot(th, th) / 8,
                                                   th / 2)
     return dict(out,
@@ -251,10 +251,10 @@ def _reset(st, dx, attitude=True):
                 vel=st["vel"] + dx[9:12], pos=st["pos"] + dx[12:15])
 
 
-def _fold(st):
-    """r0 <- r0 (x) (1 - rot_c, rot_v) renormalised: once per window (the small quantities lose
-    relative precision as the accumulated rotation grows)."""
-    return dict(st, r0=_attitude(st), rot_c=ca.DM(0), rot_v=ca.DM.zeros(3))
+def _fold(st, r):
+    """r0 <- r = r0 (x) (1 - rot_c, rot_v) renormalised (``_attitude(st)``): once per window
+    (the small quantities lose relative precision as the accumulated rotation grows)."""
+    return dict(st, r0=r, rot_c=ca.DM(0), rot_v=ca.DM.zeros(3))
 
 
 def _pack_state(d):
@@ -322,7 +322,7 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     # exp(th/2) to 4th order, as (1 - c, v). Float: a unit quaternion rounded every tick walks
     # off by ~0.06 deg in 10 min (one-sided rounding in the products and the renormalisation).
     # So the tick's rotation is accumulated exactly in the small quantities (rot_c, rot_v),
-    # which keep their relative precision, and folded into r0 by each update's reset.
+    # which keep their relative precision, and folded into r0 once per window (mekf_cov).
     c, v = th2 / 8, th / 2 * (1 - th2 / 24)
     dquat = ca.vertcat(1 - c, v)
     rc, rv = st["rot_c"], st["rot_v"]                  # (1 - rc, rv) (x) (1 - c, v):
@@ -373,7 +373,8 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     P = unpack_P(st["P"])
     own = st["own_gyro"]
     R03s = kin.quat_rotmat(kin.r03(st["q_prev"]))
-    R0c = kin.quat_rotmat(_attitude(st))
+    r0c = _attitude(st)
+    R0c = kin.quat_rotmat(r0c)
     fbar = st["fa_w"] / ca.fmax(st["fn_w"], 1)                        # window mean, frame 0
     # dtheta is the attitude error in the inertial frame, so its vertical (the yaw, which no
     # sensor here observes and whose variance grows to degrees) is one coordinate: in frame-0
@@ -389,17 +390,17 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     qv = (e["accel_noise"] ** 2 + e["accel_model_noise"] ** 2) * Tw
     Q = ca.diag(ca.vertcat(qg, qg, qg, qb, qb, qb, qb, qb, qb, qv, qv, qv, 0, 0, 0))
     cov = ca.Function("mekf_cov", [xs, est],
-                      [_pack_state(dict(_fold(st), P=_pack(Phi @ P @ Phi.T + Q)))],
+                      [_pack_state(dict(_fold(st, r0c), P=_pack(Phi @ P @ Phi.T + Q)))],
                       ["state", "est"], ["state_next"])
 
     # ---- mekf_gyro: IMU3's gyro through the encoders ----------------------------------------
     def gain_kernel(name, H, R, innov, gate, consumed, C=None, rows=None, extra=None,
-                    attitude=True):
+                    attitude=True):          # attitude: the gain has attitude rows
         K, U, Sm, dx = _block_gain(P, H, R, innov, gate, C)
         if rows is not None:             # only the error states selected by ``rows`` are corrected
             K = rows @ K
         dx = K @ innov
-        new = dict(_reset(st, dx, attitude), jK=_rotmat_rows(K), jU=_rotmat_rows(U),
+        new = dict(_reset(st, dx, R0c if attitude else None), jK=_rotmat_rows(K), jU=_rotmat_rows(U),
                    jS=_rotmat_rows(Sm),
                    **(extra or {}))
         new[consumed] = ca.DM(0)
@@ -413,8 +414,8 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     # n - 1/2): both gyros' white noise, and the encoders' quantisation, which telescopes over
     # the window (one difference over n Ts).
     wsq = (n1 - 0.5) / n1 ** 2
-    # Inflated by gyro_pair_inflation (tuning, docs/mekf.md): the block then separates the
-    # biases over seconds, not within a window, which the Schmidt update below needs.
+    # Times gyro_pair_inflation (default 1): larger separates the biases more slowly, better
+    # tilt, worse yaw at the start of the motion (measured trade-off in docs/mekf.md).
     R1 = e["gyro_pair_inflation"] * (2 * sg2 * wsq + senc2 / n1 ** 2) * I3
     # IMU0's gyro noise in v is the very noise that drove the attitude propagation over the
     # window (same trapezoid weights): E[dtheta v^T] = Ts sg2 (n - 1/2)/n mean(R_3^0)^T, kept in
