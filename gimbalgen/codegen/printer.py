@@ -48,8 +48,25 @@ def literal(value: float, prec: Precision) -> str:
     return ("(" + s + prec.lit_suffix + ")") if s.startswith("-") else s + prec.lit_suffix
 
 
-_BIN = {ca.OP_ADD: "+", ca.OP_SUB: "-", ca.OP_MUL: "*", ca.OP_DIV: "/"}
-_CMP = {ca.OP_LT: "<", ca.OP_LE: "<=", ca.OP_EQ: "==", ca.OP_NE: "!="}
+# Operations spelled as format strings over the operand work variables a, b and the precision's
+# literals one, zero, m_one. Comparisons and logic yield one/zero, as CasADi's own values do.
+_SPELL = {
+    ca.OP_ADD: "{a} + {b}", ca.OP_SUB: "{a} - {b}", ca.OP_MUL: "{a} * {b}", ca.OP_DIV: "{a} / {b}",
+    ca.OP_NEG: "-{a}", ca.OP_ASSIGN: "{a}", ca.OP_SQ: "{a} * {a}", ca.OP_TWICE: "{a} + {a}",
+    ca.OP_INV: "{one} / {a}",
+    # A compare and select: libm's fminf/fmaxf are out-of-line calls through fpclassify
+    # (~35 instructions each on a Cortex-M4). Identical for the finite values the API
+    # admits (gimbal_ctrl_step rejects NaN/inf inputs before any kernel runs).
+    ca.OP_FMIN: "({a} < {b}) ? {a} : {b}", ca.OP_FMAX: "({a} > {b}) ? {a} : {b}",
+    ca.OP_LT: "({a} < {b}) ? {one} : {zero}", ca.OP_LE: "({a} <= {b}) ? {one} : {zero}",
+    ca.OP_EQ: "({a} == {b}) ? {one} : {zero}", ca.OP_NE: "({a} != {b}) ? {one} : {zero}",
+    ca.OP_NOT: "({a} == {zero}) ? {one} : {zero}",
+    ca.OP_AND: "({a} != {zero} && {b} != {zero}) ? {one} : {zero}",
+    ca.OP_OR: "({a} != {zero} || {b} != {zero}) ? {one} : {zero}",
+    ca.OP_IF_ELSE_ZERO: "({a} != {zero}) ? {b} : {zero}",
+    ca.OP_SIGN: "({a} > {zero}) ? {one} : (({a} < {zero}) ? {m_one} : {zero})",
+}
+# libm calls, by base name: the precision adds its suffix (sinf vs sin).
 _FN1 = {ca.OP_SIN: "sin", ca.OP_COS: "cos", ca.OP_TAN: "tan", ca.OP_ASIN: "asin",
         ca.OP_ACOS: "acos", ca.OP_ATAN: "atan", ca.OP_SQRT: "sqrt", ca.OP_EXP: "exp",
         ca.OP_LOG: "log", ca.OP_TANH: "tanh", ca.OP_SINH: "sinh", ca.OP_COSH: "cosh",
@@ -75,88 +92,85 @@ def print_body(f: ca.Function, inputs, outputs, prec: Precision, real: str = "gi
     for i in range(f.n_out()):
         if f.nnz_out(i) != f.numel_out(i):
             raise ValueError(f"output {f.name_out(i)} of {f.name()} is sparse; densify it")
-    one, zero = literal(1.0, prec), literal(0.0, prec)
+    writes = _Writes(f, inputs, outputs, real, indent, in_place)
     lines, written = [], set()
-    w = lambda k: f"w{k}"   # noqa: E731
-    read_at = {}
-    if in_place:
-        for k in range(f.n_instructions()):
-            if f.instruction_id(k) == ca.OP_INPUT:
-                i = f.instruction_input(k)
-                read_at[inputs[i[0]][i[1]]] = k
-    dead = _pass_through_reads(f, inputs, outputs) if in_place else set()
-    holds = {}          # work variable -> the input lvalue it still holds unchanged
-    parked = {}         # instruction index of a read -> [(lvalue, temporary)] to store after it
-    n_tmp = 0
     for k in range(f.n_instructions()):
         op = f.instruction_id(k)
-        i = f.instruction_input(k)
-        o = f.instruction_output(k)
+        i, o = f.instruction_input(k), f.instruction_output(k)
         if op == ca.OP_OUTPUT:
-            dst = outputs[o[0]][o[1]]
-            if in_place and holds.get(i[0]) == dst:
-                continue                                   # unchanged: nothing to write
-            if in_place and read_at.get(dst, -1) > k:      # its old value is still to be read
-                lines.append(f"{indent}const {real} t{n_tmp} = {w(i[0])};")
-                parked.setdefault(read_at[dst], []).append((dst, f"t{n_tmp}"))
-                n_tmp += 1
-                continue
-            lines.append(f"{indent}{dst} = {w(i[0])};")
+            lines += writes.output(k, outputs[o[0]][o[1]], i[0])
             continue
-        if op == ca.OP_CONST:
-            rhs = literal(f.instruction_constant(k), prec)
-        elif op == ca.OP_INPUT:
-            rhs = inputs[i[0]][i[1]]
-        elif op in _BIN:
-            rhs = f"{w(i[0])} {_BIN[op]} {w(i[1])}"
-        elif op == ca.OP_NEG:
-            rhs = f"-{w(i[0])}"
-        elif op == ca.OP_ASSIGN:
-            rhs = w(i[0])
-        elif op == ca.OP_SQ:
-            rhs = f"{w(i[0])} * {w(i[0])}"
-        elif op == ca.OP_TWICE:
-            rhs = f"{w(i[0])} + {w(i[0])}"
-        elif op == ca.OP_INV:
-            rhs = f"{one} / {w(i[0])}"
-        elif op in _FN1:
-            rhs = f"{prec.fn(_FN1[op])}({w(i[0])})"
-        elif op in (ca.OP_FMIN, ca.OP_FMAX):
-            # A compare and select: libm's fminf/fmaxf are out-of-line calls through fpclassify
-            # (~35 instructions each on a Cortex-M4). Identical for the finite values the API
-            # admits (gimbal_ctrl_step rejects NaN/inf inputs before any kernel runs).
-            cmp = "<" if op == ca.OP_FMIN else ">"
-            rhs = f"({w(i[0])} {cmp} {w(i[1])}) ? {w(i[0])} : {w(i[1])}"
-        elif op in _FN2:
-            rhs = f"{prec.fn(_FN2[op])}({w(i[0])}, {w(i[1])})"
-        elif op in _CMP:
-            rhs = f"({w(i[0])} {_CMP[op]} {w(i[1])}) ? {one} : {zero}"
-        elif op == ca.OP_NOT:
-            rhs = f"({w(i[0])} == {zero}) ? {one} : {zero}"
-        elif op == ca.OP_AND:
-            rhs = f"({w(i[0])} != {zero} && {w(i[1])} != {zero}) ? {one} : {zero}"
-        elif op == ca.OP_OR:
-            rhs = f"({w(i[0])} != {zero} || {w(i[1])} != {zero}) ? {one} : {zero}"
-        elif op == ca.OP_IF_ELSE_ZERO:
-            rhs = f"({w(i[0])} != {zero}) ? {w(i[1])} : {zero}"
-        elif op == ca.OP_SIGN:
-            rhs = (f"({w(i[0])} > {zero}) ? {one} : (({w(i[0])} < {zero}) ? "
-                   f"{literal(-1.0, prec)} : {zero})")
-        else:
-            names = {getattr(ca, n): n for n in dir(ca) if n.startswith("OP_")}
-            raise NotImplementedError(f"{f.name()}: SX operation {names.get(op, op)} "
-                                      "has no C spelling yet")
-        if k not in dead:
-            lines.append(f"{indent}{w(o[0])} = {rhs};")
+        # Reads are bindings, not algebra: the caller's C text for that input nonzero.
+        rhs = inputs[i[0]][i[1]] if op == ca.OP_INPUT else _rhs(f, k, prec)
+        if k not in writes.dead:
+            lines.append(f"{indent}w{o[0]} = {rhs};")
             written.add(o[0])
-        if in_place:
-            holds = {v: r for v, r in holds.items() if v != o[0]}
-            if op == ca.OP_INPUT:
-                holds[o[0]] = rhs
-            for dst, tmp in parked.pop(k, []):
-                lines.append(f"{indent}{dst} = {tmp};")
+        lines += writes.assigned(k, o[0], rhs if op == ca.OP_INPUT else None)
     decl = [f"{indent}{real} " + ", ".join(f"w{i}" for i in sorted(written)) + ";"] if written else []
     return decl + lines
+
+
+def _rhs(f: ca.Function, k: int, prec: Precision) -> str:
+    """The C expression for instruction ``k`` of ``f`` (an operation or a constant)."""
+    op = f.instruction_id(k)
+    if op == ca.OP_CONST:
+        return literal(f.instruction_constant(k), prec)
+    w = [f"w{v}" for v in f.instruction_input(k)]
+    if op in _FN1:
+        return f"{prec.fn(_FN1[op])}({w[0]})"
+    if op in _FN2:
+        return f"{prec.fn(_FN2[op])}({w[0]}, {w[1]})"
+    if op in _SPELL:
+        return _SPELL[op].format(a=w[0], b=w[1] if len(w) > 1 else "", one=literal(1.0, prec),
+                                 zero=literal(0.0, prec), m_one=literal(-1.0, prec))
+    names = {getattr(ca, n): n for n in dir(ca) if n.startswith("OP_")}
+    raise NotImplementedError(f"{f.name()}: SX operation {names.get(op, op)} "
+                              "has no C spelling yet")
+
+
+class _Writes:
+    """Output stores of one body, with the bookkeeping ``in_place`` needs.
+
+    Statements come out in instruction order, so when an output names the same lvalue as an input,
+    storing it before that input is read would clobber the value the read expects. Such a store is
+    parked in a temporary and done right after the read. An output that is just its own input,
+    unchanged, is not stored at all, and a read feeding only such outputs is dropped (``dead``).
+    Without ``in_place`` every output is stored where it comes.
+    """
+
+    def __init__(self, f: ca.Function, inputs, outputs, real: str, indent: str, in_place: bool):
+        self.in_place, self.real, self.indent = in_place, real, indent
+        self.read_at = {}       # input lvalue -> index of the instruction reading it
+        if in_place:
+            for k in range(f.n_instructions()):
+                if f.instruction_id(k) == ca.OP_INPUT:
+                    i = f.instruction_input(k)
+                    self.read_at[inputs[i[0]][i[1]]] = k
+        self.dead = _pass_through_reads(f, inputs, outputs) if in_place else set()
+        self.holds = {}         # work variable -> the input lvalue it still holds unchanged
+        self.parked = {}        # index of a read -> [(lvalue, temporary)] to store after it
+        self.n_tmp = 0
+
+    def output(self, k: int, dst: str, v: int) -> list[str]:
+        """Statements storing work variable ``v`` to output lvalue ``dst`` at instruction ``k``."""
+        if self.in_place and self.holds.get(v) == dst:
+            return []                                      # unchanged: nothing to write
+        if self.in_place and self.read_at.get(dst, -1) > k:    # its old value is still to be read
+            tmp = f"t{self.n_tmp}"
+            self.n_tmp += 1
+            self.parked.setdefault(self.read_at[dst], []).append((dst, tmp))
+            return [f"{self.indent}const {self.real} {tmp} = w{v};"]
+        return [f"{self.indent}{dst} = w{v};"]
+
+    def assigned(self, k: int, v: int, read: str | None) -> list[str]:
+        """Note that instruction ``k`` set work variable ``v`` (to input lvalue ``read`` if it is
+        a read); returns the parked stores now due."""
+        if not self.in_place:
+            return []
+        self.holds.pop(v, None)
+        if read is not None:
+            self.holds[v] = read
+        return [f"{self.indent}{dst} = {tmp};" for dst, tmp in self.parked.pop(k, [])]
 
 
 def _pass_through_reads(f: ca.Function, inputs, outputs) -> set[int]:
