@@ -1,7 +1,10 @@
 """Euler-Lagrange model of the gimbal on a forced moving base (paper, eqs. 11-17), derived in CasADi.
 
-Pinocchio-style split: :class:`GimbalModel` holds the symbolic expressions (derived once) and the
-CasADi Functions built from them; the Functions evaluate on numbers (the Python reference) and are
+Pinocchio-style split: the derivation is a chain of module-level functions, each an algorithm on
+plain inputs (:func:`_symbols` -> :func:`_body_chain` -> :func:`_energies` ->
+:func:`_lagrangian_terms` -> :func:`_dynamics`, beside them :func:`_error_maps` and
+:func:`_rnea_hold`); :class:`GimbalModel` holds their results (``expr``) and the CasADi Functions
+declared in :data:`FUNCTIONS`. The Functions evaluate on numbers (the Python reference) and are
 the very graphs the code generator prints. There is no second, hand-kept copy of any formula.
 
 Base motion is described by body-frame velocities. The paper writes E and Gamma against the time
@@ -27,8 +30,8 @@ import numpy as np
 from . import kinematics as kin
 from .params import Params
 
-__all__ = ["GimbalModel", "camera_vector", "friction_vector", "N_CAMERA", "N_FRICTION",
-           "inertia_from_vector", "inertia_to_vector"]
+__all__ = ["GimbalModel", "FUNCTIONS", "camera_vector", "friction_vector", "N_CAMERA",
+           "N_FRICTION", "inertia_from_vector", "inertia_to_vector", "solve_spd3"]
 
 N_CAMERA = 10     # mass, com[3], inertia[6] (xx yy zz xy xz yz)
 N_FRICTION = 9    # viscous[3], coulomb[3], tanh_shape[3]
@@ -55,151 +58,116 @@ def friction_vector(params: Params) -> np.ndarray:
     return np.concatenate([f.viscous, f.coulomb, f.tanh_shape])
 
 
-class GimbalModel:
-    """Symbolic model of one gimbal; CasADi Functions as attributes (see module docstring).
+# The Functions of GimbalModel: name -> input names (keys of GimbalModel.sym). Each is built twice,
+# "<name>_rt" with camera and friction as extra trailing inputs and "<name>" with them substituted.
+# The output is the expr entry of the same name; ddq_hold, energy, inverse_dynamics_qb and
+# forward_dynamics get theirs in GimbalModel.__init__.
+FUNCTIONS = (
+    ("D", ("q",)),
+    ("C", ("q", "dq")),
+    ("Er", ("q",)),
+    ("Et", ("q", "r0")),
+    ("E", ("q", "r0")),
+    ("Gamma", ("q", "dq", "r0", "omega0", "dp")),
+    ("g", ("q", "r0")),
+    ("tau_f", ("dq",)),
+    ("fc", ("q", "r0")),
+    ("Jr", ("q", "r0")),
+    ("A", ("q", "r0")),
+    ("J3w", ("q",)),
+    ("J3w_pinv", ("q",)),
+    ("tau_rot", ("q", "dq", "omega0", "domega0")),
+    ("ddq_hold", ("q", "dq", "omega0", "domega0")),
+    ("energy", ("q", "dq", "r0", "omega0", "dp", "p")),
+    ("inverse_dynamics_qb", ("q", "dq", "ddq", "r0", "omega0", "domega0", "dp", "ddp")),
+    ("forward_dynamics", ("q", "dq", "tau", "r0", "omega0", "domega0", "dp", "ddp")),
+)
 
-    Numeric Functions (camera and friction from ``params``): ``D(q)``, ``C(q, dq)``, ``Er(q)``,
-    ``Et(q, r0)``, ``Gamma(q, dq, r0, omega0, dp)``, ``g(q, r0)``, ``tau_f(dq)``, ``fc(q, r0)``,
-    ``Jr(q, r0)``, ``A(q, r0)``, ``J3w(q)``, ``tau_rot(q, dq, omega0, domega0)`` and
-    ``ddq_hold(q, dq, omega0, domega0)`` (the handle-rotation feedforward), ``energy(q, dq, r0, omega0, dp, p)``,
-    ``forward_dynamics(q, dq, tau, r0, omega0, domega0, dp, ddp)``.
-    The same with ``_rt`` appended take the camera vector (10) and friction vector (9) as two
-    extra trailing inputs.
+
+class GimbalModel:
+    """Symbolic model of one gimbal and its CasADi Functions (see module docstring).
+
+    ``sym``: the free symbols, ``expr``: the derived expressions, ``functions``: the Functions
+    by name, each also an attribute (``model.D``, ``model.D_rt``). Inputs, all column vectors:
+    q, dq, ddq (3) joint angles [rad] and their rates; r0 (4) base attitude r_I^0 (w x y z);
+    omega0, domega0 (3) base angular velocity omega_0^{I0} and its rate, frame 0; p, dp, ddp (3)
+    base position p_I^{I0} and its derivatives, inertial; tau (3) joint torques tau_a.
+
+    Numeric Functions (camera and friction from ``params``), output size after the signature:
+
+    - ``D(q)`` 3x3: mass matrix, eq. (14a)
+    - ``C(q, dq)`` 3x3: Coriolis matrix, Christoffel form
+    - ``Er(q)`` 3x3: the part of E multiplying domega0, eq. (20)
+    - ``Et(q, r0)`` 3x3: the part of E multiplying ddp, eq. (20)
+    - ``E(q, r0)`` 3x6: [Er | Et], eq. (14b)
+    - ``Gamma(q, dq, r0, omega0, dp)`` 3x6: base-velocity terms of eq. (16)
+    - ``g(q, r0)`` 3: gravity torques dV/dq, eqs. (15, 16)
+    - ``tau_f(dq)`` 3: joint friction, eq. (17)
+    - ``fc(q, r0)`` 4: camera attitude r_I^3, eq. (18)
+    - ``Jr(q, r0)`` 4x3: d fc / dq, eq. (24)
+    - ``A(q, r0)`` 3x4: (J_r^T J_r)^-1 J_r^T, eq. (29), damped near q2 = +-pi/2
+    - ``J3w(q)`` 3x3: omega_3^{03} = J3w dq
+    - ``J3w_pinv(q)`` 3x3: damped pseudo-inverse of J3w (Remark 1)
+    - ``tau_rot(q, dq, omega0, domega0)`` 3: handle-rotation feedforward torques
+    - ``ddq_hold(q, dq, omega0, domega0)`` 3: the joint acceleration holding the camera's rate
+    - ``energy(q, dq, r0, omega0, dp, p)`` 1: T + V, eqs. (11, 15)
+    - ``inverse_dynamics_qb(q, dq, ddq, r0, omega0, domega0, dp, ddp)`` 3: tau_a of eq. (16)
+    - ``forward_dynamics(q, dq, tau, r0, omega0, domega0, dp, ddp)`` 3: ddq of eq. (16)
+
+    The same with ``_rt`` appended take the camera vector (10, :func:`camera_vector`) and the
+    friction vector (9, :func:`friction_vector`) as two extra trailing inputs.
     """
 
     def __init__(self, params: Params):
         self.params = params
-        S = ca.SX.sym
-        q, dq, ddq = S("q", 3), S("dq", 3), S("ddq", 3)
-        r0, omega0, domega0 = S("r0", 4), S("omega0", 3), S("domega0", 3)
-        p, dp, ddp = S("p", 3), S("dp", 3), S("ddp", 3)
-        tau = S("tau", 3)
-        cam, fric = S("camera", N_CAMERA), S("friction", N_FRICTION)
-        self.sym = dict(q=q, dq=dq, ddq=ddq, r0=r0, omega0=omega0, domega0=domega0, p=p, dp=dp,
-                        ddp=ddp, tau=tau, camera=cam, friction=fric)
-        vb, dvb = ca.vertcat(omega0, dp), ca.vertcat(domega0, ddp)
-        R_I0 = kin.quat_rotmat(r0)
-        grav = params.gravity
+        self.sym = s = _symbols()
+        chain = _body_chain(params, s)
+        en = _energies(chain, s, params.gravity)
+        lt = _lagrangian_terms(en, s)
+        dyn = _dynamics(lt, s)
+        em = _error_maps(s)
+        # Handle-rotation feedforward (our extension of eq. 21, docs/controller.md) by Newton-Euler
+        # over the same bodies: the same torques as the Lagrangian terms (tests/test_controller.py
+        # checks it) at far fewer operations, which the firmware's control tick needs.
+        tau_rot, ddq_h = _rnea_hold(chain["bodies"], chain["rots"], chain["omegas"], s["dq"],
+                                    s["domega0"], em["J3w_pinv"], em["J3w"])
+        _check_depends(tau_rot, "tau_rot",
+                       allowed=[s["q"], s["dq"], s["omega0"], s["domega0"], s["camera"]])
 
-        # Body chain (eqs. 4, 8): rotation R_0^n and angular velocity of frame n in frame-n axes.
-        R01 = kin.rot_y(q[0])
-        R12 = kin.rot_z(q[1])
-        R23 = kin.rot_x(q[2])
-        w1 = R01.T @ omega0 + ca.vertcat(0, dq[0], 0)
-        w2 = R12.T @ w1 + ca.vertcat(0, 0, dq[1])
-        w3 = R23.T @ w2 + ca.vertcat(dq[2], 0, 0)
-        R02 = R01 @ R12
-        R03 = R02 @ R23
-        bodies = [(params.p1.mass, ca.DM(params.p1.com), ca.DM(params.p1.inertia), R01, w1),
-                  (params.p2.mass, ca.DM(params.p2.com), ca.DM(params.p2.inertia), R02, w2),
-                  (params.p3.mass, ca.DM(params.p3.com), ca.DM(params.p3.inertia), R03, w3),
-                  (cam[0], cam[1:4], inertia_from_vector(cam[4:10]), R03, w3)]
-
-        # Kinetic (11) and potential (15) energy. v_C = dp + R_I^0 R_0^n (w_n x c_n).
-        T0 = T1 = T2 = V = 0
-        for m, c, J, R0n, w in bodies:
-            u = ca.cross(w, c)                      # COG velocity relative to O, frame-n axes
-            T = 0.5 * m * (ca.dot(dp, dp) + 2 * ca.dot(dp, R_I0 @ (R0n @ u)) + ca.dot(u, u)) \
-                + 0.5 * ca.dot(w, J @ w)
-            V = V + m * grav * (p[2] + (R_I0 @ (R0n @ c))[2])
-            # Split T by degree in dq (T = T0 + T1 + T2 of eq. 13: D, E and F parts).
-            Tq0 = ca.substitute(T, dq, ca.DM.zeros(3))
-            T2 = T2 + Tq0
-            Tlin = ca.jtimes(T, dq, dq)             # = 2 T0 + T1  (Euler, homogeneous in dq)
-            T1 = T1 + (2 * (T - Tq0) - Tlin)
-            T0 = T0 + (Tlin - (T - Tq0))
-        Ttot = T0 + T1 + T2
-
-        # Eq. (14a, 14b): D = d2T/ddq2, E = d2T/(ddq dv_b).
-        dTdqd = ca.gradient(Ttot, dq)
-        D = ca.jacobian(dTdqd, dq)
-        E = ca.jacobian(dTdqd, vb)
-        D = 0.5 * (D + D.T)
-        self._check_depends(D, "D", allowed=[q, cam])
-        Er, Et = E[:, :3], E[:, 3:]
-        # Christoffel form of C (so that dD/dt - 2C is skew-symmetric).
-        dD = [ca.jacobian(D[:, k], q) for k in range(3)]   # dD[k][i, j] = d D[i,k] / d q_j
-        C = ca.SX.zeros(3, 3)
-        for k in range(3):
-            for j in range(3):
-                C[k, j] = sum(0.5 * (dD[j][k, i] + dD[i][k, j] - dD[j][i, k]) * dq[i]
-                              for i in range(3))
-        # Gamma v_b: what is left of d/dt(dT/ddq) - dT/dq once D ddq, C dq and E dv_b are out.
-        dr0 = kin.quat_rate(r0, omega0)
-        Evb = E @ vb
-        h1 = ca.jtimes(Evb, q, dq) - ca.gradient(T1, q)          # bilinear in (dq, v_b)
-        h2 = ca.jtimes(Evb, r0, dr0) - ca.gradient(T2, q)        # quadratic in v_b
-        Gamma = ca.jacobian(h1, vb) + 0.5 * ca.jacobian(h2, vb)  # Euler: Gamma v_b = h1 + h2
-        g = ca.gradient(V, q)
-        v, cc, a = fric[0:3], fric[3:6], fric[6:9]
-        tau_f = v * dq + cc * ca.tanh(a * dq)                      # eq. (17)
-
-        tau_id = D @ ddq + C @ dq + E @ dvb + Gamma @ vb + g + tau_f      # eq. (16)
-        rhs = tau - (C @ dq + E @ dvb + Gamma @ vb + g + tau_f)
-        ddq_fd = _solve_spd3(D, rhs)
-
-        f_c = kin.fc(q, r0)
-        Jr = ca.jacobian(f_c, q)                                    # eq. (24)
-        J3w = ca.jacobian(kin.omega3_I3(q, dq, ca.DM.zeros(3)), dq)  # omega_3^{03} = J3w dq
-        # Eq. (29), A = (J_r^T J_r)^-1 J_r^T, in closed form: column i of J_r is 1/2 r_I^3 (x) [0, a_i]
-        # with a_i the joint axes in frame 3 (the columns of J3w), so for a unit r_I^3
-        # A v = 2 J3w^-1 vec(r_I^3* (x) v). Same map, a third of the operations, and no products of
-        # r_I^0 inside a 3x3 inverse (float error of A: 3e-7 instead of 3e-6).
-        v4 = S("v", 4)
-        Lc = ca.jacobian(kin.quat_mul(kin.quat_conj(f_c), v4)[1:], v4)
-        J3w_pinv = _damped_pinv(J3w, q, 4 * MU2_MAX)
-        A = 2 * J3w_pinv @ Lc
-
-        # Handle-rotation feedforward (our extension of eq. 21, docs/controller.md): the inertial
-        # torques of eq. (16) -- D ddq + C dq + E_r domega_0 + Gamma v_b with no translation and
-        # no gravity -- at the joint acceleration ddq_h that holds the camera's rate
-        # (d/dt omega_3^{I3} = 0). Evaluated by a Newton-Euler recursion over the same bodies:
-        # the same torques as the Lagrangian terms (tests/test_controller.py checks it), at a
-        # tenth of the operations, which is what a 1 ms tick on a Cortex-M4F can afford.
-        tau_rot, ddq_h = _rnea_hold(bodies, (R01, R12, R23), (w1, w2, w3), dq, domega0,
-                                    J3w_pinv, J3w)
-        self._check_depends(tau_rot, "tau_rot", allowed=[q, dq, omega0, domega0, cam])
-
-        self.expr = dict(T=Ttot, T0=T0, T1=T1, T2=T2, V=V, D=D, C=C, E=E, Er=Er, Et=Et,
-                         Gamma=Gamma, g=g, tau_f=tau_f, tau_id=tau_id, ddq=ddq_fd, fc=f_c, Jr=Jr,
-                         A=A, J3w=J3w, J3w_pinv=J3w_pinv, h1=h1, h2=h2, ddq_h=ddq_h,
+        self.expr = dict(T=en["T"], T0=en["T0"], T1=en["T1"], T2=en["T2"], V=en["V"],
+                         D=lt["D"], C=lt["C"], E=lt["E"], Er=lt["Er"], Et=lt["Et"],
+                         Gamma=lt["Gamma"], g=lt["g"], tau_f=lt["tau_f"], tau_id=dyn["tau_id"],
+                         ddq=dyn["ddq"], fc=em["fc"], Jr=em["Jr"], A=em["A"], J3w=em["J3w"],
+                         J3w_pinv=em["J3w_pinv"], h1=lt["h1"], h2=lt["h2"], ddq_h=ddq_h,
                          tau_rot=tau_rot)
+        e = self.expr
+        out = dict(e, ddq_hold=e["ddq_h"], energy=e["T"] + e["V"],
+                   inverse_dynamics_qb=e["tau_id"], forward_dynamics=e["ddq"])
+        self.functions = {}
+        for name, inputs in FUNCTIONS:
+            self._add_function(name, inputs, out[name])
 
-        def fn(name, ins, out, names):
-            rt = ca.Function(name + "_rt", ins + [cam, fric], [out], names + ["camera", "friction"],
-                             [name])
-            setattr(self, name + "_rt", rt)
-            cv, fv = camera_vector(params), friction_vector(params)
-            num = ca.Function(name, ins, [rt(*ins, cv, fv)], names, [name])
-            setattr(self, name, num)
+    def _add_function(self, name, inputs, out):
+        """Store ``<name>_rt`` (inputs, then camera and friction) and ``<name>``, the same with
+        camera and friction from ``params`` (substituted by calling the _rt graph, so both print
+        the same operations)."""
+        ins = [self.sym[n] for n in inputs]
+        names = list(inputs)
+        rt = ca.Function(name + "_rt", ins + [self.sym["camera"], self.sym["friction"]], [out],
+                         names + ["camera", "friction"], [name])
+        cv, fv = camera_vector(self.params), friction_vector(self.params)
+        self.functions[name + "_rt"] = rt
+        self.functions[name] = ca.Function(name, ins, [rt(*ins, cv, fv)], names, [name])
 
-        fn("D", [q], D, ["q"])
-        fn("C", [q, dq], C, ["q", "dq"])
-        fn("Er", [q], Er, ["q"])
-        fn("Et", [q, r0], Et, ["q", "r0"])
-        fn("E", [q, r0], E, ["q", "r0"])
-        fn("Gamma", [q, dq, r0, omega0, dp], Gamma, ["q", "dq", "r0", "omega0", "dp"])
-        fn("g", [q, r0], g, ["q", "r0"])
-        fn("tau_f", [dq], tau_f, ["dq"])
-        fn("fc", [q, r0], f_c, ["q", "r0"])
-        fn("Jr", [q, r0], Jr, ["q", "r0"])
-        fn("A", [q, r0], A, ["q", "r0"])
-        fn("J3w", [q], J3w, ["q"])
-        fn("J3w_pinv", [q], J3w_pinv, ["q"])
-        fn("tau_rot", [q, dq, omega0, domega0], tau_rot, ["q", "dq", "omega0", "domega0"])
-        fn("ddq_hold", [q, dq, omega0, domega0], ddq_h, ["q", "dq", "omega0", "domega0"])
-        fn("energy", [q, dq, r0, omega0, dp, p], Ttot + V, ["q", "dq", "r0", "omega0", "dp", "p"])
-        fn("inverse_dynamics_qb", [q, dq, ddq, r0, omega0, domega0, dp, ddp], tau_id,
-           ["q", "dq", "ddq", "r0", "omega0", "domega0", "dp", "ddp"])
-        fn("forward_dynamics", [q, dq, tau, r0, omega0, domega0, dp, ddp], ddq_fd,
-           ["q", "dq", "tau", "r0", "omega0", "domega0", "dp", "ddp"])
+    def __getattr__(self, name):
+        # only called when normal lookup fails; "functions" may be unset (during __init__)
+        fns = self.__dict__.get("functions", {})
+        if name in fns:
+            return fns[name]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
-    @staticmethod
-    def _check_depends(expr, name, allowed):
-        names = {s.name() for a in allowed for s in ca.symvar(a)}
-        bad = sorted({s.name() for s in ca.symvar(expr)} - names)
-        if bad:
-            raise AssertionError(f"{name} depends on {bad}")
+    def __dir__(self):
+        return [*super().__dir__(), *self.__dict__.get("functions", {})]
 
     def inverse_dynamics(self, q, dq, ddq, r0, dr0, ddr0, dp, ddp) -> np.ndarray:
         """tau_a of eq. (16), every term, friction included, for a base motion given by the
@@ -208,6 +176,144 @@ class GimbalModel:
         omega0 = kin.omega_from_quat_rate(r0, dr0)
         domega0 = kin.domega_from_quat_rate(r0, dr0, ddr0)
         return kin.numeric(self.inverse_dynamics_qb(q, dq, ddq, r0, omega0, domega0, dp, ddp))
+
+
+def _check_depends(expr, name, allowed):
+    """Fail the derivation if ``expr`` uses a symbol outside ``allowed``: the dependencies the
+    docstrings state (D on q and the camera alone, so free of r_I^0) are checked, not assumed."""
+    names = {s.name() for a in allowed for s in ca.symvar(a)}
+    bad = sorted({s.name() for s in ca.symvar(expr)} - names)
+    if bad:
+        raise AssertionError(f"{name} depends on {bad}")
+
+
+def _symbols() -> dict:
+    """The free symbols (the keys of ``GimbalModel.sym``): joint angles q with dq, ddq; base
+    attitude r_I^0 (r0, eq. 10's quaternion) with omega_0^{I0}, domega_0^{I0} (frame 0); base
+    position p_I^{I0} with dp, ddp (inertial); joint torques tau_a (tau, eq. 16); the runtime
+    camera (N_CAMERA) and friction (N_FRICTION, eq. 17) vectors."""
+    S = ca.SX.sym
+    q, dq, ddq = S("q", 3), S("dq", 3), S("ddq", 3)
+    r0, omega0, domega0 = S("r0", 4), S("omega0", 3), S("domega0", 3)
+    p, dp, ddp = S("p", 3), S("dp", 3), S("ddp", 3)
+    tau = S("tau", 3)
+    cam, fric = S("camera", N_CAMERA), S("friction", N_FRICTION)
+    return dict(q=q, dq=dq, ddq=ddq, r0=r0, omega0=omega0, domega0=domega0, p=p, dp=dp,
+                ddp=ddp, tau=tau, camera=cam, friction=fric)
+
+
+def _body_chain(params: Params, sym: dict) -> dict:
+    """Body chain (eqs. 4, 8): the base rotation R_I^0, the joint rotations R_{n-1}^n, the
+    angular velocity w_n of frame n in frame-n axes, and the bodies on the links.
+
+    Returns R_I0, rots = (R_0^1, R_1^2, R_2^3), omegas = (w_1, w_2, w_3) and bodies: (mass, COG,
+    inertia about the COG, R_0^n, w_n) for p1, p2, p3 (constants) and the camera (from the camera
+    vector, on link 3). A body's w_n is the very object in omegas: that is how
+    :func:`_rnea_hold` finds the link it rides on."""
+    q, dq, omega0, cam = sym["q"], sym["dq"], sym["omega0"], sym["camera"]
+    R_I0 = kin.quat_rotmat(sym["r0"])
+    R01 = kin.rot_y(q[0])
+    R12 = kin.rot_z(q[1])
+    R23 = kin.rot_x(q[2])
+    w1 = R01.T @ omega0 + ca.vertcat(0, dq[0], 0)
+    w2 = R12.T @ w1 + ca.vertcat(0, 0, dq[1])
+    w3 = R23.T @ w2 + ca.vertcat(dq[2], 0, 0)
+    R02 = R01 @ R12
+    R03 = R02 @ R23
+    bodies = [(params.p1.mass, ca.DM(params.p1.com), ca.DM(params.p1.inertia), R01, w1),
+              (params.p2.mass, ca.DM(params.p2.com), ca.DM(params.p2.inertia), R02, w2),
+              (params.p3.mass, ca.DM(params.p3.com), ca.DM(params.p3.inertia), R03, w3),
+              (cam[0], cam[1:4], inertia_from_vector(cam[4:10]), R03, w3)]
+    return dict(R_I0=R_I0, rots=(R01, R12, R23), omegas=(w1, w2, w3), bodies=bodies)
+
+
+def _energies(chain: dict, sym: dict, grav: float) -> dict:
+    """Kinetic (11) and potential (15) energy of the bodies, v_C = dp + R_I^0 R_0^n (w_n x c_n).
+
+    T is split by degree in dq, T = T0 + T1 + T2 of eq. (13) (the D, E and F parts): T0
+    quadratic in dq, T1 bilinear in dq and v_b, T2 free of dq. Returns T, T0, T1, T2, V."""
+    dq, p, dp, R_I0 = sym["dq"], sym["p"], sym["dp"], chain["R_I0"]
+    T0 = T1 = T2 = V = 0
+    for m, c, J, R0n, w in chain["bodies"]:
+        u = ca.cross(w, c)                      # COG velocity relative to O, frame-n axes
+        T = 0.5 * m * (ca.dot(dp, dp) + 2 * ca.dot(dp, R_I0 @ (R0n @ u)) + ca.dot(u, u)) \
+            + 0.5 * ca.dot(w, J @ w)
+        V = V + m * grav * (p[2] + (R_I0 @ (R0n @ c))[2])
+        Tq0 = ca.substitute(T, dq, ca.DM.zeros(3))
+        T2 = T2 + Tq0
+        Tlin = ca.jtimes(T, dq, dq)             # = 2 T0 + T1  (Euler, homogeneous in dq)
+        T1 = T1 + (2 * (T - Tq0) - Tlin)
+        T0 = T0 + (Tlin - (T - Tq0))
+    return dict(T=T0 + T1 + T2, T0=T0, T1=T1, T2=T2, V=V)
+
+
+def _lagrangian_terms(en: dict, sym: dict) -> dict:
+    """The terms of eq. (16) from the energies: D and E by eqs. (14a, 14b), E = [E_r | E_t]
+    (eq. 20), C in Christoffel form, Gamma, g, and the friction tau_f of eq. (17).
+
+    Also h1, h2: what is left of d/dt(dT/ddq) - dT/dq once D ddq, C dq and E dv_b are out, which
+    Gamma v_b reproduces (h1 bilinear in dq and v_b, h2 quadratic in v_b)."""
+    q, dq, r0, omega0, fric = sym["q"], sym["dq"], sym["r0"], sym["omega0"], sym["friction"]
+    vb = ca.vertcat(omega0, sym["dp"])
+    # Eq. (14a, 14b): D = d2T/ddq2, E = d2T/(ddq dv_b).
+    dTdqd = ca.gradient(en["T"], dq)
+    D = ca.jacobian(dTdqd, dq)
+    E = ca.jacobian(dTdqd, vb)
+    D = 0.5 * (D + D.T)
+    _check_depends(D, "D", allowed=[q, sym["camera"]])
+    C = _christoffel(D, q, dq)
+    dr0 = kin.quat_rate(r0, omega0)
+    Evb = E @ vb
+    h1 = ca.jtimes(Evb, q, dq) - ca.gradient(en["T1"], q)
+    h2 = ca.jtimes(Evb, r0, dr0) - ca.gradient(en["T2"], q)
+    Gamma = ca.jacobian(h1, vb) + 0.5 * ca.jacobian(h2, vb)  # Euler: Gamma v_b = h1 + h2
+    g = ca.gradient(en["V"], q)
+    v, cc, a = fric[0:3], fric[3:6], fric[6:9]
+    tau_f = v * dq + cc * ca.tanh(a * dq)                      # eq. (17)
+    return dict(D=D, C=C, E=E, Er=E[:, :3], Et=E[:, 3:], Gamma=Gamma, g=g, tau_f=tau_f,
+                h1=h1, h2=h2)
+
+
+def _christoffel(D, q, dq):
+    """C(q, dq) of eq. (16) from the Christoffel symbols of D, the form in which dD/dt - 2C is
+    skew-symmetric."""
+    dD = [ca.jacobian(D[:, k], q) for k in range(3)]   # dD[k][i, j] = d D[i,k] / d q_j
+    C = ca.SX.zeros(3, 3)
+    for k in range(3):
+        for j in range(3):
+            C[k, j] = sum(0.5 * (dD[j][k, i] + dD[i][k, j] - dD[j][i, k]) * dq[i]
+                          for i in range(3))
+    return C
+
+
+def _dynamics(lt: dict, sym: dict) -> dict:
+    """Eq. (16) both ways: tau_id, the joint torques tau_a (every term, friction included), and
+    ddq, the forward dynamics D^-1 (tau_a - C dq - E dv_b - Gamma v_b - g - tau_f)."""
+    dq = sym["dq"]
+    vb, dvb = ca.vertcat(sym["omega0"], sym["dp"]), ca.vertcat(sym["domega0"], sym["ddp"])
+    D, C, E, Gamma, g, tau_f = (lt[k] for k in ("D", "C", "E", "Gamma", "g", "tau_f"))
+    tau_id = D @ sym["ddq"] + C @ dq + E @ dvb + Gamma @ vb + g + tau_f
+    rhs = sym["tau"] - (C @ dq + E @ dvb + Gamma @ vb + g + tau_f)
+    return dict(tau_id=tau_id, ddq=solve_spd3(D, rhs))
+
+
+def _error_maps(sym: dict) -> dict:
+    """The camera attitude and its maps to the joints: fc = r_I^3 (eq. 18), Jr = d fc/dq
+    (eq. 24), J3w with omega_3^{03} = J3w dq (eq. 9 at omega_0 = 0), its damped pseudo-inverse
+    J3w_pinv (Remark 1), and A of eq. (29)."""
+    q, dq, r0 = sym["q"], sym["dq"], sym["r0"]
+    f_c = kin.fc(q, r0)
+    Jr = ca.jacobian(f_c, q)
+    J3w = ca.jacobian(kin.omega3_I3(q, dq, ca.DM.zeros(3)), dq)
+    # Eq. (29), A = (J_r^T J_r)^-1 J_r^T, in closed form: column i of J_r is 1/2 r_I^3 (x) [0, a_i]
+    # with a_i the joint axes in frame 3 (the columns of J3w), so for a unit r_I^3
+    # A v = 2 J3w^-1 vec(r_I^3* (x) v). Same map, fewer operations, and no products of r_I^0
+    # inside a 3x3 inverse, which keeps its float error down.
+    v4 = ca.SX.sym("v", 4)
+    Lc = ca.jacobian(kin.quat_mul(kin.quat_conj(f_c), v4)[1:], v4)
+    J3w_pinv = _damped_pinv(J3w, q, 4 * MU2_MAX)
+    A = 2 * J3w_pinv @ Lc
+    return dict(fc=f_c, Jr=Jr, J3w=J3w, J3w_pinv=J3w_pinv, A=A)
 
 
 _AXES = (1, 2, 0)     # joint n turns about y1, z2, x3 (eq. 4)
@@ -244,7 +350,7 @@ def _rnea_hold(bodies, rots, omegas, dq, domega0, J3w_pinv, J3w):
     return ca.vertcat(*tau), ddq_h
 
 
-def _solve_spd3(D, b):
+def solve_spd3(D, b):
     """x = D^-1 b for a symmetric 3x3 D through its adjugate (short, branch-free for codegen)."""
     a, bb, c = D[0, 0], D[1, 1], D[2, 2]
     d, e, f = D[0, 1], D[0, 2], D[1, 2]
@@ -270,4 +376,4 @@ def _damped_pinv(J, q, mu2_max=MU2_MAX):
     c2 = (1 - 2 * ca.sin(q[1] / 2) ** 2) ** 2
     s = ca.fmax(0, 1 - c2 / SINGULAR_COS2)
     mu2 = mu2_max * s * s
-    return _solve_spd3(JtJ + mu2 * ca.DM.eye(3), J.T)
+    return solve_spd3(JtJ + mu2 * ca.DM.eye(3), J.T)

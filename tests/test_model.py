@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from gimbalgen import GimbalModel, kinematics as kin
+from gimbalgen.model import FUNCTIONS, N_CAMERA, N_FRICTION
 from gimbalgen.params import Body
 from gimbalgen.sim import simulate_free
 from tests.conftest import random_quat
@@ -53,6 +54,22 @@ def test_Gamma_vb_equals_the_lagrange_remainder(model, rng):
         r = f(rng.normal(size=3), rng.normal(size=3), random_quat(rng), rng.normal(size=3),
               rng.normal(size=3), rng.uniform(0.5, 2, 10))
         assert np.abs(n(r)).max() < 1e-13
+
+
+def test_functions_table_attributes_and_docstring(model):
+    """Every declared Function is an attribute in both forms, with the declared inputs, and the
+    class docstring lists it with those inputs."""
+    doc = " ".join(GimbalModel.__doc__.split())
+    for name, inputs in FUNCTIONS:
+        f, rt = getattr(model, name), getattr(model, name + "_rt")
+        assert f.name_in() == list(inputs) and f.name_out() == [name]
+        assert rt.name_in() == [*inputs, "camera", "friction"] and rt.name_out() == [name]
+        assert rt.size_in(len(inputs)) == (N_CAMERA, 1)
+        assert rt.size_in(len(inputs) + 1) == (N_FRICTION, 1)
+        assert f"``{name}({', '.join(inputs)})``" in doc, name
+    assert len(model.functions) == 2 * len(FUNCTIONS)
+    with pytest.raises(AttributeError):
+        model.no_such_function
 
 
 def _random_params(params, rng):
@@ -124,7 +141,7 @@ def test_g_is_gradient_of_potential_and_Et_identity(model, params, rng):
         tau_static = ne.inverse_dynamics_rne(ref, q, z, z, r0, np.zeros(4), np.zeros(4), z, z,
                                              friction=False)
         np.testing.assert_allclose(n(model.g(q, r0)), tau_static, atol=1e-13)
-        # g = -E_t g_I and E_t R_I^0 depends on q alone (issue 2, section 4)
+        # g = -E_t g_I and E_t R_I^0 depends on q alone (docs/controller.md)
         np.testing.assert_allclose(n(model.g(q, r0)),
                                    n(model.Et(q, r0)) @ [0, 0, params.gravity], atol=1e-13)
         EtR = n(model.Et(q, r0)) @ n(kin.quat_rotmat(r0))
