@@ -1,5 +1,5 @@
-# gimbalgen: `make run` (install, regenerate, build, simulate the paper scenario, write the report)
-# and `make test`.
+# gimbalgen: `make run` (install, regenerate, build, simulate the paper scenario, benchmark, write
+# the reports and docs/results.md) and `make test`.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
@@ -34,7 +34,12 @@ run: install
 	$(BIN)/gimbalgen simulate --scenario paper --controller c-float --variant proposed \
 	  --no-integration-check --out $(OUT)/sil-c-float
 	$(BIN)/gimbalgen bench --out $(OUT)/bench.json
-	@echo "report: $(OUT)/report.md"
+	$(BIN)/gimbalgen results --out docs/results.md \
+	  --run "Paper scenario, everything real (\`make run\`: simulate --estimator mekf --seeds 8 --offline-seeds 32)=$(OUT)" \
+	  --run "The published law with everything real (simulate --estimator mekf --rotational-ff 0)=$(OUT)/paper_ff" \
+	  --run "The generated float C in the loop (simulate --controller c-float)=$(OUT)/sil-c-float" \
+	  --bench $(OUT)/bench.json
+	@echo "report: $(OUT)/report.md; results: docs/results.md"
 
 test: install
 	$(BIN)/python -m pytest -q

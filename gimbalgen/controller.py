@@ -13,37 +13,30 @@ Conventions:
   desired omega_{3,d}^{I3} (both frame 3); e_q = A e_r, de_q = A de_r (eq. 29);
   tau_fb = D(q) (-Lambda1 de_q - Lambda0 e_q) (eq. 22). Output saturated to +-tau_max.
 
-The general graph carries weights (w_ff, w_fb, w_conv, lambda1_conv) that select the comparison laws
-of section 4: feedback only (w_ff = 0) and the conventional rate feedback
-tau_fb = lambda1_conv J_{3,w}^{0C3}^+ (omega_{3,d} - omega_3), read as eq. (1), K_v J^-1 Delta omega.
-``controller_function(model, variant)`` substitutes the weights, so the graph of a variant holds
-no trace of the others (that is what gets printed as C).
+``controller_terms`` carries weights (w_ff, w_fb, w_conv, lambda1_conv) that select the
+comparison laws of section 4 for the simulation: feedback only (w_ff = 0) and the conventional rate
+feedback tau_fb = lambda1_conv J_{3,w}^{0C3}^+ (omega_{3,d} - omega_3), read as eq. (1),
+K_v J^-1 Delta omega. ``controller_function`` is the proposed law alone (weights substituted, no
+trace of the others): what gets printed as C.
 """
 from __future__ import annotations
 
 import casadi as ca
 import numpy as np
 
+from . import abi
 from . import kinematics as kin
-from .model import N_CAMERA, N_FRICTION, SINGULAR_COS2, GimbalModel, camera_vector, friction_vector
+from .model import SINGULAR_COS2, GimbalModel, inertia_to_vector
 from .params import Gains, Params
 
-__all__ = ["CTRL_INPUTS", "VARIANTS", "controller_terms", "controller_function",
+__all__ = ["CTRL_INPUTS", "PROPOSED", "controller_terms", "controller_function",
            "runtime_vector", "N_RUNTIME"]
 
-# name, size: the inputs of gimbal_ctrl_step (in this order)
-CTRL_INPUTS = [("q", 3), ("dq", 3), ("r0", 4), ("acc0", 3), ("omega3", 3), ("r3d", 4),
-               ("omega3d", 3), ("omega0", 3), ("domega0", 3)]
-# runtime parameters (a struct in C): camera 10, friction 9, lambda0 3, lambda1 3, tau_max 3,
-# the weight of the handle-rotation feedforward 1
-N_RUNTIME = N_CAMERA + N_FRICTION + 10
-
-# variant -> (w_ff, w_fb, w_conv)
-VARIANTS = {
-    "proposed": (1.0, 1.0, 0.0),
-    "no_feedforward": (0.0, 1.0, 0.0),
-    "conventional_feedback": (1.0, 0.0, 1.0),
-}
+# the inputs of gimbal_ctrl_step, in the order of gimbal_ctrl_input
+CTRL_INPUTS = tuple(f.name for f in abi.CTRL_INPUT.real_fields())
+# the controller's part of gimbal_params: the runtime vector ``rt`` of the graphs
+N_RUNTIME = abi.PARAMS.n_reals("controller")
+PROPOSED = (1.0, 1.0, 0.0, 0.0)      # (w_ff, w_fb, w_conv, lambda1_conv) of eqs. (21)+(22)
 
 
 def runtime_vector(params: Params, gains: Gains | None = None,
@@ -52,22 +45,27 @@ def runtime_vector(params: Params, gains: Gains | None = None,
     the weight of the handle-rotation feedforward (default: the parameter file's)."""
     g = gains or params.gains
     w = params.controller.rotational_feedforward if rotational_ff is None else rotational_ff
-    return np.concatenate([camera_vector(params), friction_vector(params), g.Lambda0, g.Lambda1,
-                           params.tau_max, [float(w)]])
+    cam, fr = params.camera, params.friction
+    return abi.PARAMS.pack(dict(
+        camera_mass=cam.mass, camera_com=cam.com, camera_inertia=inertia_to_vector(cam.inertia),
+        friction_viscous=fr.viscous, friction_coulomb=fr.coulomb, friction_shape=fr.tanh_shape,
+        lambda0=g.Lambda0, lambda1=g.Lambda1, tau_max=params.tau_max, rot_ff=w), "controller")
 
 
 def controller_terms(model: GimbalModel, u: dict, rt, weights=None, rotational: bool = True
                      ) -> dict:
     """Every term of the control law as SX expressions of the inputs ``u`` (CTRL_INPUTS) and the
-    runtime parameter vector ``rt``; ``weights`` = (w_ff, w_fb, w_conv, lambda1_conv).
+    runtime parameter vector ``rt``; ``weights`` = (w_ff, w_fb, w_conv, lambda1_conv), default
+    PROPOSED.
     ``rotational=False`` leaves the handle-rotation feedforward out of the graph (what the law
     computes at rot_ff = 0, without the work)."""
     q, dq, r0, acc0 = u["q"], u["dq"], u["r0"], u["acc0"]
     omega3, r3d, omega3d = u["omega3"], u["r3d"], u["omega3d"]
-    cam, fric = rt[0:N_CAMERA], rt[N_CAMERA:N_CAMERA + N_FRICTION]
-    k = N_CAMERA + N_FRICTION
-    lam0, lam1, tau_max, w_rot = rt[k:k + 3], rt[k + 3:k + 6], rt[k + 6:k + 9], rt[k + 9]
-    w_ff, w_fb, w_conv, lam1c = weights if weights is not None else (1.0, 1.0, 0.0, 0.0)
+    p = abi.PARAMS.split(rt, "controller")
+    cam = ca.vertcat(p["camera_mass"], p["camera_com"], p["camera_inertia"])
+    fric = ca.vertcat(p["friction_viscous"], p["friction_coulomb"], p["friction_shape"])
+    lam0, lam1, tau_max, w_rot = p["lambda0"], p["lambda1"], p["tau_max"], p["rot_ff"]
+    w_ff, w_fb, w_conv, lam1c = weights if weights is not None else PROPOSED
     g_I = ca.vertcat(0, 0, -model.params.gravity)
 
     # Feedforward, eq. (21) (sign convention in the module docstring). Since g = -E_t g_I and
@@ -114,16 +112,15 @@ def controller_terms(model: GimbalModel, u: dict, rt, weights=None, rotational: 
                 r3=r3)
 
 
-def controller_function(model: GimbalModel, variant: str = "proposed",
-                        lambda1_conv: float = 0.0, rotational: bool = True) -> ca.Function:
+def controller_function(model: GimbalModel, rotational: bool = True) -> ca.Function:
     """gimbal_ctrl(q, dq, r0, acc0, omega3, r3d, omega3d, omega0, domega0, rt)
-    -> (tau, tau_ff, tau_fb, singular). With ``rotational=False``: the law at rot_ff = 0, whose
-    graph has neither the rotational term nor its inputs omega0, domega0."""
-    u = {n: ca.SX.sym(n, k) for n, k in CTRL_INPUTS}
+    -> (tau, tau_ff, tau_fb, singular): the proposed law (21)+(22) with rot_ff times the
+    handle-rotation feedforward. With ``rotational=False``: the law at rot_ff = 0, whose graph
+    has neither the rotational term nor its inputs omega0, domega0."""
+    u = {f.name: ca.SX.sym(f.name, f.length) for f in abi.CTRL_INPUT.real_fields()}
     rt = ca.SX.sym("rt", N_RUNTIME)
-    w = VARIANTS[variant] + (float(lambda1_conv),)
-    t = controller_terms(model, u, rt, w, rotational)
-    names = [n for n, _ in CTRL_INPUTS if rotational or n not in ("omega0", "domega0")]
+    t = controller_terms(model, u, rt, PROPOSED, rotational)
+    names = [n for n in CTRL_INPUTS if rotational or n not in ("omega0", "domega0")]
     # 1 where the damped pseudo-inverse is active (|q2| beyond 80 deg), for the status word
     singular = (1 - 2 * ca.sin(u["q"][1] / 2) ** 2) ** 2 < SINGULAR_COS2
     return ca.Function("gimbal_ctrl", [u[n] for n in names] + [rt],

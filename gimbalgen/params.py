@@ -68,7 +68,7 @@ class Controller:
 
 @dataclass(frozen=True)
 class Sensors:
-    """The simulated sensors (issue 4): ADIS16480/16485-class IMUs and 18-bit encoders.
+    """The simulated sensors: ADIS16480/16485-class IMUs and 18-bit encoders.
     Datasheet units, converted where used."""
     imu0_position: np.ndarray          # m, frame 0, from the joint-axes intersection
     imu3_position: np.ndarray          # m, frame 3
@@ -100,7 +100,6 @@ class Estimator:
     init_tilt_sigma: float     # rad
     init_bias_sigma: float     # rad/s
     init_velocity_sigma: float  # m/s
-    gyro_pair_inflation: float  # -, factor on the IMU3-gyro block's noise variance
 
 
 @dataclass(frozen=True)
@@ -285,7 +284,7 @@ def params_from_dict(d: dict, source: str = "<memory>") -> Params:
                               _vector(fr["coulomb"], "friction.coulomb", nonnegative=True),
                               _vector(fr["tanh_shape"], "friction.tanh_shape", positive=True)),
             controller=Controller(
-                g.Lambda0, g.Lambda1, _positive(ctl["Ts"], "controller.Ts"),
+                g.Lambda0, g.Lambda1, Ts,
                 _gains(ctl["tuned"], "controller.tuned") if "tuned" in ctl else None, w_rot),
             tau_max=_vector(act["tau_max"], "actuators.tau_max", positive=True),
             source=source,

@@ -1,4 +1,4 @@
-"""Simulated sensors (issue 4): two ADIS16480/16485-class IMUs and 18-bit encoders, seeded.
+"""Simulated sensors: two ADIS16480/16485-class IMUs and 18-bit encoders, seeded.
 
 Truth comes from the exact kinematics of the plant (``truth_function``); this module adds what
 real sensors add. Per 1 kHz sample (Ts):
@@ -20,14 +20,18 @@ import casadi as ca
 import numpy as np
 
 from . import kinematics as kin
+from .jit import compile_function
 from .model import GimbalModel
 from .params import Params
 from .scenario import Scenario
 
-__all__ = ["TRUTH_FIELDS", "truth_expressions", "SensorSim"]
+__all__ = ["TRUTH_FIELDS", "N_TRUTH", "truth_expressions", "split_truth", "SensorSim",
+           "open_loop_truth", "sample_many"]
 
+# the exact sensor quantities (a simulation record, not a C struct)
 TRUTH_FIELDS = [("r0", 4), ("omega0", 3), ("f0", 3), ("omega3", 3), ("f3", 3), ("q", 3),
                 ("dq", 3), ("r3", 4)]
+N_TRUTH = sum(n for _, n in TRUTH_FIELDS)
 D2R = np.pi / 180
 
 
@@ -117,7 +121,6 @@ def open_loop_truth(model: GimbalModel, scenario: Scenario, t: np.ndarray) -> np
     r0, omega0, domega0, _, dp, ddp = scenario.base(ts)
     tau = model.inverse_dynamics_qb(q, dq, ddq, r0, omega0, domega0, dp, ddp)
     f = ca.Function("ol_truth", [ts], [truth_expressions(model, scenario, x, ts, tau)])
-    from .jit import compile_function
     fm = compile_function(ca.Function(f"gg_ol_truth_{scenario.name}", [ts],
                                       [f(ts)]).map(20000))
     out = []

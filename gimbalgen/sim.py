@@ -5,11 +5,11 @@ rotational base acceleration included -- under the analytic base motion of a sce
 the reference graph of :mod:`controller`, sampled every Ts with zero-order hold; the plant is
 integrated between samples by fixed-step RK4 (``n_sub`` sub-steps per period, default 5, i.e.
 0.2 ms). Sensors are ideal and attitudes exact, as in section 4 of the paper (the base rate and
-angular acceleration too, for the handle-rotation feedforward of variant proposed_rotational_ff).
+angular acceleration too, for the handle-rotation feedforward).
 
 One period (controller, then RK4 across Ts) is a single CasADi graph; ``mapaccum`` chains all
 periods of a run, and the chain is compiled to C once (see :mod:`jit`), so a 10 s run takes one
-call.
+call. The runners that put the generated C in the loop are in :mod:`gimbalgen.sil`.
 """
 from __future__ import annotations
 
@@ -20,15 +20,13 @@ import casadi as ca
 import numpy as np
 
 from . import kinematics as kin
-from .controller import CTRL_INPUTS, N_RUNTIME, controller_terms, runtime_vector
+from .controller import CTRL_INPUTS, N_RUNTIME, PROPOSED, controller_terms
 from .jit import compile_function
 from .model import GimbalModel, camera_vector, friction_vector
-from .params import Params
-from .scenario import Scenario
+from .scenario import Scenario, get_scenario
 
-__all__ = ["LOG_FIELDS", "VariantSpec", "paper_variants", "run_closed_loop",
-           "SimResult", "wrap_angle", "simulate_free",
-           "run_closed_loop_c"]
+__all__ = ["LOG_FIELDS", "N_X", "VariantSpec", "run_closed_loop", "SimResult", "wrap_angle",
+           "simulate_free", "loop_pieces", "rk4_hold", "initial_state", "split_log"]
 
 # Logged at each controller sample t_k (before the plant moves on).
 LOG_FIELDS = [("t", 1), ("q", 3), ("dq", 3), ("err_abg", 3), ("abg", 3), ("abg_d", 3),
@@ -44,40 +42,21 @@ def wrap_angle(a):
 
 @dataclass(frozen=True)
 class VariantSpec:
-    """A controller set-up: weights (w_ff, w_fb, w_conv, lambda1_conv) and its runtime vector."""
+    """A controller set-up: the law's weights (w_ff, w_fb, w_conv, lambda1_conv) of
+    :func:`gimbalgen.controller.controller_terms` and its runtime vector (gimbal_params'
+    controller part)."""
     name: str
     weights: tuple
     runtime: np.ndarray = field(repr=False)
     description: str = ""
 
-
-def paper_variants(params: Params) -> dict[str, VariantSpec]:
-    """The comparison runs of section 4 (and the literal-gain run asked for in issue 2)."""
-    lit = params.controller.literal
-    lam1_conv = 20.0 * float(lit.Lambda1[0])        # "approximately 20 times" Lambda1, N m s/rad
-    wrong = params.with_camera(mass=1.1 * params.camera.mass, com=1.1 * params.camera.com)
-    paper = functools.partial(runtime_vector, rotational_ff=0.0)     # the published law
-    v = [VariantSpec("proposed", (1.0, 1.0, 0.0, 0.0), paper(params),
-                     "eqs. (21)+(22), tuned gains [controller.tuned]"),
-         VariantSpec("proposed_literal_gains", (1.0, 1.0, 0.0, 0.0), paper(params, lit),
-                     "eqs. (21)+(22), the paper's Lambda0 = 10, Lambda1 = 0.13"),
-         VariantSpec("no_feedforward", (0.0, 1.0, 0.0, 0.0), paper(params),
-                     "tau_ff = 0, feedback (22) with the tuned gains"),
-         VariantSpec("conventional_feedback", (1.0, 0.0, 1.0, lam1_conv), paper(params),
-                     f"feedforward (21) + {lam1_conv:g} N m s/rad J^-1 (omega_d - omega), eq. (1)"),
-         VariantSpec("camera_error_10pct", (1.0, 1.0, 0.0, 0.0), paper(wrong),
-                     "proposed, controller's camera mass and COG 10% too large"),
-         VariantSpec("proposed_rotational_ff", (1.0, 1.0, 0.0, 0.0),
-                     runtime_vector(params, rotational_ff=1.0),
-                     "proposed + handle-rotation feedforward (our extension, exact base rate and "
-                     "angular acceleration)"),
-         VariantSpec("rotational_ff_camera_error_10pct", (1.0, 1.0, 0.0, 0.0),
-                     runtime_vector(wrong, rotational_ff=1.0),
-                     "proposed_rotational_ff, controller's camera mass and COG 10% too large")]
-    return {s.name: s for s in v}
+    @property
+    def is_proposed(self) -> bool:
+        """The law the generated C implements, eqs. (21)+(22)."""
+        return tuple(self.weights) == PROPOSED
 
 
-def _pieces(model: GimbalModel, scenario: Scenario):
+def loop_pieces(model: GimbalModel, scenario: Scenario):
     """The SX building blocks of a closed loop: the plant right-hand side, the ideal sensors at a
     sample instant, and the reference controller with everything it logs."""
     p = model.params
@@ -99,8 +78,7 @@ def _pieces(model: GimbalModel, scenario: Scenario):
     omega3 = kin.omega3_I3(q, dq, omega0)                # eq. (9)
     u = dict(q=q, dq=dq, r0=r0, acc0=acc0, omega3=omega3, r3d=r3d, omega3d=omega3d,
              omega0=omega0, domega0=domega0)
-    assert set(u) == {n for n, _ in CTRL_INPUTS}
-    sensors = ca.Function("sensors", [x, t], [ca.vertcat(*[u[n] for n, _ in CTRL_INPUTS])])
+    sensors = ca.Function("sensors", [x, t], [ca.vertcat(*[u[n] for n in CTRL_INPUTS])])
     c = controller_terms(model, u, rt, (w[0], w[1], w[2], w[3]))
     r3 = c["r3"]
     abg, abg_d = kin.abg_from_quat(r3), kin.abg_from_quat(r3d)
@@ -112,7 +90,7 @@ def _pieces(model: GimbalModel, scenario: Scenario):
     return rhs, sensors, sample
 
 
-def _rk4(rhs, X, Tk, TAU, Ts: float, n_sub: int):
+def rk4_hold(rhs, X, Tk, TAU, Ts: float, n_sub: int):
     """The plant across one period with the torque held (zero-order hold), as an MX graph."""
     h = Ts / n_sub
     xk = X
@@ -128,18 +106,17 @@ def _rk4(rhs, X, Tk, TAU, Ts: float, n_sub: int):
 
 
 def _period_function(model: GimbalModel, scenario: Scenario, n_sub: int) -> ca.Function:
-    rhs, _, sample = _pieces(model, scenario)
+    rhs, _, sample = loop_pieces(model, scenario)
     X, Tk, RT, W = ca.MX.sym("x", N_X), ca.MX.sym("t"), ca.MX.sym("rt", N_RUNTIME), \
         ca.MX.sym("w", N_W)
     TAU, LOG = sample(X, Tk, RT, W)
-    xk = _rk4(rhs, X, Tk, TAU, model.params.controller.Ts, n_sub)
+    xk = rk4_hold(rhs, X, Tk, TAU, model.params.controller.Ts, n_sub)
     return ca.Function("period", [X, Tk, RT, W], [xk, LOG], ["x", "t", "rt", "w"],
                        ["x_next", "log"])
 
 
 @functools.lru_cache(maxsize=8)
 def _compiled(model: GimbalModel, scenario_name: str, n_sub: int, n_steps: int):
-    from .scenario import get_scenario
     sc = get_scenario(scenario_name)
     period = _period_function(model, sc, n_sub)
     chain = period.mapaccum("closed_loop", n_steps, [0], [0])
@@ -177,12 +154,16 @@ def run_closed_loop(model: GimbalModel, scenario: Scenario, spec: VariantSpec,
     tk = np.arange(n) * p.controller.Ts
     X, LOG = f(initial_state(model, scenario), tk.reshape(1, -1), spec.runtime,
                np.asarray(spec.weights, float))
-    L = np.array(LOG).T
+    return SimResult(spec.name, split_log(np.array(LOG).T), np.array(X)[:, -1])
+
+
+def split_log(rows: np.ndarray) -> dict:
+    """Rows of LOG_FIELDS (one per sample) as name -> column(s)."""
     log, i = {}, 0
     for name, k in LOG_FIELDS:
-        log[name] = L[:, i] if k == 1 else L[:, i:i + k]
+        log[name] = rows[:, i] if k == 1 else rows[:, i:i + k]
         i += k
-    return SimResult(spec.name, log, np.array(X)[:, -1])
+    return log
 
 
 def simulate_free(model: GimbalModel, q0, dq0, r0, duration: float, h: float,
@@ -209,77 +190,3 @@ def simulate_free(model: GimbalModel, q0, dq0, r0, duration: float, h: float,
     chain = compile_function(ca.Function(f"gg_free_{n}", chain.mx_in(), chain.call(chain.mx_in())))
     X = np.array(chain(np.r_[q0, dq0]))
     return np.vstack([np.r_[q0, dq0], X.T])
-
-
-@functools.lru_cache(maxsize=4)
-def _compiled_sil(model: GimbalModel, scenario_name: str, n_sub: int):
-    from .scenario import get_scenario
-    sc = get_scenario(scenario_name)
-    Ts = model.params.controller.Ts
-    rhs, sensors, sample = _pieces(model, sc)
-    X, Tk, TAU = ca.MX.sym("x", N_X), ca.MX.sym("t"), ca.MX.sym("tau", 3)
-    RT, W = ca.MX.sym("rt", N_RUNTIME), ca.MX.sym("w", N_W)
-    _, LOG = sample(X, Tk, RT, W)
-    xn = _rk4(rhs, X, Tk, TAU, Ts, n_sub)
-    step = ca.Function(f"gg_sil_{scenario_name}_{n_sub}", [X, Tk, TAU, RT, W],
-                       [xn, sensors(xn, Tk + Ts), LOG])
-    return compile_function(step), sensors
-
-
-def run_closed_loop_c(model: GimbalModel, scenario: Scenario, spec: VariantSpec,
-                      real: str = "float", n_sub: int = 5) -> SimResult:
-    """Software in the loop: the generated C controller (through cffi) drives the same plant.
-
-    The C implements the proposed law (21)+(22); variants differing only in runtime parameters
-    (gains, camera) run through its gimbal_params struct."""
-    from .codegen.cffi_build import load_generated
-    from .codegen.spec import RUNTIME_FIELDS
-    if tuple(spec.weights) != (1.0, 1.0, 0.0, 0.0):
-        raise ValueError(f"variant {spec.name!r} is not the proposed law: the generated C "
-                         "implements only eqs. (21)+(22)")
-    mod = load_generated(model.params, real)
-    ffi, lib = mod.ffi, mod.lib
-    dtype = np.float32 if real == "float" else np.float64
-    p = ffi.new("gimbal_params*")
-    lib.gimbal_params_default(p)
-    k = 0
-    for name, size, _ in RUNTIME_FIELDS:
-        if k >= len(spec.runtime):
-            break                                    # the estimator's fields keep the defaults
-        vals = [float(v) for v in spec.runtime[k:k + size]]
-        if size == 1:
-            setattr(p, name, vals[0])
-        else:
-            getattr(p, name)[0:size] = vals
-        k += size
-    step, sensors = _compiled_sil(model, scenario.name, n_sub)
-    Ts = model.params.controller.Ts
-    n = int(round(scenario.duration / Ts))
-    x = initial_state(model, scenario)
-    s = np.array(sensors(x, 0.0)).ravel()
-    inp, out = ffi.new("gimbal_ctrl_input*"), ffi.new("gimbal_ctrl_output*")
-    in_buf = ffi.buffer(inp)
-    out_view = np.frombuffer(ffi.buffer(out, 9 * np.dtype(dtype).itemsize), dtype=dtype)
-    offs = {}
-    i = 0
-    for name, size in LOG_FIELDS:
-        offs[name] = i
-        i += size
-    rows, statuses = np.empty((n, i)), np.empty(n, dtype=np.uint32)
-    w = np.asarray(spec.weights, float)
-    for kk in range(n):
-        in_buf[:] = s.astype(dtype).tobytes()
-        statuses[kk] = lib.gimbal_ctrl_step(p, inp, out)
-        tau_all = out_view.astype(float)
-        x, s, log = step(x, kk * Ts, tau_all[0:3], spec.runtime, w)
-        x, s = np.array(x).ravel(), np.array(s).ravel()
-        row = np.array(log).ravel()
-        for j, name in enumerate(("tau", "tau_ff", "tau_fb")):
-            row[offs[name]:offs[name] + 3] = tau_all[3 * j:3 * j + 3]
-        rows[kk] = row
-    log, i = {}, 0
-    for name, size in LOG_FIELDS:
-        log[name] = rows[:, i] if size == 1 else rows[:, i:i + size]
-        i += size
-    log["status"] = statuses
-    return SimResult(spec.name + f"_c_{real}", log, x)

@@ -6,24 +6,22 @@ import numpy as np
 import pytest
 
 from gimbalgen import kinematics as kin
-from gimbalgen.accuracy import ctrl_case, params_vector
 from gimbalgen.codegen import build_spec, compare_trees, render_variant
 from gimbalgen.codegen.cffi_build import build_extension
-from gimbalgen.codegen.spec import N_CTRL_RT
 from gimbalgen.controller import CTRL_INPUTS, controller_function
+from gimbalgen.studies.accuracy import ctrl_case, params_vector
 from tests.conftest import random_quat
 
 ROOT = Path(__file__).resolve().parents[1]
 GEN = ROOT / "generated"
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wdouble-promotion", "-Wfloat-conversion",
           "-Wconversion", "-Werror"]
-# Accuracy demanded of each precision (issue 3): (random states, edge states), as
+# Accuracy demanded of each precision: (random states, edge states), as
 # max |C - reference| / max |reference| of each output over the test set (the output's scale).
 TOL = {"double": (1e-12, 1e-12), "float": (1e-5, 1e-3)}
-# Absolute bound on the float torques [N m]. Their error has a floor: the ~2e-7 rounding of the
-# small attitude error delta = r_I^3* (x) r_{I,d}^3 times D Lambda0 A (~240 N m/rad at 10 Hz).
+# Absolute bound on the float torques [N m]. Their error has a floor: float's rounding of the
+# small attitude error delta = r_I^3* (x) r_{I,d}^3 times D Lambda0 A.
 FLOAT_TAU_ABS_Nm = 1e-4
-WORST = {}
 
 
 @pytest.fixture(scope="module")
@@ -69,10 +67,6 @@ def _arr(ffi, real, x):
     return ffi.new(f"gimbal_real[{len(x)}]", [float(v) for v in x])
 
 
-def _record(real, what, err):
-    WORST[(real, what)] = max(WORST.get((real, what), 0.0), err)
-
-
 def test_kernels_match_reference(c, model, rng):
     real, ffi, lib = c
     p = ffi.new("gimbal_params*")
@@ -96,27 +90,26 @@ def test_kernels_match_reference(c, model, rng):
             r = np.array(val).reshape(-1) if np.array(val).ndim == 1 else np.array(val).ravel()
             got = np.array(list(out[name]))
             err = np.abs(got - r).max() / max(np.abs(r).max(), 1e-300)
-            _record(real, name, err)
             assert err < tol, (name, err)
 
 
-CTRL_NAMES = tuple(n for n, _ in CTRL_INPUTS)
+CTRL_NAMES = CTRL_INPUTS
 
 
 @pytest.mark.parametrize("kind", ["random", "singular", "flip", "zero_rates", "large_rates",
                                   "saturation", "rot_ff_0"])
 def test_ctrl_step_matches_reference(c, model, params, rng, kind):
     """gimbal_ctrl_step against the reference graph at the same (rounded) inputs. The float
-    torque's error sits at a floor set by float's resolution of a unit quaternion (README): on
-    other draws of 1,000 random states than this test's, the worst tau error is 0.92-1.11e-5 of
-    tau_max (``gimbalgen accuracy``), so this target has no margin."""
+    torque's error sits at a floor set by float's resolution of a unit quaternion
+    (docs/controller.md); ``gimbalgen accuracy`` measures its spread over other draws of random
+    states than this test's (docs/results.md)."""
     real, ffi, lib = c
     rng_base = np.random.default_rng(1)
     p = ffi.new("gimbal_params*")
     lib.gimbal_params_default(p)
     if kind == "rot_ff_0":          # eq. (21) as published: the C takes its other kernel
         p.rot_ff = 0.0
-    rt = params_vector(p)[:N_CTRL_RT]
+    rt = params_vector(ffi, p, "controller")
     ref = controller_function(model)
     tol = TOL[real][0 if kind in ("random", "rot_ff_0") else 1]
     n = 1000 if kind in ("random", "rot_ff_0") else 200
@@ -140,9 +133,7 @@ def test_ctrl_step_matches_reference(c, model, params, rng, kind):
     err = np.abs(got - want)
     for k, name in enumerate(("tau", "tau_ff", "tau_fb")):
         rel = err[:, k].max() / np.abs(want[:, k]).max()
-        _record(real, f"ctrl_{kind}_{name}", rel)
         assert rel < tol, (kind, name, rel)
-    _record(real, f"ctrl_{kind}_abs_Nm", err.max())
     if real == "float":
         assert err.max() < FLOAT_TAU_ABS_Nm
     if kind == "singular":
@@ -181,9 +172,3 @@ def test_bad_input_gives_zero_torque_and_a_flag(c, model, params, rng):
     st = lib.gimbal_ctrl_step(p, inp, out)
     assert not st & (lib.GIMBAL_STATUS_NONFINITE | lib.GIMBAL_STATUS_NONUNIT)
     assert all(np.isfinite(list(out.tau))) and any(x != 0 for x in out.tau)
-
-
-def test_report_worst_errors():
-    """Prints the worst relative errors seen above (pytest -s shows them)."""
-    for (real, what), e in sorted(WORST.items()):
-        print(f"worst {real:6s} {what:18s} {e:.2e}")

@@ -7,6 +7,11 @@ import cffi
 import numpy as np
 import pytest
 
+from gimbalgen import abi, kinematics as kin, load_params
+from gimbalgen.codegen import build_spec
+from gimbalgen.codegen.cffi_build import cdef_text, load_generated
+from gimbalgen.studies.bench import _host
+from gimbalgen.studies.bench_m4 import SCRATCH, M4Emulator
 from tests.conftest import random_quat, require_tool
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -14,9 +19,6 @@ FW = ROOT / "firmware_c"
 GEN = ROOT / "generated" / "float"
 
 def _cdef():
-    from gimbalgen import load_params
-    from gimbalgen.codegen import build_spec
-    from gimbalgen.codegen.cffi_build import cdef_text
     return cdef_text(build_spec(load_params()), "float") + """
 typedef struct { gimbal_params params; gimbal_state state; ...; } gimbal_app;
 typedef struct {
@@ -51,7 +53,6 @@ def host(tmp_path_factory):
 def _fill(s, model, rng):
     q = rng.uniform(-0.8, 0.8, 3)
     r0 = np.array([np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0])
-    from gimbalgen import kinematics as kin
     Rm = kin.numeric(kin.quat_rotmat(r0))
     s.q[0:3] = list(q)
     s.acc0[0:3] = list(Rm.T @ [0, 0, 9.81] + rng.normal(size=3) * 0.01)
@@ -66,7 +67,7 @@ def _fill(s, model, rng):
 
 def _sensors_from(ffi, s):
     sens = ffi.new("gimbal_sensors*")
-    for n in ("omega0", "acc0", "omega3", "acc3", "q"):
+    for n in abi.ALL_SENSORS:
         getattr(sens, n)[0:3] = list(getattr(s, n))
     return sens
 
@@ -117,9 +118,8 @@ def test_sensor_fault_is_survived(host, model, rng):
 
 
 def test_abi_mismatch_is_a_compile_error(tmp_path):
-    from gimbalgen.codegen.spec import ABI_VERSION
     hdr = (GEN / "gimbal.h").read_text()
-    line = f"#define GIMBALGEN_ABI_VERSION {ABI_VERSION}\n"
+    line = f"#define GIMBALGEN_ABI_VERSION {abi.ABI_VERSION}\n"
     assert line in hdr
     (tmp_path / "gimbal.h").write_text(hdr.replace(line, "#define GIMBALGEN_ABI_VERSION 999\n"))
     r = subprocess.run(["cc", "-std=c99", "-I", str(tmp_path), "-I", str(FW / "app"), "-c",
@@ -154,8 +154,6 @@ def test_m4_image_has_no_double_arithmetic(m4_elf):
 def test_emulated_m4_agrees_with_the_host_float_build(m4_elf, model, params, rng):
     """The cross-compiled controller, run on the emulated Cortex-M4F, computes what the host
     float build computes (up to libm differences), so its instruction counts are of real work."""
-    from gimbalgen.bench_m4 import SCRATCH, M4Emulator
-    from gimbalgen.codegen.cffi_build import load_generated
     mod = load_generated(params, "float")
     ffi, lib = mod.ffi, mod.lib
     p = ffi.new("gimbal_params*")
@@ -184,6 +182,5 @@ def test_emulated_m4_agrees_with_the_host_float_build(m4_elf, model, params, rng
 
 def test_host_benchmark_runs(params):
     """`gimbalgen bench`'s host part: the C loop and the CasADi call on the same inputs."""
-    from gimbalgen.bench import _host
     h = _host(params)
     assert 0 < h["c_float_ns_per_step"] < h["casadi_function_ns_per_call"]

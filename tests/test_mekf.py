@@ -1,5 +1,5 @@
-"""The MEKF (issue 4): generated C against the reference graphs, float stability over 10 minutes,
-bad samples, and accuracy in the paper scenario with simulated sensors."""
+"""The MEKF: generated C against the reference graphs, float stability over 10 minutes, bad
+samples, and accuracy in the paper scenario with simulated sensors."""
 import importlib.util
 from pathlib import Path
 
@@ -7,16 +7,22 @@ import cffi
 import numpy as np
 import pytest
 
+from gimbalgen import abi
 from gimbalgen import kinematics as kin
 from gimbalgen.codegen import build_spec
-from gimbalgen.codegen.cffi_build import cdef_text, load_generated
-from gimbalgen.codegen.spec import N_CTRL_RT
-from gimbalgen.controller import controller_function, runtime_vector
-from gimbalgen.mekf import (IMU0_ONLY, N_P, N_STATE, OUTPUT_FIELDS, STATE_FIELDS, VALID_BITS,
-                            MekfReference, estimator_vector, state_slice, unpack_P, valid_mask)
+from gimbalgen.codegen.cffi_build import cdef_text, load_generated, reals
+from gimbalgen.codegen.render import render_variant
+from gimbalgen.controller import N_RUNTIME, controller_function, runtime_vector
+from gimbalgen.mekf import N_EST, N_P, N_STATE, MekfReference, estimator_vector, unpack_P
 from gimbalgen.scenario import get_scenario
 from gimbalgen.sensors import SensorSim, open_loop_truth, sample_many
+from gimbalgen.sil import run_closed_loop_mekf, run_mekf_offline
+from gimbalgen.studies.estimators import offline_monte_carlo, simulate_estimators
+from gimbalgen.studies.metrics import (attitude_error_inertial, estimator_errors, jitter_rms,
+                                       summarise_camera)
 from tests.conftest import random_quat
+
+valid_mask, IMU0_ONLY = abi.valid_mask, abi.IMU0_ONLY
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,7 +41,7 @@ def c(request, params):
 def _random_state(ref, rng):
     """A plausible mid-run state: unit r0, small biases, SPD covariance, random window sums."""
     x = np.zeros(N_STATE)
-    sl = state_slice
+    sl = abi.STATE.slice
     x[sl("r0")] = random_quat(rng)
     rv = rng.normal(0, 5e-3, 3)               # the rotation accumulated since the last fold
     x[sl("rot_v")], x[sl("rot_c")] = rv * np.sqrt(1 - rv @ rv), 1 - np.sqrt(1 - rv @ rv)
@@ -72,17 +78,8 @@ def _random_state(ref, rng):
     return x, sens
 
 
-def _fields(o):
-    out, k = {}, 0
-    for n, size in OUTPUT_FIELDS:
-        out[n] = o[k:k + size]
-        k += size
-    return out
-
-
-def _struct_to_array(ffi, s, n):
-    return np.frombuffer(ffi.buffer(s), dtype=np.float32 if ffi.sizeof("gimbal_real") == 4
-                         else np.float64)[:n].astype(float)
+def _struct_to_array(ffi, s, name):
+    return reals(ffi, s, name).astype(float)
 
 
 def test_mekf_step_matches_reference(c, model, ref, rng):
@@ -91,8 +88,7 @@ def test_mekf_step_matches_reference(c, model, ref, rng):
     real, ffi, lib = c
     p = ffi.new("gimbal_params*")
     lib.gimbal_params_default(p)
-    est = _struct_to_array(ffi, p, ffi.sizeof("gimbal_params") // ffi.sizeof("gimbal_real"))
-    est = est[N_CTRL_RT:]
+    est = _struct_to_array(ffi, p, "gimbal_params")[abi.PARAMS.group_offset("estimator"):]
     st, sens, out = ffi.new("gimbal_state*"), ffi.new("gimbal_sensors*"), \
         ffi.new("gimbal_mekf_output*")
     dtype = np.float32 if real == "float" else np.float64
@@ -101,15 +97,15 @@ def test_mekf_step_matches_reference(c, model, ref, rng):
     for _ in range(1000):
         x, z = _random_state(ref, rng)
         x, z = x.astype(dtype).astype(float), z.astype(dtype).astype(float)
-        ffi.buffer(st)[:] = x.astype(dtype).tobytes()
-        ffi.buffer(sens, 15 * dtype().itemsize)[:] = z.astype(dtype).tobytes()
+        reals(ffi, st, "gimbal_state")[:] = x
+        reals(ffi, sens, "gimbal_sensors")[:] = z
         sens.valid = lib.GIMBAL_VALID_ALL
         status = lib.gimbal_mekf_step(st, p, sens, out)
         assert status == 0
         xr, outr = ref_.step(x, z, np.ones(5))
-        got.append(_struct_to_array(ffi, st, N_STATE))
+        got.append(_struct_to_array(ffi, st, "gimbal_state"))
         want.append(xr)
-        got_o.append(_struct_to_array(ffi, out, len(outr)))
+        got_o.append(_struct_to_array(ffi, out, "gimbal_mekf_output"))
         want_o.append(outr)
         a = ffi.new("gimbal_real[4]")
         lib.gimbal_state_attitude(st, a)          # the estimate held in the state
@@ -117,8 +113,8 @@ def test_mekf_step_matches_reference(c, model, ref, rng):
                                    atol=1e-10 if real == "double" else 1e-5)
     got, want = np.array(got), np.array(want)
     tol = 1e-10 if real == "double" else 1e-5
-    for name, _, _ in STATE_FIELDS:
-        sl = state_slice(name)
+    for f in abi.STATE.real_fields():
+        name, sl = f.name, abi.STATE.slice(f.name)
         scale = max(np.abs(want[:, sl]).max(), 1e-12)
         err = np.abs(got[:, sl] - want[:, sl]).max() / scale
         assert err < tol, (name, err)
@@ -131,8 +127,9 @@ def test_gimbal_step_matches_reference(c, model, ref, params, rng):
     real, ffi, lib = c
     p = ffi.new("gimbal_params*")
     lib.gimbal_params_default(p)
-    allp = _struct_to_array(ffi, p, ffi.sizeof("gimbal_params") // ffi.sizeof("gimbal_real"))
-    rt, est = allp[:N_CTRL_RT], allp[N_CTRL_RT:]
+    allp = _struct_to_array(ffi, p, "gimbal_params")
+    k = abi.PARAMS.group_offset("estimator")
+    rt, est = allp[:k], allp[k:]
     ctrl = controller_function(model)
     st, sens, sp = ffi.new("gimbal_state*"), ffi.new("gimbal_sensors*"), ffi.new("gimbal_setpoint*")
     out = ffi.new("gimbal_ctrl_output*")
@@ -145,14 +142,14 @@ def test_gimbal_step_matches_reference(c, model, ref, params, rng):
         x, z = x.astype(dtype).astype(float), z.astype(dtype).astype(float)
         r3d = random_quat(rng).astype(dtype).astype(float)
         w3d = rng.normal(0, 0.3, 3).astype(dtype).astype(float)
-        ffi.buffer(st)[:] = x.astype(dtype).tobytes()
-        ffi.buffer(sens, 15 * dtype().itemsize)[:] = z.astype(dtype).tobytes()
+        reals(ffi, st, "gimbal_state")[:] = x
+        reals(ffi, sens, "gimbal_sensors")[:] = z
         sens.valid = lib.GIMBAL_VALID_ALL
         sp.r3d[0:4] = list(r3d)
         sp.omega3d[0:3] = list(w3d)
         lib.gimbal_step(st, p, sens, sp, out)
         xr, o = ref_.step(x, z, np.ones(5))
-        o = _fields(o)
+        o = abi.MEKF_OUTPUT.split(o)
         tau = kin.numeric(ctrl(o["q"], o["dq"], o["r0"], o["acc0"], o["omega3"], r3d, w3d,
                                o["omega0"], o["domega0"], rt)[0])
         got.append(list(out.tau))
@@ -184,16 +181,14 @@ def test_bad_samples_are_rejected_and_the_state_stays_finite(params, rng):
              ("omega3", 100.0, lib.GIMBAL_MEKF_REJECT_OMEGA3),        # beyond full scale
              ("acc3", float("nan"), lib.GIMBAL_MEKF_REJECT_ACC3),
              ("q", float("nan"), lib.GIMBAL_MEKF_REJECT_Q)]
-    n = ffi.sizeof("gimbal_state") // ffi.sizeof("gimbal_real")
     for name, bad, flag in cases:
         for k in range(30):
             still()
             getattr(sens, name)[1] = bad
             assert lib.gimbal_mekf_step(st, p, sens, out) & flag
-            assert np.all(np.isfinite(_struct_to_array(ffi, st, n)))
+            assert np.all(np.isfinite(_struct_to_array(ffi, st, "gimbal_state")))
         still()
-        sens.valid = lib.GIMBAL_VALID_ALL & ~(1 << ["omega0", "acc0", "omega3", "acc3",
-                                                    "q"].index(name))
+        sens.valid = lib.GIMBAL_VALID_ALL & ~valid_mask([name])
         assert lib.gimbal_mekf_step(st, p, sens, out) & flag
     # both gyros gone: coasting, still finite
     still()
@@ -242,7 +237,6 @@ def unpack_R(r):
 
 def _harness(params, real, tmp):
     spec = build_spec(params)
-    from gimbalgen.codegen.render import render_variant
     files = render_variant(spec, real)
     d = tmp / real
     d.mkdir(parents=True, exist_ok=True)
@@ -263,10 +257,10 @@ def _harness(params, real, tmp):
 def test_ten_minutes_in_float(model, params, tmp_path):
     """600,000 steps through the float C: P stays symmetric positive definite (packed storage
     keeps it symmetric), |r0| within 1e-6 of 1, the whole attitude within 0.01 deg of the double
-    C (issue 4), on two power-ups (sensor seeds) of the same motion. What makes it: the attitude
-    error taken in the inertial frame (the yaw's large variance on a coordinate of its own, not
-    mixed into the tilt's), and the per-tick rotation accumulated in small quantities, folded into
-    r0 once per window (a unit quaternion rounded every tick walks off by ~0.06 deg)."""
+    C, on two power-ups (sensor seeds) of the same motion. What makes it: the attitude error
+    taken in the inertial frame (the yaw's large variance on a coordinate of its own, not mixed
+    into the tilt's), and the per-tick rotation accumulated in small quantities, folded into r0
+    once per window (docs/mekf.md)."""
     n, every = 600_000, 1000
     t = np.arange(n) * params.controller.Ts - 2.0
     truth = open_loop_truth(model, get_scenario("paper"), t)
@@ -300,32 +294,32 @@ def test_ten_minutes_in_float(model, params, tmp_path):
 
 @pytest.fixture(scope="module")
 def paper_mekf(model):
-    from gimbalgen.report import simulate_estimators
     return simulate_estimators(model, get_scenario("paper"))
 
 
 def test_estimator_accuracy_in_the_paper_scenario(paper_mekf):
-    """Issue 4's targets on the default sensor seed: horizontal RMS <= 0.1 deg, max <= 0.3 deg;
-    and far better than the Mahony filter of the usual open-source firmware."""
+    """The estimator's targets on the default sensor seed: horizontal RMS <= 0.1 deg, max
+    <= 0.3 deg; far better than the Mahony filter of the usual open-source firmware, on both
+    measures. (Against IMU0 alone, both IMUs win on average over power-ups, not on every one:
+    test_camera_targets_over_power_ups.)"""
     e = paper_mekf["estimators"]
     assert e["mekf"]["horizontal_rms_deg"] <= 0.1
     assert e["mekf"]["horizontal_max_deg"] <= 0.3
-    assert e["mekf"]["horizontal_rms_deg"] < e["mekf_imu0_only"]["horizontal_max_deg"]
     assert 10 * e["mekf"]["horizontal_rms_deg"] < e["mahony_imu0"]["horizontal_rms_deg"]
+    assert 10 * e["mekf"]["horizontal_max_deg"] < e["mahony_imu0"]["horizontal_max_deg"]
 
 
 def test_both_imus_over_power_ups(model, paper_mekf):
     """Over 8 power-ups (turn-on biases and noise per seed) on the paper motion: the accuracy
-    targets hold on every seed, and the second IMU pays where issue 4 says it must: the drift
-    about the vertical is several times smaller (IMU3 through the encoders observes IMU0's
-    vertical bias once the joints move).
+    targets hold on every seed, and the second IMU pays where it must: the drift about the
+    vertical is several times smaller (IMU3 through the encoders observes IMU0's vertical bias
+    once the joints move).
 
     Not asserted, because not reached on every power-up: a lower horizontal RMS than IMU0 only.
     Both IMUs are ahead on average (asserted on closed loops in
-    test_camera_targets_over_power_ups; README: 0.037 against 0.057 deg over the closed-loop
-    seeds 1-8, 23 of 32 offline power-ups), not on each: where IMU0's own turn-on biases are tiny,
-    IMU0 alone is ahead."""
-    from gimbalgen.estsim import offline_monte_carlo
+    test_camera_targets_over_power_ups; the offline comparison over 32 power-ups is in
+    docs/results.md), not on each: where IMU0's own turn-on biases are tiny, IMU0 alone is
+    ahead."""
     mc = offline_monte_carlo(model, paper_mekf["series"]["run"], range(1, 9))
     assert max(r["horizontal_rms_deg"] for r in mc["mekf"]) <= 0.1
     assert max(r["horizontal_max_deg"] for r in mc["mekf"]) <= 0.3
@@ -334,7 +328,7 @@ def test_both_imus_over_power_ups(model, paper_mekf):
 
 
 def test_camera_with_everything_real(paper_mekf):
-    """Issue 4's camera targets with the tuned 10 Hz loop and the handle-rotation feedforward
+    """The camera targets with the tuned 10 Hz loop and the handle-rotation feedforward
     (the defaults): alpha and beta within 0.3 deg, jitter above 1 Hz <= 0.02 deg RMS on every
     angle; finite drift, no flag but the (expected) first-tick one."""
     cam = paper_mekf["proposed_mekf"]
@@ -348,11 +342,8 @@ def test_camera_with_everything_real(paper_mekf):
 def test_camera_targets_over_power_ups(model):
     """The same targets on four more power-ups (sensor seeds 1-4: other turn-on biases, noise);
     and on these closed loops the two-IMU estimate of r_I^0 beats the same filter on IMU0 alone
-    horizontally, on average over the power-ups (RMS and max: measured 0.036 against 0.055 deg
-    RMS, 0.064 against 0.097 max). Not on each: where IMU0's own turn-on biases are tiny, IMU0
-    alone is ahead (seed 1 here; the default seed, README)."""
-    from gimbalgen.estsim import estimator_errors, run_closed_loop_mekf, run_mekf_offline
-    from gimbalgen.estsim import summarise_camera
+    horizontally, on average over the power-ups (RMS and max). Not on each: where IMU0's own
+    turn-on biases are tiny, IMU0 alone is ahead (seed 1 here, and the default seed)."""
     est = {"both": [], "imu0": []}
     for seed in range(1, 5):
         run = run_closed_loop_mekf(model, get_scenario("paper"), seed=seed)
@@ -371,7 +362,6 @@ def test_camera_targets_over_power_ups(model):
 def test_the_published_law_misses_the_jitter_target(model, paper_mekf):
     """Why the rotational feedforward: the same run with eq. (21) as published (rot_ff = 0 at run
     time) leaves the 1.0-1.3 Hz handle rotation in the camera, several times the jitter."""
-    from gimbalgen.estsim import run_closed_loop_mekf, summarise_camera
     cam0 = summarise_camera(run_closed_loop_mekf(model, get_scenario("paper"), rot_ff=0.0))
     j0, j1 = cam0["jitter_rms_deg"], paper_mekf["proposed_mekf"]["jitter_rms_deg"]
     assert j0["alpha"] > 0.02
@@ -387,7 +377,6 @@ def test_both_gyros_halve_the_attitude_noise(model, params):
     alone N_g sqrt(t). 12 seeded power-ups of 20 s. (With the accelerometers on, the position
     bound corrects the tilt, and through the noise of the horizontal specific force it also
     nudges the yaw on a still handle.)"""
-    from gimbalgen.estsim import attitude_error_inertial, run_mekf_offline
     n, g = 20_000, params.gravity
     q = np.array([0.3, -0.2, 0.5])
     R03 = np.array(kin.numeric(kin.quat_rotmat(kin.r03(q))))
@@ -411,10 +400,9 @@ def test_angular_acceleration_tracking(model, paper_mekf):
     """The estimate of domega_0 the rotational feedforward uses (docs/mekf.md), against the
     scenario's exact one: below 5 Hz (where the feedforward acts) within 2 % of the signal, and a
     broadband noise of well under 1 rad/s^2 RMS from the gyro's white noise."""
-    from gimbalgen.estsim import jitter_rms, run_mekf_offline
     run = paper_mekf["series"]["run"]
     sc = get_scenario("paper")
-    out = run_mekf_offline(model, run.sensors, valid_mask(VALID_BITS), outputs=True)
+    out = run_mekf_offline(model, run.sensors, valid_mask(abi.ALL_SENSORS), outputs=True)
     sel = run.t >= 0
     true = np.array([kin.numeric(sc.base(t)[2]) for t in run.t[sel]])
     err = out["domega0"][sel] - true
@@ -429,7 +417,6 @@ def test_jitter_rms_is_the_content_above_the_cut():
     and a ramp (a drift) leak little above the cut (the mirrored extension has no jump at the
     ends, only a kink: a 2 deg ramp reads 0.003 deg, where the plain periodic extension would
     read its sawtooth's 0.15 deg). The leak only ever adds: the figure errs on the safe side."""
-    from gimbalgen.estsim import jitter_rms
     t = np.arange(10000) * 1e-3
     hi = 0.03 * np.sin(2 * np.pi * 2.3 * t)
     lo = 0.5 * np.sin(2 * np.pi * 0.3 * t)
@@ -442,8 +429,6 @@ def test_jitter_rms_is_the_content_above_the_cut():
 
 
 def test_estimator_parameters_are_in_the_params_struct(params):
-    from gimbalgen.codegen.spec import RUNTIME_FIELDS
-    from gimbalgen.mekf import N_EST
-    assert len(runtime_vector(params)) == N_CTRL_RT
+    assert len(runtime_vector(params)) == N_RUNTIME
     assert len(estimator_vector(params)) == N_EST
-    assert sum(k for _, k, _ in RUNTIME_FIELDS) == N_CTRL_RT + N_EST
+    assert abi.PARAMS.n_reals() == N_RUNTIME + N_EST

@@ -1,4 +1,4 @@
-"""The paper scenario end to end (section 4 of the paper; issue 2, section 7)."""
+"""The paper scenario end to end (section 4 of the paper)."""
 import json
 import subprocess
 import sys
@@ -6,7 +6,8 @@ import sys
 import numpy as np
 import pytest
 
-from gimbalgen.report import simulate_paper
+from gimbalgen.kinematics import numeric
+from gimbalgen.studies.paper import simulate_paper
 from gimbalgen.scenario import get_scenario
 
 
@@ -63,7 +64,6 @@ def test_scenario_amplitudes(paper):
     _, res = paper
     sc = get_scenario("paper")
     t = res["proposed"].log["t"]
-    from gimbalgen.kinematics import numeric
     base = [sc.base(tt) for tt in t[::20]]
     acc = np.array([numeric(b[5]) for b in base])
     w0 = np.array([numeric(b[1]) for b in base])

@@ -1,9 +1,11 @@
-"""Software in the loop: the generated C controller drives the full plant (issue 3, section 4)."""
+"""Software in the loop: the generated C controller drives the full plant (section 4)."""
 import numpy as np
 import pytest
 
 from gimbalgen.scenario import get_scenario
-from gimbalgen.sim import paper_variants, run_closed_loop, run_closed_loop_c
+from gimbalgen.sil import run_closed_loop_c
+from gimbalgen.sim import run_closed_loop
+from gimbalgen.studies.variants import paper_variants
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,5 @@
 """Code generation: spec (what), printer (how one SX Function reads in C), render (templates)."""
 from .render import compare_trees, render_variant, write_tree
-from .spec import ABI_VERSION, GenSpec, build_spec
+from .spec import GenSpec, build_spec
 
-__all__ = ["build_spec", "GenSpec", "render_variant", "write_tree", "compare_trees", "ABI_VERSION"]
+__all__ = ["build_spec", "GenSpec", "render_variant", "write_tree", "compare_trees"]

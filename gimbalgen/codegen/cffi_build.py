@@ -1,7 +1,9 @@
-"""Build the generated C as a Python extension with cffi (API mode), for tests and SIL runs.
+"""The generated C as a Python extension (cffi, API mode), for the tests and the simulations.
 
-The cdef is written from the same spec the templates render, so it cannot drift from the header;
-cffi's API mode then checks every struct layout against the real header with the C compiler.
+The cdef is made from :mod:`gimbalgen.abi` (structs, flags, entry points) and from the spec (the
+public kernels), the same tables the header is rendered from; cffi's API mode then checks every
+declaration against the real header with the C compiler. :func:`view` gives numpy views of the
+structs with the dtypes of the same description.
 """
 from __future__ import annotations
 
@@ -10,73 +12,40 @@ import importlib.util
 import sys
 from pathlib import Path
 
-from .spec import RUNTIME_FIELDS, GenSpec
+import cffi
+import numpy as np
 
-__all__ = ["cdef_text", "build_extension"]
+from .. import abi
+from ..jit import cache_dir
+from .render import render_variant
+from .spec import GenSpec, build_spec
+
+__all__ = ["cdef_text", "build_extension", "load_generated", "view", "reals"]
 
 
-def _struct(name, fields):
-    body = "\n".join(f"  gimbal_real {n}{f'[{k}]' if k > 1 else ''};" for n, k, *_ in fields)
-    return f"typedef struct {{\n{body}\n}} {name};"
+def _struct(s: abi.Struct) -> str:
+    body = "\n".join(f"  {f.c_type} {f.declarator};" for f in s.fields)
+    return f"typedef struct {{\n{body}\n}} {s.name};"
 
 
 def cdef_text(spec: GenSpec, real: str) -> str:
-    from ..mekf import OUTPUT_FIELDS, STATE_FIELDS
-    proto = [(k, f"void {k.name}({k.c_signature()});") for k in spec.kernels if k.public]
-    kern = [t for k, t in proto if "gimbal_state" not in t]
-    kern_est = [t for k, t in proto if "gimbal_state" in t]      # after the estimator types
-    text = f"""
-typedef {real} gimbal_real;
-{_struct("gimbal_params", RUNTIME_FIELDS)}
-void gimbal_params_default(gimbal_params *p);
-typedef struct {{
-  gimbal_real q[3], dq[3]; gimbal_real r0[4]; gimbal_real acc0[3]; gimbal_real omega3[3];
-  gimbal_real r3d[4], omega3d[3]; gimbal_real omega0[3]; gimbal_real domega0[3];
-}} gimbal_ctrl_input;
-typedef struct {{
-  gimbal_real tau[3], tau_ff[3], tau_fb[3]; uint32_t status;
-}} gimbal_ctrl_output;
-#define GIMBALGEN_ABI_VERSION ...
-#define GIMBAL_STATUS_SATURATED ...
-#define GIMBAL_STATUS_SINGULAR ...
-#define GIMBAL_STATUS_NONFINITE ...
-#define GIMBAL_STATUS_NONUNIT ...
-int gimbal_ctrl_step(const gimbal_params *p, const gimbal_ctrl_input *in, gimbal_ctrl_output *out);
-{chr(10).join(kern)}
-"""
-    if spec.has_estimator:
-        outs = "\n".join(f"  gimbal_real {n}[{k}];" for n, k in OUTPUT_FIELDS)
-        flags = "\n".join(f"#define {n} ..." for n in (
-            "GIMBAL_VALID_OMEGA0", "GIMBAL_VALID_ACC0", "GIMBAL_VALID_OMEGA3", "GIMBAL_VALID_ACC3",
-            "GIMBAL_VALID_Q", "GIMBAL_VALID_ALL", "GIMBAL_MEKF_REJECT_OMEGA0",
-            "GIMBAL_MEKF_REJECT_ACC0", "GIMBAL_MEKF_REJECT_OMEGA3", "GIMBAL_MEKF_REJECT_ACC3",
-            "GIMBAL_MEKF_REJECT_Q", "GIMBAL_MEKF_COASTING", "GIMBAL_MEKF_REINIT",
-            "GIMBAL_STATUS_BAD_SETPOINT"))
-        text += f"""
-typedef struct {{
-  gimbal_real omega0[3], acc0[3], omega3[3], acc3[3], q[3]; uint32_t valid;
-}} gimbal_sensors;
-typedef struct {{ gimbal_real r3d[4], omega3d[3]; }} gimbal_setpoint;
-typedef struct {{
-{outs}
-  uint32_t status;
-}} gimbal_mekf_output;
-{_struct("gimbal_state", STATE_FIELDS)}
-{flags}
-void gimbal_state_init(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *first);
-int gimbal_mekf_step(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *in,
-                     gimbal_mekf_output *out);
-int gimbal_step(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *in,
-                const gimbal_setpoint *sp, gimbal_ctrl_output *out);
-{chr(10).join(kern_est)}
-"""
-    return text
+    """Everything gimbal.h declares for this spec, as a cffi cdef."""
+    est = spec.has_estimator
+    parts = [f"typedef {real} gimbal_real;", "#define GIMBALGEN_ABI_VERSION ...",
+             "#define GIMBAL_STATUS_OK ..."]
+    parts += [_struct(s) for s in abi.STRUCTS if est or not s.estimator]
+    parts += [f"#define {f.name} ..." for _, flags, e in abi.FLAG_GROUPS if est or not e
+              for f in flags]
+    if est:
+        parts.append("#define GIMBAL_VALID_ALL ...")
+    parts += [f.prototype for f in abi.FUNCTIONS if est or not f.estimator]
+    parts += [f"void {k.name}({k.c_signature()});" for k in spec.kernels if k.public]
+    return "\n".join(parts) + "\n"
 
 
 def build_extension(spec: GenSpec, gen_dir: Path, real: str, build_dir: Path,
                     opt: str = "-O2"):
     """Compile ``gen_dir/real/gimbal.c`` into a cffi module and import it (cached by content)."""
-    import cffi
     src_dir = (gen_dir / real).resolve()
     cdef = cdef_text(spec, real)
     key = hashlib.sha256((cdef + (src_dir / "gimbal.c").read_text()
@@ -105,10 +74,7 @@ def build_extension(spec: GenSpec, gen_dir: Path, real: str, build_dir: Path,
 def load_generated(params, real: str):
     """Render the C for ``params`` (``real`` precision), compile it with cffi and import it.
 
-    Rendering costs ~0.1 s; the library is cached by content under the gimbalgen cache."""
-    from ..jit import cache_dir
-    from .render import render_variant
-    from .spec import build_spec
+    The library is cached by the content of the rendered files under the gimbalgen cache."""
     spec = build_spec(params)
     files = render_variant(spec, real)
     key = hashlib.sha256("".join(files[k] for k in sorted(files)).encode()).hexdigest()[:12]
@@ -119,3 +85,24 @@ def load_generated(params, real: str):
         if not (d / name).exists():
             (d / name).write_text(text)
     return build_extension(spec, root, real, cache_dir() / "cffi")
+
+
+def _real(ffi) -> str:
+    return "float" if ffi.sizeof("gimbal_real") == 4 else "double"
+
+
+def view(ffi, ptr, struct: str) -> np.ndarray:
+    """A 0-d numpy view of the struct behind the cffi pointer ``ptr``, fields by name
+    (``view(ffi, st, "gimbal_state")["P"]``), with the dtype of :mod:`gimbalgen.abi`."""
+    dt = abi.struct(struct).dtype(_real(ffi))
+    if ffi.sizeof(struct) != dt.itemsize:
+        raise TypeError(f"{struct}: the library's size {ffi.sizeof(struct)} is not the "
+                        f"description's {dt.itemsize}")
+    return np.frombuffer(ffi.buffer(ptr), dtype=dt).reshape(())
+
+
+def reals(ffi, ptr, struct: str) -> np.ndarray:
+    """The struct's real fields as one flat view, in the order of its real vector."""
+    s = abi.struct(struct)
+    dt = np.float32 if _real(ffi) == "float" else np.float64
+    return np.frombuffer(ffi.buffer(ptr), dtype=dt, count=s.n_reals())

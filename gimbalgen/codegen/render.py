@@ -1,35 +1,37 @@
-"""Render a :class:`GenSpec` to C through the Jinja2 templates in ``templates/c``.
+"""Render a :class:`GenSpec` to C through the Jinja2 templates (``templates/c``).
 
 No algebra happens here (the kernels' statements come from :mod:`printer`), and nothing touches
 the text after rendering. Output is byte-for-byte deterministic: no timestamps, no paths, only
-the versions and the parameter file's name and hash in the banner.
+the versions and the parameter file's name and hash in the banner. The struct and flag
+declarations come from :mod:`gimbalgen.abi`.
+
+The templates are the repository's top-level ``templates/`` folder, which the package maps to
+``gimbalgen.templates``: in a checkout (editable install) and inside a wheel alike.
 """
 from __future__ import annotations
 
 import difflib
+import importlib.resources
 import tempfile
+import textwrap
 from pathlib import Path
 
 import casadi as ca
 import jinja2
 
-from .. import __version__
+from .. import __version__, abi
 from .printer import DOUBLE, FLOAT, Precision, literal, print_body
-from .spec import RUNTIME_FIELDS, GenSpec
+from .spec import GenSpec, Kernel
 
-__all__ = ["templates_dir", "render_variant", "write_tree", "compare_trees", "PRECISIONS",
-           "UNIT_TOL"]
+__all__ = ["templates_dir", "render_variant", "write_tree", "compare_trees", "PRECISIONS"]
 
 PRECISIONS = {"float": FLOAT, "double": DOUBLE}
-UNIT_TOL = 1e-2            # quaternion inputs whose norm is off by more than this are rejected
 FILES = [("gimbal.h.j2", "gimbal.h"), ("gimbal.c.j2", "gimbal.c")]
+WIDTH = 100                 # columns of the generated comments
 
 
 def templates_dir() -> Path:
-    d = Path(__file__).resolve().parents[2] / "templates" / "c"
-    if not d.is_dir():
-        raise FileNotFoundError(f"templates not found at {d} (run from a gimbalgen checkout)")
-    return d
+    return Path(str(importlib.resources.files("gimbalgen.templates") / "c"))
 
 
 def _env() -> jinja2.Environment:
@@ -45,39 +47,118 @@ def _banner(template: str, spec: GenSpec, prec: Precision) -> str:
             " * Do not edit: regenerate with `gimbalgen generate`. */")
 
 
+def _comment(text: str) -> str:
+    """A C block comment, wrapped."""
+    lines = textwrap.wrap(text, WIDTH - 3)
+    if len(lines) == 1:
+        return f"/* {lines[0]} */"
+    return "\n".join(["/* " + lines[0]] + [" * " + ln for ln in lines[1:-1]]
+                     + [" * " + lines[-1] + " */"])
+
+
+def _struct_ctx(s: abi.Struct) -> dict:
+    width = max(len(f.c_type) + len(f.declarator) for f in s.fields)
+    return dict(doc=_comment(s.doc), fields=[
+        dict(c_type=f.c_type, declarator=f.declarator, doc=f.doc,
+             pad=1 + width - len(f.c_type) - len(f.declarator)) for f in s.fields])
+
+
+def _wrap(head: str, items: list[str], sep: str, tail: str, cont: str) -> str:
+    """head item sep item ... tail, broken before WIDTH columns; continuation lines start with
+    ``cont``."""
+    lines, line = [], head
+    for i, item in enumerate(items):
+        piece = item + (sep if i < len(items) - 1 else tail)
+        if len(line) + len(piece.rstrip()) > WIDTH and line.strip() != head.strip():
+            lines.append(line.rstrip())
+            line = cont
+        line += piece
+    return "\n".join(lines + [line])
+
+
+def _prototype(fn: abi.Function) -> str:
+    """The declaration, its arguments wrapped under the opening parenthesis."""
+    head = f"{fn.ret} {fn.name}("
+    return _wrap(head, fn.args.split(", "), ", ", ");", " " * len(head))
+
+
+def _flag_groups() -> list[dict]:
+    out = []
+    for title, flags, _ in abi.FLAG_GROUPS:
+        width = max(len(f.name) for f in flags)
+        out.append(dict(title=title, flags=[dict(name=f.name, bit=f.bit, comment=f.comment,
+                                                 pad=1 + width - len(f.name)) for f in flags]))
+    return out
+
+
+def _sensor_ctx(prec: Precision) -> tuple[list[dict], int]:
+    """The sanitised sensors in gimbal_sensors' order, each with its full-scale expression, and
+    the bit of the first REJECT flag (they follow the sensors' order)."""
+    names = abi.ALL_SENSORS
+    bits = [abi.flag(f"GIMBAL_MEKF_REJECT_{n.upper()}").bit_length() - 1 for n in names]
+    if bits != list(range(bits[0], bits[0] + len(names))):
+        raise ValueError("the GIMBAL_MEKF_REJECT_* bits must follow gimbal_sensors' order")
+    sensors = [dict(name=n, range=(f"p->{abi.SENSOR_RANGE[n]}" if abi.SENSOR_RANGE[n]
+                                   else literal(abi.Q_RANGE, prec))) for n in names]
+    return sensors, bits[0]
+
+
+def _kernel_ctx(k: Kernel, prec: Precision) -> dict:
+    body = print_body(k.function, k.input_refs(), k.output_refs(), prec, in_place=k.in_place)
+    return dict(name=k.name, doc=k.doc, public=k.public, signature=k.c_signature(),
+                in_place=k.in_place, body=body, uses_params=any("p->" in line for line in body),
+                has_params="gimbal_params *p" in k.c_signature())
+
+
+def _ctrl_call(spec: GenSpec, name: str) -> str:
+    """The call of a controller kernel from gimbal_ctrl_step: ``in->x`` for each array input."""
+    k = next(k for k in spec.kernels if k.name == name)
+    args = (["p"] + [f"in->{a.name}" for a in k.inputs if not a.is_param]
+            + ["out->tau", "out->tau_ff", "out->tau_fb", "singular"])
+    head = f"    {name}("
+    return _wrap(head, args, ", ", ");", " " * len(head))
+
+
+def _inputs_finite() -> str:
+    """gimbal_ctrl_step's condition: every input field finite."""
+    checks = [f"!all_finite(in->{f.name}, {f.length})" for f in abi.CTRL_INPUT.real_fields()]
+    return _wrap("  if (", checks, " || ", ") {", "      ")
+
+
 def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
     """File name -> text for one precision."""
     prec = PRECISIONS[real]
-    kernels = []
-    for k in spec.kernels:
-        body = print_body(k.function, k.input_refs(), k.output_refs(), prec, in_place=k.in_place)
-        kernels.append(dict(name=k.name, doc=k.doc, public=k.public, signature=k.c_signature(),
-                            in_place=k.in_place,
-                            body=body, uses_params=any("p->" in line for line in body),
-                            has_params="gimbal_params *p" in k.c_signature()))
-    width = max(len(n) + (len(str(s)) + 2 if s > 1 else 0) for n, s, _ in RUNTIME_FIELDS)
-    fields = [dict(name=n, size=s, comment=c,
-                   pad=1 + width - len(n) - (len(str(s)) + 2 if s > 1 else 0),
-                   vals=[literal(v, prec) for v in spec.defaults[n]])
-              for n, s, c in RUNTIME_FIELDS]
-    from ..mekf import STATE_FIELDS
-    sw = max(len(n) + (len(str(k)) + 2 if k > 1 else 0) for n, k, _ in STATE_FIELDS)
-    state_fields = [dict(name=n, size=k, comment=c,
-                         pad=1 + sw - len(n) - (len(str(k)) + 2 if k > 1 else 0))
-                    for n, k, c in STATE_FIELDS]
+    width = max(len(f.declarator) for f in abi.PARAMS.fields)
+    fields = [dict(name=f.name, size=f.length, comment=f.doc,
+                   pad=1 + width - len(f.declarator),
+                   vals=[literal(v, prec) for v in spec.defaults[f.name]])
+              for f in abi.PARAMS.real_fields()]
     # entries of gimbal_state checked for finiteness: r0 .. P, contiguous at its start
-    n_check = 0
-    for n, k, _ in STATE_FIELDS:
-        n_check += k
-        if n == "P":
-            break
+    check = abi.STATE.real_fields()[:[f.name for f in abi.STATE.real_fields()].index("P") + 1]
+    sensors, reject_bit0 = _sensor_ctx(prec)
+    unit_lo, unit_hi = (1 - abi.UNIT_TOL) ** 2, (1 + abi.UNIT_TOL) ** 2
     ctx = dict(real=real, fsuffix=prec.suffix, abi_version=spec.abi_version,
-               has_estimator=spec.has_estimator, state_fields=state_fields, n_check=n_check,
-               schedule=spec.schedule, one=literal(1.0, prec), q_range=literal(100.0, prec),
-               params_name=spec.params_name, fields=fields, kernels=kernels,
-               zero=literal(0.0, prec), unit_tol=f"{UNIT_TOL:g}",
-               unit_lo=literal((1 - UNIT_TOL) ** 2, prec),
-               unit_hi=literal((1 + UNIT_TOL) ** 2, prec))
+               has_estimator=spec.has_estimator, schedule=spec.schedule,
+               structs={s.name: _struct_ctx(s) for s in abi.STRUCTS},
+               flag_groups=_flag_groups(),
+               functions={f.name: dict(doc=_comment(f.doc), prototype=_prototype(f))
+                          for f in abi.FUNCTIONS},
+               valid_all=f"0x{abi.valid_mask(abi.ALL_SENSORS):X}u",
+               inputs_finite=_inputs_finite(),
+               ctrl_call=_ctrl_call(spec, "gimbal_ctrl_kernel"),
+               ctrl_paper_call=_ctrl_call(spec, "gimbal_ctrl_paper_kernel"),
+               sensors=sensors, reject_bit0=reject_bit0,
+               n_sens=abi.SENSORS.n_reals(), n_flags=len(abi.VALID_FLAGS),
+               use={n: i for i, n in enumerate(abi.ALL_SENSORS)},
+               n_check=sum(f.length for f in check),
+               state_finite_doc=_comment(
+                   f"1 if the state's {', '.join(f.name for f in check)} are all finite: x - x "
+                   "is 0 for finite x and NaN otherwise, and NaN survives the sum (cheaper than "
+                   "a classification per entry)."),
+               one=literal(1.0, prec), params_name=spec.params_name, fields=fields,
+               kernels=[_kernel_ctx(k, prec) for k in spec.kernels],
+               zero=literal(0.0, prec), unit_lo=literal(unit_lo, prec),
+               unit_hi=literal(unit_hi, prec))
     env = _env()
     return {out: env.get_template(tpl).render(banner=_banner(tpl, spec, prec), **ctx)
             for tpl, out in FILES}

@@ -13,38 +13,20 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from .. import abi
 from ..controller import controller_function, runtime_vector
-from ..mekf import (ESTIMATOR_FIELDS, N_EST, N_STATE, OUTPUT_FIELDS, SCHEDULE, STATE_FIELDS,
-                    estimator_vector, gimbal_step_function, mekf_functions)
+from ..mekf import (N_EST, N_FLAGS, N_SENSORS, N_STATE, SCHEDULE, estimator_vector,
+                    mekf_functions)
 from ..model import GimbalModel
 from ..params import Params
+from ..tick import gimbal_step_function
 
-__all__ = ["RUNTIME_FIELDS", "Arg", "Kernel", "GenSpec", "build_spec", "ABI_VERSION"]
-
-# Bump when the C API or the layout of a struct changes (firmware_c checks it).
-ABI_VERSION = 4
-
-# gimbal_params: (field, size, comment). Order = the runtime vector of controller.runtime_vector.
-RUNTIME_FIELDS = [
-    ("camera_mass", 1, "camera mass [kg]"),
-    ("camera_com", 3, "camera centre of gravity, frame 3 [m]"),
-    ("camera_inertia", 6, "camera inertia about its COG, frame 3: xx yy zz xy xz yz [kg m^2]"),
-    ("friction_viscous", 3, "viscous friction v_n, eq. (17) [N m s/rad]"),
-    ("friction_coulomb", 3, "Coulomb friction c_n, eq. (17) [N m]"),
-    ("friction_shape", 3, "tanh shape alpha_n, eq. (17) [s/rad]"),
-    ("lambda0", 3, "feedback gain Lambda0, eq. (22) [1/s^2]"),
-    ("lambda1", 3, "feedback gain Lambda1, eq. (22) [1/s]"),
-    ("tau_max", 3, "torque limit per joint [N m]"),
-    ("rot_ff", 1, "weight of the handle-rotation feedforward, 0: eq. (21) as published [-]"),
-] + ESTIMATOR_FIELDS
-N_CTRL_RT = 29     # the controller's part of gimbal_params (controller.runtime_vector)
+__all__ = ["Arg", "Kernel", "GenSpec", "build_spec"]
 
 
 def _param_refs(offset: int, size: int) -> list[str]:
-    """C expressions of nonzeros offset..offset+size-1 of the runtime vector."""
-    refs = [f"p->{name}" if n == 1 else f"p->{name}[{j}]"
-            for name, n, _ in RUNTIME_FIELDS for j in range(n)]
-    return refs[offset:offset + size]
+    """C expressions of entries offset..offset+size-1 of gimbal_params' real vector."""
+    return abi.PARAMS.c_refs("p")[offset:offset + size]
 
 
 @dataclass
@@ -101,7 +83,7 @@ class GenSpec:
     params_name: str
     kernels: list[Kernel]
     defaults: dict = field(default_factory=dict)    # field -> list of floats
-    abi_version: int = ABI_VERSION
+    abi_version: int = abi.ABI_VERSION
     has_estimator: bool = False
     schedule: dict = field(default_factory=dict)    # window phase -> kernel name
 
@@ -124,8 +106,8 @@ def _kernel_from(name, fn: ca.Function, args: list[Arg], out: list[Arg], doc, tr
 
 def build_spec(params: Params) -> GenSpec:
     model = GimbalModel(params)
-    cam = Arg("camera", 10, params_offset=0)
-    fric = Arg("friction", 9, params_offset=10)
+    cam = Arg("camera", 10, params_offset=abi.PARAMS.offset("camera_mass"))
+    fric = Arg("friction", 9, params_offset=abi.PARAMS.offset("friction_viscous"))
     q = Arg("q", 3, "joint angles q [rad]")
     r0 = Arg("r0", 4, "base attitude r_I^0 (w x y z)")
     K = [
@@ -144,7 +126,7 @@ def build_spec(params: Params) -> GenSpec:
     ]
     ctrl = controller_function(model)
     u_args = [Arg(n, ctrl.numel_in(i)) for i, n in enumerate(ctrl.name_in()[:-1])]
-    rt = Arg("rt", ctrl.numel_in(len(u_args)), params_offset=0)
+    rt = Arg("rt", ctrl.numel_in(len(u_args)), params_offset=abi.PARAMS.group_offset("controller"))
     K.append(_kernel_from("gimbal_ctrl_kernel", ctrl, u_args + [rt],
                           [Arg("tau", 3), Arg("tau_ff", 3), Arg("tau_fb", 3),
                            Arg("singular", 1)],
@@ -164,38 +146,29 @@ def build_spec(params: Params) -> GenSpec:
         K += _mekf_kernels(model)
     src = Path(params.source)
     sha = hashlib.sha256(src.read_bytes()).hexdigest() if src.exists() else "in-memory"
-    rv = runtime_vector(params)
-    rv = np.concatenate([rv, estimator_vector(params) if has_est else np.zeros(N_EST)])
-    defaults, k = {}, 0
-    for name, n, _ in RUNTIME_FIELDS:
-        defaults[name] = [float(x) for x in rv[k:k + n]]
-        k += n
-    return GenSpec(params, sha, src.name, K, defaults, ABI_VERSION, has_est,
+    rv = np.concatenate([runtime_vector(params),
+                         estimator_vector(params) if has_est else np.zeros(N_EST)])
+    defaults = {n: [float(x) for x in v] for n, v in abi.PARAMS.split(rv).items()}
+    return GenSpec(params, sha, src.name, K, defaults, abi.ABI_VERSION, has_est,
                    {ph: f"gimbal_{name}_kernel" for ph, name in SCHEDULE.items()})
-
-
-def _struct_refs(var: str, fields) -> list[str]:
-    return [f"{var}->{n}" if size == 1 else f"{var}->{n}[{j}]"
-            for n, size, *_ in fields for j in range(size)]
 
 
 def _mekf_kernels(model: GimbalModel) -> list[Kernel]:
     """The estimator kernels: state in place in a gimbal_state, outputs in gimbal_mekf_output."""
     f = mekf_functions(model)
     # The state is updated in place (the printer orders each write after the read it replaces).
-    st_in = Arg("state", N_STATE, refs=_struct_refs("s", STATE_FIELDS))
-    st = Arg("state_next", N_STATE, refs=_struct_refs("s", STATE_FIELDS))
-    sens = Arg("sens", 15)
-    flags = Arg("flags", 5)
-    est = Arg("est", N_EST, params_offset=N_CTRL_RT)
-    out = Arg("out", sum(n for _, n in OUTPUT_FIELDS), refs=_struct_refs("o", OUTPUT_FIELDS))
+    st_in = Arg("state", N_STATE, refs=abi.STATE.c_refs("s"))
+    st = Arg("state_next", N_STATE, refs=abi.STATE.c_refs("s"))
+    sens = Arg("sens", N_SENSORS)
+    flags = Arg("flags", N_FLAGS)
+    est = Arg("est", N_EST, params_offset=abi.PARAMS.group_offset("estimator"))
+    out = Arg("out", abi.MEKF_OUTPUT.n_reals(), refs=abi.MEKF_OUTPUT.c_refs("o"))
     flat = lambda r: ca.densify(ca.vec(r))   # noqa: E731  (state vectors are already flat)
-    sig_tick = ("gimbal_state *s, const gimbal_real sens[15], const gimbal_real flags[5], "
-                "const gimbal_params *p, gimbal_mekf_output *o")
+    samples = f"const gimbal_real sens[{N_SENSORS}], const gimbal_real flags[{N_FLAGS}]"
+    sig_tick = f"gimbal_state *s, {samples}, const gimbal_params *p, gimbal_mekf_output *o"
     K = [_kernel_from("gimbal_mekf_init_kernel", f["mekf_init"], [sens, flags, est], [st],
                       "MEKF initialisation from the first sample (docs/mekf.md).", flat, False,
-                      "gimbal_state *s, const gimbal_real sens[15], const gimbal_real flags[5], "
-                      "const gimbal_params *p"),
+                      f"gimbal_state *s, {samples}, const gimbal_params *p"),
          _kernel_from("gimbal_mekf_tick_kernel", f["mekf_tick"], [st_in, sens, flags, est],
                       [st, out], "MEKF tick: propagation and accumulation (docs/mekf.md).",
                       flat, False, sig_tick, in_place=True)]
@@ -212,17 +185,18 @@ def _mekf_kernels(model: GimbalModel) -> list[Kernel]:
                           "field is the base of the rotation accumulated since the last fold).",
                           flat, True, "const gimbal_state *s, gimbal_real r0[4]"))
     step = gimbal_step_function(model, f)
-    rt = Arg("rt", N_CTRL_RT, params_offset=0)
-    sp_r = Arg("r3d", 4, refs=[f"sp->r3d[{j}]" for j in range(4)])
-    sp_w = Arg("omega3d", 3, refs=[f"sp->omega3d[{j}]" for j in range(3)])
-    c_out = [Arg(n, 3, refs=[f"c->{n}[{j}]" for j in range(3)]) for n in ("tau", "tau_ff",
-                                                                         "tau_fb")]
+    rt = Arg("rt", abi.PARAMS.n_reals("controller"),
+             params_offset=abi.PARAMS.group_offset("controller"))
+    sp = abi.SETPOINT.c_refs("sp")
+    sp_r = Arg("r3d", 4, refs=sp[abi.SETPOINT.slice("r3d")])
+    sp_w = Arg("omega3d", 3, refs=sp[abi.SETPOINT.slice("omega3d")])
+    c = abi.CTRL_OUTPUT.c_refs("c")
+    c_out = [Arg(n, 3, refs=c[abi.CTRL_OUTPUT.slice(n)]) for n in ("tau", "tau_ff", "tau_fb")]
     K.append(_kernel_from(
         "gimbal_step_kernel", step, [st_in, sens, flags, rt, est, sp_r, sp_w],
         [st, out] + c_out + [Arg("singular", 1, refs=["singular[0]"])],
         "The 1 kHz tick in one graph: MEKF tick, then the controller (21)+(22).", flat, False,
-        "gimbal_state *s, const gimbal_real sens[15], const gimbal_real flags[5], "
-        "const gimbal_params *p, const gimbal_setpoint *sp, gimbal_mekf_output *o, "
-        "gimbal_ctrl_output *c, gimbal_real singular[1]", in_place=True))
+        f"gimbal_state *s, {samples}, const gimbal_params *p, const gimbal_setpoint *sp, "
+        "gimbal_mekf_output *o, gimbal_ctrl_output *c, gimbal_real singular[1]", in_place=True))
     return K
 

@@ -11,13 +11,22 @@ from __future__ import annotations
 
 import bisect
 import collections
+import re
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["M4Emulator", "bench_ctrl_step", "image_sizes", "linked_bytes"]
+from .. import abi
+from ..model import GimbalModel
+from ..params import load_params
+from ..scenario import get_scenario
+from ..sensors import SensorSim, open_loop_truth, sample_many
+from ..sim import loop_pieces, run_closed_loop
+from .variants import paper_variants
+
+__all__ = ["M4Emulator", "bench_ctrl_step", "bench_step", "image_sizes", "linked_bytes"]
 
 FLASH, FLASH_SIZE = 0x08000000, 1 << 20
 RAM, RAM_SIZE = 0x20000000, 128 << 10
@@ -38,6 +47,7 @@ class M4Emulator:
     """A Cortex-M4F running functions of an ELF image, one call at a time."""
 
     def __init__(self, elf_path: Path):
+        # unicorn and pyelftools are development dependencies ([dev]): imported where used
         from elftools.elf.elffile import ELFFile
         from unicorn import UC_ARCH_ARM, UC_HOOK_CODE, UC_MODE_MCLASS, UC_MODE_THUMB, Uc
         from unicorn.arm_const import UC_CPU_ARM_CORTEX_M4
@@ -97,15 +107,11 @@ class M4Emulator:
 
 def _ctrl_inputs(n: int, seed: int = 3):
     """Controller inputs sampled along the paper scenario (reference closed loop)."""
-    from .model import GimbalModel
-    from .params import load_params
-    from .scenario import get_scenario
-    from .sim import _pieces, paper_variants, run_closed_loop
     params = load_params()
     model = GimbalModel(params)
     sc = get_scenario("paper")
     res = run_closed_loop(model, sc, paper_variants(params)["proposed"])
-    _, sensors, _ = _pieces(model, sc)
+    _, sensors, _ = loop_pieces(model, sc)
     rng = np.random.default_rng(seed)
     steps = np.sort(rng.choice(len(res.log["t"]), size=n, replace=False))
     L = res.log
@@ -114,14 +120,8 @@ def _ctrl_inputs(n: int, seed: int = 3):
 
 
 def _param_offset(field: str) -> int:
-    """Byte offset of a gimbal_params field in the float build (all members are floats)."""
-    from .codegen.spec import RUNTIME_FIELDS
-    k = 0
-    for name, n, _ in RUNTIME_FIELDS:
-        if name == field:
-            return 4 * k
-        k += n
-    raise KeyError(field)
+    """Byte offset of a gimbal_params field in the float build."""
+    return abi.PARAMS.dtype("float").fields[field][1]
 
 
 def bench_ctrl_step(elf: Path, n_states: int = 50, rot_ff: float | None = None) -> dict:
@@ -159,7 +159,6 @@ def image_sizes(elf: Path, size_tool: str = "arm-none-eabi-size") -> dict:
 def linked_bytes(map_path: Path) -> dict:
     """Bytes the linker kept, by origin, from a GNU ld map file: the controller (gimbal.o),
     newlib's libm, and the rest (start-up, application, board, libc)."""
-    import re
     text = map_path.read_text()
     text = text[text.index("Linker script and memory map"):]
     pat = re.compile(r"^ (\.(?:text|rodata|data|bss)[^\s]*)\s*\n?\s+0x([0-9a-f]+)\s+0x([0-9a-f]+)"
@@ -180,10 +179,6 @@ def linked_bytes(map_path: Path) -> dict:
 def bench_step(elf: Path, n_ticks: int = 100) -> dict:
     """Instructions and stack of gimbal_mekf_step and gimbal_step per tick, over whole update
     windows of simulated sensor data (paper scenario, moving)."""
-    from .model import GimbalModel
-    from .params import load_params
-    from .scenario import get_scenario
-    from .sensors import SensorSim, open_loop_truth, sample_many
     params = load_params()
     model = GimbalModel(params)
     t = 3.0 + np.arange(n_ticks) * params.controller.Ts
@@ -191,16 +186,23 @@ def bench_step(elf: Path, n_ticks: int = 100) -> dict:
     emu = M4Emulator(elf)
     P, S, I, SP, O = SCRATCH, SCRATCH + 0x400, SCRATCH + 0x1000, SCRATCH + 0x1400, SCRATCH + 0x1800
     emu.call("gimbal_params_default", P)
-    emu.write(SP, np.array([np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0, 0, 0.1, 0],
-                           np.float32).tobytes())
-    valid = np.uint32(0x1F).tobytes()
+    sp = np.zeros((), abi.SETPOINT.dtype("float"))
+    sp["r3d"], sp["omega3d"] = [np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0], [0, 0.1, 0]
+    emu.write(SP, sp.tobytes())
+
+    def sample(z):
+        rec = np.zeros((), abi.SENSORS.dtype("float"))
+        for name, v in abi.SENSORS.split(z).items():
+            rec[name] = v
+        rec["valid"] = abi.valid_mask(abi.ALL_SENSORS)
+        return rec.tobytes()
     res = {}
     for fn, args in (("gimbal_mekf_step", (S, P, I, O)), ("gimbal_step", (S, P, I, SP, O))):
-        emu.write(I, sens[0].astype(np.float32).tobytes() + valid)
+        emu.write(I, sample(sens[0]))
         init = emu.call("gimbal_state_init", S, P, I)
         counts, stacks, per = [], [], collections.Counter()
         for z in sens:
-            emu.write(I, z.astype(np.float32).tobytes() + valid)
+            emu.write(I, sample(z))
             r = emu.call(fn, *args)
             counts.append(r.instructions)
             stacks.append(r.stack_bytes)

@@ -9,9 +9,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import kinematics as kin
+from .. import abi
+from .. import kinematics as kin
+from ..codegen.cffi_build import load_generated, reals
+from ..controller import CTRL_INPUTS, controller_function
+from ..model import GimbalModel
+from ..params import Params
 
-__all__ = ["ctrl_case", "ctrl_step_errors", "params_vector", "KINDS"]
+__all__ = ["ctrl_case", "ctrl_step_errors", "params_vector", "KINDS", "accuracy",
+           "format_accuracy"]
 
 KINDS = ("random", "singular", "flip", "zero_rates", "large_rates", "saturation")
 
@@ -52,26 +58,24 @@ def ctrl_case(model, rng, kind: str = "random", rng_base=None):
     return q, dq, r0, acc0, w3, r3d, w3d, w0, dw0
 
 
-def params_vector(p) -> np.ndarray:
-    """A gimbal_params struct (cffi) as the runtime vector, in RUNTIME_FIELDS order."""
-    from .codegen.spec import RUNTIME_FIELDS
-    vals = []
-    for name, k, _ in RUNTIME_FIELDS:
-        x = getattr(p, name)
-        vals += [float(x)] if k == 1 else [float(v) for v in x]
-    return np.array(vals)
+def params_vector(ffi, p, group: str | None = None) -> np.ndarray:
+    """A gimbal_params struct (cffi) as its real vector (or one group's: "controller" is the
+    controller graph's runtime vector), in double."""
+    v = reals(ffi, p, "gimbal_params").astype(float)
+    if group is None:
+        return v
+    k = abi.PARAMS.group_offset(group)
+    return v[k:k + abi.PARAMS.n_reals(group)]
 
 
 def ctrl_step_errors(model, lib, ffi, rng, kind: str = "random", n: int = 1000, rng_base=None
                      ) -> dict:
     """Errors of gimbal_ctrl_step's tau, tau_ff, tau_fb (relative to each output's scale over the
     set) and the largest absolute torque error [N m], on n cases of ``kind``."""
-    from .codegen.spec import N_CTRL_RT
-    from .controller import CTRL_INPUTS, controller_function
-    names = [nm for nm, _ in CTRL_INPUTS]
+    names = CTRL_INPUTS
     p = ffi.new("gimbal_params*")
     lib.gimbal_params_default(p)
-    rt = params_vector(p)[:N_CTRL_RT]
+    rt = params_vector(ffi, p, "controller")
     ref = controller_function(model)
     inp, out = ffi.new("gimbal_ctrl_input*"), ffi.new("gimbal_ctrl_output*")
     got, want = [], []
@@ -90,17 +94,15 @@ def ctrl_step_errors(model, lib, ffi, rng, kind: str = "random", n: int = 1000, 
     return res
 
 
-def main(draws: int = 8, real: str = "float") -> dict:
-    from .codegen.cffi_build import load_generated
-    from .model import GimbalModel
-    from .params import load_params
-    params = load_params()
+def accuracy(params: Params, draws: int = 8, real: str = "float") -> dict:
+    """ctrl_step_errors over ``draws`` seeds: per output, the least and the largest error."""
     model = GimbalModel(params)
     mod = load_generated(params, real)
     rows = [ctrl_step_errors(model, mod.lib, mod.ffi, np.random.default_rng(seed))
             for seed in range(draws)]
-    out = {k: {"min": min(r[k] for r in rows), "max": max(r[k] for r in rows)} for k in rows[0]}
-    print(f"gimbal_ctrl_step ({real}) vs reference, {draws} draws of 1,000 random states:")
-    for k, v in out.items():
-        print(f"  {k:7s} {v['min']:.2e} .. {v['max']:.2e}")
-    return out
+    return {k: {"min": min(r[k] for r in rows), "max": max(r[k] for r in rows)} for k in rows[0]}
+
+
+def format_accuracy(res: dict, draws: int, real: str) -> list[str]:
+    return ([f"gimbal_ctrl_step ({real}) vs reference, {draws} draws of 1,000 random states:"]
+            + [f"  {k:7s} {v['min']:.2e} .. {v['max']:.2e}" for k, v in res.items()])

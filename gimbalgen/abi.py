@@ -1,0 +1,376 @@
+"""The C interface of the generated code, declared once.
+
+Every struct of ``gimbal.h``, every field (name, C type, length, unit, meaning), every flag bit and
+the ABI version live here and nowhere else. The header's structs and flag macros are rendered from
+these tables (templates/c/gimbal.h.j2), the cffi cdef is made from them (codegen/cffi_build.py),
+and so are the numpy structured dtypes and the pack/split helpers that the model graphs, the
+simulation, the benches and the tests use to read and write the structs.
+
+Pure data and numpy: no CasADi, no cffi, so any layer may import it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ABI_VERSION", "UNIT_TOL", "Q_RANGE", "Field", "Struct", "Flag", "STRUCTS", "struct",
+           "PARAMS", "CTRL_INPUT", "CTRL_OUTPUT", "SENSORS", "SETPOINT", "MEKF_OUTPUT", "STATE",
+           "STATUS_FLAGS", "VALID_FLAGS", "MEKF_FLAGS", "FLAG_GROUPS", "flag", "valid_mask",
+           "SENSOR_RANGE", "IMU0_ONLY", "ALL_SENSORS", "C_TYPES", "Function", "FUNCTIONS",
+           "N_ERR", "N_P"]
+
+# Bumped whenever the C API or the layout of a struct changes (firmware_c checks it).
+ABI_VERSION = 5
+
+# Quaternion inputs whose squared norm is outside (1 -+ UNIT_TOL)^2 are rejected.
+UNIT_TOL = 1e-2
+# Encoder samples beyond this magnitude are rejected [rad] (a wrapped or garbage reading).
+Q_RANGE = 100.0
+
+C_TYPES = {"real": "gimbal_real", "uint32": "uint32_t"}
+
+
+@dataclass(frozen=True)
+class Field:
+    name: str
+    length: int = 1
+    unit: str = ""
+    comment: str = ""
+    ctype: str = "real"         # "real" (gimbal_real) or "uint32" (uint32_t)
+    group: str = ""             # gimbal_params: which kernels read it ("controller", "estimator")
+
+    @property
+    def c_type(self) -> str:
+        return C_TYPES[self.ctype]
+
+    @property
+    def declarator(self) -> str:
+        return self.name + (f"[{self.length}]" if self.length > 1 else "")
+
+    @property
+    def doc(self) -> str:
+        """The field's comment with its unit, as the header prints it."""
+        return f"{self.comment} [{self.unit}]" if self.unit else self.comment
+
+
+@dataclass(frozen=True)
+class Struct:
+    """A C struct: its real fields first (the kernels address them as one vector), then at most
+    a few uint32_t words (status, valid bits)."""
+    name: str
+    doc: str
+    fields: tuple[Field, ...]
+    estimator: bool = False     # declared only when the parameter file has an estimator
+
+    def __post_init__(self):
+        kinds = [f.ctype for f in self.fields]
+        if "uint32" in kinds and "real" in kinds[kinds.index("uint32"):]:
+            raise ValueError(f"{self.name}: real fields must precede the integer words")
+
+    def field(self, name: str) -> Field:
+        for f in self.fields:
+            if f.name == name:
+                return f
+        raise KeyError(f"{self.name} has no field {name!r}")
+
+    def real_fields(self, group: str | None = None) -> tuple[Field, ...]:
+        return tuple(f for f in self.fields if f.ctype == "real"
+                     and (group is None or f.group == group))
+
+    def n_reals(self, group: str | None = None) -> int:
+        """Number of gimbal_real entries (of one group of gimbal_params)."""
+        return sum(f.length for f in self.real_fields(group))
+
+    def offset(self, name: str) -> int:
+        """Index of a real field's first entry in the struct's real vector."""
+        k = 0
+        for f in self.real_fields():
+            if f.name == name:
+                return k
+            k += f.length
+        raise KeyError(f"{self.name} has no real field {name!r}")
+
+    def slice(self, name: str) -> slice:
+        k = self.offset(name)
+        return slice(k, k + self.field(name).length)
+
+    def group_offset(self, group: str) -> int:
+        """Index of the first entry of a group (the groups of gimbal_params are contiguous)."""
+        return self.offset(self.real_fields(group)[0].name)
+
+    def split(self, vec, group: str | None = None) -> dict:
+        """Name -> the slice of ``vec`` (the struct's, or one group's, real vector): works on
+        numpy arrays and CasADi expressions alike."""
+        out, k = {}, 0
+        for f in self.real_fields(group):
+            out[f.name] = vec[k:k + f.length]
+            k += f.length
+        return out
+
+    def pack(self, values: dict, group: str | None = None) -> np.ndarray:
+        """The real vector from name -> value (every field of the struct or group)."""
+        fields = self.real_fields(group)
+        missing = [f.name for f in fields if f.name not in values]
+        extra = set(values) - {f.name for f in fields}
+        if missing or extra:
+            raise KeyError(f"{self.name}: missing {missing}, unknown {sorted(extra)}")
+        parts = []
+        for f in fields:
+            v = np.atleast_1d(np.asarray(values[f.name], float)).ravel()
+            if v.size != f.length:
+                raise ValueError(f"{self.name}.{f.name}: {v.size} values, expected {f.length}")
+            parts.append(v)
+        return np.concatenate(parts)
+
+    def c_refs(self, var: str, group: str | None = None) -> list[str]:
+        """C expressions of the real entries, e.g. ``p->camera_com[1]``, in vector order."""
+        return [f"{var}->{f.name}" if f.length == 1 else f"{var}->{f.name}[{j}]"
+                for f in self.real_fields(group) for j in range(f.length)]
+
+    def dtype(self, real: str) -> np.dtype:
+        """numpy structured dtype with the C layout of the ``real`` ("float"/"double") build."""
+        fmt = {"real": np.float32 if real == "float" else np.float64, "uint32": np.uint32}
+        return np.dtype([(f.name, fmt[f.ctype], (f.length,)) if f.length > 1
+                         else (f.name, fmt[f.ctype]) for f in self.fields], align=True)
+
+
+@dataclass(frozen=True)
+class Flag:
+    name: str
+    bit: int
+    comment: str
+
+    @property
+    def mask(self) -> int:
+        return 1 << self.bit
+
+
+R = Field   # brevity in the tables below
+
+PARAMS = Struct("gimbal_params", "Runtime parameters: re-tune for another camera without "
+                "regenerating; the gimbal frames p1-p3 are folded into the code.", (
+    R("camera_mass", 1, "kg", "camera mass", group="controller"),
+    R("camera_com", 3, "m", "camera centre of gravity, frame 3", group="controller"),
+    R("camera_inertia", 6, "kg m^2", "camera inertia about its COG, frame 3: xx yy zz xy xz yz",
+      group="controller"),
+    R("friction_viscous", 3, "N m s/rad", "viscous friction v_n, eq. (17)", group="controller"),
+    R("friction_coulomb", 3, "N m", "Coulomb friction c_n, eq. (17)", group="controller"),
+    R("friction_shape", 3, "s/rad", "tanh shape alpha_n, eq. (17)", group="controller"),
+    R("lambda0", 3, "1/s^2", "feedback gain Lambda0, eq. (22)", group="controller"),
+    R("lambda1", 3, "1/s", "feedback gain Lambda1, eq. (22)", group="controller"),
+    R("tau_max", 3, "N m", "torque limit per joint", group="controller"),
+    R("rot_ff", 1, "-", "weight of the handle-rotation feedforward, 0: eq. (21) as published",
+      group="controller"),
+    R("imu0_position", 3, "m", "IMU0 position, frame 0", group="estimator"),
+    R("imu3_position", 3, "m", "IMU3 position, frame 3", group="estimator"),
+    R("gyro_noise", 1, "rad/s/sqrt(Hz)", "gyro noise density", group="estimator"),
+    R("gyro_bias_rw", 1, "rad/s/sqrt(s)", "gyro bias random walk", group="estimator"),
+    R("accel_noise", 1, "m/s^2/sqrt(Hz)", "accelerometer noise density", group="estimator"),
+    R("accel_model_noise", 1, "m/s^2/sqrt(Hz)", "unmodelled acceleration (lever arms)",
+      group="estimator"),
+    R("handle_position_sigma", 1, "m", "bound on the handle's excursion", group="estimator"),
+    R("accel_inflation", 1, "s^2", "growth of the bound with |f - R^T (-g_I)|",
+      group="estimator"),
+    R("rate_inflation", 1, "m s^2", "growth of the bound with |omega|^2", group="estimator"),
+    R("motion_release_tau", 1, "s", "release time constant of the grown bound",
+      group="estimator"),
+    R("dq_filter_tau", 1, "s", "encoder differentiator time constant", group="estimator"),
+    R("domega_bandwidth", 1, "Hz", "bandwidth of the base angular-acceleration tracking loop",
+      group="estimator"),
+    R("init_tilt_sigma", 1, "rad", "initial tilt std", group="estimator"),
+    R("init_bias_sigma", 1, "rad/s", "initial gyro bias std", group="estimator"),
+    R("init_velocity_sigma", 1, "m/s", "initial handle velocity std", group="estimator"),
+    R("gyro_range", 1, "rad/s", "gyro full scale: larger samples are rejected",
+      group="estimator"),
+    R("accel_range", 1, "m/s^2", "accelerometer full scale: larger samples are rejected",
+      group="estimator"),
+    R("encoder_resolution", 1, "rad", "encoder step", group="estimator"),
+))
+
+CTRL_INPUT = Struct("gimbal_ctrl_input", "Inputs of one controller step (gimbal_ctrl_step).", (
+    R("q", 3, "rad", "encoder angles"),
+    R("dq", 3, "rad/s", "joint rates"),
+    R("r0", 4, "", "estimated base attitude r_I^0 (w x y z)"),
+    R("acc0", 3, "m/s^2", "IMU0 specific force at the joint-axes intersection, frame 0 "
+      "(+g up at rest)"),
+    R("omega3", 3, "rad/s", "camera rate omega_3^{I3}, frame 3"),
+    R("r3d", 4, "", "desired camera attitude r_{I,d}^3 (w x y z)"),
+    R("omega3d", 3, "rad/s", "desired camera rate, frame 3"),
+    R("omega0", 3, "rad/s", "base rate omega_0^{I0}, frame 0"),
+    R("domega0", 3, "rad/s^2", "its time derivative, frame 0"),
+))
+
+CTRL_OUTPUT = Struct("gimbal_ctrl_output", "Outputs of a controller step.", (
+    R("tau", 3, "N m", "motor torques, saturated to tau_max"),
+    R("tau_ff", 3, "N m", "feedforward part, eq. (21) (+ rot_ff tau_rot)"),
+    R("tau_fb", 3, "N m", "feedback part, eq. (22)"),
+    R("status", 1, "", "GIMBAL_STATUS_* flags (and GIMBAL_MEKF_* from gimbal_step)",
+      ctype="uint32"),
+))
+
+SENSORS = Struct("gimbal_sensors", "Raw sensor samples of one tick. valid: one bit per sensor "
+                 "(GIMBAL_VALID_*); a sample whose bit is clear, or that is non-finite or beyond "
+                 "full scale, is rejected.", (
+    R("omega0", 3, "rad/s", "IMU0 (handle) gyro, frame 0"),
+    R("acc0", 3, "m/s^2", "IMU0 specific force, frame 0"),
+    R("omega3", 3, "rad/s", "IMU3 (camera mount) gyro, frame 3"),
+    R("acc3", 3, "m/s^2", "IMU3 specific force, frame 3"),
+    R("q", 3, "rad", "encoders"),
+    R("valid", 1, "", "GIMBAL_VALID_* bits", ctype="uint32"),
+), estimator=True)
+
+SETPOINT = Struct("gimbal_setpoint", "The operator's set-point.", (
+    R("r3d", 4, "", "desired camera attitude r_{I,d}^3 (w x y z)"),
+    R("omega3d", 3, "rad/s", "desired camera rate, frame 3"),
+), estimator=True)
+
+MEKF_OUTPUT = Struct("gimbal_mekf_output", "What one estimator tick hands the controller.", (
+    R("r0", 4, "", "estimated base attitude r_I^0 (w x y z)"),
+    R("omega0", 3, "rad/s", "bias-corrected base rate, frame 0"),
+    R("dr0", 4, "1/s", "d r_I^0 / dt"),
+    R("r3", 4, "", "camera attitude r_I^3, eq. (18)"),
+    R("omega3", 3, "rad/s", "bias-corrected camera rate, frame 3"),
+    R("dq", 3, "rad/s", "filtered joint rates"),
+    R("acc0", 3, "m/s^2", "IMU0 specific force at the joint-axes intersection"),
+    R("q", 3, "rad", "encoder angles used (held when rejected)"),
+    R("domega0", 3, "rad/s^2", "base angular acceleration (tracking loop), frame 0"),
+    R("status", 1, "", "GIMBAL_MEKF_* flags", ctype="uint32"),
+), estimator=True)
+
+N_ERR = 15                       # MEKF error state: dtheta, b0, b3, v, p (docs/mekf.md)
+N_P = N_ERR * (N_ERR + 1) // 2   # its covariance, packed upper triangle
+
+STATE = Struct("gimbal_state", "Everything that persists between ticks (caller-owned; no hidden "
+               "state).", (
+    R("r0", 4, "", "attitude estimate r_I^0 (w x y z) at the last fold; now: "
+      "r0 (x) (1 - rot_c, rot_v)"),
+    R("rot_c", 1, "", "rotation since the fold as the quaternion (1 - rot_c, rot_v): "
+      "1 - its scalar"),
+    R("rot_v", 3, "", "its vector part"),
+    R("b0", 3, "rad/s", "IMU0 gyro bias"),
+    R("b3", 3, "rad/s", "IMU3 gyro bias"),
+    R("vel", 3, "m/s", "handle velocity, inertial frame"),
+    R("pos", 3, "m", "handle position, inertial frame"),
+    R("trk_w", 3, "rad/s", "rate tracking loop: base rate, frame 0"),
+    R("trk_dw", 3, "rad/s^2", "rate tracking loop: its integrator, base angular acceleration"),
+    R("P", N_P, "", "error covariance (dtheta, b0, b3, v, p), upper triangle row by row"),
+    R("q_prev", 3, "rad", "last encoder sample"),
+    R("dq", 3, "rad/s", "filtered joint rates"),
+    R("m_prev", 3, "rad/s", "last omega3~ - R_3^0 omega0~"),
+    R("R30_prev", 9, "", "last R_3^0 (row-major)"),
+    R("J_prev", 9, "", "last J3w (row-major)"),
+    R("omega0", 3, "rad/s", "last bias-corrected base rate, frame 0"),
+    R("omega3_prev", 3, "rad/s", "last bias-corrected camera rate, frame 3"),
+    R("prev_ok", 1, "", "1 when the *_prev gyro terms are valid"),
+    R("phase", 1, "", "tick within the update window (0 .. WINDOW-1)"),
+    R("own_gyro", 1, "", "IMU0 gyro's weight in the propagation: 1/2 with IMU3's, 1 alone, "
+      "0 fallback"),
+    R("gz", 3, "rad/s", "window sum of IMU3-gyro residuals"),
+    R("gR", 9, "", "window sum of mean R_3^0 (row-major)"),
+    R("gn", 1, "", "window count of IMU3-gyro samples"),
+    R("fa", 3, "m/s^2", "window sum of specific forces, current frame 0"),
+    R("fn", 1, "", "window count of accelerometer samples"),
+    R("fw", 1, "rad^2/s^2", "window sum of |omega0|^2"),
+    R("gz_w", 3, "rad/s", "snapshot of gz at the last window end"),
+    R("gR_w", 9, "", "snapshot of gR"),
+    R("gn_w", 1, "", "snapshot of gn"),
+    R("fa_w", 3, "m/s^2", "snapshot of fa, kept in the current frame 0"),
+    R("fn_w", 1, "", "snapshot of fn"),
+    R("fw_w", 1, "rad^2/s^2", "snapshot of fw"),
+    R("motion", 1, "m^2", "operator-motion part of the position bound's variance"),
+    R("jK", 3 * N_ERR, "", "gain of the block being applied (row-major 15x3)"),
+    R("jU", 3 * N_ERR, "", "P H^T of that block (row-major 15x3)"),
+    R("jS", 9, "", "its innovation covariance S (row-major 3x3)"),
+), estimator=True)
+del R
+
+STRUCTS = (PARAMS, CTRL_INPUT, CTRL_OUTPUT, SENSORS, SETPOINT, MEKF_OUTPUT, STATE)
+
+
+def struct(name: str) -> Struct:
+    for s in STRUCTS:
+        if s.name == name:
+            return s
+    raise KeyError(name)
+
+
+STATUS_FLAGS = (
+    Flag("GIMBAL_STATUS_SATURATED", 0, "some |tau_ff + tau_fb| exceeded tau_max: clipped"),
+    Flag("GIMBAL_STATUS_SINGULAR", 1, "|q2| > 80 deg: damped pseudo-inverse in use"),
+    Flag("GIMBAL_STATUS_NONFINITE", 2, "an input or parameter was NaN/inf: tau = 0"),
+    Flag("GIMBAL_STATUS_NONUNIT", 3, f"| |r0| - 1 | or | |r3d| - 1 | > {UNIT_TOL:g}: tau = 0"),
+)
+# gimbal_sensors.valid: one bit per sensor, in the order of the struct's fields
+VALID_FLAGS = tuple(Flag(f"GIMBAL_VALID_{f.name.upper()}", i, f.comment)
+                    for i, f in enumerate(SENSORS.real_fields()))
+MEKF_FLAGS = (
+    Flag("GIMBAL_MEKF_REJECT_OMEGA0", 8, "IMU0 gyro sample rejected"),
+    Flag("GIMBAL_MEKF_REJECT_ACC0", 9, "IMU0 accelerometer sample rejected"),
+    Flag("GIMBAL_MEKF_REJECT_OMEGA3", 10, "IMU3 gyro sample rejected"),
+    Flag("GIMBAL_MEKF_REJECT_ACC3", 11, "IMU3 accelerometer sample rejected"),
+    Flag("GIMBAL_MEKF_REJECT_Q", 12, "encoder sample rejected: last angles held"),
+    Flag("GIMBAL_MEKF_COASTING", 13, "no gyro for propagation: last rate held"),
+    Flag("GIMBAL_MEKF_REINIT", 14, "the state went non-finite: re-initialised"),
+    Flag("GIMBAL_STATUS_BAD_SETPOINT", 15, "set-point non-finite or non-unit: tau = 0"),
+)
+# (title, flags, declared only with an estimator)
+FLAG_GROUPS = (("Status flags of gimbal_ctrl_output.status (also the return value of "
+                "gimbal_ctrl_step)", STATUS_FLAGS, False),
+               ("gimbal_sensors.valid", VALID_FLAGS, True),
+               ("Estimator status flags (gimbal_mekf_output.status; or'ed into "
+                "gimbal_ctrl_output.status by gimbal_step)", MEKF_FLAGS, True))
+_ALL_FLAGS = {f.name: f for _, group, _ in FLAG_GROUPS for f in group}
+
+
+def flag(name: str) -> int:
+    """The mask of a flag, by its C name."""
+    return _ALL_FLAGS[name].mask
+
+
+# sensor -> the gimbal_params field holding its full scale (None: Q_RANGE)
+SENSOR_RANGE = {"omega0": "gyro_range", "acc0": "accel_range", "omega3": "gyro_range",
+                "acc3": "accel_range", "q": None}
+ALL_SENSORS = tuple(f.name for f in SENSORS.real_fields())
+IMU0_ONLY = ("omega0", "acc0", "q")          # the single-IMU comparison
+
+
+def valid_mask(names) -> int:
+    """gimbal_sensors.valid with the bits of these sensors set."""
+    return sum(1 << ALL_SENSORS.index(n) for n in names)
+
+
+@dataclass(frozen=True)
+class Function:
+    """A hand-written entry point of gimbal.c (the generated kernels are declared by the spec)."""
+    ret: str
+    name: str
+    args: str
+    doc: str
+    estimator: bool = False
+
+    @property
+    def prototype(self) -> str:
+        return f"{self.ret} {self.name}({self.args});"
+
+
+FUNCTIONS = (
+    Function("void", "gimbal_params_default", "gimbal_params *p",
+             "The packaged parameter values (the file the code was generated from)."),
+    Function("int", "gimbal_ctrl_step", "const gimbal_params *p, const gimbal_ctrl_input *in, "
+             "gimbal_ctrl_output *out",
+             "One 1 kHz controller step, eqs. (21)+(22) plus the handle-rotation feedforward "
+             "weighted by p->rot_ff (0: the paper's law; docs/controller.md). Reentrant, no "
+             "state. Returns out->status."),
+    Function("void", "gimbal_state_init", "gimbal_state *s, const gimbal_params *p, "
+             "const gimbal_sensors *first",
+             "Initialise from the first sample: tilt from the accelerometers, yaw zero, biases "
+             "zero.", estimator=True),
+    Function("int", "gimbal_mekf_step", "gimbal_state *s, const gimbal_params *p, "
+             "const gimbal_sensors *in, gimbal_mekf_output *out",
+             "One estimator tick. Returns out->status.", estimator=True),
+    Function("int", "gimbal_step", "gimbal_state *s, const gimbal_params *p, "
+             "const gimbal_sensors *in, const gimbal_setpoint *sp, gimbal_ctrl_output *out",
+             "The whole 1 kHz tick: estimator, then the controller on its outputs. Returns "
+             "out->status.", estimator=True),
+)

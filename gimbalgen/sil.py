@@ -1,0 +1,201 @@
+"""Software in the loop: the generated C (through cffi) drives the plant of :mod:`gimbalgen.sim`.
+
+* :func:`run_closed_loop_c`: the C controller, ideal sensors (section 4 of the paper);
+* :func:`run_closed_loop_mekf`: everything real -- simulated sensors (:mod:`gimbalgen.sensors`),
+  the generated MEKF and controller (``gimbal_step``), the full plant; the run starts with the
+  handle held still for ``t_still`` seconds (power-up: the filter initialises from the first
+  sample and converges), errors count from the start of the motion;
+* :func:`run_mekf_offline`: the generated MEKF alone on a recorded sensor stream.
+
+The structs are read and written through numpy views made from :mod:`gimbalgen.abi`.
+"""
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from . import abi
+from . import kinematics as kin
+from .codegen.cffi_build import load_generated, reals, view
+from .jit import compile_function
+from .model import GimbalModel
+from .scenario import Scenario, get_scenario
+from .sensors import N_TRUTH, SensorSim, split_truth, truth_expressions
+from .sim import N_X, LOG_FIELDS, SimResult, VariantSpec, initial_state, loop_pieces, rk4_hold, \
+    split_log, wrap_angle
+
+__all__ = ["run_closed_loop_c", "EstRun", "run_closed_loop_mekf", "run_mekf_offline"]
+
+
+@functools.lru_cache(maxsize=4)
+def _compiled_ideal(model: GimbalModel, scenario_name: str, n_sub: int):
+    """One period of the plant under a given torque, with the ideal sensors at the next sample
+    and the reference controller's log at this one."""
+    sc = get_scenario(scenario_name)
+    Ts = model.params.controller.Ts
+    rhs, sensors, sample = loop_pieces(model, sc)
+    X, Tk, TAU = ca.MX.sym("x", N_X), ca.MX.sym("t"), ca.MX.sym("tau", 3)
+    RT, W = ca.MX.sym("rt", sample.numel_in(2)), ca.MX.sym("w", sample.numel_in(3))
+    _, LOG = sample(X, Tk, RT, W)
+    xn = rk4_hold(rhs, X, Tk, TAU, Ts, n_sub)
+    step = ca.Function(f"gg_sil_{scenario_name}_{n_sub}", [X, Tk, TAU, RT, W],
+                       [xn, sensors(xn, Tk + Ts), LOG])
+    return compile_function(step), sensors
+
+
+def _params(ffi, lib, runtime=None):
+    """A gimbal_params at the packaged defaults, its controller part replaced by ``runtime``."""
+    p = ffi.new("gimbal_params*")
+    lib.gimbal_params_default(p)
+    if runtime is not None:
+        k = abi.PARAMS.group_offset("controller")
+        reals(ffi, p, "gimbal_params")[k:k + len(runtime)] = runtime
+    return p
+
+
+def run_closed_loop_c(model: GimbalModel, scenario: Scenario, spec: VariantSpec,
+                      real: str = "float", n_sub: int = 5) -> SimResult:
+    """The generated C controller drives the same plant as :func:`gimbalgen.sim.run_closed_loop`.
+
+    The C implements the proposed law (21)+(22); variants differing only in runtime parameters
+    (gains, camera) run through its gimbal_params struct."""
+    if not spec.is_proposed:
+        raise ValueError(f"variant {spec.name!r} is not the proposed law: the generated C "
+                         "implements only eqs. (21)+(22)")
+    mod = load_generated(model.params, real)
+    ffi, lib = mod.ffi, mod.lib
+    p = _params(ffi, lib, spec.runtime)
+    step, sensors = _compiled_ideal(model, scenario.name, n_sub)
+    Ts = model.params.controller.Ts
+    n = int(round(scenario.duration / Ts))
+    x = initial_state(model, scenario)
+    s = np.array(sensors(x, 0.0)).ravel()
+    inp, out = ffi.new("gimbal_ctrl_input*"), ffi.new("gimbal_ctrl_output*")
+    u, o = reals(ffi, inp, "gimbal_ctrl_input"), reals(ffi, out, "gimbal_ctrl_output")
+    offs = dict(zip((n for n, _ in LOG_FIELDS), np.cumsum([0] + [k for _, k in LOG_FIELDS])))
+    rows = np.empty((n, sum(k for _, k in LOG_FIELDS)))
+    statuses = np.empty(n, dtype=np.uint32)
+    w = np.asarray(spec.weights, float)
+    for kk in range(n):
+        u[:] = s
+        statuses[kk] = lib.gimbal_ctrl_step(p, inp, out)
+        tau_all = o.astype(float)
+        x, s, log = step(x, kk * Ts, tau_all[abi.CTRL_OUTPUT.slice("tau")], spec.runtime, w)
+        x, s = np.array(x).ravel(), np.array(s).ravel()
+        row = np.array(log).ravel()
+        for name in ("tau", "tau_ff", "tau_fb"):     # the C's torques, not the reference's
+            row[offs[name]:offs[name] + 3] = tau_all[abi.CTRL_OUTPUT.slice(name)]
+        rows[kk] = row
+    log = split_log(rows)
+    log["status"] = statuses
+    return SimResult(spec.name + f"_c_{real}", log, x)
+
+
+@functools.lru_cache(maxsize=4)
+def _compiled_real(model: GimbalModel, scenario_name: str, n_sub: int):
+    """One period of the plant, with the exact sensor quantities, the desired rate and the
+    camera's angle error at the next sample; and the same truth at any (x, t, tau)."""
+    sc = get_scenario(scenario_name)
+    Ts = model.params.controller.Ts
+    rhs, _, _ = loop_pieces(model, sc)
+    x, t, tau = ca.SX.sym("x", N_X), ca.SX.sym("t"), ca.SX.sym("tau", 3)
+    tr = truth_expressions(model, sc, x, t, tau)
+    r3 = tr[N_TRUTH - 4:]
+    err = wrap_angle(kin.abg_from_quat(r3) - kin.abg_from_quat(x[6:10]))
+    truth = ca.Function("truth", [x, t, tau], [tr, sc.omega3d(t), err])
+    X, Tk, TAU = ca.MX.sym("x", N_X), ca.MX.sym("t"), ca.MX.sym("tau", 3)
+    xn = rk4_hold(rhs, X, Tk, TAU, Ts, n_sub)
+    step = ca.Function(f"gg_est_{scenario_name}_{n_sub}", [X, Tk, TAU],
+                       [xn, *truth(xn, Tk + Ts, TAU)])
+    return compile_function(step), compile_function(
+        ca.Function(f"gg_truth_{scenario_name}", [x, t, tau], truth.call([x, t, tau])))
+
+
+@dataclass
+class EstRun:
+    """A closed loop with everything real, sample by sample."""
+    t: np.ndarray            # s, negative during the still start
+    err_abg: np.ndarray      # rad, camera attitude error (true r_I^3 vs r_{I,d}^3)
+    r0_true: np.ndarray
+    r0_est: np.ndarray
+    tau: np.ndarray          # N m
+    status: np.ndarray
+    sensors: np.ndarray      # the sensor stream, (n, 15)
+    turn_on: dict
+    truth: np.ndarray        # the exact sensor quantities (rows of sensors.TRUTH_FIELDS)
+
+
+def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "float",
+                         t_still: float = 2.0, valid: int | None = None, seed: int | None = None,
+                         n_sub: int = 5, gains: tuple | None = None,
+                         rot_ff: float | None = None) -> EstRun:
+    """``gains``: (Lambda0, Lambda1) and ``rot_ff`` (the weight of the handle-rotation
+    feedforward) set in gimbal_params at run time instead of the defaults."""
+    params = model.params
+    Ts = params.controller.Ts
+    mod = load_generated(params, real)
+    ffi, lib = mod.ffi, mod.lib
+    p = _params(ffi, lib)
+    pv = view(ffi, p, "gimbal_params")
+    if gains is not None:
+        pv["lambda0"], pv["lambda1"] = gains
+    if rot_ff is not None:
+        pv["rot_ff"] = rot_ff
+    st, sens = ffi.new("gimbal_state*"), ffi.new("gimbal_sensors*")
+    sp, out = ffi.new("gimbal_setpoint*"), ffi.new("gimbal_ctrl_output*")
+    z_c, spv = reals(ffi, sens, "gimbal_sensors"), view(ffi, sp, "gimbal_setpoint")
+    sens.valid = lib.GIMBAL_VALID_ALL if valid is None else valid
+    step, truth_fn = _compiled_real(model, scenario.name, n_sub)
+    sim = SensorSim(params, seed)
+    n = int(round((scenario.duration + t_still) / Ts))
+    t0 = -t_still
+    x = initial_state(model, scenario)
+    tr, w3d, err = (np.array(v).ravel() for v in truth_fn(x, t0, np.zeros(3)))
+    r0_est = ffi.new("gimbal_real[4]")
+    T, E, R0t, R0e, TAU, STA, SEN = (np.empty(n), np.empty((n, 3)), np.empty((n, 4)),
+                                     np.empty((n, 4)), np.empty((n, 3)),
+                                     np.empty(n, np.uint32), np.empty((n, N_TRUTH_SENSORS)))
+    TR = np.empty((n, N_TRUTH))
+    for k in range(n):
+        t = t0 + k * Ts
+        TR[k] = tr
+        truth = split_truth(tr)
+        z = sim.sample(truth)
+        z_c[:] = z
+        if k == 0:
+            lib.gimbal_state_init(st, p, sens)
+        spv["r3d"], spv["omega3d"] = x[6:10], w3d
+        STA[k] = lib.gimbal_step(st, p, sens, sp, out)
+        tau = np.array(list(out.tau))
+        lib.gimbal_state_attitude(st, r0_est)
+        T[k], E[k], R0t[k], R0e[k], TAU[k], SEN[k] = t, err, truth["r0"], list(r0_est), tau, z
+        x, tr, w3d, err = (np.array(v).ravel() for v in step(x, t, tau))
+    return EstRun(T, E, R0t, R0e, TAU, STA, SEN, sim.turn_on, TR)
+
+
+N_TRUTH_SENSORS = abi.SENSORS.n_reals()
+
+
+def run_mekf_offline(model: GimbalModel, sensors: np.ndarray, valid: int, real: str = "double",
+                     outputs: bool = False):
+    """The generated MEKF alone on a recorded sensor stream (rows of gimbal_sensors' reals);
+    returns r_I^0 per sample, or with ``outputs`` every field of gimbal_mekf_output per sample
+    (name -> array)."""
+    mod = load_generated(model.params, real)
+    ffi, lib = mod.ffi, mod.lib
+    p, st = _params(ffi, lib), ffi.new("gimbal_state*")
+    sens, out = ffi.new("gimbal_sensors*"), ffi.new("gimbal_mekf_output*")
+    z_c, o = reals(ffi, sens, "gimbal_sensors"), reals(ffi, out, "gimbal_mekf_output")
+    sens.valid = valid
+    rows = np.empty((len(sensors), abi.MEKF_OUTPUT.n_reals()))
+    for k, z in enumerate(sensors):
+        z_c[:] = z
+        if k == 0:
+            lib.gimbal_state_init(st, p, sens)
+        lib.gimbal_mekf_step(st, p, sens, out)
+        rows[k] = o
+    res = {name: v.T for name, v in abi.MEKF_OUTPUT.split(rows.T).items()}
+    return res if outputs else res["r0"]

@@ -1,0 +1,33 @@
+"""The whole 1 kHz tick as one graph: the MEKF's tick, then the controller on its outputs.
+
+One graph so that the two share the trigonometry of q; the window kernels of the MEKF run after
+it, exactly as in :class:`gimbalgen.mekf.MekfReference`.
+"""
+from __future__ import annotations
+
+import casadi as ca
+
+from . import abi
+from .controller import N_RUNTIME, controller_function
+from .mekf import N_EST, N_FLAGS, N_SENSORS, N_STATE
+from .model import GimbalModel
+
+__all__ = ["gimbal_step_function"]
+
+
+def gimbal_step_function(model: GimbalModel, mekf: dict) -> ca.Function:
+    """(state, sensors, flags, rt, est, r3d, omega3d) -> (state', out, tau, tau_ff, tau_fb,
+    singular), with ``mekf`` the graphs of :func:`gimbalgen.mekf.mekf_functions`."""
+    ctrl = controller_function(model)
+    S = ca.SX.sym
+    xs, sens, flags = S("state", N_STATE), S("sensors", N_SENSORS), S("flags", N_FLAGS)
+    est, rt = S("est", N_EST), S("rt", N_RUNTIME)
+    r3d, w3d = S("r3d", 4), S("omega3d", 3)
+    x1, out = mekf["mekf_tick"](xs, sens, flags, est)
+    o = abi.MEKF_OUTPUT.split(out)
+    tau, tau_ff, tau_fb, sing = ctrl(o["q"], o["dq"], o["r0"], o["acc0"], o["omega3"], r3d, w3d,
+                                     o["omega0"], o["domega0"], rt)
+    return ca.Function("gimbal_step", [xs, sens, flags, rt, est, r3d, w3d],
+                       [x1, out, tau, tau_ff, tau_fb, sing],
+                       ["state", "sensors", "flags", "rt", "est", "r3d", "omega3d"],
+                       ["state_next", "out", "tau", "tau_ff", "tau_fb", "singular"])
