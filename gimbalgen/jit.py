@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import shutil
 import subprocess
 import tempfile
 from pathlib import Path
@@ -37,8 +36,14 @@ def compile_function(f: ca.Function, opt: str = "-O2") -> ca.Function:
         so = cache_dir() / f"{name}-{key}.so"
         if not so.exists():
             cc = os.environ.get("CC", "cc")
-            tmp_so = Path(tmp, so.name)
-            subprocess.run([cc, opt, "-shared", "-fPIC", "-o", str(tmp_so), str(Path(tmp, cname)),
-                            "-lm"], check=True)
-            shutil.move(str(tmp_so), so)
+            # built beside its final name and renamed: concurrent runs never load a partial file
+            fd, tmp_so = tempfile.mkstemp(dir=so.parent, prefix=so.name + ".")
+            os.close(fd)
+            try:
+                subprocess.run([cc, opt, "-shared", "-fPIC", "-o", tmp_so,
+                                str(Path(tmp, cname)), "-lm"], check=True)
+                os.replace(tmp_so, so)
+            finally:
+                if os.path.exists(tmp_so):
+                    os.remove(tmp_so)
     return ca.external(name, str(so))

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
+import os
 import sys
+import tempfile
 from pathlib import Path
 
 import cffi
@@ -54,8 +56,8 @@ def build_extension(spec: GenSpec, gen_dir: Path, real: str, build_dir: Path,
     build_dir.mkdir(parents=True, exist_ok=True)
     if name in sys.modules:
         return sys.modules[name]
-    found = sorted(build_dir.glob(f"{name}*.so"))
-    if not found:
+    so = build_dir / f"{name}.so"
+    if not so.exists():
         ffi = cffi.FFI()
         ffi.cdef(cdef)
         ffi.set_source(name, '#include "gimbal.h"', sources=[str(src_dir / "gimbal.c")],
@@ -63,8 +65,10 @@ def build_extension(spec: GenSpec, gen_dir: Path, real: str, build_dir: Path,
                        extra_compile_args=["-std=c99", opt, "-Wall", "-Wextra", "-Werror",
                                            "-Wno-unused-parameter"],
                        libraries=["m"])
-        found = [Path(ffi.compile(tmpdir=str(build_dir)))]
-    spec_ = importlib.util.spec_from_file_location(name, found[0])
+        # built aside and renamed into place: concurrent builders never see a partial library
+        with tempfile.TemporaryDirectory(dir=build_dir) as tmp:
+            os.replace(ffi.compile(tmpdir=tmp), so)
+    spec_ = importlib.util.spec_from_file_location(name, so)
     mod = importlib.util.module_from_spec(spec_)
     spec_.loader.exec_module(mod)
     sys.modules[name] = mod
@@ -83,8 +87,15 @@ def load_generated(params, real: str):
     d.mkdir(parents=True, exist_ok=True)
     for name, text in files.items():
         if not (d / name).exists():
-            (d / name).write_text(text)
+            _write_atomic(d / name, text)
     return build_extension(spec, root, real, cache_dir() / "cffi")
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".")
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
 
 
 def _real(ffi) -> str:
