@@ -204,6 +204,31 @@ def test_bad_samples_are_rejected_and_the_state_stays_finite(params, rng):
     assert abs(np.linalg.norm(list(out.r0)) - 1) < 1e-6
 
 
+@pytest.mark.parametrize("real", ["float", "double"])
+def test_non_finite_full_scale(params, real):
+    """An infinite full scale still rejects inf and NaN samples; a NaN full scale rejects every
+    sample of that sensor (the parameters are not checked every tick)."""
+    mod = load_generated(params, real)
+    ffi, lib = mod.ffi, mod.lib
+    p, st = ffi.new("gimbal_params*"), ffi.new("gimbal_state*")
+    sens, out = ffi.new("gimbal_sensors*"), ffi.new("gimbal_mekf_output*")
+    lib.gimbal_params_default(p)
+    sens.acc0[0:3] = sens.acc3[0:3] = [-9.81, 0.0, 0.0]
+    sens.valid = lib.GIMBAL_VALID_ALL
+    lib.gimbal_state_init(st, p, sens)
+    p.gyro_range = float("inf")
+    for bad in (float("inf"), -float("inf"), float("nan")):
+        sens.omega0[1] = bad
+        assert lib.gimbal_mekf_step(st, p, sens, out) & lib.GIMBAL_MEKF_REJECT_OMEGA0
+    sens.omega0[1] = 1e30                        # huge but finite: within an infinite range
+    assert not lib.gimbal_mekf_step(st, p, sens, out) & lib.GIMBAL_MEKF_REJECT_OMEGA0
+    p.gyro_range = float("nan")
+    sens.omega0[1] = 0.0
+    st_ = lib.gimbal_mekf_step(st, p, sens, out)
+    assert st_ & lib.GIMBAL_MEKF_REJECT_OMEGA0 and st_ & lib.GIMBAL_MEKF_REJECT_OMEGA3
+    assert not st_ & lib.GIMBAL_MEKF_REJECT_ACC0
+
+
 HARNESS = """
 void run_many(gimbal_state *s, const gimbal_params *p, const double *sens, long n,
               double *r0, double *P, long every);

@@ -13183,8 +13183,8 @@ int gimbal_ctrl_step(const gimbal_params *p, const gimbal_ctrl_input *in, gimbal
   }
   if (singular[0] != 0.0f) status |= GIMBAL_STATUS_SINGULAR;
   if (!all_finite(out->tau, 3) || !all_finite(out->tau_ff, 3) || !all_finite(out->tau_fb, 3)) {
-    /* only a non-finite parameter gets here (parameters are not checked every tick, to save
-     * ~150 instructions): no NaN ever reaches a motor */
+    /* only a non-finite parameter gets here (the parameters are not checked every tick: the
+     * check of the outputs is cheaper): no NaN ever reaches a motor */
     for (i = 0; i < 3; ++i) out->tau[i] = out->tau_ff[i] = out->tau_fb[i] = 0.0f;
     status |= GIMBAL_STATUS_NONFINITE;
   }
@@ -13202,15 +13202,16 @@ static uint32_t sanitize(const gimbal_params *p, const gimbal_sensors *in,
   gimbal_real range[5];
   uint32_t rejected = 0;
   int i, j;
-  src[0] = in->omega0; range[0] = p->gyro_range;
-  src[1] = in->acc0; range[1] = p->accel_range;
-  src[2] = in->omega3; range[2] = p->gyro_range;
-  src[3] = in->acc3; range[3] = p->accel_range;
-  src[4] = in->q; range[4] = 100.0f;
+  src[0] = in->omega0; src[1] = in->acc0; src[2] = in->omega3; src[3] = in->acc3; src[4] = in->q;
+  range[0] = p->gyro_range; range[1] = p->accel_range; range[2] = p->gyro_range;
+  range[3] = p->accel_range; range[4] = 100.0f;
   for (i = 0; i < 5; ++i) {
+    /* The full scale capped at the largest finite real: then one comparison also rejects NaN
+     * and inf samples (a NaN full scale still rejects every sample). */
+    const gimbal_real r = (range[i] > 3.4028235e+38f) ? 3.4028235e+38f : range[i];
     int ok = (int)((in->valid >> i) & 1u);
     for (j = 0; j < 3; ++j) {
-      if (!isfinite(src[i][j]) || !(fabsf(src[i][j]) <= range[i])) ok = 0;
+      if (!(fabsf(src[i][j]) <= r)) ok = 0;
     }
     for (j = 0; j < 3; ++j) sens[3 * i + j] = ok ? src[i][j] : 0.0f;
     flags[i] = ok ? 1.0f : 0.0f;

@@ -54,9 +54,9 @@ _SPELL = {
     ca.OP_ADD: "{a} + {b}", ca.OP_SUB: "{a} - {b}", ca.OP_MUL: "{a} * {b}", ca.OP_DIV: "{a} / {b}",
     ca.OP_NEG: "-{a}", ca.OP_ASSIGN: "{a}", ca.OP_SQ: "{a} * {a}", ca.OP_TWICE: "{a} + {a}",
     ca.OP_INV: "{one} / {a}",
-    # A compare and select: libm's fminf/fmaxf are out-of-line calls through fpclassify
-    # (~35 instructions each on a Cortex-M4). Identical for the finite values the API
-    # admits (gimbal_ctrl_step rejects NaN/inf inputs before any kernel runs).
+    # A compare and select: libm's fminf/fmaxf are out-of-line calls through fpclassify,
+    # several times the cost on a Cortex-M4. Identical for the finite values the API admits
+    # (gimbal_ctrl_step rejects NaN/inf inputs before any kernel runs).
     ca.OP_FMIN: "({a} < {b}) ? {a} : {b}", ca.OP_FMAX: "({a} > {b}) ? {a} : {b}",
     ca.OP_LT: "({a} < {b}) ? {one} : {zero}", ca.OP_LE: "({a} <= {b}) ? {one} : {zero}",
     ca.OP_EQ: "({a} == {b}) ? {one} : {zero}", ca.OP_NE: "({a} != {b}) ? {one} : {zero}",

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import casadi as ca
 import jinja2
+import numpy as np
 
 from .. import __version__, abi
 from .printer import DOUBLE, FLOAT, Precision, literal, print_body
@@ -147,7 +148,11 @@ def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
                inputs_finite=_inputs_finite(),
                ctrl_call=_ctrl_call(spec, "gimbal_ctrl_kernel"),
                ctrl_paper_call=_ctrl_call(spec, "gimbal_ctrl_paper_kernel"),
-               sensors=sensors, reject_bit0=reject_bit0,
+               sensor_src=_wrap("  ", [f"src[{i}] = in->{x['name']};"
+                                       for i, x in enumerate(sensors)], " ", "", "  "),
+               sensor_range=_wrap("  ", [f"range[{i}] = {x['range']};"
+                                         for i, x in enumerate(sensors)], " ", "", "  "),
+               reject_bit0=reject_bit0,
                n_sens=abi.SENSORS.n_reals(), n_flags=len(abi.VALID_FLAGS),
                use={n: i for i, n in enumerate(abi.ALL_SENSORS)},
                n_check=sum(f.length for f in check),
@@ -155,6 +160,8 @@ def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
                    f"1 if the state's {', '.join(f.name for f in check)} are all finite: x - x "
                    "is 0 for finite x and NaN otherwise, and NaN survives the sum (cheaper than "
                    "a classification per entry)."),
+               real_max=literal(float(np.finfo(np.float32 if real == "float" else np.float64)
+                                      .max), prec),
                one=literal(1.0, prec), params_name=spec.params_name, fields=fields,
                kernels=[_kernel_ctx(k, prec) for k in spec.kernels],
                zero=literal(0.0, prec), unit_lo=literal(unit_lo, prec),
