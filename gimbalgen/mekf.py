@@ -1,7 +1,7 @@
 """The two-IMU multiplicative extended Kalman filter (docs/mekf.md), as CasADi graphs.
 
-Error state (15): attitude error dtheta of r_I^0 in frame 0, IMU0 gyro bias b0, IMU3 gyro bias
-b3, and the handle's velocity v and position p (inertial frame). The accelerometers drive v and p
+Error state (15): attitude error dtheta of r_I^0 in the inertial frame, IMU0 gyro bias b0, IMU3
+gyro bias b3, and the handle's velocity v and position p (inertial frame). The accelerometers drive v and p
 (strapdown: dv/dt = R_I^0 f + g_I), and the handle's translation is bounded: a pseudo-measurement
 p = 0 each window, whose covariance grows when the operator accelerates. A tilt error makes p run
 away quadratically (g dtheta t^2 / 2), so tilt is observed without ever mistaking a handle
@@ -11,9 +11,11 @@ every 1 ms tick; the covariance and the two measurement blocks run once per wind
 one of them. Each piece is one CasADi graph serving the Python reference and the generated C:
 
 * ``mekf_tick`` (every tick): encoders and the joint-rate differentiator; propagation of r0 to
-  the sample's instant with IMU0's gyro (fallback: IMU3's gyro through the encoders, eq. 9),
-  trapezoid plus coning, the rotation accumulated in small numbers (rot_c, rot_v) that the next
-  reset folds into r0 (float: no per-tick rounding of a unit quaternion); strapdown velocity and
+  the sample's instant with the mean of both gyros (IMU3's through the encoders, eq. 9; either
+  alone when the other is rejected), trapezoid plus coning, the rotation accumulated in small
+  numbers (rot_c, rot_v) that the next window's covariance kernel folds into r0 (float: no
+  per-tick rounding of a unit quaternion); the angular-acceleration tracking loop; strapdown
+  velocity and
   position; accumulation of the window's measurements, the specific-force sum rotated along with
   the body so it stays in the current frame 0; at the window's end a snapshot of the sums.
 * ``mekf_cov``: P <- Phi P Phi^T + Q over the window.
@@ -22,8 +24,9 @@ one of them. Each piece is one CasADi graph serving the Python reference and the
   the noise's correlation with the attitude error is modelled, and only the biases are corrected.
 * ``mekf_acc``: the bounded handle position, pseudo-measurement p = 0, with a covariance that
   grows (fast attack, slow release) with the operator's acceleration |f - R^T(-g_I)| and rate.
-Updates are Joseph-form (gated by the valid flags), followed by the reset of the error state
-into r0 (renormalised), b0, b3, v, p.
+Updates are Joseph-form (gated on the window having samples of the block), followed by the reset
+of the error state: the attitude correction joins the accumulated rotation, b0, b3, v, p are
+corrected.
 """
 from __future__ import annotations
 
@@ -261,7 +264,7 @@ def _propagation(I: _Inputs, j: dict, w0) -> dict:
     th = ((w_prev + w0) * (Ts / 2) + ca.cross(w_prev, w0) * (Ts ** 2 / 12)
           + (0.5 * g1 * Ts) * (Rbar.T @ (z1 - (st["b3"] - Rbar @ st["b0"]))))
     th2 = ca.dot(th, th)
-    # exp(th/2) to 4th order, as (1 - c, v). In float a unit quaternion rounded every tick walks
+    # exp(th/2) to third order in th, as (1 - c, v). In float a unit quaternion rounded every tick walks
     # off (one-sided rounding in the products and the renormalisation), so the tick's rotation
     # is accumulated exactly in the small quantities (rot_c, rot_v), which keep their relative
     # precision, and folded into r0 once per window (mekf_cov).

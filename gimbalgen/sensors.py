@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from . import abi
 from . import kinematics as kin
 from .jit import compile_function
 from .model import GimbalModel
@@ -94,7 +95,7 @@ class SensorSim:
         self.wmax, self.amax = s.gyro_range * D2R, s.accel_range
 
     def sample(self, truth: dict) -> np.ndarray:
-        """One sample: [omega0, acc0, omega3, acc3, q] (15) as the sensors report them."""
+        """One sample as the sensors report it: gimbal_sensors' real vector."""
         n = self.rng.normal
         for b, sd in ((self.bg0, self.sgb), (self.bg3, self.sgb), (self.ba0, self.sab),
                       (self.ba3, self.sab)):
@@ -104,7 +105,7 @@ class SensorSim:
         a0 = np.clip(truth["f0"] + self.ba0 + n(0, self.sa, 3), -self.amax, self.amax)
         a3 = np.clip(truth["f3"] + self.ba3 + n(0, self.sa, 3), -self.amax, self.amax)
         q = np.round(truth["q"] / self.res) * self.res
-        return np.concatenate([w0, a0, w3, a3, q])
+        return abi.SENSORS.pack(dict(omega0=w0, acc0=a0, omega3=w3, acc3=a3, q=q))
 
 
 def open_loop_truth(model: GimbalModel, scenario: Scenario, t: np.ndarray) -> np.ndarray:
@@ -147,4 +148,5 @@ def sample_many(sim: "SensorSim", truth: np.ndarray) -> np.ndarray:
     a0 = np.clip(tr["f0"] + ba0 + rng.normal(0, sim.sa, (n, 3)), -sim.amax, sim.amax)
     a3 = np.clip(tr["f3"] + ba3 + rng.normal(0, sim.sa, (n, 3)), -sim.amax, sim.amax)
     q = np.round(tr["q"] / sim.res) * sim.res
-    return np.hstack([w0, a0, w3, a3, q])
+    cols = dict(omega0=w0, acc0=a0, omega3=w3, acc3=a3, q=q)
+    return np.hstack([cols[f.name] for f in abi.SENSORS.real_fields()])

@@ -166,16 +166,20 @@ def test_emulated_m4_agrees_with_the_host_float_build(m4_elf, model, params, rng
     for _ in range(20):
         q, r0 = rng.uniform(-0.8, 0.8, 3), random_quat(rng)
         r3 = np.array(model.fc(q, r0)).ravel()
-        vals = np.concatenate([q, rng.normal(size=3), r0, rng.normal(size=3) + [0, 0, 9.81],
-                               rng.normal(size=3), r3 + rng.normal(size=4) * 1e-3,
-                               rng.normal(size=3) * 0.1, rng.normal(size=3) * 2,
-                               rng.normal(size=3) * 15]).astype(np.float32)
+        vals = abi.CTRL_INPUT.pack(dict(
+            q=q, dq=rng.normal(size=3), r0=r0, acc0=rng.normal(size=3) + [0, 0, 9.81],
+            omega3=rng.normal(size=3), r3d=r3 + rng.normal(size=4) * 1e-3,
+            omega3d=rng.normal(size=3) * 0.1, omega0=rng.normal(size=3) * 2,
+            domega0=rng.normal(size=3) * 15)).astype(np.float32)
         ffi.buffer(inp)[:] = vals.tobytes()
         lib.gimbal_ctrl_step(p, inp, out)
         emu.write(I, vals.tobytes())
         r = emu.call("gimbal_ctrl_step", P, I, O)
-        got = np.frombuffer(emu.read(O, 36), dtype="<f4")
-        host = np.frombuffer(bytes(ffi.buffer(out))[:36], dtype="<f4")
+        n = abi.CTRL_OUTPUT.dtype("float").itemsize
+        got = np.frombuffer(emu.read(O, n), dtype=abi.CTRL_OUTPUT.dtype("float"))
+        host = np.frombuffer(bytes(ffi.buffer(out)), dtype=abi.CTRL_OUTPUT.dtype("float"))
+        got, host = (np.concatenate([x[f][0] for f in ("tau", "tau_ff", "tau_fb")])
+                     for x in (got, host))
         assert np.abs(got - host).max() <= 1e-4 * max(1.0, np.abs(host).max())
         assert 500 < r.instructions < 5000 and 0 < r.stack_bytes < 2048
 

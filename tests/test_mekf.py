@@ -240,11 +240,9 @@ void run_many(gimbal_state *s, const gimbal_params *p, const double *sens, long 
   gimbal_sensors in; gimbal_mekf_output out; gimbal_real a[4]; long k; int j;
   in.valid = GIMBAL_VALID_ALL;
   for (k = 0; k < n; ++k) {
-    const double *z = sens + 15 * k;
+    const double *z = sens + NS_ * k;
     for (j = 0; j < 3; ++j) {
-      in.omega0[j] = (gimbal_real)z[j]; in.acc0[j] = (gimbal_real)z[3 + j];
-      in.omega3[j] = (gimbal_real)z[6 + j]; in.acc3[j] = (gimbal_real)z[9 + j];
-      in.q[j] = (gimbal_real)z[12 + j];
+COPY_
     }
     if (k == 0) gimbal_state_init(s, p, &in);
     gimbal_mekf_step(s, p, &in, &out);
@@ -269,7 +267,11 @@ def _harness(params, real, tmp):
         (d / k).write_text(v)
     ffi = cffi.FFI()
     ffi.cdef(cdef_text(spec, real) + HARNESS)
-    ffi.set_source(f"_harness_{real}", '#include "gimbal.h"\n' + HARNESS_SRC.replace("NP_", str(N_P)),
+    ffi.set_source(f"_harness_{real}", '#include "gimbal.h"\n' + HARNESS_SRC.replace("NP_", str(N_P))
+                   .replace("NS_", str(abi.SENSORS.n_reals()))
+                   .replace("COPY_", "\n".join(
+                       f"      in.{f.name}[j] = (gimbal_real)z[{abi.SENSORS.offset(f.name)} + j];"
+                       for f in abi.SENSORS.real_fields())),
                    sources=[str(d / "gimbal.c")], include_dirs=[str(d)],
                    extra_compile_args=["-std=c99", "-O2"], libraries=["m"])
     so = ffi.compile(tmpdir=str(tmp))
@@ -386,7 +388,7 @@ def test_camera_targets_over_power_ups(model):
 
 def test_the_published_law_misses_the_jitter_target(model, paper_mekf):
     """Why the rotational feedforward: the same run with eq. (21) as published (rot_ff = 0 at run
-    time) leaves the 1.0-1.3 Hz handle rotation in the camera, several times the jitter."""
+    time) leaves the 1.0 and 1.2 Hz handle rotation in the camera, several times the jitter."""
     cam0 = summarise_camera(run_closed_loop_mekf(model, get_scenario("paper"), rot_ff=0.0))
     j0, j1 = cam0["jitter_rms_deg"], paper_mekf["proposed_mekf"]["jitter_rms_deg"]
     assert j0["alpha"] > 0.02

@@ -8,10 +8,12 @@
 
 int main(int argc, char **argv) {
   gimbal_params p;
-  gimbal_ctrl_input in = {{0.1f, -0.2f, 0.3f}, {0.5f, -0.4f, 0.2f}, {0.7071068f, 0.0f, 0.7071068f, 0.0f},
-                          {9.81f, 0.1f, 0.2f}, {0.1f, 0.2f, -0.3f},
-                          {0.7071068f, 0.001f, 0.7071068f, 0.002f}, {0.0f, 0.1f, 0.0f},
-                          {0.5f, -1.0f, 0.3f}, {5.0f, -8.0f, 3.0f}};
+  gimbal_ctrl_input in = {.q = {0.1f, -0.2f, 0.3f}, .dq = {0.5f, -0.4f, 0.2f},
+                          .r0 = {0.7071068f, 0.0f, 0.7071068f, 0.0f}, .acc0 = {9.81f, 0.1f, 0.2f},
+                          .omega3 = {0.1f, 0.2f, -0.3f},
+                          .r3d = {0.7071068f, 0.001f, 0.7071068f, 0.002f},
+                          .omega3d = {0.0f, 0.1f, 0.0f}, .omega0 = {0.5f, -1.0f, 0.3f},
+                          .domega0 = {5.0f, -8.0f, 3.0f}};
   gimbal_ctrl_output out;
   struct timespec t0, t1;
   long i, n = argc > 1 ? atol(argv[1]) : 200000;

@@ -121,9 +121,9 @@ def _ctrl_call(spec: GenSpec, name: str) -> str:
 
 
 def _inputs_finite() -> str:
-    """gimbal_ctrl_step's condition: every input field finite."""
-    checks = [f"!all_finite(in->{f.name}, {f.length})" for f in abi.CTRL_INPUT.real_fields()]
-    return _wrap("  if (", checks, " || ", ") {", "      ")
+    """The body of inputs_finite(): every field of gimbal_ctrl_input finite."""
+    checks = [f"all_finite(in->{f.name}, {f.length})" for f in abi.CTRL_INPUT.real_fields()]
+    return _wrap("  return ", checks, " && ", ";", "         ")
 
 
 def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
