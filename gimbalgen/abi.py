@@ -16,12 +16,12 @@ import numpy as np
 
 __all__ = ["ABI_VERSION", "UNIT_TOL", "Q_RANGE", "Field", "Struct", "Flag", "STRUCTS", "struct",
            "PARAMS", "CTRL_INPUT", "CTRL_OUTPUT", "SENSORS", "SETPOINT", "MEKF_OUTPUT", "STATE",
-           "STATUS_FLAGS", "VALID_FLAGS", "MEKF_FLAGS", "FLAG_GROUPS", "flag", "valid_mask",
+           "STATUS_FLAGS", "VALID_FLAGS", "MEKF_FLAGS", "PARAMS_FLAGS", "CHECKS", "FLAG_GROUPS", "FlagGroup", "flag", "valid_mask",
            "SENSOR_RANGE", "IMU0_ONLY", "ALL_SENSORS", "C_TYPES", "Function", "FUNCTIONS",
            "N_ERR", "N_P"]
 
 # Bumped whenever the C API or the layout of a struct changes (firmware_c checks it).
-ABI_VERSION = 5
+ABI_VERSION = 6
 
 # Quaternion inputs whose squared norm is outside (1 -+ UNIT_TOL)^2 are rejected.
 UNIT_TOL = 1e-2
@@ -39,6 +39,8 @@ class Field:
     comment: str = ""
     ctype: str = "real"         # "real" (gimbal_real) or "uint32" (uint32_t)
     group: str = ""             # gimbal_params: which kernels read it ("controller", "estimator")
+    check: str = ""             # gimbal_params: the rule of gimbal_params_check (CHECKS)
+    check_flag: str = ""        # gimbal_params: the GIMBAL_PARAMS_* flag it raises
 
     @property
     def c_type(self) -> str:
@@ -54,6 +56,13 @@ class Field:
         return f"{self.comment} [{self.unit}]" if self.unit else self.comment
 
 
+# The rules of gimbal_params_check, besides finiteness (every real field): "positive" is at least
+# the smallest normal number of the precision (no subnormal, which float rounds to garbage);
+# "spd" a symmetric 3x3 matrix stored xx yy zz xy xz yz that is positive definite; "bandwidth"
+# positive and at most a tenth of the sampling rate (the tracking loop's discrete gains).
+CHECKS = ("", "positive", "nonnegative", "unit", "spd", "bandwidth")
+
+
 @dataclass(frozen=True)
 class Struct:
     """A C struct: its real fields first (the kernels address them as one vector), then at most
@@ -64,6 +73,9 @@ class Struct:
     estimator: bool = False     # declared only when the parameter file has an estimator
 
     def __post_init__(self):
+        for f in self.fields:
+            if f.check not in CHECKS:
+                raise ValueError(f"{self.name}.{f.name}: unknown check {f.check!r}")
         kinds = [f.ctype for f in self.fields]
         if "uint32" in kinds and "real" in kinds[kinds.index("uint32"):]:
             raise ValueError(f"{self.name}: real fields must precede the integer words")
@@ -150,42 +162,70 @@ R = Field   # brevity in the tables below
 
 PARAMS = Struct("gimbal_params", "Runtime parameters: re-tune for another camera without "
                 "regenerating; the gimbal frames p1-p3 are folded into the code.", (
-    R("camera_mass", 1, "kg", "camera mass", group="controller"),
-    R("camera_com", 3, "m", "camera centre of gravity, frame 3", group="controller"),
+    R("camera_mass", 1, "kg", "camera mass", group="controller",
+      check="positive", check_flag="CAMERA"),
+    R("camera_com", 3, "m", "camera centre of gravity, frame 3", group="controller",
+      check_flag="CAMERA"),
     R("camera_inertia", 6, "kg m^2", "camera inertia about its COG, frame 3: xx yy zz xy xz yz",
-      group="controller"),
-    R("friction_viscous", 3, "N m s/rad", "viscous friction v_n, eq. (17)", group="controller"),
-    R("friction_coulomb", 3, "N m", "Coulomb friction c_n, eq. (17)", group="controller"),
-    R("friction_shape", 3, "s/rad", "tanh shape alpha_n, eq. (17)", group="controller"),
-    R("lambda0", 3, "1/s^2", "feedback gain Lambda0, eq. (22)", group="controller"),
-    R("lambda1", 3, "1/s", "feedback gain Lambda1, eq. (22)", group="controller"),
-    R("tau_max", 3, "N m", "torque limit per joint", group="controller"),
+      group="controller",
+      check="spd", check_flag="CAMERA"),
+    R("friction_viscous", 3, "N m s/rad", "viscous friction v_n, eq. (17)", group="controller",
+      check="nonnegative", check_flag="FRICTION"),
+    R("friction_coulomb", 3, "N m", "Coulomb friction c_n, eq. (17)", group="controller",
+      check="nonnegative", check_flag="FRICTION"),
+    R("friction_shape", 3, "s/rad", "tanh shape alpha_n, eq. (17)", group="controller",
+      check="positive", check_flag="FRICTION"),
+    R("lambda0", 3, "1/s^2", "feedback gain Lambda0, eq. (22)", group="controller",
+      check="positive", check_flag="GAINS"),
+    R("lambda1", 3, "1/s", "feedback gain Lambda1, eq. (22)", group="controller",
+      check="positive", check_flag="GAINS"),
+    R("tau_max", 3, "N m", "torque limit per joint", group="controller",
+      check="positive", check_flag="TAU_MAX"),
     R("rot_ff", 1, "-", "weight of the handle-rotation feedforward, 0: eq. (21) as published",
-      group="controller"),
-    R("imu0_position", 3, "m", "IMU0 position, frame 0", group="estimator"),
-    R("imu3_position", 3, "m", "IMU3 position, frame 3", group="estimator"),
-    R("gyro_noise", 1, "rad/s/sqrt(Hz)", "gyro noise density", group="estimator"),
-    R("gyro_bias_rw", 1, "rad/s/sqrt(s)", "gyro bias random walk", group="estimator"),
-    R("accel_noise", 1, "m/s^2/sqrt(Hz)", "accelerometer noise density", group="estimator"),
+      group="controller",
+      check="unit", check_flag="ROT_FF"),
+    R("imu0_position", 3, "m", "IMU0 position, frame 0", group="estimator",
+      check_flag="ESTIMATOR"),
+    R("imu3_position", 3, "m", "IMU3 position, frame 3", group="estimator",
+      check_flag="ESTIMATOR"),
+    R("gyro_noise", 1, "rad/s/sqrt(Hz)", "gyro noise density", group="estimator",
+      check="positive", check_flag="ESTIMATOR"),
+    R("gyro_bias_rw", 1, "rad/s/sqrt(s)", "gyro bias random walk", group="estimator",
+      check="positive", check_flag="ESTIMATOR"),
+    R("accel_noise", 1, "m/s^2/sqrt(Hz)", "accelerometer noise density", group="estimator",
+      check="positive", check_flag="ESTIMATOR"),
     R("accel_model_noise", 1, "m/s^2/sqrt(Hz)", "unmodelled acceleration (lever arms)",
-      group="estimator"),
-    R("handle_position_sigma", 1, "m", "bound on the handle's excursion", group="estimator"),
+      group="estimator",
+      check="positive", check_flag="ESTIMATOR"),
+    R("handle_position_sigma", 1, "m", "bound on the handle's excursion", group="estimator",
+      check="positive", check_flag="ESTIMATOR"),
     R("accel_inflation", 1, "s^2", "growth of the bound with |f - R^T (-g_I)|",
-      group="estimator"),
-    R("rate_inflation", 1, "m s^2", "growth of the bound with |omega|^2", group="estimator"),
+      group="estimator",
+      check="nonnegative", check_flag="ESTIMATOR"),
+    R("rate_inflation", 1, "m s^2", "growth of the bound with |omega|^2", group="estimator",
+      check="nonnegative", check_flag="ESTIMATOR"),
     R("motion_release_tau", 1, "s", "release time constant of the grown bound",
-      group="estimator"),
-    R("dq_filter_tau", 1, "s", "encoder differentiator time constant", group="estimator"),
+      group="estimator",
+      check="positive", check_flag="ESTIMATOR"),
+    R("dq_filter_tau", 1, "s", "encoder differentiator time constant", group="estimator",
+      check="positive", check_flag="ESTIMATOR"),
     R("domega_bandwidth", 1, "Hz", "bandwidth of the base angular-acceleration tracking loop",
-      group="estimator"),
-    R("init_tilt_sigma", 1, "rad", "initial tilt std", group="estimator"),
-    R("init_bias_sigma", 1, "rad/s", "initial gyro bias std", group="estimator"),
-    R("init_velocity_sigma", 1, "m/s", "initial handle velocity std", group="estimator"),
+      group="estimator",
+      check="bandwidth", check_flag="ESTIMATOR"),
+    R("init_tilt_sigma", 1, "rad", "initial tilt std", group="estimator",
+      check="positive", check_flag="ESTIMATOR"),
+    R("init_bias_sigma", 1, "rad/s", "initial gyro bias std", group="estimator",
+      check="positive", check_flag="ESTIMATOR"),
+    R("init_velocity_sigma", 1, "m/s", "initial handle velocity std", group="estimator",
+      check="positive", check_flag="ESTIMATOR"),
     R("gyro_range", 1, "rad/s", "gyro full scale: larger samples are rejected",
-      group="estimator"),
+      group="estimator",
+      check="positive", check_flag="ESTIMATOR"),
     R("accel_range", 1, "m/s^2", "accelerometer full scale: larger samples are rejected",
-      group="estimator"),
-    R("encoder_resolution", 1, "rad", "encoder step", group="estimator"),
+      group="estimator",
+      check="positive", check_flag="ESTIMATOR"),
+    R("encoder_resolution", 1, "rad", "encoder step", group="estimator",
+      check="positive", check_flag="ESTIMATOR"),
 ))
 
 CTRL_INPUT = Struct("gimbal_ctrl_input", "Inputs of one controller step (gimbal_ctrl_step).", (
@@ -298,8 +338,12 @@ def struct(name: str) -> Struct:
 STATUS_FLAGS = (
     Flag("GIMBAL_STATUS_SATURATED", 0, "some |tau_ff + tau_fb| exceeded tau_max: clipped"),
     Flag("GIMBAL_STATUS_SINGULAR", 1, "|q2| > 80 deg: damped pseudo-inverse in use"),
-    Flag("GIMBAL_STATUS_NONFINITE", 2, "an input or parameter was NaN/inf: tau = 0"),
+    Flag("GIMBAL_STATUS_INPUT_NONFINITE", 2, "an input was NaN or inf: tau = 0"),
     Flag("GIMBAL_STATUS_NONUNIT", 3, f"| |r0| - 1 | or | |r3d| - 1 | > {UNIT_TOL:g}: tau = 0"),
+    Flag("GIMBAL_STATUS_TAU_NONFINITE", 4, "finite inputs gave a non-finite torque (beyond "
+         "the precision's range): tau = 0"),
+    Flag("GIMBAL_STATUS_BAD_PARAMS", 5, "gimbal_params_check() found a parameter out of its "
+         "range: nothing computed, tau = 0"),
 )
 # gimbal_sensors.valid: one bit per sensor, in the order of the struct's fields
 VALID_FLAGS = tuple(Flag(f"GIMBAL_VALID_{f.name.upper()}", i, f.comment)
@@ -314,13 +358,35 @@ MEKF_FLAGS = (
     Flag("GIMBAL_MEKF_REINIT", 14, "the state went non-finite: re-initialised"),
     Flag("GIMBAL_STATUS_BAD_SETPOINT", 15, "set-point non-finite or non-unit: tau = 0"),
 )
-# (title, flags, declared only with an estimator)
-FLAG_GROUPS = (("Status flags of gimbal_ctrl_output.status (also the return value of "
-                "gimbal_ctrl_step)", STATUS_FLAGS, False),
-               ("gimbal_sensors.valid", VALID_FLAGS, True),
-               ("Estimator status flags (gimbal_mekf_output.status; or'ed into "
-                "gimbal_ctrl_output.status by gimbal_step)", MEKF_FLAGS, True))
-_ALL_FLAGS = {f.name: f for _, group, _ in FLAG_GROUPS for f in group}
+# gimbal_params_check(): what is out of range (the groups of PARAMS' check_flag)
+PARAMS_FLAGS = (
+    Flag("GIMBAL_PARAMS_NONFINITE", 0, "a field is NaN or inf (its group's flag is set too)"),
+    Flag("GIMBAL_PARAMS_CAMERA", 1, "camera: mass not > 0, or inertia not positive definite"),
+    Flag("GIMBAL_PARAMS_FRICTION", 2, "friction: a coefficient < 0, or a tanh shape not > 0"),
+    Flag("GIMBAL_PARAMS_GAINS", 3, "a feedback gain not > 0"),
+    Flag("GIMBAL_PARAMS_TAU_MAX", 4, "a torque limit not > 0"),
+    Flag("GIMBAL_PARAMS_ROT_FF", 5, "rot_ff outside [0, 1]"),
+    Flag("GIMBAL_PARAMS_ESTIMATOR", 6, "an estimator field out of its range (a noise, time "
+         "constant, full scale or bound not > 0, an inflation < 0, domega_bandwidth above "
+         "0.1 / Ts)"),
+)
+@dataclass(frozen=True)
+class FlagGroup:
+    key: str
+    title: str
+    flags: tuple[Flag, ...]
+    estimator: bool = False     # declared only when the parameter file has an estimator
+
+
+FLAG_GROUPS = (
+    FlagGroup("status", "Status flags of gimbal_ctrl_output.status (also the return value of "
+              "gimbal_ctrl_step)", STATUS_FLAGS),
+    FlagGroup("valid", "gimbal_sensors.valid", VALID_FLAGS, True),
+    FlagGroup("params", "What gimbal_params_check() finds out of range", PARAMS_FLAGS),
+    FlagGroup("mekf", "Estimator status flags (gimbal_mekf_output.status; or'ed into "
+              "gimbal_ctrl_output.status by gimbal_step)", MEKF_FLAGS, True),
+)
+_ALL_FLAGS = {f.name: f for g in FLAG_GROUPS for f in g.flags}
 
 
 def flag(name: str) -> int:
@@ -357,15 +423,19 @@ class Function:
 FUNCTIONS = (
     Function("void", "gimbal_params_default", "gimbal_params *p",
              "The packaged parameter values (the file the code was generated from)."),
+    Function("uint32_t", "gimbal_params_check", "const gimbal_params *p",
+             "The GIMBAL_PARAMS_* flags of the fields out of range (0: all good). Every entry "
+             "point runs the part it reads; call it after changing parameters to learn which."),
     Function("int", "gimbal_ctrl_step", "const gimbal_params *p, const gimbal_ctrl_input *in, "
              "gimbal_ctrl_output *out",
              "One 1 kHz controller step, eqs. (21)+(22) plus the handle-rotation feedforward "
              "weighted by p->rot_ff (0: the paper's law; docs/controller.md). Reentrant, no "
              "state. Returns out->status."),
-    Function("void", "gimbal_state_init", "gimbal_state *s, const gimbal_params *p, "
+    Function("uint32_t", "gimbal_state_init", "gimbal_state *s, const gimbal_params *p, "
              "const gimbal_sensors *first",
              "Initialise from the first sample: tilt from the accelerometers, yaw zero, biases "
-             "zero.", estimator=True),
+             "zero. Returns gimbal_params_check()'s flags of the estimator's part: with any set, "
+             "the state is not touched.", estimator=True),
     Function("int", "gimbal_mekf_step", "gimbal_state *s, const gimbal_params *p, "
              "const gimbal_sensors *in, gimbal_mekf_output *out",
              "One estimator tick. Returns out->status.", estimator=True),

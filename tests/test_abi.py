@@ -53,11 +53,12 @@ def test_struct_layout_is_the_description(lib, struct):
 
 def test_flags_are_the_description(lib):
     _, _, L = lib
-    for _, flags, _ in abi.FLAG_GROUPS:
-        for f in flags:
+    for g in abi.FLAG_GROUPS:
+        for f in g.flags:
             assert getattr(L, f.name) == f.mask, f.name
-    masks = [f.mask for _, flags, _ in abi.FLAG_GROUPS[::2] for f in flags]
-    assert len(set(masks)) == len(masks)              # status words: no bit used twice
+    groups = {g.key: g.flags for g in abi.FLAG_GROUPS}
+    masks = [f.mask for k in ("status", "mekf") for f in groups[k]]
+    assert len(set(masks)) == len(masks)              # the status word: no bit used twice
     assert L.GIMBAL_VALID_ALL == abi.valid_mask(abi.ALL_SENSORS)
     assert L.GIMBALGEN_ABI_VERSION == abi.ABI_VERSION
 

@@ -158,7 +158,7 @@ def test_bad_input_gives_zero_torque_and_a_flag(c, model, params, rng):
             load()
             getattr(inp, name)[1] = bad
             st = lib.gimbal_ctrl_step(p, inp, out)
-            assert st & lib.GIMBAL_STATUS_NONFINITE
+            assert st == lib.GIMBAL_STATUS_INPUT_NONFINITE
             assert list(out.tau) == [0.0, 0.0, 0.0]
     load()
     inp.r0[0:4] = [1.05 * x for x in inp.r0]
@@ -166,9 +166,15 @@ def test_bad_input_gives_zero_torque_and_a_flag(c, model, params, rng):
     assert list(out.tau) == [0.0, 0.0, 0.0]
     load()
     p.camera_mass = float("nan")
-    assert lib.gimbal_ctrl_step(p, inp, out) & lib.GIMBAL_STATUS_NONFINITE
+    assert lib.gimbal_ctrl_step(p, inp, out) == lib.GIMBAL_STATUS_BAD_PARAMS
+    assert list(out.tau) == [0.0, 0.0, 0.0]
     lib.gimbal_params_default(p)
+    load()                           # finite, but beyond what the torque can hold
+    inp.omega3[0] = 0.9 * np.finfo(np.float32 if real == "float" else np.float64).max
+    assert lib.gimbal_ctrl_step(p, inp, out) & lib.GIMBAL_STATUS_TAU_NONFINITE
+    assert list(out.tau) == [0.0, 0.0, 0.0]
     load()
     st = lib.gimbal_ctrl_step(p, inp, out)
-    assert not st & (lib.GIMBAL_STATUS_NONFINITE | lib.GIMBAL_STATUS_NONUNIT)
+    assert not st & (lib.GIMBAL_STATUS_INPUT_NONFINITE | lib.GIMBAL_STATUS_TAU_NONFINITE
+                     | lib.GIMBAL_STATUS_NONUNIT | lib.GIMBAL_STATUS_BAD_PARAMS)
     assert all(np.isfinite(list(out.tau))) and any(x != 0 for x in out.tau)

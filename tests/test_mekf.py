@@ -205,9 +205,10 @@ def test_bad_samples_are_rejected_and_the_state_stays_finite(params, rng):
 
 
 @pytest.mark.parametrize("real", ["float", "double"])
-def test_non_finite_full_scale(params, real):
-    """An infinite full scale still rejects inf and NaN samples; a NaN full scale rejects every
-    sample of that sensor (the parameters are not checked every tick)."""
+def test_full_scale_rejects_non_finite_samples(params, real):
+    """One comparison against the full scale rejects NaN, inf and beyond-range samples, because
+    the full scale itself is finite: a non-finite one is refused by gimbal_params_check before
+    any sample is looked at."""
     mod = load_generated(params, real)
     ffi, lib = mod.ffi, mod.lib
     p, st = ffi.new("gimbal_params*"), ffi.new("gimbal_state*")
@@ -215,18 +216,17 @@ def test_non_finite_full_scale(params, real):
     lib.gimbal_params_default(p)
     sens.acc0[0:3] = sens.acc3[0:3] = [-9.81, 0.0, 0.0]
     sens.valid = lib.GIMBAL_VALID_ALL
-    lib.gimbal_state_init(st, p, sens)
-    p.gyro_range = float("inf")
-    for bad in (float("inf"), -float("inf"), float("nan")):
+    assert lib.gimbal_state_init(st, p, sens) == 0
+    for bad in (float("inf"), -float("inf"), float("nan"), 1.01 * p.gyro_range):
         sens.omega0[1] = bad
-        assert lib.gimbal_mekf_step(st, p, sens, out) & lib.GIMBAL_MEKF_REJECT_OMEGA0
-    sens.omega0[1] = 1e30                        # huge but finite: within an infinite range
-    assert not lib.gimbal_mekf_step(st, p, sens, out) & lib.GIMBAL_MEKF_REJECT_OMEGA0
-    p.gyro_range = float("nan")
-    sens.omega0[1] = 0.0
-    st_ = lib.gimbal_mekf_step(st, p, sens, out)
-    assert st_ & lib.GIMBAL_MEKF_REJECT_OMEGA0 and st_ & lib.GIMBAL_MEKF_REJECT_OMEGA3
-    assert not st_ & lib.GIMBAL_MEKF_REJECT_ACC0
+        assert lib.gimbal_mekf_step(st, p, sens, out) == lib.GIMBAL_MEKF_REJECT_OMEGA0
+    sens.omega0[1] = 0.99 * p.gyro_range
+    assert lib.gimbal_mekf_step(st, p, sens, out) == 0
+    for scale in (float("inf"), float("nan")):
+        p.gyro_range = scale
+        assert lib.gimbal_params_check(p) == (lib.GIMBAL_PARAMS_ESTIMATOR
+                                              | lib.GIMBAL_PARAMS_NONFINITE)
+        assert lib.gimbal_mekf_step(st, p, sens, out) == lib.GIMBAL_STATUS_BAD_PARAMS
 
 
 HARNESS = """

@@ -23,9 +23,8 @@ uint32_t gimbal_app_tick(gimbal_app *app, const gimbal_hal *hal) {
   if (hal->read_imu3(hal->ctx, s->omega3, s->acc3) != 0)
     s->valid &= ~(GIMBAL_VALID_OMEGA3 | GIMBAL_VALID_ACC3);
   if (s->valid != GIMBAL_VALID_ALL) status |= GIMBAL_APP_SENSOR_FAULT;
-  if (!app->started) {
-    gimbal_state_init(&app->state, &app->params, s);
-    app->started = 1;
+  if (!app->started && gimbal_state_init(&app->state, &app->params, s) == 0u) {
+    app->started = 1;                 /* bad parameters: retried on the next tick */
     status |= GIMBAL_APP_STARTED;
   }
   if (hal->read_setpoint(hal->ctx, app->setpoint.r3d, app->setpoint.omega3d) != 0) {

@@ -8,7 +8,7 @@
 #include <stdint.h>
 
 /* Bumped whenever this API or a struct layout changes; firmware checks it. */
-#define GIMBALGEN_ABI_VERSION 5
+#define GIMBALGEN_ABI_VERSION 6
 #define GIMBALGEN_REAL_IS_DOUBLE 1
 
 #ifdef __cplusplus
@@ -53,6 +53,19 @@ typedef struct {
 /* The packaged parameter values (the file the code was generated from). */
 void gimbal_params_default(gimbal_params *p);
 
+/* What gimbal_params_check() finds out of range. */
+#define GIMBAL_PARAMS_NONFINITE (1u << 0) /* a field is NaN or inf (its group's flag is set too) */
+#define GIMBAL_PARAMS_CAMERA    (1u << 1) /* camera: mass not > 0, or inertia not positive definite */
+#define GIMBAL_PARAMS_FRICTION  (1u << 2) /* friction: a coefficient < 0, or a tanh shape not > 0 */
+#define GIMBAL_PARAMS_GAINS     (1u << 3) /* a feedback gain not > 0 */
+#define GIMBAL_PARAMS_TAU_MAX   (1u << 4) /* a torque limit not > 0 */
+#define GIMBAL_PARAMS_ROT_FF    (1u << 5) /* rot_ff outside [0, 1] */
+#define GIMBAL_PARAMS_ESTIMATOR (1u << 6) /* an estimator field out of its range (a noise, time constant, full scale or bound not > 0, an inflation < 0, domega_bandwidth above 0.1 / Ts) */
+
+/* The GIMBAL_PARAMS_* flags of the fields out of range (0: all good). Every entry point runs the
+ * part it reads; call it after changing parameters to learn which. */
+uint32_t gimbal_params_check(const gimbal_params *p);
+
 /* Inputs of one controller step (gimbal_ctrl_step). */
 typedef struct {
   gimbal_real q[3];       /* encoder angles [rad] */
@@ -75,10 +88,12 @@ typedef struct {
 } gimbal_ctrl_output;
 
 /* Status flags of gimbal_ctrl_output.status (also the return value of gimbal_ctrl_step). */
-#define GIMBAL_STATUS_SATURATED (1u << 0) /* some |tau_ff + tau_fb| exceeded tau_max: clipped */
-#define GIMBAL_STATUS_SINGULAR  (1u << 1) /* |q2| > 80 deg: damped pseudo-inverse in use */
-#define GIMBAL_STATUS_NONFINITE (1u << 2) /* an input or parameter was NaN/inf: tau = 0 */
-#define GIMBAL_STATUS_NONUNIT   (1u << 3) /* | |r0| - 1 | or | |r3d| - 1 | > 0.01: tau = 0 */
+#define GIMBAL_STATUS_SATURATED       (1u << 0) /* some |tau_ff + tau_fb| exceeded tau_max: clipped */
+#define GIMBAL_STATUS_SINGULAR        (1u << 1) /* |q2| > 80 deg: damped pseudo-inverse in use */
+#define GIMBAL_STATUS_INPUT_NONFINITE (1u << 2) /* an input was NaN or inf: tau = 0 */
+#define GIMBAL_STATUS_NONUNIT         (1u << 3) /* | |r0| - 1 | or | |r3d| - 1 | > 0.01: tau = 0 */
+#define GIMBAL_STATUS_TAU_NONFINITE   (1u << 4) /* finite inputs gave a non-finite torque (beyond the precision's range): tau = 0 */
+#define GIMBAL_STATUS_BAD_PARAMS      (1u << 5) /* gimbal_params_check() found a parameter out of its range: nothing computed, tau = 0 */
 #define GIMBAL_STATUS_OK 0u /* no flag set */
 
 /* One 1 kHz controller step, eqs. (21)+(22) plus the handle-rotation feedforward weighted by
@@ -176,8 +191,9 @@ typedef struct {
 #define GIMBAL_MEKF_REINIT         (1u << 14) /* the state went non-finite: re-initialised */
 #define GIMBAL_STATUS_BAD_SETPOINT (1u << 15) /* set-point non-finite or non-unit: tau = 0 */
 
-/* Initialise from the first sample: tilt from the accelerometers, yaw zero, biases zero. */
-void gimbal_state_init(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *first);
+/* Initialise from the first sample: tilt from the accelerometers, yaw zero, biases zero. Returns
+ * gimbal_params_check()'s flags of the estimator's part: with any set, the state is not touched. */
+uint32_t gimbal_state_init(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *first);
 /* One estimator tick. Returns out->status. */
 int gimbal_mekf_step(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *in,
                      gimbal_mekf_output *out);

@@ -5,7 +5,7 @@
 
 #include <math.h>
 
-#if GIMBALGEN_ABI_VERSION != 5
+#if GIMBALGEN_ABI_VERSION != 6
 #error "gimbal.h and gimbal.c come from different gimbalgen generations"
 #endif
 
@@ -13151,6 +13151,167 @@ static int all_finite(const gimbal_real *x, size_t n) {
   return acc == 0.0f;
 }
 
+/* 1 if lo <= x[i] <= hi for every entry (NaN fails). */
+static int all_within(const gimbal_real *x, size_t n, gimbal_real lo, gimbal_real hi) {
+  size_t i;
+  for (i = 0; i < n; ++i) {
+    if (!(x[i] >= lo && x[i] <= hi)) return 0;
+  }
+  return 1;
+}
+
+static uint32_t nonfinite(const gimbal_real *x, size_t n) {
+  return all_finite(x, n) ? 0u : GIMBAL_PARAMS_NONFINITE;
+}
+
+/* 1 if the symmetric matrix stored xx yy zz xy xz yz is positive definite (Sylvester: its
+ * leading minors are positive). */
+static int positive_definite(const gimbal_real v[6]) {
+  const gimbal_real m2 = v[0] * v[1] - v[3] * v[3];
+  const gimbal_real det = v[0] * (v[1] * v[2] - v[5] * v[5]) - v[3] * (v[3] * v[2] - v[5] * v[4])
+                          + v[4] * (v[3] * v[5] - v[1] * v[4]);
+  return v[0] > 0.0f && m2 > 0.0f && det > 0.0f;
+}
+
+/* The controller's fields of gimbal_params against their rules (gimbalgen/abi.py): what fails. */
+static GIMBAL_NOINLINE uint32_t params_flags_controller(const gimbal_params *p) {
+  uint32_t bad = 0;
+  if (!all_within(&p->camera_mass, 1, 1.1754944e-38f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_CAMERA | nonfinite(&p->camera_mass, 1);
+  if (!all_within(p->camera_com, 3, (-3.4028235e+38f), 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_CAMERA | nonfinite(p->camera_com, 3);
+  if (!all_within(p->camera_inertia, 6, (-3.4028235e+38f), 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_CAMERA | nonfinite(p->camera_inertia, 6);
+  else if (!positive_definite(p->camera_inertia)) bad |= GIMBAL_PARAMS_CAMERA;
+  if (!all_within(p->friction_viscous, 3, 0.0f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_FRICTION | nonfinite(p->friction_viscous, 3);
+  if (!all_within(p->friction_coulomb, 3, 0.0f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_FRICTION | nonfinite(p->friction_coulomb, 3);
+  if (!all_within(p->friction_shape, 3, 1.1754944e-38f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_FRICTION | nonfinite(p->friction_shape, 3);
+  if (!all_within(p->lambda0, 3, 1.1754944e-38f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_GAINS | nonfinite(p->lambda0, 3);
+  if (!all_within(p->lambda1, 3, 1.1754944e-38f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_GAINS | nonfinite(p->lambda1, 3);
+  if (!all_within(p->tau_max, 3, 1.1754944e-38f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_TAU_MAX | nonfinite(p->tau_max, 3);
+  if (!all_within(&p->rot_ff, 1, 0.0f, 1.0f))
+    bad |= GIMBAL_PARAMS_ROT_FF | nonfinite(&p->rot_ff, 1);
+  return bad;
+}
+
+/* The same rules in one branch-free pass, every tick; the detailed pass only when one fails. */
+static uint32_t params_check_controller(const gimbal_params *p) {
+  gimbal_real acc = 0.0f;
+  int ok = 1;
+  acc += p->camera_mass - p->camera_mass; ok &= p->camera_mass >= 1.1754944e-38f;
+  acc += p->camera_com[0] - p->camera_com[0];
+  acc += p->camera_com[1] - p->camera_com[1];
+  acc += p->camera_com[2] - p->camera_com[2];
+  ok &= positive_definite(p->camera_inertia);
+  acc += p->camera_inertia[0] - p->camera_inertia[0];
+  acc += p->camera_inertia[1] - p->camera_inertia[1];
+  acc += p->camera_inertia[2] - p->camera_inertia[2];
+  acc += p->camera_inertia[3] - p->camera_inertia[3];
+  acc += p->camera_inertia[4] - p->camera_inertia[4];
+  acc += p->camera_inertia[5] - p->camera_inertia[5];
+  acc += p->friction_viscous[0] - p->friction_viscous[0]; ok &= p->friction_viscous[0] >= 0.0f;
+  acc += p->friction_viscous[1] - p->friction_viscous[1]; ok &= p->friction_viscous[1] >= 0.0f;
+  acc += p->friction_viscous[2] - p->friction_viscous[2]; ok &= p->friction_viscous[2] >= 0.0f;
+  acc += p->friction_coulomb[0] - p->friction_coulomb[0]; ok &= p->friction_coulomb[0] >= 0.0f;
+  acc += p->friction_coulomb[1] - p->friction_coulomb[1]; ok &= p->friction_coulomb[1] >= 0.0f;
+  acc += p->friction_coulomb[2] - p->friction_coulomb[2]; ok &= p->friction_coulomb[2] >= 0.0f;
+  acc += p->friction_shape[0] - p->friction_shape[0]; ok &= p->friction_shape[0] >= 1.1754944e-38f;
+  acc += p->friction_shape[1] - p->friction_shape[1]; ok &= p->friction_shape[1] >= 1.1754944e-38f;
+  acc += p->friction_shape[2] - p->friction_shape[2]; ok &= p->friction_shape[2] >= 1.1754944e-38f;
+  acc += p->lambda0[0] - p->lambda0[0]; ok &= p->lambda0[0] >= 1.1754944e-38f;
+  acc += p->lambda0[1] - p->lambda0[1]; ok &= p->lambda0[1] >= 1.1754944e-38f;
+  acc += p->lambda0[2] - p->lambda0[2]; ok &= p->lambda0[2] >= 1.1754944e-38f;
+  acc += p->lambda1[0] - p->lambda1[0]; ok &= p->lambda1[0] >= 1.1754944e-38f;
+  acc += p->lambda1[1] - p->lambda1[1]; ok &= p->lambda1[1] >= 1.1754944e-38f;
+  acc += p->lambda1[2] - p->lambda1[2]; ok &= p->lambda1[2] >= 1.1754944e-38f;
+  acc += p->tau_max[0] - p->tau_max[0]; ok &= p->tau_max[0] >= 1.1754944e-38f;
+  acc += p->tau_max[1] - p->tau_max[1]; ok &= p->tau_max[1] >= 1.1754944e-38f;
+  acc += p->tau_max[2] - p->tau_max[2]; ok &= p->tau_max[2] >= 1.1754944e-38f;
+  acc += p->rot_ff - p->rot_ff; ok &= p->rot_ff >= 0.0f; ok &= p->rot_ff <= 1.0f;
+  return (ok && acc == 0.0f) ? 0u : params_flags_controller(p);
+}
+
+/* The estimator's fields of gimbal_params against their rules (gimbalgen/abi.py): what fails. */
+static GIMBAL_NOINLINE uint32_t params_flags_estimator(const gimbal_params *p) {
+  uint32_t bad = 0;
+  if (!all_within(p->imu0_position, 3, (-3.4028235e+38f), 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(p->imu0_position, 3);
+  if (!all_within(p->imu3_position, 3, (-3.4028235e+38f), 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(p->imu3_position, 3);
+  if (!all_within(&p->gyro_noise, 1, 1.1754944e-38f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->gyro_noise, 1);
+  if (!all_within(&p->gyro_bias_rw, 1, 1.1754944e-38f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->gyro_bias_rw, 1);
+  if (!all_within(&p->accel_noise, 1, 1.1754944e-38f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->accel_noise, 1);
+  if (!all_within(&p->accel_model_noise, 1, 1.1754944e-38f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->accel_model_noise, 1);
+  if (!all_within(&p->handle_position_sigma, 1, 1.1754944e-38f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->handle_position_sigma, 1);
+  if (!all_within(&p->accel_inflation, 1, 0.0f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->accel_inflation, 1);
+  if (!all_within(&p->rate_inflation, 1, 0.0f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->rate_inflation, 1);
+  if (!all_within(&p->motion_release_tau, 1, 1.1754944e-38f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->motion_release_tau, 1);
+  if (!all_within(&p->dq_filter_tau, 1, 1.1754944e-38f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->dq_filter_tau, 1);
+  if (!all_within(&p->domega_bandwidth, 1, 1.1754944e-38f, 100.0f))
+    bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->domega_bandwidth, 1);
+  if (!all_within(&p->init_tilt_sigma, 1, 1.1754944e-38f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->init_tilt_sigma, 1);
+  if (!all_within(&p->init_bias_sigma, 1, 1.1754944e-38f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->init_bias_sigma, 1);
+  if (!all_within(&p->init_velocity_sigma, 1, 1.1754944e-38f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->init_velocity_sigma, 1);
+  if (!all_within(&p->gyro_range, 1, 1.1754944e-38f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->gyro_range, 1);
+  if (!all_within(&p->accel_range, 1, 1.1754944e-38f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->accel_range, 1);
+  if (!all_within(&p->encoder_resolution, 1, 1.1754944e-38f, 3.4028235e+38f))
+    bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->encoder_resolution, 1);
+  return bad;
+}
+
+/* The same rules in one branch-free pass, every tick; the detailed pass only when one fails. */
+static uint32_t params_check_estimator(const gimbal_params *p) {
+  gimbal_real acc = 0.0f;
+  int ok = 1;
+  acc += p->imu0_position[0] - p->imu0_position[0];
+  acc += p->imu0_position[1] - p->imu0_position[1];
+  acc += p->imu0_position[2] - p->imu0_position[2];
+  acc += p->imu3_position[0] - p->imu3_position[0];
+  acc += p->imu3_position[1] - p->imu3_position[1];
+  acc += p->imu3_position[2] - p->imu3_position[2];
+  acc += p->gyro_noise - p->gyro_noise; ok &= p->gyro_noise >= 1.1754944e-38f;
+  acc += p->gyro_bias_rw - p->gyro_bias_rw; ok &= p->gyro_bias_rw >= 1.1754944e-38f;
+  acc += p->accel_noise - p->accel_noise; ok &= p->accel_noise >= 1.1754944e-38f;
+  acc += p->accel_model_noise - p->accel_model_noise; ok &= p->accel_model_noise >= 1.1754944e-38f;
+  acc += p->handle_position_sigma - p->handle_position_sigma; ok &= p->handle_position_sigma >= 1.1754944e-38f;
+  acc += p->accel_inflation - p->accel_inflation; ok &= p->accel_inflation >= 0.0f;
+  acc += p->rate_inflation - p->rate_inflation; ok &= p->rate_inflation >= 0.0f;
+  acc += p->motion_release_tau - p->motion_release_tau; ok &= p->motion_release_tau >= 1.1754944e-38f;
+  acc += p->dq_filter_tau - p->dq_filter_tau; ok &= p->dq_filter_tau >= 1.1754944e-38f;
+  acc += p->domega_bandwidth - p->domega_bandwidth; ok &= p->domega_bandwidth >= 1.1754944e-38f; ok &= p->domega_bandwidth <= 100.0f;
+  acc += p->init_tilt_sigma - p->init_tilt_sigma; ok &= p->init_tilt_sigma >= 1.1754944e-38f;
+  acc += p->init_bias_sigma - p->init_bias_sigma; ok &= p->init_bias_sigma >= 1.1754944e-38f;
+  acc += p->init_velocity_sigma - p->init_velocity_sigma; ok &= p->init_velocity_sigma >= 1.1754944e-38f;
+  acc += p->gyro_range - p->gyro_range; ok &= p->gyro_range >= 1.1754944e-38f;
+  acc += p->accel_range - p->accel_range; ok &= p->accel_range >= 1.1754944e-38f;
+  acc += p->encoder_resolution - p->encoder_resolution; ok &= p->encoder_resolution >= 1.1754944e-38f;
+  return (ok && acc == 0.0f) ? 0u : params_flags_estimator(p);
+}
+
+uint32_t gimbal_params_check(const gimbal_params *p) {
+  return params_check_controller(p) | params_check_estimator(p);
+}
+
 static int near_unit(const gimbal_real r[4]) {
   const gimbal_real n2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2] + r[3] * r[3];
   return n2 > 0.9801f && n2 < 1.0201f;
@@ -13165,8 +13326,7 @@ static inline int no_torque(gimbal_ctrl_output *out, uint32_t status) {
 }
 
 /* After a control kernel: the saturation and singularity flags, and no NaN ever reaches a motor
- * (only a non-finite parameter gets that far: the parameters are not checked every tick, the
- * outputs are, which is cheaper). */
+ * (finite inputs and parameters can still overflow the precision: 1e30 rad/s, say). */
 static inline int torque_status(const gimbal_params *p, gimbal_ctrl_output *out,
                                 gimbal_real singular, uint32_t status) {
   int i;
@@ -13175,7 +13335,7 @@ static inline int torque_status(const gimbal_params *p, gimbal_ctrl_output *out,
   }
   if (singular != 0.0f) status |= GIMBAL_STATUS_SINGULAR;
   if (!all_finite(out->tau, 3) || !all_finite(out->tau_ff, 3) || !all_finite(out->tau_fb, 3)) {
-    return no_torque(out, status | GIMBAL_STATUS_NONFINITE);
+    return no_torque(out, status | GIMBAL_STATUS_TAU_NONFINITE);
   }
   out->status = status;
   return (int)status;
@@ -13191,8 +13351,9 @@ static GIMBAL_NOINLINE int inputs_finite(const gimbal_ctrl_input *in) {
 int gimbal_ctrl_step(const gimbal_params *p, const gimbal_ctrl_input *in, gimbal_ctrl_output *out) {
   uint32_t status = GIMBAL_STATUS_OK;
   gimbal_real singular[1];
+  if (params_check_controller(p) != 0u) return no_torque(out, GIMBAL_STATUS_BAD_PARAMS);
   if (!inputs_finite(in)) {
-    status |= GIMBAL_STATUS_NONFINITE;
+    status |= GIMBAL_STATUS_INPUT_NONFINITE;
   } else if (!near_unit(in->r0) || !near_unit(in->r3d)) {
     status |= GIMBAL_STATUS_NONUNIT;
   }
@@ -13222,12 +13383,10 @@ static uint32_t sanitize(const gimbal_params *p, const gimbal_sensors *in,
   range[0] = p->gyro_range; range[1] = p->accel_range; range[2] = p->gyro_range;
   range[3] = p->accel_range; range[4] = 100.0f;
   for (i = 0; i < 5; ++i) {
-    /* The full scale capped at the largest finite real: then one comparison also rejects NaN
-     * and inf samples (a NaN full scale still rejects every sample). */
-    const gimbal_real r = (range[i] > 3.4028235e+38f) ? 3.4028235e+38f : range[i];
+    /* the full scales are finite (gimbal_params_check), so this also rejects NaN and inf */
     int ok = (int)((in->valid >> i) & 1u);
     for (j = 0; j < 3; ++j) {
-      if (!(fabsf(src[i][j]) <= r)) ok = 0;
+      if (!(fabsf(src[i][j]) <= range[i])) ok = 0;
     }
     for (j = 0; j < 3; ++j) sens[3 * i + j] = ok ? src[i][j] : 0.0f;
     flags[i] = ok ? 1.0f : 0.0f;
@@ -13247,10 +13406,13 @@ static int state_finite(const gimbal_state *s) {
   return acc == 0.0f;
 }
 
-void gimbal_state_init(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *first) {
+uint32_t gimbal_state_init(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *first) {
   gimbal_real sens[15], flags[5];
+  const uint32_t bad = params_check_estimator(p);
+  if (bad != 0u) return bad;
   (void)sanitize(p, first, sens, flags);
   gimbal_mekf_init_kernel(s, sens, flags, p);
+  return 0u;
 }
 
 static uint32_t mekf_schedule(gimbal_state *s, const gimbal_params *p,
@@ -13282,7 +13444,12 @@ static uint32_t coasting(const gimbal_real flags[5]) {
 int gimbal_mekf_step(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *in,
                      gimbal_mekf_output *out) {
   gimbal_real sens[15], flags[5];
-  uint32_t status = sanitize(p, in, sens, flags);
+  uint32_t status;
+  if (params_check_estimator(p) != 0u) {
+    out->status = GIMBAL_STATUS_BAD_PARAMS;      /* the state untouched, the outputs not written */
+    return (int)out->status;
+  }
+  status = sanitize(p, in, sens, flags);
   status |= coasting(flags);
   gimbal_mekf_tick_kernel(s, sens, flags, p, out);
   status |= mekf_schedule(s, p, sens, flags);
@@ -13294,7 +13461,11 @@ int gimbal_step(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *i
                 const gimbal_setpoint *sp, gimbal_ctrl_output *out) {
   gimbal_real sens[15], flags[5], singular[1];
   gimbal_mekf_output est;
-  uint32_t status = sanitize(p, in, sens, flags);
+  uint32_t status;
+  if ((params_check_controller(p) | params_check_estimator(p)) != 0u) {
+    return no_torque(out, GIMBAL_STATUS_BAD_PARAMS);   /* the state untouched */
+  }
+  status = sanitize(p, in, sens, flags);
   status |= coasting(flags);
   if (!all_finite(sp->r3d, 4) || !all_finite(sp->omega3d, 3) || !near_unit(sp->r3d)) {
     /* the estimator still runs; the motors get nothing */

@@ -36,8 +36,8 @@ def cdef_text(spec: GenSpec, real: str) -> str:
     parts = [f"typedef {real} gimbal_real;", "#define GIMBALGEN_ABI_VERSION ...",
              "#define GIMBAL_STATUS_OK ..."]
     parts += [_struct(s) for s in abi.STRUCTS if est or not s.estimator]
-    parts += [f"#define {f.name} ..." for _, flags, e in abi.FLAG_GROUPS if est or not e
-              for f in flags]
+    parts += [f"#define {f.name} ..." for g in abi.FLAG_GROUPS if est or not g.estimator
+              for f in g.flags]
     if est:
         parts.append("#define GIMBAL_VALID_ALL ...")
     parts += [f.prototype for f in abi.FUNCTIONS if est or not f.estimator]

@@ -83,12 +83,13 @@ def _prototype(fn: abi.Function) -> str:
     return _wrap(head, fn.args.split(", "), ", ", ");", " " * len(head))
 
 
-def _flag_groups() -> list[dict]:
-    out = []
-    for title, flags, _ in abi.FLAG_GROUPS:
-        width = max(len(f.name) for f in flags)
-        out.append(dict(title=title, flags=[dict(name=f.name, bit=f.bit, comment=f.comment,
-                                                 pad=1 + width - len(f.name)) for f in flags]))
+def _flag_groups() -> dict[str, dict]:
+    out = {}
+    for g in abi.FLAG_GROUPS:
+        width = max(len(f.name) for f in g.flags)
+        out[g.key] = dict(title=g.title, flags=[dict(name=f.name, bit=f.bit, comment=f.comment,
+                                                     pad=1 + width - len(f.name))
+                                                for f in g.flags])
     return out
 
 
@@ -109,6 +110,36 @@ def _kernel_ctx(k: Kernel, prec: Precision) -> dict:
     return dict(name=k.name, doc=k.doc, public=k.public, signature=k.c_signature(),
                 in_place=k.in_place, body=body, uses_params=any("p->" in line for line in body),
                 has_params="gimbal_params *p" in k.c_signature())
+
+
+def _params_checks(spec: GenSpec, prec: Precision, group: str) -> dict:
+    """gimbal_params_check for one group of gimbal_params, from the rules of abi.CHECKS:
+    ``detail``, the statements naming each failure (each field finite, then within its range),
+    and ``fast``, a branch-free pass over the same entries that says only whether all hold
+    (``x - x`` summed is 0 for finite entries and NaN otherwise; a NaN fails every comparison)."""
+    big = float(np.finfo(np.float32 if prec is FLOAT else np.float64).max)
+    tiny = float(np.finfo(np.float32 if prec is FLOAT else np.float64).tiny)
+    Ts = spec.params.controller.Ts
+    ranges = {"": (-big, big), "positive": (tiny, big), "nonnegative": (0.0, big),
+              "unit": (0.0, 1.0), "spd": (-big, big), "bandwidth": (tiny, 0.1 / Ts)}
+    detail, fast = [], []
+    for f in abi.PARAMS.real_fields(group):
+        flag = f"GIMBAL_PARAMS_{f.check_flag}"
+        lo, hi = ranges[f.check]
+        ref = f"&p->{f.name}" if f.length == 1 else f"p->{f.name}"
+        # the range test fails for NaN and inf too; finiteness is only told apart then
+        detail.append(f"  if (!all_within({ref}, {f.length}, {literal(lo, prec)}, "
+                      f"{literal(hi, prec)}))")
+        detail.append(f"    bad |= {flag} | nonfinite({ref}, {f.length});")
+        if f.check == "spd":
+            detail.append(f"  else if (!positive_definite({ref})) bad |= {flag};")
+            fast.append(f"  ok &= positive_definite({ref});")
+        for j in range(f.length):
+            x = f"p->{f.name}" + (f"[{j}]" if f.length > 1 else "")
+            tests = ([f"{x} >= {literal(lo, prec)}"] if lo != -big else []) \
+                + ([f"{x} <= {literal(hi, prec)}"] if hi != big else [])
+            fast.append(f"  acc += {x} - {x};" + "".join(f" ok &= {t};" for t in tests))
+    return dict(detail=detail, fast=fast)
 
 
 def _ctrl_call(spec: GenSpec, name: str) -> str:
@@ -146,6 +177,8 @@ def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
                           for f in abi.FUNCTIONS},
                valid_all=f"0x{abi.valid_mask(abi.ALL_SENSORS):X}u",
                inputs_finite=_inputs_finite(),
+               params_checks={g: _params_checks(spec, prec, g)
+                              for g in ("controller", "estimator")},
                ctrl_call=_ctrl_call(spec, "gimbal_ctrl_kernel"),
                ctrl_paper_call=_ctrl_call(spec, "gimbal_ctrl_paper_kernel"),
                sensor_src=_wrap("  ", [f"src[{i}] = in->{x['name']};"
@@ -160,8 +193,6 @@ def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
                    f"1 if the state's {', '.join(f.name for f in check)} are all finite: x - x "
                    "is 0 for finite x and NaN otherwise, and NaN survives the sum (cheaper than "
                    "a classification per entry)."),
-               real_max=literal(float(np.finfo(np.float32 if real == "float" else np.float64)
-                                      .max), prec),
                one=literal(1.0, prec), params_name=spec.params_name, fields=fields,
                kernels=[_kernel_ctx(k, prec) for k in spec.kernels],
                zero=literal(0.0, prec), unit_lo=literal(unit_lo, prec),
