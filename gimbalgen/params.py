@@ -3,11 +3,20 @@
 The schema (see ``data/koenigseder2017.toml``) is fixed; other tools read it. Every problem in a file
 raises :class:`ParamError` naming the dotted key and what is wrong with it, so the CLI can print one
 clear line instead of a traceback.
+
+Three layers of checks, in this order: the schema (tables, keys, types, vector shapes); the
+physical range of each key (:data:`RANGES`, with the unit and the reason next to each bound); and
+:func:`check_representable`, which makes sure every value that reaches the generated C or
+``gimbal_params`` -- derived ones included -- is a finite, normal number in each target precision,
+so that no value silently becomes ``inf`` or ``0`` in the float build.
 """
 from __future__ import annotations
 
 import dataclasses
+import fnmatch
 import math
+import os
+import stat
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -16,7 +25,37 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["ParamError", "Body", "Friction", "Gains", "Controller", "Sensors", "Estimator",
-           "Params", "load_params", "default_params_path"]
+           "Params", "Range", "RANGES", "MAX_FILE_BYTES", "PRECISIONS", "range_of",
+           "check_representable", "params_from_dict", "load_params", "default_params_path"]
+
+# A parameter file is a few kB; anything larger is a mistake (a wrong path, a device, a log), and
+# reading it whole could exhaust memory. Files above this are refused after reading at most one
+# byte more than the limit.
+MAX_FILE_BYTES = 1 << 20        # 1 MiB
+
+# The target precisions of the generated C, by the name `gimbalgen generate --real` takes.
+PRECISIONS = {"float": np.float32, "double": np.float64}
+_SHOW_CHARS = 60                # longest value shown in a message (a key may hold a huge list)
+_KEY_CHARS = 120                # longest key shown in a message (TOML keys have no length limit)
+
+
+def _one_line(text: str) -> str:
+    """``text`` with control characters escaped, so that a message is always one line (a TOML
+    key or a file name may hold a newline)."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
+def _clip(text: str, n: int) -> str:
+    return text if len(text) <= n else text[:n - 3] + "..."
+
+
+def _show(v) -> str:
+    """A value for a message: plain Python numbers (no ``np.float64(...)``), clipped."""
+    if isinstance(v, np.ndarray):
+        v = v.tolist()
+    elif isinstance(v, np.generic):
+        v = v.item()
+    return _clip(repr(v), _SHOW_CHARS)
 
 
 class ParamError(ValueError):
@@ -25,7 +64,8 @@ class ParamError(ValueError):
     def __init__(self, key: str, problem: str, source: str | None = None):
         self.key, self.problem, self.source = key, problem, source
         where = f"{source}: " if source else ""
-        super().__init__(f"{where}'{key}': {problem}" if key else f"{where}{problem}")
+        shown = _clip(str(key), _KEY_CHARS)
+        super().__init__(_one_line(f"{where}'{shown}': {problem}" if key else f"{where}{problem}"))
 
 
 @dataclass(frozen=True)
@@ -140,14 +180,125 @@ def default_params_path() -> Path:
     return Path(str(resources.files("gimbalgen") / "data" / "koenigseder2017.toml"))
 
 
+# --- physical ranges --------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Range:
+    """The physical range of one key (of each entry, for vectors and matrices)."""
+    lo: float
+    hi: float
+    unit: str
+    why: str
+    lo_open: bool = False       # lo itself excluded
+    hi_open: bool = False       # hi itself excluded
+    integer: bool = False       # an integer key (no floats, no booleans)
+
+    def __contains__(self, x) -> bool:
+        above = x > self.lo if self.lo_open else x >= self.lo
+        below = x < self.hi if self.hi_open else x <= self.hi
+        return above and below
+
+    def interval(self) -> str:
+        fmt = (lambda v: str(int(v))) if self.integer else (lambda v: f"{v:g}")
+        return (f"{'(' if self.lo_open else '['}{fmt(self.lo)}, {fmt(self.hi)}"
+                f"{')' if self.hi_open else ']'}{' ' + self.unit if self.unit else ''}")
+
+
+# Generous bounds for a handheld or drone camera gimbal: wide enough for any real one (tiny
+# sensor gimbals to cinema rigs, consumer MEMS to navigation-grade IMUs), narrow enough that
+# a typo of a few orders of magnitude, or a value that no float holds, is caught on load.
+# Keys are fnmatch patterns of the dotted key; a vector's or matrix's entries share its range.
+_MASS = Range(1e-4, 100.0, "kg", "0.1 g, lighter than any camera mount, to a 100 kg rig")
+_COM = Range(-2.0, 2.0, "m", "a centre of gravity within 2 m of the joint-axes intersection")
+_INERTIA = Range(-100.0, 100.0, "kg m^2", "above a 100 kg, 2 m cube (67)")
+_GAIN = "far beyond the bandwidth of any gimbal's mechanics"
+_TAU = Range(1e-4, 1e3, "s", "time constants from 0.1 ms to 17 min")
+RANGES: dict[str, Range] = {
+    "gravity": Range(0.0, 100.0, "m/s^2", "any planet or moon; Jupiter's is 25", lo_open=True),
+    "bodies.*.mass": _MASS, "camera.mass": _MASS,
+    "bodies.*.com": _COM, "camera.com": _COM,
+    "bodies.*.inertia": _INERTIA, "camera.inertia": _INERTIA,
+    "friction.viscous": Range(0.0, 100.0, "N m s/rad", "gimbal bearings: ~1e-3"),
+    "friction.coulomb": Range(0.0, 100.0, "N m", "100 N m is a seized joint"),
+    "friction.tanh_shape": Range(0.0, 1e5, "s/rad", "a sign smoothed over at least 10 urad/s",
+                                 lo_open=True),
+    "controller.Lambda0": Range(0.0, 1e9, "1/s^2", _GAIN, lo_open=True),
+    "controller.Lambda1": Range(0.0, 1e9, "1/s", _GAIN, lo_open=True),
+    "controller.tuned.Lambda0": Range(0.0, 1e9, "1/s^2", _GAIN, lo_open=True),
+    "controller.tuned.Lambda1": Range(0.0, 1e9, "1/s", _GAIN, lo_open=True),
+    "controller.Ts": Range(1e-6, 1.0, "s", "control rates from 1 Hz to 1 MHz"),
+    "controller.rotational_feedforward": Range(0.0, 1.0, "", "a weight"),
+    "actuators.tau_max": Range(1e-6, 1e3, "N m", "1 uN m, a micro gimbal, to 1 kN m"),
+    "sensors.imu?_position": Range(-2.0, 2.0, "m", "an IMU within 2 m of the joint axes"),
+    # Simulation only, in datasheet units; from strategic-grade IMUs to the noisiest MEMS.
+    "sensors.gyro_arw": Range(1e-5, 100.0, "deg/sqrt(h)", "strategic grade 1e-4, MEMS ~0.2-5"),
+    "sensors.gyro_bias_instability": Range(1e-5, 1e4, "deg/h",
+                                           "strategic grade 1e-4, consumer MEMS up to ~1e3"),
+    "sensors.gyro_turn_on_bias": Range(0.0, 100.0, "deg/s", "consumer MEMS: up to +-20"),
+    "sensors.accel_vrw": Range(1e-6, 100.0, "m/s/sqrt(h)", "navigation grade 3e-3, MEMS ~0.2"),
+    "sensors.accel_bias_instability": Range(1e-6, 100.0, "mg", "1e-9 g to 0.1 g"),
+    "sensors.accel_turn_on_bias": Range(0.0, 1e3, "mg", "consumer MEMS: up to ~100"),
+    "sensors.gyro_range": Range(0.0, 1e5, "deg/s", "MEMS full scales are <= 4000",
+                                lo_open=True),
+    "sensors.accel_range": Range(0.0, 1e4, "m/s^2", "1000 g; MEMS full scales are <= 400 g",
+                                 lo_open=True),
+    "sensors.encoder_bits": Range(1, 32, "bits/rev", "the finest absolute encoders have ~30",
+                                  integer=True),
+    "sensors.seed": Range(0, 2 ** 63, "", "a signed 64-bit integer, as other readers store it",
+                          hi_open=True, integer=True),
+    # [estimator]: the lower bounds of the noise densities and sigmas lie far below any real
+    # sensor and keep their squares (the filter works with variances) normal floats.
+    "estimator.gyro_noise": Range(1e-9, 1.0, "rad/s/sqrt(Hz)",
+                                  "strategic grade 3e-8, consumer MEMS ~3e-4"),
+    "estimator.gyro_bias_rw": Range(1e-10, 1.0, "rad/s/sqrt(s)", "below a navigation-grade drift, up to 57 deg/s/sqrt(s)"),
+    "estimator.accel_noise": Range(1e-8, 10.0, "m/s^2/sqrt(Hz)",
+                                   "navigation grade 1e-5, consumer MEMS ~4e-3"),
+    "estimator.accel_model_noise": Range(1e-8, 100.0, "m/s^2/sqrt(Hz)",
+                                         "up to a 10 g/sqrt(Hz) unmodelled acceleration"),
+    "estimator.handle_position_sigma": Range(1e-6, 1e3, "m", "1 um to 1 km"),
+    "estimator.accel_inflation": Range(0.0, 1e3, "s^2", "0 disables the growth"),
+    "estimator.rate_inflation": Range(0.0, 1e3, "m s^2", "0 disables the growth"),
+    "estimator.motion_release_tau": _TAU,
+    "estimator.dq_filter_tau": _TAU,
+    "estimator.domega_bandwidth": Range(1e-3, 1e5, "Hz", "also <= 0.1 / Ts, checked apart"),
+    "estimator.init_tilt_sigma": Range(1e-6, math.pi, "rad", "a tilt is at most pi"),
+    "estimator.init_bias_sigma": Range(1e-9, 10.0, "rad/s", "up to 570 deg/s"),
+    "estimator.init_velocity_sigma": Range(1e-6, 100.0, "m/s", "up to 360 km/h"),
+}
+# A principal moment below this is no body that carries a camera (a 0.1 g, 8 mm cube has 1e-9),
+# and keeps the mass matrix far from singular in float.
+MIN_PRINCIPAL_MOMENT = 1e-9     # kg m^2
+
+
+def range_of(key: str) -> Range:
+    """The :class:`Range` of a dotted key (an index such as ``[1]`` or ``[0][2]`` is dropped)."""
+    base = key.split("[", 1)[0]
+    for pattern, r in RANGES.items():
+        if fnmatch.fnmatchcase(base, pattern):
+            return r
+    raise KeyError(f"no physical range for {key!r}")
+
+
+def _in_range(x, key: str):
+    r = range_of(key)
+    if x not in r:
+        raise ParamError(key, f"must lie in {r.interval()} ({r.why}), got {_show(x)}")
+    return x
+
+
 # --- validation -------------------------------------------------------------------------------------
 
 def _number(v, key):
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ParamError(key, f"expected a number, got {type(v).__name__} {v!r}")
-    if not math.isfinite(v):
+        raise ParamError(key, f"expected a number, got {type(v).__name__} {_show(v)}")
+    try:
+        x = float(v)
+    except OverflowError:           # an integer beyond the range of a double
+        raise ParamError(key, f"must be finite (beyond the range of a double), got {_show(v)}"
+                         ) from None
+    if not math.isfinite(x):
         raise ParamError(key, f"must be finite, got {v!r}")
-    return float(v)
+    return x
 
 
 def _positive(v, key):
@@ -157,15 +308,33 @@ def _positive(v, key):
     return x
 
 
+def _scalar(v, key, sign=None):
+    """A number; ``sign`` "positive" or "nonnegative" keeps those rules' messages; then its
+    physical range."""
+    x = _positive(v, key) if sign == "positive" else _number(v, key)
+    if sign == "nonnegative" and x < 0:
+        raise ParamError(key, f"must be >= 0, got {x!r}")
+    return _in_range(x, key)
+
+
+def _integer(v, key):
+    r = range_of(key)
+    if isinstance(v, bool) or not isinstance(v, int) or v not in r:
+        raise ParamError(key, f"expected an integer in {r.interval()} ({r.why}), got {_show(v)}")
+    return v
+
+
 def _vector(v, key, n=3, positive=False, nonnegative=False):
     if not isinstance(v, list) or len(v) != n:
         got = f"{len(v)} entries" if isinstance(v, list) else type(v).__name__
         raise ParamError(key, f"expected a list of {n} numbers, got {got}")
     out = np.array([_number(x, f"{key}[{i}]") for i, x in enumerate(v)])
     if positive and np.any(out <= 0):
-        raise ParamError(key, f"every entry must be > 0, got {v!r}")
+        raise ParamError(key, f"every entry must be > 0, got {_show(v)}")
     if nonnegative and np.any(out < 0):
-        raise ParamError(key, f"every entry must be >= 0, got {v!r}")
+        raise ParamError(key, f"every entry must be >= 0, got {_show(v)}")
+    for i, x in enumerate(out):
+        _in_range(float(x), f"{key}[{i}]")
     return out
 
 
@@ -173,13 +342,17 @@ def _inertia(v, key):
     if (not isinstance(v, list) or len(v) != 3
             or not all(isinstance(row, list) and len(row) == 3 for row in v)):
         raise ParamError(key, "expected a 3x3 matrix (a list of three lists of three numbers)")
-    J = np.array([[_number(x, f"{key}[{i}][{j}]") for j, x in enumerate(row)]
-                  for i, row in enumerate(v)])
+    J = np.array([[_in_range(_number(x, f"{key}[{i}][{j}]"), f"{key}[{i}][{j}]")
+                   for j, x in enumerate(row)] for i, row in enumerate(v)])
     if not np.allclose(J, J.T, rtol=0, atol=1e-12 * max(1.0, np.abs(J).max())):
         raise ParamError(key, "must be symmetric")
     eig = np.linalg.eigvalsh(J)
     if eig[0] <= 0:
         raise ParamError(key, f"must be positive definite (eigenvalues {eig.tolist()})")
+    if eig[0] < MIN_PRINCIPAL_MOMENT:
+        raise ParamError(key, f"smallest principal moment must be >= {MIN_PRINCIPAL_MOMENT:g} "
+                              f"kg m^2 (no body that carries a camera is smaller), "
+                              f"got {eig[0]:g}")
     # A physical body's principal moments obey I_a + I_b >= I_c (mass cannot lie beyond its axes).
     tol = 1e-9 * eig.sum()
     if eig[0] + eig[1] < eig[2] - tol:
@@ -204,7 +377,7 @@ def _table(v, key, keys_required, keys_optional=()):
 
 def _body(v, key):
     _table(v, key, ("mass", "com", "inertia"))
-    return Body(_positive(v["mass"], f"{key}.mass"), _vector(v["com"], f"{key}.com"),
+    return Body(_scalar(v["mass"], f"{key}.mass", "positive"), _vector(v["com"], f"{key}.com"),
                 _inertia(v["inertia"], f"{key}.inertia"))
 
 
@@ -227,16 +400,11 @@ def _sensors(v, key="sensors"):
         if k.endswith("_position"):
             out[k] = _vector(v[k], f"{key}.{k}")
         elif k in ("encoder_bits", "seed"):
-            x = v[k]
-            if isinstance(x, bool) or not isinstance(x, int) or x < (1 if k == "encoder_bits" else 0):
-                raise ParamError(f"{key}.{k}", f"expected a non-negative integer, got {x!r}")
-            out[k] = x
+            out[k] = _integer(v[k], f"{key}.{k}")
         elif k in ("gyro_turn_on_bias", "accel_turn_on_bias"):
-            out[k] = _number(v[k], f"{key}.{k}")
-            if out[k] < 0:
-                raise ParamError(f"{key}.{k}", f"must be >= 0, got {out[k]!r}")
+            out[k] = _scalar(v[k], f"{key}.{k}", "nonnegative")
         else:
-            out[k] = _positive(v[k], f"{key}.{k}")
+            out[k] = _scalar(v[k], f"{key}.{k}", "positive")
     return Sensors(**out)
 
 
@@ -244,15 +412,137 @@ def _estimator(v, key="estimator"):
     _table(v, key, ESTIMATOR_KEYS)
     out = {}
     for k in ESTIMATOR_KEYS:
-        out[k] = (_number(v[k], f"{key}.{k}") if k in ("accel_inflation", "rate_inflation")
-                  else _positive(v[k], f"{key}.{k}"))
-        if out[k] < 0:
-            raise ParamError(f"{key}.{k}", f"must be >= 0, got {out[k]!r}")
+        sign = "nonnegative" if k in ("accel_inflation", "rate_inflation") else "positive"
+        out[k] = _scalar(v[k], f"{key}.{k}", sign)
     return Estimator(**out)
 
 
-def params_from_dict(d: dict, source: str = "<memory>") -> Params:
-    """Validate a parsed TOML document and build :class:`Params` (raises :class:`ParamError`)."""
+# --- what each precision can represent --------------------------------------------------------------
+
+def _code_values(p: Params) -> list[tuple[str | None, tuple]]:
+    """Every value that reaches the generated C (folded constants) or ``gimbal_params``
+    (runtime defaults), as (what, factors): ``what`` None for a key's own value, else the name of
+    a derived value that is the product of its factors, each (key or None for a constant,
+    the key's value as written, this factor's value). The products are those of the model's
+    folded constants (m c, m c c, g m c, ...) and of the estimator's variances."""
+    out = []
+
+    def own(key, x):
+        out.append((None, ((key, float(x), float(x)),)))
+
+    def vec(key, xs):
+        for i, x in enumerate(np.ravel(xs)):
+            own(f"{key}[{i}]" if np.ndim(xs) == 1 else f"{key}[{i // 3}][{i % 3}]", x)
+
+    g, Ts = ("gravity", p.gravity, p.gravity), ("controller.Ts", p.controller.Ts, p.controller.Ts)
+    own(*g[:2])
+    for name, b in (("bodies.p1", p.p1), ("bodies.p2", p.p2), ("bodies.p3", p.p3),
+                    ("camera", p.camera)):
+        m = (f"{name}.mass", b.mass, b.mass)
+        c = [(f"{name}.com[{i}]", float(x), float(x)) for i, x in enumerate(b.com)]
+        own(*m[:2])
+        vec(f"{name}.com", b.com)
+        vec(f"{name}.inertia", b.inertia)
+        out.append(("gravity * mass", (g, m)))
+        for i in range(3):
+            out.append((f"mass * com[{i}]", (m, c[i])))
+            out.append((f"gravity * mass * com[{i}]", (g, m, c[i])))
+            for j in range(i, 3):
+                out.append((f"mass * com[{i}] * com[{j}]", (m, c[i], c[j])))
+    for name in ("viscous", "coulomb", "tanh_shape"):
+        vec(f"friction.{name}", getattr(p.friction, name))
+    vec("controller.Lambda0", p.controller.Lambda0)
+    vec("controller.Lambda1", p.controller.Lambda1)
+    if p.controller.tuned is not None:
+        vec("controller.tuned.Lambda0", p.controller.tuned.Lambda0)
+        vec("controller.tuned.Lambda1", p.controller.tuned.Lambda1)
+    own(*Ts[:2])
+    own("controller.rotational_feedforward", p.controller.rotational_feedforward)
+    out += [("1 / Ts", (("controller.Ts", Ts[1], 1 / Ts[1]),)),
+            ("Ts ** 2 / 12", (Ts, Ts, (None, 1 / 12, 1 / 12))), ("gravity * Ts", (g, Ts))]
+    vec("actuators.tau_max", p.tau_max)
+    if p.sensors is not None:
+        out += _sensor_values(p.sensors, Ts)
+    if p.estimator is not None:
+        out += _estimator_values(p.estimator, Ts)
+    return out
+
+
+def _sensor_values(s: Sensors, Ts) -> list:
+    """The sensors' part of gimbal_params: positions, full scales (the gyro's in rad/s) and the
+    encoder resolution 2 pi / 2^bits, with the quantisation variance the filter derives from it."""
+    out = [(None, ((f"sensors.{k}[{i}]", float(x), float(x)),))
+           for k in ("imu0_position", "imu3_position") for i, x in enumerate(getattr(s, k))]
+    res = ("sensors.encoder_bits", s.encoder_bits, 2 * math.pi / 2.0 ** s.encoder_bits)
+    out += [("gyro_range in rad/s",
+             (("sensors.gyro_range", s.gyro_range, math.radians(s.gyro_range)),)),
+            (None, (("sensors.accel_range", s.accel_range, s.accel_range),)),
+            ("encoder_resolution = 2 pi / 2^bits", (res,)),
+            ("encoder_resolution ** 2 / 6 / Ts ** 2",
+             (res, res, (None, 1 / 6, 1 / 6), (Ts[0], Ts[1], 1 / Ts[1] ** 2)))]
+    return out
+
+
+def _estimator_values(e: Estimator, Ts) -> list:
+    """Each estimator key, its square (the filter works with variances), the per-sample gyro
+    variance and the tracking loop's discrete gain (2 pi bandwidth Ts)^2."""
+    out = []
+    for k in ESTIMATOR_KEYS:
+        f = (f"estimator.{k}", getattr(e, k), getattr(e, k))
+        out += [(None, (f,)), (f"{k} ** 2", (f, f))]
+    n = ("estimator.gyro_noise", e.gyro_noise, e.gyro_noise)
+    w = ("estimator.domega_bandwidth", e.domega_bandwidth, 2 * math.pi * e.domega_bandwidth)
+    out += [("gyro_noise ** 2 / Ts", (n, n, (Ts[0], Ts[1], 1 / Ts[1]))),
+            ("(2 pi domega_bandwidth Ts) ** 2", (w, w, Ts, Ts))]
+    return out
+
+
+def _fate(value: float, nonzero: bool, real: str) -> str | None:
+    """How ``value`` fails in ``real`` ("overflows ..." / "underflows ..."), None if it fits.
+    ``nonzero``: no factor of it is 0 (a product of tiny doubles may already be 0)."""
+    t = PRECISIONS[real]
+    with np.errstate(over="ignore", under="ignore"):
+        y = t(value)
+    if not np.isfinite(y):
+        return f"overflows to inf in {real}"
+    if nonzero and abs(y) < np.finfo(t).tiny:
+        return f"underflows to a subnormal or 0 in {real}"
+    return None
+
+
+def check_representable(params: Params, reals=("float", "double")) -> None:
+    """Raise :class:`ParamError` naming the key if a value the generated code or gimbal_params
+    holds (see :func:`_code_values`) is not finite, or is nonzero with a magnitude outside
+    [smallest normal, largest finite] of one of ``reals`` (float: 1.18e-38 .. 3.4e38): such a
+    value would become inf, 0 or a subnormal (flushed to 0 on many FPUs) in that build.
+    A derived value that fails is blamed on its factor that is smallest (underflow) or largest
+    (overflow) in magnitude."""
+    reals = (reals,) if isinstance(reals, str) else tuple(reals)
+    for real in reals:
+        if real not in PRECISIONS:
+            raise ValueError(f"unknown precision {real!r} (choose from {', '.join(PRECISIONS)})")
+    values = _code_values(params)
+    for real in reals:
+        fi = np.finfo(PRECISIONS[real])
+        limits = f"a nonzero magnitude must lie in [{fi.tiny:.8g}, {fi.max:.8g}]"
+        for what, factors in values:
+            value = math.prod(f[2] for f in factors)
+            fate = _fate(value, all(f[2] != 0 for f in factors), real)
+            if fate is None:
+                continue
+            keyed = [f for f in factors if f[0] is not None]
+            big = fate.startswith("over")
+            key, raw, _ = (max if big else min)(keyed, key=lambda f: abs(f[2]))
+            head = f"{what} = {value:.3g} " if what else ""
+            raise ParamError(key, f"{head}{fate} ({limits}), got {_show(raw)}", params.source)
+
+
+# --- reading ----------------------------------------------------------------------------------------
+
+def params_from_dict(d: dict, source: str = "<memory>", reals=("float", "double")) -> Params:
+    """Validate a parsed TOML document and build :class:`Params` (raises :class:`ParamError`):
+    the schema, each key's physical range (:data:`RANGES`), then :func:`check_representable` for
+    each of ``reals`` (the precisions the C will be generated in)."""
     try:
         _table(d, "", ("gravity", "bodies", "camera", "friction", "controller", "actuators"),
                ("sensors", "estimator"))
@@ -268,14 +558,14 @@ def params_from_dict(d: dict, source: str = "<memory>") -> Params:
         g = Gains(_vector(ctl["Lambda0"], "controller.Lambda0", positive=True),
                   _vector(ctl["Lambda1"], "controller.Lambda1", positive=True))
         est = _estimator(d["estimator"]) if "estimator" in d else None
-        Ts = _positive(ctl["Ts"], "controller.Ts")
+        Ts = _scalar(ctl["Ts"], "controller.Ts", "positive")
         # The tracking loop's discrete gains 2 zeta w Ts, (w Ts)^2 stay accurate (and far from
         # the alpha-beta stability bound, about 150 Hz at 1 kHz) below a tenth of the rate.
         if est is not None and est.domega_bandwidth > 0.1 / Ts:
             raise ParamError("estimator.domega_bandwidth",
                              f"must be <= 0.1 / Ts = {0.1 / Ts:g} Hz, got {est.domega_bandwidth!r}")
-        return Params(
-            gravity=_positive(d["gravity"], "gravity"),
+        params = Params(
+            gravity=_scalar(d["gravity"], "gravity", "positive"),
             p1=_body(bodies["p1"], "bodies.p1"),
             p2=_body(bodies["p2"], "bodies.p2"),
             p3=_body(bodies["p3"], "bodies.p3"),
@@ -290,21 +580,53 @@ def params_from_dict(d: dict, source: str = "<memory>") -> Params:
             source=source,
             sensors=_sensors(d["sensors"]) if "sensors" in d else None,
             estimator=est)
+        check_representable(params, reals)
+        return params
     except ParamError as e:
         if e.source is None:
             raise ParamError(e.key, e.problem, source) from None
         raise
 
 
-def load_params(path: str | Path | None = None) -> Params:
-    """Load and validate a parameter file (default: the packaged Koenigseder 2017 prototype)."""
-    path = Path(path) if path is not None else default_params_path()
+def _read_limited(path: Path, source: str) -> bytes:
+    """The file's bytes, refusing more than MAX_FILE_BYTES: a regular file by its size before
+    reading anything, anything else (a device, a pipe) after at most MAX_FILE_BYTES + 1 bytes."""
+    too_big = f"larger than the {MAX_FILE_BYTES}-byte (1 MiB) limit of a parameter file, got "
+    size = None
     try:
-        text = path.read_bytes()
+        with open(path, "rb") as f:
+            st = os.fstat(f.fileno())
+            if stat.S_ISREG(st.st_mode) and st.st_size > MAX_FILE_BYTES:
+                size = st.st_size
+            else:
+                data = f.read(MAX_FILE_BYTES + 1)
     except OSError as e:
-        raise ParamError("", f"cannot read parameter file: {e.strerror}", str(path)) from None
+        raise ParamError("", f"cannot read parameter file: {e.strerror or e}", source) from None
+    except ValueError as e:             # e.g. an embedded NUL byte in the path
+        raise ParamError("", f"cannot read parameter file: {e}", source) from None
+    if size is not None:
+        raise ParamError("", too_big + f"{size} bytes", source)
+    if len(data) > MAX_FILE_BYTES:
+        raise ParamError("", too_big + f"more than {MAX_FILE_BYTES} bytes", source)
+    return data
+
+
+def load_params(path: str | Path | None = None, reals=("float", "double")) -> Params:
+    """Load and validate a parameter file (default: the packaged Koenigseder 2017 prototype).
+    ``reals``: the precisions whose representability is checked (``generate --real`` needs
+    only its own)."""
+    path = Path(path) if path is not None else default_params_path()
+    source = str(path)
+    data = _read_limited(path, source)
     try:
-        doc = tomllib.loads(text.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise ParamError("", f"not valid TOML: {e}", str(path)) from None
-    return params_from_dict(doc, str(path))
+        doc = tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise ParamError("", f"not valid TOML: not UTF-8 text ({e.reason} at byte {e.start})",
+                         source) from None
+    except tomllib.TOMLDecodeError as e:
+        raise ParamError("", f"not valid TOML: {e}", source) from None
+    except RecursionError:              # arrays or inline tables nested thousands deep
+        raise ParamError("", "not valid TOML: nested too deeply", source) from None
+    except ValueError as e:             # e.g. an integer of more digits than Python converts
+        raise ParamError("", f"not valid TOML: {e}", source) from None
+    return params_from_dict(doc, source, reals)

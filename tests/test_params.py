@@ -1,5 +1,7 @@
-"""The parameter loader: every malformed file gives one clear error naming the key."""
+"""The parameter loader: every malformed file gives one clear error naming the key; through the
+CLI, one line on stderr, exit 2, and nothing written."""
 import math
+import os
 import subprocess
 import sys
 import tomllib
@@ -8,7 +10,9 @@ import numpy as np
 import pytest
 
 from gimbalgen import ParamError, load_params
-from gimbalgen.params import default_params_path, params_from_dict
+from gimbalgen.params import MAX_FILE_BYTES, default_params_path, params_from_dict
+
+TEXT = default_params_path().read_text()
 
 
 def base_doc():
@@ -69,6 +73,58 @@ CASES = [
      "number"),
     (("sensors", "encoder_bits"), 0, "sensors.encoder_bits", "integer"),
     (("sensors", "imu0_position"), [0.1, 0.0], "sensors.imu0_position", "list of 3"),
+    # Values that used to load and then became inf.0f or 0.0f in the float C, or failed later
+    # without naming a key (or with a traceback).
+    (("actuators", "tau_max"), [1e39, 4, 2.5], "actuators.tau_max[0]", "[1e-06, 1000] N m"),
+    (("sensors", "imu0_position"), [1e300, 0, 0], "sensors.imu0_position[0]", "[-2, 2] m"),
+    (("camera", "mass"), 1e-300, "camera.mass", "[0.0001, 100] kg"),
+    (("bodies", "p2", "mass"), 1e-300, "bodies.p2.mass", "[0.0001, 100] kg"),
+    (("actuators", "tau_max"), [4, 1e-50, 2.5], "actuators.tau_max[1]", "[1e-06, 1000] N m"),
+    (("sensors", "encoder_bits"), 200, "sensors.encoder_bits", "integer in [1, 32]"),
+    (("sensors", "encoder_bits"), 2000, "sensors.encoder_bits", "integer in [1, 32]"),
+    (("sensors", "encoder_bits"), 10 ** 400, "sensors.encoder_bits", "integer in [1, 32]"),
+    (("sensors", "encoder_bits"), 18.0, "sensors.encoder_bits", "integer"),
+    (("sensors", "encoder_bits"), True, "sensors.encoder_bits", "integer"),
+    (("sensors", "seed"), -1, "sensors.seed", "integer in [0, 9223372036854775808)"),
+    (("sensors", "seed"), 2 ** 63, "sensors.seed", "integer in [0, 9223372036854775808)"),
+    (("gravity",), 1e308, "gravity", "(0, 100] m/s^2"),
+    (("gravity",), 10 ** 400, "gravity", "finite"),
+    (("controller", "Ts"), 1e-320, "controller.Ts", "[1e-06, 1] s"),
+    (("controller", "Ts"), 2.0, "controller.Ts", "[1e-06, 1] s"),
+    (("camera", "inertia"), [[1e3, 0, 0], [0, 1e3, 0], [0, 0, 1e3]], "camera.inertia[0][0]",
+     "[-100, 100] kg m^2"),
+    (("camera", "inertia"), [[1e-10, 0, 0], [0, 1e-10, 0], [0, 0, 1e-10]], "camera.inertia",
+     "smallest principal moment"),
+    (("friction", "tanh_shape"), [100, 1e6, 100], "friction.tanh_shape[1]", "(0, 100000]"),
+    (("controller", "tuned", "Lambda0"), [1e10, 1, 1], "controller.tuned.Lambda0[0]",
+     "(0, 1e+09]"),
+    (("sensors", "gyro_range"), 1e6, "sensors.gyro_range", "(0, 100000] deg/s"),
+    (("sensors", "accel_range"), 0.0, "sensors.accel_range", "> 0"),
+    (("estimator", "motion_release_tau"), 1e4, "estimator.motion_release_tau", "[0.0001, 1000] s"),
+    (("estimator", "gyro_noise"), 1e-30, "estimator.gyro_noise", "[1e-09, 1] rad/s/sqrt(Hz)"),
+    (("estimator", "accel_inflation"), -1.0, "estimator.accel_inflation", ">= 0"),
+    # Values inside their physical range that the float build cannot hold (raw or derived).
+    (("friction", "viscous"), [1e-40, 0.004, 0.003], "friction.viscous[0]",
+     "underflows to a subnormal or 0 in float"),
+    (("controller", "rotational_feedforward"), 1e-300, "controller.rotational_feedforward",
+     "underflows"),
+    (("bodies", "p1", "com"), [1e-30, 0.0, 0.0], "bodies.p1.com[0]", "mass * com[0] * com[0]"),
+    (("gravity",), 1e-36, "gravity", "gravity * mass"),
+    (("sensors", "gyro_range"), 1e-37, "sensors.gyro_range", "gyro_range in rad/s"),
+    (("estimator", "accel_inflation"), 1e-30, "estimator.accel_inflation",
+     "accel_inflation ** 2"),
+    # Wrong types where a table or a number is expected.
+    (("bodies",), 3, "bodies", "table"),
+    (("bodies", "p1"), 5, "bodies.p1", "table"),
+    (("camera",), [1, 2], "camera", "table"),
+    (("controller", "tuned"), 1, "controller.tuned", "table"),
+    (("sensors",), "x", "sensors", "table"),
+    (("estimator",), [], "estimator", "table"),
+    (("camera", "inertia"), "x", "camera.inertia", "3x3"),
+    (("camera", "inertia"), [[1, 0, 0], [0, 1, 0], [0, 0, "x"]], "camera.inertia[2][2]",
+     "number"),
+    (("camera", "com"), {"x": 1}, "camera.com", "list of 3"),
+    (("camera", "com"), [0.0, [0.0], 0.0], "camera.com[1]", "number"),
 ]
 
 
@@ -79,6 +135,11 @@ def test_loader_errors_name_the_key(path, value, key, words):
     assert ei.value.key == key
     assert words in str(ei.value)
     assert str(ei.value).startswith("test.toml: ")
+
+
+def test_not_a_table_at_the_top():
+    with pytest.raises(ParamError, match="expected a table"):
+        params_from_dict([1, 2, 3], "test.toml")
 
 
 def test_bad_toml_and_missing_file(tmp_path):
@@ -100,3 +161,56 @@ def test_cli_prints_one_line_without_traceback(tmp_path):
     assert "Traceback" not in r.stderr
     assert r.stderr.strip().count("\n") == 0
     assert "'camera.mass': must be > 0" in r.stderr
+
+
+# --- through the CLI -----------------------------------------------------------------------------
+
+CLI_CASES = [
+    ("tau_max = [4.0, 4.0, 2.5]", "tau_max = [1e39, 4, 2.5]", "'actuators.tau_max[0]'"),
+    ("imu0_position = [0.06, 0.0, 0.02]", "imu0_position = [1e300, 0, 0]",
+     "'sensors.imu0_position[0]'"),
+    ("mass = 2.2 ", "mass = 1e-300 ", "'camera.mass'"),
+    ("tau_max = [4.0, 4.0, 2.5]", "tau_max = [1e-50, 4, 2.5]", "'actuators.tau_max[0]'"),
+    ("encoder_bits = 18", "encoder_bits = 200", "'sensors.encoder_bits'"),
+    ("encoder_bits = 18", "encoder_bits = 2000", "'sensors.encoder_bits'"),
+    ("gravity = 9.81", "gravity = 1e308", "'gravity'"),
+    ("gravity = 9.81", "gravity = nan", "'gravity'"),
+    ("Ts = 0.001", "Ts = 1e-320", "'controller.Ts'"),
+    ("Ts = 0.001", "Ts = inf", "'controller.Ts'"),
+    ("viscous = [0.004,", "viscous = [1e-40,", "'friction.viscous[0]'"),
+]
+
+
+def _generate(tmp_path, params_path):
+    out = tmp_path / "gen"
+    r = subprocess.run([sys.executable, "-m", "gimbalgen", "generate", "--params",
+                        str(params_path), "--out", str(out)], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr and r.stdout == ""
+    assert r.stderr.endswith("\n") and r.stderr.count("\n") == 1, r.stderr
+    assert not out.exists()
+    return r.stderr
+
+
+@pytest.mark.parametrize("old,new,key", CLI_CASES, ids=[c[1] for c in CLI_CASES])
+def test_cli_generate_refuses_with_one_line(tmp_path, old, new, key):
+    assert old in TEXT
+    f = tmp_path / "bad.toml"
+    f.write_text(TEXT.replace(old, new, 1))
+    err = _generate(tmp_path, f)
+    assert err.startswith(f"gimbalgen: error: {f}: {key}: ")
+
+
+@pytest.mark.parametrize("kind", ["over-limit", "dev-zero", "directory", "binary"])
+def test_cli_generate_refuses_bad_files(tmp_path, kind):
+    if kind == "dev-zero" and not os.path.exists("/dev/zero"):
+        pytest.skip("no /dev/zero")
+    f = {"dev-zero": "/dev/zero", "directory": tmp_path}.get(kind, tmp_path / "bad.toml")
+    if kind == "over-limit":
+        f.write_bytes(b"#" * (MAX_FILE_BYTES + 1))
+    elif kind == "binary":
+        f.write_bytes(bytes(range(256)))
+    words = {"over-limit": "larger than", "dev-zero": "larger than",
+             "directory": "Is a directory", "binary": "not valid TOML"}[kind]
+    assert words in _generate(tmp_path, f)
