@@ -1,5 +1,7 @@
 """The parameter loader: every malformed file gives one clear error naming the key; through the
 CLI, one line on stderr, exit 2, and nothing written."""
+import contextlib
+import io
 import math
 import os
 import subprocess
@@ -10,6 +12,7 @@ import numpy as np
 import pytest
 
 from gimbalgen import ParamError, load_params
+from gimbalgen.cli import main as cli_main
 from gimbalgen.params import MAX_FILE_BYTES, default_params_path, params_from_dict
 
 TEXT = default_params_path().read_text()
@@ -181,16 +184,25 @@ CLI_CASES = [
 ]
 
 
-def _generate(tmp_path, params_path):
+def _generate(tmp_path, params_path, real_process=False):
+    """`gimbalgen generate` on a bad file: exit 2, one line on stderr, nothing written. In this
+    process (the CLI's main) unless ``real_process``: a few cases start the real command."""
     out = tmp_path / "gen"
-    r = subprocess.run([sys.executable, "-m", "gimbalgen", "generate", "--params",
-                        str(params_path), "--out", str(out)], capture_output=True, text=True,
-                       timeout=120)
-    assert r.returncode == 2, r.stderr
-    assert "Traceback" not in r.stderr and r.stdout == ""
-    assert r.stderr.endswith("\n") and r.stderr.count("\n") == 1, r.stderr
+    argv = ["generate", "--params", str(params_path), "--out", str(out)]
+    if real_process:
+        r = subprocess.run([sys.executable, "-m", "gimbalgen", *argv], capture_output=True,
+                           text=True, timeout=120)
+        code, stdout, stderr = r.returncode, r.stdout, r.stderr
+    else:
+        o, e = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(o), contextlib.redirect_stderr(e):
+            code = cli_main(argv)
+        stdout, stderr = o.getvalue(), e.getvalue()
+    assert code == 2, stderr
+    assert "Traceback" not in stderr and stdout == ""
+    assert stderr.endswith("\n") and stderr.count("\n") == 1, stderr
     assert not out.exists()
-    return r.stderr
+    return stderr
 
 
 @pytest.mark.parametrize("old,new,key", CLI_CASES, ids=[c[1] for c in CLI_CASES])
@@ -198,7 +210,7 @@ def test_cli_generate_refuses_with_one_line(tmp_path, old, new, key):
     assert old in TEXT
     f = tmp_path / "bad.toml"
     f.write_text(TEXT.replace(old, new, 1))
-    err = _generate(tmp_path, f)
+    err = _generate(tmp_path, f, real_process=(new == CLI_CASES[0][1]))
     assert err.startswith(f"gimbalgen: error: {f}: {key}: ")
 
 
@@ -213,4 +225,4 @@ def test_cli_generate_refuses_bad_files(tmp_path, kind):
         f.write_bytes(bytes(range(256)))
     words = {"over-limit": "larger than", "dev-zero": "larger than",
              "directory": "Is a directory", "binary": "not valid TOML"}[kind]
-    assert words in _generate(tmp_path, f)
+    assert words in _generate(tmp_path, f, real_process=(kind == "dev-zero"))
