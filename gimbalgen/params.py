@@ -286,6 +286,12 @@ def _in_range(x, key: str):
     return x
 
 
+
+def ranges_table() -> list[str]:
+    """RANGES as markdown table rows (docs/parameters.md holds them; a test keeps them equal)."""
+    return ["| key | range | why |", "|---|---|---|"] + [
+        f"| `{k}` | {r.interval()} | {r.why} |" for k, r in RANGES.items()]
+
 # --- validation -------------------------------------------------------------------------------------
 
 def _number(v, key):

@@ -272,3 +272,13 @@ def test_messages_stay_on_one_short_line():
     with pytest.raises(ParamError) as ei:
         params_from_dict(with_leaf(("actuators", "tau_max"), [1.0] * 100000), "t.toml")
     assert "list of 3" in str(ei.value) and len(str(ei.value)) < 200
+
+
+def test_the_documented_ranges_are_the_code_s():
+    from pathlib import Path
+
+    from gimbalgen.params import ranges_table
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "parameters.md").read_text()
+    start = doc.index("<!-- ranges:")
+    block = doc[doc.index("\n", start) + 1:doc.index("<!-- end ranges -->")].strip()
+    assert block.splitlines() == ranges_table()
