@@ -10,7 +10,7 @@ from gimbalgen.codegen import build_spec, compare_trees, render_variant
 from gimbalgen.codegen.cffi_build import build_extension
 from gimbalgen.controller import CTRL_INPUTS, controller_function
 from gimbalgen.studies.accuracy import ctrl_case, params_vector
-from tests.conftest import random_quat
+from tests.conftest import random_quat, require_tool
 
 ROOT = Path(__file__).resolve().parents[1]
 GEN = ROOT / "generated"
@@ -46,13 +46,15 @@ def test_rendering_is_deterministic(spec, params):
     assert "CasADi 3.8.2" in a["gimbal.h"] and "sha256" in a["gimbal.h"]
 
 
+@pytest.mark.parametrize("compiler", ["cc", "clang"])
 @pytest.mark.parametrize("real", ["float", "double"])
-def test_strict_compile_and_headers_alone(real, tmp_path):
+def test_strict_compile_and_headers_alone(real, compiler, tmp_path):
+    cc = require_tool(compiler)
     d = GEN / real
-    subprocess.run(["cc", *STRICT, "-O2", "-c", str(d / "gimbal.c"), "-o", str(tmp_path / "g.o")],
+    subprocess.run([cc, *STRICT, "-O2", "-c", str(d / "gimbal.c"), "-o", str(tmp_path / "g.o")],
                    check=True)
     (tmp_path / "h.c").write_text('#include "gimbal.h"\nint main(void) { return 0; }\n')
-    subprocess.run(["cc", *STRICT, "-I", str(d), "-c", str(tmp_path / "h.c"), "-o",
+    subprocess.run([cc, *STRICT, "-I", str(d), "-c", str(tmp_path / "h.c"), "-o",
                     str(tmp_path / "h.o")], check=True)
     text = (d / "gimbal.c").read_text()
     for banned in ("malloc", "free(", "printf", "static gimbal_real", "#include <stdio"):
