@@ -1,27 +1,44 @@
-"""Command line: generate the C, simulate, benchmark, check accuracy, collect results."""
+"""Command line: generate the C, simulate, benchmark, check accuracy, collect results.
+
+Every argument is checked before any work starts: ranges by the argparse types below, what needs
+the parameter file or the file system by each command's check. A bad argument is one line on
+stderr naming the flag (``gimbalgen: error: argument --seeds: ...``; a bad parameter file:
+``gimbalgen: error: FILE: 'key': ...``), exit status 2, and nothing written: output paths are
+probed by creating and removing a temporary entry.
+"""
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 from . import __version__
 from .codegen import build_spec, compare_trees, write_tree
+from .codegen.render import PRECISIONS, foreign_files
 from .model import GimbalModel
 from .params import ParamError, load_params
 from .scenario import SCENARIOS, get_scenario
 from .studies import accuracy, bench, paper, report
+from .studies.variants import paper_variants
+
+MAX_SEEDS = 1000            # --seeds, --offline-seeds: each seed is a closed loop of ~0.5 s
+MAX_DRAWS = 1000            # --draws: each draw is 1,000 random states
+MAX_BANDWIDTH_HZ = 200.0    # --bandwidth; also at most 0.1 / Ts of the parameter file
+REALS = tuple(PRECISIONS)   # generate's precisions, each a folder of --out
+MEKF_ONLY = ("seeds", "offline_seeds", "bandwidth", "rotational_ff")    # simulate's, dest names
 
 
 def _cmd_simulate(a) -> int:
-    params = load_params(a.params)
     opts = paper.Options(tuple(a.variant or ()), a.controller, not a.no_integration_check,
-                         a.estimator, a.seeds, a.offline_seeds, a.bandwidth, a.rotational_ff,
-                         not a.no_plots)
+                         a.estimator, a.seeds or 0, a.offline_seeds or 0, a.bandwidth,
+                         a.rotational_ff, not a.no_plots)
     out = Path(a.out)
-    paper.simulate(GimbalModel(params), get_scenario(a.scenario), opts, out)
+    paper.simulate(GimbalModel(a.loaded), get_scenario(a.scenario), opts, out)
     summary = json.loads((out / "summary.json").read_text())
     print("\n".join(report.format_summary(summary)))
     print(f"\nwrote {out / 'summary.json'} and {out / 'report.md'}")
@@ -29,7 +46,7 @@ def _cmd_simulate(a) -> int:
 
 
 def _cmd_bench(a) -> int:
-    res = bench.run_bench(load_params(a.params), Path(a.out), tuple(a.only or bench.PARTS))
+    res = bench.run_bench(a.loaded, Path(a.out), tuple(a.only or bench.PARTS))
     print("\n".join(report.format_bench(res)))
     print(f"wrote {a.out}")
     return 0
@@ -37,8 +54,8 @@ def _cmd_bench(a) -> int:
 
 def _cmd_generate(a) -> int:
     t0 = time.perf_counter()
-    spec = build_spec(load_params(a.params))
-    reals = (a.real,) if a.real else ("float", "double")
+    spec = build_spec(a.loaded)
+    reals = (a.real,) if a.real else REALS
     out = Path(a.out)
     if a.check:
         diff = compare_trees(spec, out, reals)
@@ -48,7 +65,8 @@ def _cmd_generate(a) -> int:
             return 1
         print(f"{out} is up to date ({', '.join(reals)}; {time.perf_counter() - t0:.1f} s)")
         return 0
-    files = write_tree(spec, out, reals)
+    files = write_tree(spec, out, reals, force=a.force, on_wait=lambda: print(
+        f"gimbalgen: waiting for another gimbalgen generate writing {out}", file=sys.stderr))
     for f in files:
         print(f"wrote {f}")
     print(f"generated {len(files)} files in {time.perf_counter() - t0:.1f} s")
@@ -56,82 +74,267 @@ def _cmd_generate(a) -> int:
 
 
 def _cmd_accuracy(a) -> int:
-    res = accuracy.accuracy(load_params(a.params), a.draws, a.real)
+    res = accuracy.accuracy(a.loaded, a.draws, a.real)
     print("\n".join(accuracy.format_accuracy(res, a.draws, a.real)))
     return 0
 
 
 def _cmd_results(a) -> int:
-    bad = [r for r in a.run if "=" not in r]
-    if bad:
-        raise ValueError(f"--run {bad[0]!r}: expected TITLE=DIR")
-    runs = [tuple(r.split("=", 1)) for r in a.run]
-    path = report.write_results(Path(a.out), runs, Path(a.bench) if a.bench else None)
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    path = report.write_results(out, a.run, Path(a.bench) if a.bench else None)
     print(f"wrote {path}")
     return 0
 
 
+# Argument types: a bad value is argparse's one error line naming the flag.
+
+def _int_in(lo: int, hi: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"must be in {lo}..{hi}, got {v}")
+        return v
+    return parse
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return v
+
+
+def _bandwidth(text: str) -> float:
+    v = _finite(text)
+    if not 0.0 < v <= MAX_BANDWIDTH_HZ:
+        raise argparse.ArgumentTypeError(f"must be > 0 and <= {MAX_BANDWIDTH_HZ:g} Hz, got {v:g}")
+    return v
+
+
+def _weight(text: str) -> float:
+    # the rule of controller.rotational_feedforward in the parameter file
+    v = _finite(text)
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be a weight in [0, 1], got {v:g}")
+    return v
+
+
+def _title_dir(text: str) -> tuple[str, str]:
+    title, sep, d = text.partition("=")
+    if not (sep and title and d):
+        raise argparse.ArgumentTypeError(f"expected TITLE=DIR, got {text!r}")
+    return title, d
+
+
+# Output paths: each check says why nothing could be written there (None: it can), without
+# leaving anything behind.
+
+def _probe(folder: Path, as_folder: bool) -> str | None:
+    """Create and remove a temporary folder (or file) in the existing ``folder``: the only sure
+    test (permissions, read-only or special file systems such as /proc)."""
+    try:
+        if as_folder:
+            os.rmdir(tempfile.mkdtemp(prefix=".gimbalgen-probe-", dir=folder))
+        else:
+            fd, name = tempfile.mkstemp(prefix=".gimbalgen-probe-", dir=folder)
+            os.close(fd)
+            os.unlink(name)
+    except OSError as e:
+        return f"cannot write in {folder}: {e.strerror}"
+    return None
+
+
+def _folder_problem(path: Path, target: Path | None = None) -> str | None:
+    """A folder to be created (with its parents) if absent, and written into; ``target`` is
+    what will be written there, for the message."""
+    path = path.absolute()
+    target = target or path
+    base = path
+    while not os.path.lexists(base):
+        base = base.parent
+    if not base.is_dir():
+        return f"{base} is not a folder" + ("" if base == target else f" (a parent of {target})")
+    return _probe(base, as_folder=base != path)
+
+
+def _file_problem(path: Path) -> str | None:
+    """A file to be written (its parents created if absent)."""
+    if path.is_dir():
+        return f"{path} is a folder, expected a file name"
+    if os.path.lexists(path):
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_APPEND))     # opened, not changed
+        except OSError as e:
+            return f"cannot write {path}: {e.strerror}"
+        return None
+    return _folder_problem(path.absolute().parent, path.absolute())
+
+
+def _need(ap: argparse.ArgumentParser, flag: str, problem: str | None) -> None:
+    if problem:
+        ap.error(f"argument {flag}: {problem}")
+
+
+def _load(a) -> None:
+    a.loaded = load_params(a.params)     # a ParamError names the file and the key: main()
+
+
+# Per-command checks after parsing, before any work; the output path is checked last, so that
+# nothing is probed when another argument is wrong.
+
+def _check_generate(a, ap) -> None:
+    if a.check and a.force:
+        ap.error("argument --force: not with --check, which writes nothing")
+    _load(a)
+    if a.check:
+        return
+    out = Path(a.out)
+    if not a.force:      # before the work; write_tree checks again under its lock
+        reals = (a.real,) if a.real else REALS
+        foreign = [f for real in reals for f in foreign_files(out / real)]
+        if foreign:
+            ap.error(f"argument --out: refusing to overwrite what gimbalgen did not write "
+                     f"(--force replaces it): {'; '.join(foreign)}")
+    _need(ap, "--out", _folder_problem(out))
+
+
+def _check_simulate(a, ap) -> None:
+    if a.estimator != "mekf":
+        for dest in MEKF_ONLY:
+            if getattr(a, dest) is not None:
+                ap.error(f"argument --{dest.replace('_', '-')}: only with --estimator mekf")
+    _load(a)
+    known = paper_variants(a.loaded)
+    for v in a.variant or ():
+        if v not in known:
+            ap.error(f"argument --variant: unknown variant {v!r} (known: {', '.join(known)})")
+    top = 0.1 / a.loaded.controller.Ts
+    if a.bandwidth is not None and a.bandwidth > top:
+        ap.error(f"argument --bandwidth: must be <= 0.1 / Ts = {top:g} Hz of the parameter "
+                 f"file, got {a.bandwidth:g}")
+    _need(ap, "--out", _folder_problem(Path(a.out)))
+
+
+def _check_bench(a, ap) -> None:
+    _load(a)
+    if {"host", "m4"} & set(a.only or bench.PARTS):
+        try:
+            bench.firmware_dir()
+        except ValueError as e:
+            ap.error(f"argument --only: {e}")
+    _need(ap, "--out", _file_problem(Path(a.out)))
+
+
+def _check_accuracy(a, ap) -> None:
+    _load(a)
+
+
+def _check_results(a, ap) -> None:
+    for title, d in a.run:
+        if not (Path(d) / "summary.json").is_file():
+            ap.error(f"argument --run: no {Path(d) / 'summary.json'} (run {title!r})")
+    if a.bench and not Path(a.bench).is_file():
+        ap.error(f"argument --bench: no file {a.bench}")
+    _need(ap, "--out", _file_problem(Path(a.out)))
+
+
+class _Parser(argparse.ArgumentParser):
+    """Errors as one line, ``gimbalgen: error: argument --flag: problem``, exit status 2, as for
+    a bad parameter file (the usage is one --help away)."""
+
+    def error(self, message):
+        self.exit(2, f"gimbalgen: error: {message}\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="gimbalgen", description=__doc__)
+    ap = _Parser(prog="gimbalgen", description=__doc__)
     ap.add_argument("--version", action="version", version=f"gimbalgen {__version__}")
     sub = ap.add_subparsers(dest="cmd", required=True)
     par = dict(help="parameter TOML (default: the packaged prototype)")
+    seeds = _int_in(0, MAX_SEEDS)
     g = sub.add_parser("generate", help="emit the C controller and estimator into generated/")
     g.add_argument("--params", **par)
     g.add_argument("--real", choices=("float", "double"), help="only this precision")
-    g.add_argument("--out", default="generated")
+    g.add_argument("--out", default="generated",
+                   help="each OUT/<real> folder is replaced whole and atomically; a concurrent "
+                        "generate into the same OUT waits for this one")
     g.add_argument("--check", action="store_true",
-                   help="regenerate into a temporary folder; fail with a diff if --out differs")
-    g.set_defaults(func=_cmd_generate)
+                   help="render in memory, write nothing; fail with a diff if --out differs")
+    g.add_argument("--force", action="store_true",
+                   help="replace OUT/<real> even if it holds files gimbalgen did not write "
+                        "(they are deleted)")
+    g.set_defaults(func=_cmd_generate, check_args=_check_generate, parser=g)
     s = sub.add_parser("simulate", help="closed-loop simulation of a scenario, with report")
     s.add_argument("--params", **par)
     s.add_argument("--scenario", default="paper", choices=tuple(SCENARIOS))
     s.add_argument("--out", default="out")
-    s.add_argument("--variant", action="append", help="only this variant (repeatable)")
+    s.add_argument("--variant", action="append",
+                   help="only this variant (repeatable; the names of the report's table)")
     s.add_argument("--controller", default="python", choices=paper.CONTROLLERS,
                    help="reference graph, or the generated C in the loop (SIL)")
     s.add_argument("--estimator", default="ideal", choices=("ideal", "mekf"),
                    help="mekf: also the closed loop with simulated sensors and the MEKF")
-    s.add_argument("--seeds", type=int, default=0, metavar="N",
-                   help="with --estimator mekf: also over sensor seeds 1..N (Monte Carlo)")
-    s.add_argument("--bandwidth", type=float, metavar="HZ",
+    s.add_argument("--seeds", type=seeds, metavar="N",
+                   help=f"with --estimator mekf: also over sensor seeds 1..N (Monte Carlo), "
+                        f"N <= {MAX_SEEDS}")
+    s.add_argument("--bandwidth", type=_bandwidth, metavar="HZ",
                    help="with --estimator mekf: feedback gains for this bandwidth (zeta 0.8) "
-                        "set at run time, variant proposed_mekf_<HZ>hz")
-    s.add_argument("--offline-seeds", type=int, default=0, metavar="N",
+                        "set at run time, variant proposed_mekf_<HZ>hz; 0 < HZ <= "
+                        f"min({MAX_BANDWIDTH_HZ:g}, 0.1 / Ts)")
+    s.add_argument("--offline-seeds", type=seeds, metavar="N",
                    help="with --estimator mekf: both IMUs against IMU0 only on sensor seeds 1..N "
-                        "of the same motion (offline, paired)")
-    s.add_argument("--rotational-ff", type=float, metavar="W",
-                   help="with --estimator mekf: weight of the handle-rotation feedforward set at "
-                        "run time (0: eq. 21 as published), variant proposed_mekf_rotff<W>")
+                        f"of the same motion (offline, paired), N <= {MAX_SEEDS}")
+    s.add_argument("--rotational-ff", type=_weight, metavar="W",
+                   help="with --estimator mekf: weight in [0, 1] of the handle-rotation "
+                        "feedforward set at run time (0: eq. 21 as published), variant "
+                        "proposed_mekf_rotff<W>")
     s.add_argument("--no-plots", action="store_true")
     s.add_argument("--no-integration-check", action="store_true")
-    s.set_defaults(func=_cmd_simulate)
+    s.set_defaults(func=_cmd_simulate, check_args=_check_simulate, parser=s)
     b = sub.add_parser("bench", help="cost figures: simulation, generation, host, Cortex-M4F")
     b.add_argument("--params", **par)
-    b.add_argument("--out", default="out/bench.json")
+    b.add_argument("--out", default="out/bench.json", help="the JSON file written")
     b.add_argument("--only", action="append", choices=bench.PARTS)
-    b.set_defaults(func=_cmd_bench)
+    b.set_defaults(func=_cmd_bench, check_args=_check_bench, parser=b)
     c = sub.add_parser("accuracy", help="generated controller vs reference over random draws")
     c.add_argument("--params", **par)
-    c.add_argument("--draws", type=int, default=8)
+    c.add_argument("--draws", type=_int_in(1, MAX_DRAWS), default=8, metavar="N",
+                   help=f"1 <= N <= {MAX_DRAWS}")
     c.add_argument("--real", choices=("float", "double"), default="float")
-    c.set_defaults(func=_cmd_accuracy)
+    c.set_defaults(func=_cmd_accuracy, check_args=_check_accuracy, parser=c)
     r = sub.add_parser("results", help="write docs/results.md from simulate and bench outputs")
-    r.add_argument("--run", action="append", default=[], metavar="TITLE=DIR",
+    r.add_argument("--run", action="append", default=[], metavar="TITLE=DIR", type=_title_dir,
                    help="a section from DIR/summary.json (repeatable, in order)")
     r.add_argument("--bench", metavar="FILE", help="bench.json")
     r.add_argument("--out", default="docs/results.md")
-    r.set_defaults(func=_cmd_results)
+    r.set_defaults(func=_cmd_results, check_args=_check_results, parser=r)
     return ap
 
 
 def main(argv=None) -> int:
-    a = _parser().parse_args(argv)
+    try:
+        a = _parser().parse_args(argv)
+        a.check_args(a, a.parser)             # before any work
+    except SystemExit as e:                   # --help, --version, or a bad argument (printed)
+        return 0 if e.code is None else e.code
+    except ParamError as e:                   # names the file and the key
+        print(f"gimbalgen: error: {e}", file=sys.stderr)
+        return 2
     try:
         return a.func(a)
     except (ParamError, ValueError) as e:     # ParamError is a ValueError naming the key
         print(f"gimbalgen: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:                      # the file system failed during the work
+        print(f"gimbalgen: error: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

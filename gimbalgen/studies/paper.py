@@ -101,16 +101,17 @@ def _estimator_study(model, scenario, opts: Options, summary: dict) -> dict:
 
 
 def simulate(model: GimbalModel, scenario: Scenario, opts: Options, out: Path) -> dict:
-    """The whole study into ``out`` (created): summary.json, figures, report.md."""
-    out.mkdir(parents=True, exist_ok=True)
+    """The whole study into ``out``: summary.json, figures, report.md. ``out`` is created only
+    once everything is computed, so that a run that fails leaves no empty folder."""
     summary, results = simulate_paper(model, scenario, opts.variants or None,
                                       opts.integration_check, opts.controller)
+    series = (_estimator_study(model, scenario, opts, summary) if opts.estimator == "mekf"
+              else None)
+    out.mkdir(parents=True, exist_ok=True)
     files = (plots.paper_figures(out, scenario, results)
              if opts.plots and "proposed" in results else [])
-    if opts.estimator == "mekf":
-        series = _estimator_study(model, scenario, opts, summary)
-        if opts.plots:
-            files.append(plots.estimator_figure(out, series))
+    if series is not None and opts.plots:
+        files.append(plots.estimator_figure(out, series))
     summary["parameters"] = model.params.source
     report.write_summary(out, summary, files)
     return summary
