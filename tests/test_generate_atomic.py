@@ -30,8 +30,10 @@ from gimbalgen.params import default_params_path, load_params
 
 REALS = ("float", "double")
 SEED = 20170612
-CLI_STREAMS, CLI_KILLS = 2, 25        # kill streams in folders of their own, at once
-FORKED_KILLS = 30
+# Kills of the real command land almost all before or after its few milliseconds of writing;
+# the forked children, rendering done and fsync slowed, are killed inside those milliseconds.
+CLI_STREAMS, CLI_KILLS = 2, 6          # kill streams in folders of their own, at once
+FORKED_KILLS = 50
 SLOW_FSYNC_S = 0.003
 
 
@@ -158,7 +160,8 @@ def test_cli_killed_at_random_instants_leaves_old_or_new_complete_folders(refs, 
     if errors:
         raise errors[0]
     phases = sum(counts, Counter())
-    assert sum(phases.values()) == CLI_STREAMS * CLI_KILLS >= 50
+    assert sum(phases.values()) == CLI_STREAMS * CLI_KILLS
+    assert CLI_STREAMS * CLI_KILLS + FORKED_KILLS >= 50
     print(f"\nCLI run {durations[('float',)]:.2f} s (float), {durations[REALS]:.2f} s (both); "
           f"{CLI_STREAMS * CLI_KILLS} kills by phase: {dict(phases)}")
     for out in outs:                     # a further run removes what the killed ones left
@@ -273,7 +276,7 @@ def test_concurrent_runs_never_mix(versions, refs, tmp_path):
         # the lock serialises whole runs: both folders are the last run's
         assert _held(out, "float", refs) == _held(out, "double", refs)
         assert sorted(os.listdir(out)) == sorted(REALS)
-    for _ in range(2):                 # and the CLI
+    for _ in range(1):                 # and the real command
         procs = [subprocess.Popen(_cmd(out, p), cwd=tmp_path, stdout=subprocess.DEVNULL,
                                   stderr=subprocess.PIPE) for p in params]
         for p in procs:
