@@ -1,6 +1,8 @@
 # gimbalgen firmware skeleton: host library (tests, demos) and a Cortex-M4F image.
 #   make -C firmware_c m4      image for an STM32F407-class Cortex-M4F (arm-none-eabi-gcc)
 #   make -C firmware_c host    host static library + host benchmark
+#   make -C firmware_c hil     test image for the emulated board (the same app and generated
+#                              objects as m4, on the replay board of hil/) + its host reference
 GEN     ?= ../generated/float
 BUILD   ?= build
 STRICT  := -std=c99 -Wall -Wextra -Wpedantic -Wdouble-promotion -Wfloat-conversion -Wconversion -Werror
@@ -46,6 +48,33 @@ $(BUILD)/host/bench_host: host/bench_host.c $(BUILD)/host/gimbal.o
 	$(HOSTCC) -std=c99 -O2 -I$(GEN) -o $@ $^ -lm
 
 host: $(BUILD)/host/libgimbal_fw.a $(BUILD)/host/bench_host
+
+# The emulated-board test (tests/hil.py): the normal image's objects for the generated code, the
+# application tick and the start-up code, linked with the replay board and a semihosting main of
+# hil/ instead of m4/board_stub.o and m4/main.o; and the same board and tick built for the host.
+HILELF  := $(BUILD)/hil/gimbal_hil.elf
+HILOBJ  := $(BUILD)/m4/gimbal.o $(BUILD)/m4/gimbal_app.o $(BUILD)/m4/startup.o \
+           $(BUILD)/hil/board_replay.o $(BUILD)/hil/main_replay.o $(BUILD)/hil/semihosting.o
+HILHOST := $(BUILD)/hil/replay_host
+
+.PHONY: hil
+hil: $(ELF) $(HILELF) $(HILHOST)
+
+$(BUILD)/hil/%.o: hil/%.c hil/board_replay.h hil/semihosting.h | $(BUILD)/hil
+	$(ARM)gcc $(M4FLAGS) -Ihil -c $< -o $@
+
+$(HILELF): $(HILOBJ) m4/stm32f4.ld
+	$(ARM)gcc $(M4CPU) -T m4/stm32f4.ld -nostartfiles --specs=nano.specs --specs=nosys.specs \
+	  -Wl,--gc-sections -Wl,-Map=$(BUILD)/hil/gimbal_hil.map -o $@ $(HILOBJ) -lm
+	@$(ARM)size $@
+
+$(HILHOST): hil/replay_host.c hil/board_replay.c hil/board_replay.h $(BUILD)/host/gimbal.o \
+            $(BUILD)/host/gimbal_app.o | $(BUILD)/hil
+	$(HOSTCC) $(STRICT) -O2 -Im4 -Ihil $(INC) -o $@ hil/replay_host.c hil/board_replay.c \
+	  $(BUILD)/host/gimbal.o $(BUILD)/host/gimbal_app.o -lm
+
+$(BUILD)/hil:
+	mkdir -p $@
 
 $(BUILD)/m4 $(BUILD)/host:
 	mkdir -p $@

@@ -1,0 +1,102 @@
+/* Replay board (board_replay.h): the HAL reads the current record. */
+#include "board_replay.h"
+
+#include <string.h>
+
+typedef char replay_record_has_no_padding[sizeof(replay_record) == REPLAY_RECORD_BYTES ? 1 : -1];
+
+static const replay_record *g_rec;
+static gimbal_real g_tau[3]; /* stands in for the motor-driver registers */
+
+void board_replay_set(const replay_record *r) { g_rec = r; }
+
+const gimbal_real *board_replay_torques(void) { return g_tau; }
+
+static void copy3(gimbal_real *dst, const gimbal_real *src) {
+  dst[0] = src[0];
+  dst[1] = src[1];
+  dst[2] = src[2];
+}
+
+static int failed(uint32_t bit) { return (g_rec->fail & bit) != 0u; }
+
+static int rd_enc(void *c, gimbal_real q[3]) {
+  (void)c;
+  copy3(q, g_rec->q);
+  return failed(REPLAY_FAIL_ENCODERS);
+}
+
+static int rd_imu0(void *c, gimbal_real w[3], gimbal_real a[3]) {
+  (void)c;
+  copy3(w, g_rec->omega0);
+  copy3(a, g_rec->acc0);
+  return failed(REPLAY_FAIL_IMU0);
+}
+
+static int rd_imu3(void *c, gimbal_real w[3], gimbal_real a[3]) {
+  (void)c;
+  copy3(w, g_rec->omega3);
+  copy3(a, g_rec->acc3);
+  return failed(REPLAY_FAIL_IMU3);
+}
+
+static int rd_sp(void *c, gimbal_real r3d[4], gimbal_real w3d[3]) {
+  (void)c;
+  r3d[0] = g_rec->r3d[0];
+  r3d[1] = g_rec->r3d[1];
+  r3d[2] = g_rec->r3d[2];
+  r3d[3] = g_rec->r3d[3];
+  copy3(w3d, g_rec->omega3d);
+  return failed(REPLAY_FAIL_SETPOINT);
+}
+
+static void wr_tau(void *c, const gimbal_real tau[3]) {
+  (void)c;
+  copy3(g_tau, tau);
+}
+
+void board_hal(gimbal_hal *hal) {
+  hal->ctx = 0;
+  hal->read_encoders = rd_enc;
+  hal->read_imu0 = rd_imu0;
+  hal->read_imu3 = rd_imu3;
+  hal->read_setpoint = rd_sp;
+  hal->write_torques = wr_tau;
+}
+
+char *board_replay_hex(char *buf, uint32_t word) {
+  static const char digits[] = "0123456789abcdef";
+  int i;
+  for (i = 7; i >= 0; --i) {
+    buf[i] = digits[word & 0xFu];
+    word >>= 4;
+  }
+  return buf + 8;
+}
+
+static uint32_t bits(gimbal_real x) {
+  uint32_t u;
+  memcpy(&u, &x, sizeof u);
+  return u;
+}
+
+unsigned board_replay_line(char *buf, uint32_t tick, const gimbal_real tau[3], uint32_t status,
+                           uint32_t counts) {
+  char *p = buf;
+  *p++ = 't';
+  *p++ = ' ';
+  p = board_replay_hex(p, tick);
+  *p++ = ' ';
+  p = board_replay_hex(p, bits(tau[0]));
+  *p++ = ' ';
+  p = board_replay_hex(p, bits(tau[1]));
+  *p++ = ' ';
+  p = board_replay_hex(p, bits(tau[2]));
+  *p++ = ' ';
+  p = board_replay_hex(p, status);
+  *p++ = ' ';
+  p = board_replay_hex(p, counts);
+  *p++ = '\n';
+  *p = '\0';
+  return (unsigned)(p - buf);
+}

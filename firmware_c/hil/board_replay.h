@@ -1,0 +1,39 @@
+/* Replay board: a gimbal_hal whose sensors and set-point come from recorded samples instead of
+ * SPI IMUs and encoders (for the emulated-board test, tests/hil.py). Portable C99: the same file
+ * is the board layer of the Cortex-M4F test image (hil/main_replay.c) and of the host reference
+ * (hil/replay_host.c), so both run gimbal_app_tick on the same HAL code. */
+#ifndef BOARD_REPLAY_H
+#define BOARD_REPLAY_H
+
+#include <stdint.h>
+
+#include "board.h"
+
+/* One tick of canned data: 23 little-endian 32-bit words, no padding (tests/hil.py RECORD). */
+typedef struct {
+  gimbal_real omega0[3], acc0[3]; /* IMU0: gyro [rad/s], specific force [m/s^2], frame 0 */
+  gimbal_real omega3[3], acc3[3]; /* IMU3: the same, frame 3 */
+  gimbal_real q[3];               /* encoders [rad] */
+  gimbal_real r3d[4], omega3d[3]; /* set-point */
+  uint32_t fail;                  /* REPLAY_FAIL_*: these HAL reads report failure this tick */
+} replay_record;
+
+#define REPLAY_RECORD_BYTES 92u
+#define REPLAY_FAIL_ENCODERS (1u << 0)
+#define REPLAY_FAIL_IMU0     (1u << 1)
+#define REPLAY_FAIL_IMU3     (1u << 2)
+#define REPLAY_FAIL_SETPOINT (1u << 3)
+
+/* the record the next gimbal_app_tick reads (board_hal's callbacks read it) */
+void board_replay_set(const replay_record *r);
+/* the torques of the last write_torques call */
+const gimbal_real *board_replay_torques(void);
+/* One output line, "t TICK TAU0 TAU1 TAU2 STATUS COUNTS\n", every field lower-case hex (the
+ * torques as their IEEE-754 bit patterns, so nothing is lost in printing); buf holds >= 64
+ * chars. Returns the length. */
+unsigned board_replay_line(char *buf, uint32_t tick, const gimbal_real tau[3], uint32_t status,
+                           uint32_t counts);
+/* "WORD" as 8 hex digits at buf, returns buf + 8 */
+char *board_replay_hex(char *buf, uint32_t word);
+
+#endif /* BOARD_REPLAY_H */

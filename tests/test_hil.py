@@ -1,0 +1,82 @@
+"""The firmware on an emulated board (QEMU -M netduinoplus2, STM32F405): tests/hil.py.
+
+Skipped without qemu-system-arm or arm-none-eabi-gcc, failed instead under CI=true."""
+import numpy as np
+import pytest
+
+from gimbalgen import abi
+from tests import hil
+from tests.conftest import require_tool
+
+
+@pytest.fixture(scope="module")
+def builds(tmp_path_factory):
+    require_tool("arm-none-eabi-gcc")
+    require_tool(hil.QEMU)
+    return hil.build(tmp_path_factory.mktemp("hil"))
+
+
+@pytest.fixture(scope="module")
+def replay(builds, tmp_path_factory):
+    """The canned closed loop through the test image on QEMU and through the host build."""
+    c = hil.canned()
+    data = hil.write_records(c.records, tmp_path_factory.mktemp("replay") / "replay.bin")
+    return c, hil.run_qemu_replay(builds.hil, data), hil.run_host(builds.host, data)
+
+
+def test_unmodified_image_ticks_at_1khz(builds):
+    r = hil.tick_rate(builds.image, "pacer")
+    assert r["systick_csr"] & 7 == 7 and r["systick_reload"] == hil.CPU_HZ // 1000 - 1
+    assert r["nvic_enabled"] == [0, 0]        # so the pacer's interrupt never reaches the CPU
+    assert r["virtual_s"] >= 2.0 and r["overruns"] == 0
+    assert abs(r["hz"] / 1000 - 1) <= hil.TOL_RATE, r
+
+
+def test_emulated_m4_matches_the_host_float_build(replay):
+    c, m4, host = replay
+    cmp_ = hil.compare(m4, host)
+    assert cmp_["ticks"] >= 10_000 and cmp_["ticks_equal_length"]
+    assert np.array_equal(m4.tick, np.arange(len(c.records)))
+    assert cmp_["status_equal"], cmp_
+    assert np.all(np.isfinite(m4.tau)) and np.all(np.isfinite(host.tau))
+    assert cmp_["max_dtau"] <= hil.TOL_TAU, cmp_
+    assert cmp_["bit_identical_ticks"] > 1000     # same code, same inputs: only libm differs
+
+
+def test_bad_samples_are_flagged_and_survived(replay):
+    c, m4, _ = replay
+    app = hil.app_flags()
+    f = abi.flag
+    expect = {  # tick -> flags that must be set
+        5000: f("GIMBAL_MEKF_REJECT_OMEGA3"), 5001: f("GIMBAL_MEKF_REJECT_ACC0"),
+        5002: f("GIMBAL_MEKF_REJECT_Q"),
+        5003: app["GIMBAL_APP_SENSOR_FAULT"] | f("GIMBAL_MEKF_REJECT_OMEGA0"),
+        5006: app["GIMBAL_APP_SENSOR_FAULT"] | f("GIMBAL_MEKF_REJECT_Q"),
+        8000: f("GIMBAL_MEKF_REJECT_OMEGA0"),
+        8001: app["GIMBAL_APP_SENSOR_FAULT"] | f("GIMBAL_MEKF_COASTING"),
+        8002: app["GIMBAL_APP_SETPOINT_FAULT"], 8003: f("GIMBAL_STATUS_BAD_SETPOINT")}
+    assert set(expect) <= set(c.bad)
+    for k, mask in expect.items():
+        assert m4.status[k] & mask == mask, (k, c.bad[k], hex(m4.status[k]))
+    assert np.all(m4.tau[[8002, 8003]] == 0)
+    faults = app["GIMBAL_APP_SENSOR_FAULT"] | app["GIMBAL_APP_SETPOINT_FAULT"]
+    clean = np.setdiff1d(np.arange(len(m4.status)), list(c.bad))
+    assert not np.any(m4.status[clean] & faults)
+    # the loop carries on: torques well away from zero again after the last bad tick
+    assert np.abs(m4.tau[8010:8100]).max() > 0.05
+
+
+def test_replay_reproduces_the_recorded_closed_loop(replay):
+    """Before the first bad sample the replayed tick is the closed loop's gimbal_step."""
+    c, _, host = replay
+    k = c.first_bad
+    assert np.abs(host.tau[:k] - c.tau[:k]).max() <= 1e-6
+    assert np.array_equal(host.status[:k] & 0xFFFF, c.status[:k])
+
+
+def test_instructions_per_tick(replay):
+    _, m4, _ = replay
+    ins, cal = hil.instructions(m4)
+    assert abs(cal - 1000) < 0.5          # the SysTick method counts 1000 NOPs as 1000
+    assert ins.mean() <= 8000             # README's target for the tick (1 ms = 168,000 cycles)
+    assert ins.max() <= 16_800
