@@ -5,15 +5,25 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 OUT    ?= out/paper
 APT_PACKAGES := gcc make gcc-arm-none-eabi libnewlib-arm-none-eabi binutils-arm-none-eabi
+# for tests that skip without them (and fail under CI=true): clang with its sanitizer runtime,
+# the emulated board, memcheck
+APT_OPTIONAL := clang libclang-rt-dev qemu-system-arm valgrind
 
-.PHONY: deps install run test bench generate check firmware clean
+.PHONY: deps install run test bench generate check firmware hil fuzz clean
 
-# System packages (Debian): the host C compiler and the Cortex-M4F cross toolchain.
+# System packages (Debian): the host C compiler and the Cortex-M4F cross toolchain; as root the
+# optional test tools too.
 deps:
 	@if ! command -v arm-none-eabi-gcc >/dev/null || ! command -v cc >/dev/null; then \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
 	    apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q $(APT_PACKAGES); \
 	  else echo "please install: $(APT_PACKAGES)"; exit 1; fi; \
+	fi
+	@if ! command -v clang >/dev/null || ! command -v qemu-system-arm >/dev/null \
+	    || ! command -v valgrind >/dev/null; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q $(APT_OPTIONAL); \
+	  else echo "note: tests needing $(APT_OPTIONAL) will be skipped"; fi; \
 	fi
 
 $(BIN)/.installed: pyproject.toml
@@ -34,11 +44,13 @@ run: install
 	$(BIN)/gimbalgen simulate --scenario paper --controller c-float --variant proposed \
 	  --no-integration-check --out $(OUT)/sil-c-float
 	$(BIN)/gimbalgen bench --out $(OUT)/bench.json
+	$(MAKE) -s hil
 	$(BIN)/gimbalgen results --out docs/results.md \
 	  --run "Paper scenario, everything real (\`make run\`: simulate --estimator mekf --seeds 8 --offline-seeds 32)=$(OUT)" \
 	  --run "The published law with everything real (simulate --estimator mekf --rotational-ff 0)=$(OUT)/paper_ff" \
 	  --run "The generated float C in the loop (simulate --controller c-float)=$(OUT)/sil-c-float" \
-	  --bench $(OUT)/bench.json
+	  --bench $(OUT)/bench.json \
+	  --text "The firmware on an emulated STM32F405 (\`make hil\`)=out/hil/report.md"
 	@echo "report: $(OUT)/report.md; results: docs/results.md"
 
 test: install
@@ -52,6 +64,14 @@ check: install
 
 firmware: install
 	$(MAKE) -C firmware_c all
+
+# The firmware on an emulated STM32F405 (QEMU -M netduinoplus2; Debian: qemu-system-arm): the
+# unmodified image's tick rate, the replay test image against the host float build, instructions
+# per tick. Writes out/hil/summary.json and report.md.
+hil: install
+	@command -v qemu-system-arm >/dev/null || { echo "please install qemu-system-arm"; exit 1; }
+	$(MAKE) -s -C firmware_c hil
+	$(BIN)/python -m tests.hil
 
 bench: install
 	$(BIN)/gimbalgen bench

@@ -82,7 +82,7 @@ def _cmd_accuracy(a) -> int:
 def _cmd_results(a) -> int:
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    path = report.write_results(out, a.run, Path(a.bench) if a.bench else None)
+    path = report.write_results(out, a.run, Path(a.bench) if a.bench else None, a.text)
     print(f"wrote {path}")
     return 0
 
@@ -242,6 +242,9 @@ def _check_results(a, ap) -> None:
             ap.error(f"argument --run: no {Path(d) / 'summary.json'} (run {title!r})")
     if a.bench and not Path(a.bench).is_file():
         ap.error(f"argument --bench: no file {a.bench}")
+    for title, f in a.text:
+        if not Path(f).is_file():
+            ap.error(f"argument --text: no file {f} ({title!r})")
     _need(ap, "--out", _file_problem(Path(a.out)))
 
 
@@ -313,6 +316,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--run", action="append", default=[], metavar="TITLE=DIR", type=_title_dir,
                    help="a section from DIR/summary.json (repeatable, in order)")
     r.add_argument("--bench", metavar="FILE", help="bench.json")
+    r.add_argument("--text", action="append", default=[], metavar="TITLE=FILE", type=_title_dir,
+                   help="a section holding a markdown report of another command (repeatable)")
     r.add_argument("--out", default="docs/results.md")
     r.set_defaults(func=_cmd_results, check_args=_check_results, parser=r)
     return ap

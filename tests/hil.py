@@ -509,7 +509,9 @@ def main(argv=None) -> int:
     rates = {mode: tick_rate(b.image, mode) for mode in RATE_MODES}
     s = summary(c, m4, host)
     (a.out / "summary.json").write_text(json.dumps(dict(s, tick_rate=rates), indent=2) + "\n")
-    print(report(s, rates))
+    text = report(s, rates)
+    (a.out / "report.md").write_text("```\n" + text + "\n```\n")
+    print(text)
     failures = problems(s, rates[RATE_MODES[0]])
     print("hil: ok" if not failures else "hil: FAILED: " + "; ".join(failures))
     return 0 if not failures else 1

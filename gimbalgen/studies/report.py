@@ -149,9 +149,11 @@ def write_summary(out: Path, summary: dict, files: list[str]) -> Path:
     return path
 
 
-def write_results(path: Path, runs: list[tuple[str, Path]], bench: Path | None) -> Path:
-    """docs/results.md from the summary.json of each run directory (title, directory) and a
-    bench.json: the measured tables in one place."""
+def write_results(path: Path, runs: list[tuple[str, Path]], bench: Path | None,
+                  texts: list[tuple[str, Path]] = ()) -> Path:
+    """docs/results.md from the summary.json of each run directory (title, directory), a
+    bench.json, and markdown reports of other commands (title, file): the measured tables in one
+    place."""
     lines = ["# Measured results", "",
              "Written by `make run` (`gimbalgen results`) from the runs below; every figure comes "
              "from the command named with it. The README quotes the headline figures.", ""]
@@ -161,5 +163,7 @@ def write_results(path: Path, runs: list[tuple[str, Path]], bench: Path | None) 
     if bench is not None:
         lines += ["## Cost (`gimbalgen bench`)", ""] + format_bench(
             json.loads(Path(bench).read_text())) + [""]
+    for title, f in texts:
+        lines += [f"## {title}", "", Path(f).read_text().rstrip(), ""]
     path.write_text("\n".join(lines))
     return path
