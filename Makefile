@@ -45,12 +45,14 @@ run: install
 	  --no-integration-check --out $(OUT)/sil-c-float
 	$(BIN)/gimbalgen bench --out $(OUT)/bench.json
 	$(MAKE) -s hil
+	$(MAKE) -s fuzz
 	$(BIN)/gimbalgen results --out docs/results.md \
 	  --run "Paper scenario, everything real (\`make run\`: simulate --estimator mekf --seeds 8 --offline-seeds 32)=$(OUT)" \
 	  --run "The published law with everything real (simulate --estimator mekf --rotational-ff 0)=$(OUT)/paper_ff" \
 	  --run "The generated float C in the loop (simulate --controller c-float)=$(OUT)/sil-c-float" \
 	  --bench $(OUT)/bench.json \
-	  --text "The firmware on an emulated STM32F405 (\`make hil\`)=out/hil/report.md"
+	  --text "The firmware on an emulated STM32F405 (\`make hil\`)=out/hil/report.md" \
+	  --text "Sanitizer fuzzing of the generated C (\`make fuzz\`)=out/fuzz/report.md"
 	@echo "report: $(OUT)/report.md; results: docs/results.md"
 
 test: install
@@ -72,6 +74,13 @@ hil: install
 	@command -v qemu-system-arm >/dev/null || { echo "please install qemu-system-arm"; exit 1; }
 	$(MAKE) -s -C firmware_c hil
 	$(BIN)/python -m tests.hil
+
+# Sanitizer fuzzing (tests/fuzz/README.md): 10^6 controller calls and 10^5 ticks per precision and
+# compiler under ASan+UBSan, valgrind memcheck, and the broken copies of gimbal.c the harness
+# must catch. Writes out/fuzz/report.md.
+fuzz: install
+	$(BIN)/python tests/fuzz/run.py --calls 1000000 --ticks 100000 --valgrind --mutants \
+	  --report out/fuzz/report.md
 
 bench: install
 	$(BIN)/gimbalgen bench

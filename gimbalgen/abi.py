@@ -16,7 +16,7 @@ import numpy as np
 
 __all__ = ["ABI_VERSION", "UNIT_TOL", "Q_RANGE", "Field", "Struct", "Flag", "STRUCTS", "struct",
            "PARAMS", "CTRL_INPUT", "CTRL_OUTPUT", "SENSORS", "SETPOINT", "MEKF_OUTPUT", "STATE",
-           "STATUS_FLAGS", "VALID_FLAGS", "MEKF_FLAGS", "PARAMS_FLAGS", "CHECKS", "FLAG_GROUPS", "FlagGroup", "flag", "valid_mask",
+           "STATUS_FLAGS", "VALID_FLAGS", "MEKF_FLAGS", "PARAMS_FLAGS", "CHECKS", "check_bounds", "FLAG_GROUPS", "FlagGroup", "flag", "valid_mask",
            "SENSOR_RANGE", "IMU0_ONLY", "ALL_SENSORS", "C_TYPES", "Function", "FUNCTIONS",
            "N_ERR", "N_P"]
 
@@ -59,8 +59,25 @@ class Field:
 # The rules of gimbal_params_check, besides finiteness (every real field): "positive" is at least
 # the smallest normal number of the precision (no subnormal, which float rounds to garbage);
 # "spd" a symmetric 3x3 matrix stored xx yy zz xy xz yz that is positive definite; "bandwidth"
-# positive and at most a tenth of the sampling rate (the tracking loop's discrete gains).
-CHECKS = ("", "positive", "nonnegative", "unit", "spd", "bandwidth")
+# positive and at most a tenth of the sampling rate (the tracking loop's discrete gains);
+# "scale" (positive), "scale0" (or zero) and "extent" (either sign) bound a value whose square,
+# divided by Ts twice, enters the estimator (noise densities, sigmas, full scales, lever arms):
+# within those bounds no such term leaves the precision's normal range.
+CHECKS = ("", "positive", "nonnegative", "unit", "spd", "bandwidth", "scale", "scale0", "extent")
+
+
+def check_bounds(check: str, real: str, Ts: float) -> tuple[float, float]:
+    """[lo, hi] of a rule of CHECKS in the ``real`` precision ("spd": per entry only)."""
+    fi = np.finfo(np.float32 if real == "float" else np.float64)
+    big, tiny = float(fi.max), float(fi.tiny)
+    # x^2 / Ts^2 within [tiny, big / 1e3], with a factor 1e3 of room for the other factors
+    s_hi = float(np.sqrt(big / 1e3)) * Ts
+    s_lo = float(np.sqrt(tiny)) / Ts
+    bounds = {"": (-big, big), "positive": (tiny, big), "nonnegative": (0.0, big),
+              "unit": (0.0, 1.0), "spd": (-big, big), "bandwidth": (tiny, 0.1 / Ts),
+              "scale": (s_lo, s_hi), "scale0": (0.0, s_hi), "extent": (-s_hi, s_hi)}[check]
+    cast = np.float32 if real == "float" else np.float64
+    return tuple(float(cast(v)) for v in bounds)
 
 
 @dataclass(frozen=True)
@@ -185,25 +202,25 @@ PARAMS = Struct("gimbal_params", "Runtime parameters: re-tune for another camera
       group="controller",
       check="unit", check_flag="ROT_FF"),
     R("imu0_position", 3, "m", "IMU0 position, frame 0", group="estimator",
-      check_flag="ESTIMATOR"),
+      check="extent", check_flag="ESTIMATOR"),
     R("imu3_position", 3, "m", "IMU3 position, frame 3", group="estimator",
-      check_flag="ESTIMATOR"),
+      check="extent", check_flag="ESTIMATOR"),
     R("gyro_noise", 1, "rad/s/sqrt(Hz)", "gyro noise density", group="estimator",
-      check="positive", check_flag="ESTIMATOR"),
+      check="scale", check_flag="ESTIMATOR"),
     R("gyro_bias_rw", 1, "rad/s/sqrt(s)", "gyro bias random walk", group="estimator",
-      check="positive", check_flag="ESTIMATOR"),
+      check="scale", check_flag="ESTIMATOR"),
     R("accel_noise", 1, "m/s^2/sqrt(Hz)", "accelerometer noise density", group="estimator",
-      check="positive", check_flag="ESTIMATOR"),
+      check="scale", check_flag="ESTIMATOR"),
     R("accel_model_noise", 1, "m/s^2/sqrt(Hz)", "unmodelled acceleration (lever arms)",
       group="estimator",
-      check="positive", check_flag="ESTIMATOR"),
+      check="scale", check_flag="ESTIMATOR"),
     R("handle_position_sigma", 1, "m", "bound on the handle's excursion", group="estimator",
-      check="positive", check_flag="ESTIMATOR"),
+      check="scale", check_flag="ESTIMATOR"),
     R("accel_inflation", 1, "s^2", "growth of the bound with |f - R^T (-g_I)|",
       group="estimator",
-      check="nonnegative", check_flag="ESTIMATOR"),
+      check="scale0", check_flag="ESTIMATOR"),
     R("rate_inflation", 1, "m s^2", "growth of the bound with |omega|^2", group="estimator",
-      check="nonnegative", check_flag="ESTIMATOR"),
+      check="scale0", check_flag="ESTIMATOR"),
     R("motion_release_tau", 1, "s", "release time constant of the grown bound",
       group="estimator",
       check="positive", check_flag="ESTIMATOR"),
@@ -213,19 +230,19 @@ PARAMS = Struct("gimbal_params", "Runtime parameters: re-tune for another camera
       group="estimator",
       check="bandwidth", check_flag="ESTIMATOR"),
     R("init_tilt_sigma", 1, "rad", "initial tilt std", group="estimator",
-      check="positive", check_flag="ESTIMATOR"),
+      check="scale", check_flag="ESTIMATOR"),
     R("init_bias_sigma", 1, "rad/s", "initial gyro bias std", group="estimator",
-      check="positive", check_flag="ESTIMATOR"),
+      check="scale", check_flag="ESTIMATOR"),
     R("init_velocity_sigma", 1, "m/s", "initial handle velocity std", group="estimator",
-      check="positive", check_flag="ESTIMATOR"),
+      check="scale", check_flag="ESTIMATOR"),
     R("gyro_range", 1, "rad/s", "gyro full scale: larger samples are rejected",
       group="estimator",
-      check="positive", check_flag="ESTIMATOR"),
+      check="scale", check_flag="ESTIMATOR"),
     R("accel_range", 1, "m/s^2", "accelerometer full scale: larger samples are rejected",
       group="estimator",
-      check="positive", check_flag="ESTIMATOR"),
+      check="scale", check_flag="ESTIMATOR"),
     R("encoder_resolution", 1, "rad", "encoder step", group="estimator",
-      check="positive", check_flag="ESTIMATOR"),
+      check="scale", check_flag="ESTIMATOR"),
 ))
 
 CTRL_INPUT = Struct("gimbal_ctrl_input", "Inputs of one controller step (gimbal_ctrl_step).", (
@@ -337,11 +354,12 @@ def struct(name: str) -> Struct:
 
 STATUS_FLAGS = (
     Flag("GIMBAL_STATUS_SATURATED", 0, "some |tau_ff + tau_fb| exceeded tau_max: clipped"),
-    Flag("GIMBAL_STATUS_SINGULAR", 1, "|q2| > 80 deg: damped pseudo-inverse in use"),
+    Flag("GIMBAL_STATUS_SINGULAR", 1, "|cos q2| < cos 80 deg (within 10 deg of gimbal lock): "
+         "damped pseudo-inverse in use"),
     Flag("GIMBAL_STATUS_INPUT_NONFINITE", 2, "an input was NaN or inf: tau = 0"),
     Flag("GIMBAL_STATUS_NONUNIT", 3, f"| |r0| - 1 | or | |r3d| - 1 | > {UNIT_TOL:g}: tau = 0"),
-    Flag("GIMBAL_STATUS_TAU_NONFINITE", 4, "finite inputs gave a non-finite torque (beyond "
-         "the precision's range): tau = 0"),
+    Flag("GIMBAL_STATUS_TAU_NONFINITE", 4, "the torque computed was not finite (beyond the "
+         "precision's range): tau = 0"),
     Flag("GIMBAL_STATUS_BAD_PARAMS", 5, "gimbal_params_check() found a parameter out of its "
          "range: nothing computed, tau = 0"),
 )
@@ -367,8 +385,8 @@ PARAMS_FLAGS = (
     Flag("GIMBAL_PARAMS_TAU_MAX", 4, "a torque limit not > 0"),
     Flag("GIMBAL_PARAMS_ROT_FF", 5, "rot_ff outside [0, 1]"),
     Flag("GIMBAL_PARAMS_ESTIMATOR", 6, "an estimator field out of its range (a noise, time "
-         "constant, full scale or bound not > 0, an inflation < 0, domega_bandwidth above "
-         "0.1 / Ts)"),
+         "constant, full scale or bound not > 0 or too large to square, an inflation < 0, "
+         "domega_bandwidth above 0.1 / Ts)"),
 )
 @dataclass(frozen=True)
 class FlagGroup:

@@ -14,7 +14,7 @@ import shutil
 
 import pytest
 
-from gimbalgen import abi
+from gimbalgen import abi, load_params
 from tests.conftest import require_tool
 from tests.fuzz import run as fuzz
 
@@ -85,9 +85,12 @@ def test_oracle_tables_follow_the_abi():
     h = fuzz.abi_header()
     for f in abi.PARAMS.real_fields():
         check = f"FZ_CHECK_{(f.check or 'finite').upper()}"
-        assert re.search(rf'\{{"{f.name}", offsetof\(gimbal_params, {f.name}\), {f.length}, '
-                         rf'{check}, GIMBAL_PARAMS_{f.check_flag}, FZ_GROUP_{f.group.upper()}\}}',
-                         h), f.name
+        Ts = load_params().controller.Ts
+        bounds = ", ".join(repr(x) for x in (*abi.check_bounds(f.check, "float", Ts),
+                                             *abi.check_bounds(f.check, "double", Ts)))
+        assert (f'{{"{f.name}", offsetof(gimbal_params, {f.name}), {f.length}, {check}, '
+                f'GIMBAL_PARAMS_{f.check_flag}, FZ_GROUP_{f.group.upper()}, '
+                f'FZ_BOUNDS({bounds})}}') in h, f.name
     for n in abi.ALL_SENSORS:
         rng = abi.SENSOR_RANGE[n]
         assert (f"GIMBAL_MEKF_REJECT_{n.upper()}, " + (f"(long)offsetof(gimbal_params, {rng})"

@@ -27,6 +27,13 @@ def _bad_values(f: abi.Field, real: str):
         cases += [(-1e-3, flag), (1.001, flag)]
     if f.check == "bandwidth":
         cases += [(1e6, flag)]                                 # above a tenth of 1 / Ts
+    if f.check in ("scale", "scale0", "extent"):
+        lo, hi = abi.check_bounds(f.check, real, 1e-3)
+        cases += [(hi * 1.01, flag), (-hi * 1.01, flag)]       # squared over Ts: too large
+        if f.check == "scale":
+            cases += [(0.0, flag), (lo / 2, flag)]
+        if f.check == "scale0":
+            cases += [(-1e-6, flag)]
     return cases
 
 

@@ -13240,23 +13240,23 @@ static uint32_t params_check_controller(const gimbal_params *p) {
 /* The estimator's fields of gimbal_params against their rules (gimbalgen/abi.py): what fails. */
 static GIMBAL_NOINLINE uint32_t params_flags_estimator(const gimbal_params *p) {
   uint32_t bad = 0;
-  if (!all_within(p->imu0_position, 3, (-1.7976931348623157e+308), 1.7976931348623157e+308))
+  if (!all_within(p->imu0_position, 3, (-4.239921148868592e+149), 4.239921148868592e+149))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(p->imu0_position, 3);
-  if (!all_within(p->imu3_position, 3, (-1.7976931348623157e+308), 1.7976931348623157e+308))
+  if (!all_within(p->imu3_position, 3, (-4.239921148868592e+149), 4.239921148868592e+149))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(p->imu3_position, 3);
-  if (!all_within(&p->gyro_noise, 1, 2.2250738585072014e-308, 1.7976931348623157e+308))
+  if (!all_within(&p->gyro_noise, 1, 1.4916681462400413e-151, 4.239921148868592e+149))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->gyro_noise, 1);
-  if (!all_within(&p->gyro_bias_rw, 1, 2.2250738585072014e-308, 1.7976931348623157e+308))
+  if (!all_within(&p->gyro_bias_rw, 1, 1.4916681462400413e-151, 4.239921148868592e+149))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->gyro_bias_rw, 1);
-  if (!all_within(&p->accel_noise, 1, 2.2250738585072014e-308, 1.7976931348623157e+308))
+  if (!all_within(&p->accel_noise, 1, 1.4916681462400413e-151, 4.239921148868592e+149))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->accel_noise, 1);
-  if (!all_within(&p->accel_model_noise, 1, 2.2250738585072014e-308, 1.7976931348623157e+308))
+  if (!all_within(&p->accel_model_noise, 1, 1.4916681462400413e-151, 4.239921148868592e+149))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->accel_model_noise, 1);
-  if (!all_within(&p->handle_position_sigma, 1, 2.2250738585072014e-308, 1.7976931348623157e+308))
+  if (!all_within(&p->handle_position_sigma, 1, 1.4916681462400413e-151, 4.239921148868592e+149))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->handle_position_sigma, 1);
-  if (!all_within(&p->accel_inflation, 1, 0.0, 1.7976931348623157e+308))
+  if (!all_within(&p->accel_inflation, 1, 0.0, 4.239921148868592e+149))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->accel_inflation, 1);
-  if (!all_within(&p->rate_inflation, 1, 0.0, 1.7976931348623157e+308))
+  if (!all_within(&p->rate_inflation, 1, 0.0, 4.239921148868592e+149))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->rate_inflation, 1);
   if (!all_within(&p->motion_release_tau, 1, 2.2250738585072014e-308, 1.7976931348623157e+308))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->motion_release_tau, 1);
@@ -13264,17 +13264,17 @@ static GIMBAL_NOINLINE uint32_t params_flags_estimator(const gimbal_params *p) {
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->dq_filter_tau, 1);
   if (!all_within(&p->domega_bandwidth, 1, 2.2250738585072014e-308, 100.0))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->domega_bandwidth, 1);
-  if (!all_within(&p->init_tilt_sigma, 1, 2.2250738585072014e-308, 1.7976931348623157e+308))
+  if (!all_within(&p->init_tilt_sigma, 1, 1.4916681462400413e-151, 4.239921148868592e+149))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->init_tilt_sigma, 1);
-  if (!all_within(&p->init_bias_sigma, 1, 2.2250738585072014e-308, 1.7976931348623157e+308))
+  if (!all_within(&p->init_bias_sigma, 1, 1.4916681462400413e-151, 4.239921148868592e+149))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->init_bias_sigma, 1);
-  if (!all_within(&p->init_velocity_sigma, 1, 2.2250738585072014e-308, 1.7976931348623157e+308))
+  if (!all_within(&p->init_velocity_sigma, 1, 1.4916681462400413e-151, 4.239921148868592e+149))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->init_velocity_sigma, 1);
-  if (!all_within(&p->gyro_range, 1, 2.2250738585072014e-308, 1.7976931348623157e+308))
+  if (!all_within(&p->gyro_range, 1, 1.4916681462400413e-151, 4.239921148868592e+149))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->gyro_range, 1);
-  if (!all_within(&p->accel_range, 1, 2.2250738585072014e-308, 1.7976931348623157e+308))
+  if (!all_within(&p->accel_range, 1, 1.4916681462400413e-151, 4.239921148868592e+149))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->accel_range, 1);
-  if (!all_within(&p->encoder_resolution, 1, 2.2250738585072014e-308, 1.7976931348623157e+308))
+  if (!all_within(&p->encoder_resolution, 1, 1.4916681462400413e-151, 4.239921148868592e+149))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->encoder_resolution, 1);
   return bad;
 }
@@ -13283,28 +13283,28 @@ static GIMBAL_NOINLINE uint32_t params_flags_estimator(const gimbal_params *p) {
 static uint32_t params_check_estimator(const gimbal_params *p) {
   gimbal_real acc = 0.0;
   int ok = 1;
-  acc += p->imu0_position[0] - p->imu0_position[0];
-  acc += p->imu0_position[1] - p->imu0_position[1];
-  acc += p->imu0_position[2] - p->imu0_position[2];
-  acc += p->imu3_position[0] - p->imu3_position[0];
-  acc += p->imu3_position[1] - p->imu3_position[1];
-  acc += p->imu3_position[2] - p->imu3_position[2];
-  acc += p->gyro_noise - p->gyro_noise; ok &= p->gyro_noise >= 2.2250738585072014e-308;
-  acc += p->gyro_bias_rw - p->gyro_bias_rw; ok &= p->gyro_bias_rw >= 2.2250738585072014e-308;
-  acc += p->accel_noise - p->accel_noise; ok &= p->accel_noise >= 2.2250738585072014e-308;
-  acc += p->accel_model_noise - p->accel_model_noise; ok &= p->accel_model_noise >= 2.2250738585072014e-308;
-  acc += p->handle_position_sigma - p->handle_position_sigma; ok &= p->handle_position_sigma >= 2.2250738585072014e-308;
-  acc += p->accel_inflation - p->accel_inflation; ok &= p->accel_inflation >= 0.0;
-  acc += p->rate_inflation - p->rate_inflation; ok &= p->rate_inflation >= 0.0;
+  acc += p->imu0_position[0] - p->imu0_position[0]; ok &= p->imu0_position[0] >= (-4.239921148868592e+149); ok &= p->imu0_position[0] <= 4.239921148868592e+149;
+  acc += p->imu0_position[1] - p->imu0_position[1]; ok &= p->imu0_position[1] >= (-4.239921148868592e+149); ok &= p->imu0_position[1] <= 4.239921148868592e+149;
+  acc += p->imu0_position[2] - p->imu0_position[2]; ok &= p->imu0_position[2] >= (-4.239921148868592e+149); ok &= p->imu0_position[2] <= 4.239921148868592e+149;
+  acc += p->imu3_position[0] - p->imu3_position[0]; ok &= p->imu3_position[0] >= (-4.239921148868592e+149); ok &= p->imu3_position[0] <= 4.239921148868592e+149;
+  acc += p->imu3_position[1] - p->imu3_position[1]; ok &= p->imu3_position[1] >= (-4.239921148868592e+149); ok &= p->imu3_position[1] <= 4.239921148868592e+149;
+  acc += p->imu3_position[2] - p->imu3_position[2]; ok &= p->imu3_position[2] >= (-4.239921148868592e+149); ok &= p->imu3_position[2] <= 4.239921148868592e+149;
+  acc += p->gyro_noise - p->gyro_noise; ok &= p->gyro_noise >= 1.4916681462400413e-151; ok &= p->gyro_noise <= 4.239921148868592e+149;
+  acc += p->gyro_bias_rw - p->gyro_bias_rw; ok &= p->gyro_bias_rw >= 1.4916681462400413e-151; ok &= p->gyro_bias_rw <= 4.239921148868592e+149;
+  acc += p->accel_noise - p->accel_noise; ok &= p->accel_noise >= 1.4916681462400413e-151; ok &= p->accel_noise <= 4.239921148868592e+149;
+  acc += p->accel_model_noise - p->accel_model_noise; ok &= p->accel_model_noise >= 1.4916681462400413e-151; ok &= p->accel_model_noise <= 4.239921148868592e+149;
+  acc += p->handle_position_sigma - p->handle_position_sigma; ok &= p->handle_position_sigma >= 1.4916681462400413e-151; ok &= p->handle_position_sigma <= 4.239921148868592e+149;
+  acc += p->accel_inflation - p->accel_inflation; ok &= p->accel_inflation >= 0.0; ok &= p->accel_inflation <= 4.239921148868592e+149;
+  acc += p->rate_inflation - p->rate_inflation; ok &= p->rate_inflation >= 0.0; ok &= p->rate_inflation <= 4.239921148868592e+149;
   acc += p->motion_release_tau - p->motion_release_tau; ok &= p->motion_release_tau >= 2.2250738585072014e-308;
   acc += p->dq_filter_tau - p->dq_filter_tau; ok &= p->dq_filter_tau >= 2.2250738585072014e-308;
   acc += p->domega_bandwidth - p->domega_bandwidth; ok &= p->domega_bandwidth >= 2.2250738585072014e-308; ok &= p->domega_bandwidth <= 100.0;
-  acc += p->init_tilt_sigma - p->init_tilt_sigma; ok &= p->init_tilt_sigma >= 2.2250738585072014e-308;
-  acc += p->init_bias_sigma - p->init_bias_sigma; ok &= p->init_bias_sigma >= 2.2250738585072014e-308;
-  acc += p->init_velocity_sigma - p->init_velocity_sigma; ok &= p->init_velocity_sigma >= 2.2250738585072014e-308;
-  acc += p->gyro_range - p->gyro_range; ok &= p->gyro_range >= 2.2250738585072014e-308;
-  acc += p->accel_range - p->accel_range; ok &= p->accel_range >= 2.2250738585072014e-308;
-  acc += p->encoder_resolution - p->encoder_resolution; ok &= p->encoder_resolution >= 2.2250738585072014e-308;
+  acc += p->init_tilt_sigma - p->init_tilt_sigma; ok &= p->init_tilt_sigma >= 1.4916681462400413e-151; ok &= p->init_tilt_sigma <= 4.239921148868592e+149;
+  acc += p->init_bias_sigma - p->init_bias_sigma; ok &= p->init_bias_sigma >= 1.4916681462400413e-151; ok &= p->init_bias_sigma <= 4.239921148868592e+149;
+  acc += p->init_velocity_sigma - p->init_velocity_sigma; ok &= p->init_velocity_sigma >= 1.4916681462400413e-151; ok &= p->init_velocity_sigma <= 4.239921148868592e+149;
+  acc += p->gyro_range - p->gyro_range; ok &= p->gyro_range >= 1.4916681462400413e-151; ok &= p->gyro_range <= 4.239921148868592e+149;
+  acc += p->accel_range - p->accel_range; ok &= p->accel_range >= 1.4916681462400413e-151; ok &= p->accel_range <= 4.239921148868592e+149;
+  acc += p->encoder_resolution - p->encoder_resolution; ok &= p->encoder_resolution >= 1.4916681462400413e-151; ok &= p->encoder_resolution <= 4.239921148868592e+149;
   return (ok && acc == 0.0) ? 0u : params_flags_estimator(p);
 }
 
@@ -13330,12 +13330,12 @@ static inline int no_torque(gimbal_ctrl_output *out, uint32_t status) {
 static inline int torque_status(const gimbal_params *p, gimbal_ctrl_output *out,
                                 gimbal_real singular, uint32_t status) {
   int i;
-  for (i = 0; i < 3; ++i) {
-    if (fabs(out->tau_ff[i] + out->tau_fb[i]) > p->tau_max[i]) status |= GIMBAL_STATUS_SATURATED;
-  }
   if (singular != 0.0) status |= GIMBAL_STATUS_SINGULAR;
   if (!all_finite(out->tau, 3) || !all_finite(out->tau_ff, 3) || !all_finite(out->tau_fb, 3)) {
-    return no_torque(out, status | GIMBAL_STATUS_TAU_NONFINITE);
+    return no_torque(out, status | GIMBAL_STATUS_TAU_NONFINITE);    /* nothing was clipped */
+  }
+  for (i = 0; i < 3; ++i) {
+    if (fabs(out->tau_ff[i] + out->tau_fb[i]) > p->tau_max[i]) status |= GIMBAL_STATUS_SATURATED;
   }
   out->status = status;
   return (int)status;

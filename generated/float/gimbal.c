@@ -13240,23 +13240,23 @@ static uint32_t params_check_controller(const gimbal_params *p) {
 /* The estimator's fields of gimbal_params against their rules (gimbalgen/abi.py): what fails. */
 static GIMBAL_NOINLINE uint32_t params_flags_estimator(const gimbal_params *p) {
   uint32_t bad = 0;
-  if (!all_within(p->imu0_position, 3, (-3.4028235e+38f), 3.4028235e+38f))
+  if (!all_within(p->imu0_position, 3, (-5.833372e+14f), 5.833372e+14f))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(p->imu0_position, 3);
-  if (!all_within(p->imu3_position, 3, (-3.4028235e+38f), 3.4028235e+38f))
+  if (!all_within(p->imu3_position, 3, (-5.833372e+14f), 5.833372e+14f))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(p->imu3_position, 3);
-  if (!all_within(&p->gyro_noise, 1, 1.1754944e-38f, 3.4028235e+38f))
+  if (!all_within(&p->gyro_noise, 1, 1.0842022e-16f, 5.833372e+14f))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->gyro_noise, 1);
-  if (!all_within(&p->gyro_bias_rw, 1, 1.1754944e-38f, 3.4028235e+38f))
+  if (!all_within(&p->gyro_bias_rw, 1, 1.0842022e-16f, 5.833372e+14f))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->gyro_bias_rw, 1);
-  if (!all_within(&p->accel_noise, 1, 1.1754944e-38f, 3.4028235e+38f))
+  if (!all_within(&p->accel_noise, 1, 1.0842022e-16f, 5.833372e+14f))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->accel_noise, 1);
-  if (!all_within(&p->accel_model_noise, 1, 1.1754944e-38f, 3.4028235e+38f))
+  if (!all_within(&p->accel_model_noise, 1, 1.0842022e-16f, 5.833372e+14f))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->accel_model_noise, 1);
-  if (!all_within(&p->handle_position_sigma, 1, 1.1754944e-38f, 3.4028235e+38f))
+  if (!all_within(&p->handle_position_sigma, 1, 1.0842022e-16f, 5.833372e+14f))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->handle_position_sigma, 1);
-  if (!all_within(&p->accel_inflation, 1, 0.0f, 3.4028235e+38f))
+  if (!all_within(&p->accel_inflation, 1, 0.0f, 5.833372e+14f))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->accel_inflation, 1);
-  if (!all_within(&p->rate_inflation, 1, 0.0f, 3.4028235e+38f))
+  if (!all_within(&p->rate_inflation, 1, 0.0f, 5.833372e+14f))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->rate_inflation, 1);
   if (!all_within(&p->motion_release_tau, 1, 1.1754944e-38f, 3.4028235e+38f))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->motion_release_tau, 1);
@@ -13264,17 +13264,17 @@ static GIMBAL_NOINLINE uint32_t params_flags_estimator(const gimbal_params *p) {
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->dq_filter_tau, 1);
   if (!all_within(&p->domega_bandwidth, 1, 1.1754944e-38f, 100.0f))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->domega_bandwidth, 1);
-  if (!all_within(&p->init_tilt_sigma, 1, 1.1754944e-38f, 3.4028235e+38f))
+  if (!all_within(&p->init_tilt_sigma, 1, 1.0842022e-16f, 5.833372e+14f))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->init_tilt_sigma, 1);
-  if (!all_within(&p->init_bias_sigma, 1, 1.1754944e-38f, 3.4028235e+38f))
+  if (!all_within(&p->init_bias_sigma, 1, 1.0842022e-16f, 5.833372e+14f))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->init_bias_sigma, 1);
-  if (!all_within(&p->init_velocity_sigma, 1, 1.1754944e-38f, 3.4028235e+38f))
+  if (!all_within(&p->init_velocity_sigma, 1, 1.0842022e-16f, 5.833372e+14f))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->init_velocity_sigma, 1);
-  if (!all_within(&p->gyro_range, 1, 1.1754944e-38f, 3.4028235e+38f))
+  if (!all_within(&p->gyro_range, 1, 1.0842022e-16f, 5.833372e+14f))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->gyro_range, 1);
-  if (!all_within(&p->accel_range, 1, 1.1754944e-38f, 3.4028235e+38f))
+  if (!all_within(&p->accel_range, 1, 1.0842022e-16f, 5.833372e+14f))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->accel_range, 1);
-  if (!all_within(&p->encoder_resolution, 1, 1.1754944e-38f, 3.4028235e+38f))
+  if (!all_within(&p->encoder_resolution, 1, 1.0842022e-16f, 5.833372e+14f))
     bad |= GIMBAL_PARAMS_ESTIMATOR | nonfinite(&p->encoder_resolution, 1);
   return bad;
 }
@@ -13283,28 +13283,28 @@ static GIMBAL_NOINLINE uint32_t params_flags_estimator(const gimbal_params *p) {
 static uint32_t params_check_estimator(const gimbal_params *p) {
   gimbal_real acc = 0.0f;
   int ok = 1;
-  acc += p->imu0_position[0] - p->imu0_position[0];
-  acc += p->imu0_position[1] - p->imu0_position[1];
-  acc += p->imu0_position[2] - p->imu0_position[2];
-  acc += p->imu3_position[0] - p->imu3_position[0];
-  acc += p->imu3_position[1] - p->imu3_position[1];
-  acc += p->imu3_position[2] - p->imu3_position[2];
-  acc += p->gyro_noise - p->gyro_noise; ok &= p->gyro_noise >= 1.1754944e-38f;
-  acc += p->gyro_bias_rw - p->gyro_bias_rw; ok &= p->gyro_bias_rw >= 1.1754944e-38f;
-  acc += p->accel_noise - p->accel_noise; ok &= p->accel_noise >= 1.1754944e-38f;
-  acc += p->accel_model_noise - p->accel_model_noise; ok &= p->accel_model_noise >= 1.1754944e-38f;
-  acc += p->handle_position_sigma - p->handle_position_sigma; ok &= p->handle_position_sigma >= 1.1754944e-38f;
-  acc += p->accel_inflation - p->accel_inflation; ok &= p->accel_inflation >= 0.0f;
-  acc += p->rate_inflation - p->rate_inflation; ok &= p->rate_inflation >= 0.0f;
+  acc += p->imu0_position[0] - p->imu0_position[0]; ok &= p->imu0_position[0] >= (-5.833372e+14f); ok &= p->imu0_position[0] <= 5.833372e+14f;
+  acc += p->imu0_position[1] - p->imu0_position[1]; ok &= p->imu0_position[1] >= (-5.833372e+14f); ok &= p->imu0_position[1] <= 5.833372e+14f;
+  acc += p->imu0_position[2] - p->imu0_position[2]; ok &= p->imu0_position[2] >= (-5.833372e+14f); ok &= p->imu0_position[2] <= 5.833372e+14f;
+  acc += p->imu3_position[0] - p->imu3_position[0]; ok &= p->imu3_position[0] >= (-5.833372e+14f); ok &= p->imu3_position[0] <= 5.833372e+14f;
+  acc += p->imu3_position[1] - p->imu3_position[1]; ok &= p->imu3_position[1] >= (-5.833372e+14f); ok &= p->imu3_position[1] <= 5.833372e+14f;
+  acc += p->imu3_position[2] - p->imu3_position[2]; ok &= p->imu3_position[2] >= (-5.833372e+14f); ok &= p->imu3_position[2] <= 5.833372e+14f;
+  acc += p->gyro_noise - p->gyro_noise; ok &= p->gyro_noise >= 1.0842022e-16f; ok &= p->gyro_noise <= 5.833372e+14f;
+  acc += p->gyro_bias_rw - p->gyro_bias_rw; ok &= p->gyro_bias_rw >= 1.0842022e-16f; ok &= p->gyro_bias_rw <= 5.833372e+14f;
+  acc += p->accel_noise - p->accel_noise; ok &= p->accel_noise >= 1.0842022e-16f; ok &= p->accel_noise <= 5.833372e+14f;
+  acc += p->accel_model_noise - p->accel_model_noise; ok &= p->accel_model_noise >= 1.0842022e-16f; ok &= p->accel_model_noise <= 5.833372e+14f;
+  acc += p->handle_position_sigma - p->handle_position_sigma; ok &= p->handle_position_sigma >= 1.0842022e-16f; ok &= p->handle_position_sigma <= 5.833372e+14f;
+  acc += p->accel_inflation - p->accel_inflation; ok &= p->accel_inflation >= 0.0f; ok &= p->accel_inflation <= 5.833372e+14f;
+  acc += p->rate_inflation - p->rate_inflation; ok &= p->rate_inflation >= 0.0f; ok &= p->rate_inflation <= 5.833372e+14f;
   acc += p->motion_release_tau - p->motion_release_tau; ok &= p->motion_release_tau >= 1.1754944e-38f;
   acc += p->dq_filter_tau - p->dq_filter_tau; ok &= p->dq_filter_tau >= 1.1754944e-38f;
   acc += p->domega_bandwidth - p->domega_bandwidth; ok &= p->domega_bandwidth >= 1.1754944e-38f; ok &= p->domega_bandwidth <= 100.0f;
-  acc += p->init_tilt_sigma - p->init_tilt_sigma; ok &= p->init_tilt_sigma >= 1.1754944e-38f;
-  acc += p->init_bias_sigma - p->init_bias_sigma; ok &= p->init_bias_sigma >= 1.1754944e-38f;
-  acc += p->init_velocity_sigma - p->init_velocity_sigma; ok &= p->init_velocity_sigma >= 1.1754944e-38f;
-  acc += p->gyro_range - p->gyro_range; ok &= p->gyro_range >= 1.1754944e-38f;
-  acc += p->accel_range - p->accel_range; ok &= p->accel_range >= 1.1754944e-38f;
-  acc += p->encoder_resolution - p->encoder_resolution; ok &= p->encoder_resolution >= 1.1754944e-38f;
+  acc += p->init_tilt_sigma - p->init_tilt_sigma; ok &= p->init_tilt_sigma >= 1.0842022e-16f; ok &= p->init_tilt_sigma <= 5.833372e+14f;
+  acc += p->init_bias_sigma - p->init_bias_sigma; ok &= p->init_bias_sigma >= 1.0842022e-16f; ok &= p->init_bias_sigma <= 5.833372e+14f;
+  acc += p->init_velocity_sigma - p->init_velocity_sigma; ok &= p->init_velocity_sigma >= 1.0842022e-16f; ok &= p->init_velocity_sigma <= 5.833372e+14f;
+  acc += p->gyro_range - p->gyro_range; ok &= p->gyro_range >= 1.0842022e-16f; ok &= p->gyro_range <= 5.833372e+14f;
+  acc += p->accel_range - p->accel_range; ok &= p->accel_range >= 1.0842022e-16f; ok &= p->accel_range <= 5.833372e+14f;
+  acc += p->encoder_resolution - p->encoder_resolution; ok &= p->encoder_resolution >= 1.0842022e-16f; ok &= p->encoder_resolution <= 5.833372e+14f;
   return (ok && acc == 0.0f) ? 0u : params_flags_estimator(p);
 }
 
@@ -13330,12 +13330,12 @@ static inline int no_torque(gimbal_ctrl_output *out, uint32_t status) {
 static inline int torque_status(const gimbal_params *p, gimbal_ctrl_output *out,
                                 gimbal_real singular, uint32_t status) {
   int i;
-  for (i = 0; i < 3; ++i) {
-    if (fabsf(out->tau_ff[i] + out->tau_fb[i]) > p->tau_max[i]) status |= GIMBAL_STATUS_SATURATED;
-  }
   if (singular != 0.0f) status |= GIMBAL_STATUS_SINGULAR;
   if (!all_finite(out->tau, 3) || !all_finite(out->tau_ff, 3) || !all_finite(out->tau_fb, 3)) {
-    return no_torque(out, status | GIMBAL_STATUS_TAU_NONFINITE);
+    return no_torque(out, status | GIMBAL_STATUS_TAU_NONFINITE);    /* nothing was clipped */
+  }
+  for (i = 0; i < 3; ++i) {
+    if (fabsf(out->tau_ff[i] + out->tau_fb[i]) > p->tau_max[i]) status |= GIMBAL_STATUS_SATURATED;
   }
   out->status = status;
   return (int)status;

@@ -60,7 +60,7 @@ void gimbal_params_default(gimbal_params *p);
 #define GIMBAL_PARAMS_GAINS     (1u << 3) /* a feedback gain not > 0 */
 #define GIMBAL_PARAMS_TAU_MAX   (1u << 4) /* a torque limit not > 0 */
 #define GIMBAL_PARAMS_ROT_FF    (1u << 5) /* rot_ff outside [0, 1] */
-#define GIMBAL_PARAMS_ESTIMATOR (1u << 6) /* an estimator field out of its range (a noise, time constant, full scale or bound not > 0, an inflation < 0, domega_bandwidth above 0.1 / Ts) */
+#define GIMBAL_PARAMS_ESTIMATOR (1u << 6) /* an estimator field out of its range (a noise, time constant, full scale or bound not > 0 or too large to square, an inflation < 0, domega_bandwidth above 0.1 / Ts) */
 
 /* The GIMBAL_PARAMS_* flags of the fields out of range (0: all good). Every entry point runs the
  * part it reads; call it after changing parameters to learn which. */
@@ -89,10 +89,10 @@ typedef struct {
 
 /* Status flags of gimbal_ctrl_output.status (also the return value of gimbal_ctrl_step). */
 #define GIMBAL_STATUS_SATURATED       (1u << 0) /* some |tau_ff + tau_fb| exceeded tau_max: clipped */
-#define GIMBAL_STATUS_SINGULAR        (1u << 1) /* |q2| > 80 deg: damped pseudo-inverse in use */
+#define GIMBAL_STATUS_SINGULAR        (1u << 1) /* |cos q2| < cos 80 deg (within 10 deg of gimbal lock): damped pseudo-inverse in use */
 #define GIMBAL_STATUS_INPUT_NONFINITE (1u << 2) /* an input was NaN or inf: tau = 0 */
 #define GIMBAL_STATUS_NONUNIT         (1u << 3) /* | |r0| - 1 | or | |r3d| - 1 | > 0.01: tau = 0 */
-#define GIMBAL_STATUS_TAU_NONFINITE   (1u << 4) /* finite inputs gave a non-finite torque (beyond the precision's range): tau = 0 */
+#define GIMBAL_STATUS_TAU_NONFINITE   (1u << 4) /* the torque computed was not finite (beyond the precision's range): tau = 0 */
 #define GIMBAL_STATUS_BAD_PARAMS      (1u << 5) /* gimbal_params_check() found a parameter out of its range: nothing computed, tau = 0 */
 #define GIMBAL_STATUS_OK 0u /* no flag set */
 

@@ -126,14 +126,11 @@ def _params_checks(spec: GenSpec, prec: Precision, group: str) -> dict:
     and ``fast``, a branch-free pass over the same entries that says only whether all hold
     (``x - x`` summed is 0 for finite entries and NaN otherwise; a NaN fails every comparison)."""
     big = float(np.finfo(np.float32 if prec is FLOAT else np.float64).max)
-    tiny = float(np.finfo(np.float32 if prec is FLOAT else np.float64).tiny)
     Ts = spec.params.controller.Ts
-    ranges = {"": (-big, big), "positive": (tiny, big), "nonnegative": (0.0, big),
-              "unit": (0.0, 1.0), "spd": (-big, big), "bandwidth": (tiny, 0.1 / Ts)}
     detail, fast = [], []
     for f in abi.PARAMS.real_fields(group):
         flag = f"GIMBAL_PARAMS_{f.check_flag}"
-        lo, hi = ranges[f.check]
+        lo, hi = abi.check_bounds(f.check, prec.name, Ts)
         ref = f"&p->{f.name}" if f.length == 1 else f"p->{f.name}"
         # the range test fails for NaN and inf too; finiteness is only told apart then
         detail.append(f"  if (!all_within({ref}, {f.length}, {literal(lo, prec)}, "

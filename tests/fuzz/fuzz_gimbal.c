@@ -325,14 +325,9 @@ static int spd_oracle(const real v[6]) {
   return m2 > 0 && m3 > 0;
 }
 
-static int rule_holds(int check, real x) {
-  switch (check) {
-    case FZ_CHECK_POSITIVE: return x >= R_MIN;
-    case FZ_CHECK_NONNEGATIVE: return x >= (real)0;
-    case FZ_CHECK_UNIT: return x >= (real)0 && x <= (real)1;
-    case FZ_CHECK_BANDWIDTH: return x >= R_MIN && x <= (real)FZ_BANDWIDTH_MAX;
-    default: return 1; /* finite, spd: per entry only finiteness */
-  }
+/* The rule's range, per entry (spd: only finiteness here), from the ABI's bounds. */
+static int rule_holds(const fz_param *f, real x) {
+  return x >= (real)f->lo && x <= (real)f->hi;
 }
 
 static params_verdict params_oracle(const gimbal_params *p) {
@@ -346,7 +341,7 @@ static params_verdict params_oracle(const gimbal_params *p) {
     int nonfinite = 0, bad = 0;
     for (j = 0; j < f->length; ++j) {
       if (!isfinite(x[j])) nonfinite = 1;
-      else if (!rule_holds(f->check, x[j])) bad = 1;
+      else if (!rule_holds(f, x[j])) bad = 1;
     }
     if (!nonfinite && f->check == FZ_CHECK_SPD) {
       const int pd = spd_oracle(x);
@@ -382,10 +377,8 @@ static int check_params(const gimbal_params *p) {
 
 /* A value that breaks field f's rule (or a NaN/inf), or sits just inside/outside its range. */
 static real bad_value(const fz_param *f, int *boundary) {
-  const real lo = f->check == FZ_CHECK_NONNEGATIVE || f->check == FZ_CHECK_UNIT ? (real)0 : R_MIN;
-  const real hi = f->check == FZ_CHECK_UNIT        ? (real)1
-                  : f->check == FZ_CHECK_BANDWIDTH ? (real)FZ_BANDWIDTH_MAX
-                                                   : R_MAX;
+  const real lo = f->lo > -R_MAX ? (real)f->lo : R_MIN;   /* a finite-only rule: near 0 */
+  const real hi = (real)f->hi;
   *boundary = 0;
   switch (rnd_below(8)) {
     case 0: case 1: return adv_nonfinite();
@@ -454,18 +447,25 @@ static void vary_params(gimbal_params *p, int extreme) {
                                                  : rnd_range(1, FZ_BANDWIDTH_MAX));
           break;
         case FZ_CHECK_NONNEGATIVE:
+        case FZ_CHECK_SCALE0:
           v = extreme && rnd_chance(0.3) ? (real)0 : (real)(x[j] * rnd_range(0.0, 3.0));
           break;
         case FZ_CHECK_POSITIVE:
-          if (extreme) {
+        case FZ_CHECK_SCALE:
+          if (extreme) {                 /* anywhere in the rule's range, its ends included */
             switch (rnd_below(3)) {
-              case 0: v = R_MIN; break;
-              case 1: v = (real)pow(10.0, rnd_range(-R_MAX_10_EXP, R_MAX_10_EXP)); break;
-              default: v = R_MAX; break;
+              case 0: v = (real)f->lo; break;
+              case 1: v = (real)pow(10.0, rnd_range(log10(f->lo), log10(f->hi))); break;
+              default: v = (real)f->hi; break;
             }
           } else {
             v = (real)(x[j] * rnd_range(0.5, 2.0));
           }
+          break;
+        case FZ_CHECK_EXTENT:            /* either sign, anywhere up to the rule's bound */
+          v = extreme ? (real)(rnd_sign() * (rnd_chance(0.3) ? f->hi
+                                             : pow(10.0, rnd_range(-6, log10(f->hi)))))
+                      : (real)(x[j] + rnd_range(-0.02, 0.02));
           break;
         default:
           v = extreme ? adv_finite() : (real)(x[j] + rnd_range(-0.02, 0.02));

@@ -87,13 +87,20 @@ def abi_header() -> str:
            f"#define FZ_BANDWIDTH_MAX {0.1 / Ts!r} /* 0.1 / Ts, Ts = {Ts!r} s */",
            "/* gimbal_state: the leading reals that the REINIT check covers (r0 .. P) */",
            f"#define FZ_STATE_CHECKED {abi.STATE.offset('P') + abi.N_P}", "",
+           "/* each rule's [lo, hi] in this precision (abi.check_bounds) */",
+           "#ifdef GIMBALGEN_REAL_IS_FLOAT",
+           "#define FZ_BOUNDS(lf, hf, ld, hd) lf, hf",
+           "#else",
+           "#define FZ_BOUNDS(lf, hf, ld, hd) ld, hd",
+           "#endif",
            "typedef struct { const char *name; size_t offset; int length; int check; "
-           "uint32_t flag; int group; } fz_param;",
+           "uint32_t flag; int group; double lo, hi; } fz_param;",
            "static const fz_param FZ_PARAMS[] = {"]
     for f in abi.PARAMS.real_fields():
+        b = [*abi.check_bounds(f.check, "float", Ts), *abi.check_bounds(f.check, "double", Ts)]
         out.append(f'  {{"{f.name}", offsetof(gimbal_params, {f.name}), {f.length}, '
                    f'{checks[f.check]}, GIMBAL_PARAMS_{f.check_flag}, '
-                   f'FZ_GROUP_{f.group.upper()}}},')
+                   f'FZ_GROUP_{f.group.upper()}, FZ_BOUNDS({", ".join(repr(x) for x in b)})}},')
     out += ["};", "#define FZ_N_PARAMS (sizeof FZ_PARAMS / sizeof FZ_PARAMS[0])", "",
             "typedef struct { const char *name; size_t offset; int length; } fz_field;"]
     for s in (abi.CTRL_INPUT, abi.SENSORS, abi.SETPOINT, abi.MEKF_OUTPUT, abi.STATE):
@@ -256,6 +263,7 @@ def main(argv=None) -> int:
     ap.add_argument("--debug", choices=sorted(DEBUG), default="full",
                     help="debug info of the sanitizer builds (full: -g, lines: -g1)")
     ap.add_argument("-j", "--jobs", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--report", type=Path, help="also write the summary lines here (markdown)")
     a = ap.parse_args(argv)
     ccs = compilers(a.compilers.split(","))
     if "gcc" not in ccs:
@@ -285,27 +293,34 @@ def main(argv=None) -> int:
         return job, t_build, res, problems(
             res, calls, ticks, require_flags=calls >= TEST_CALLS and ticks >= TEST_TICKS)
 
-    bad = 0
+    bad, lines = 0, []
     t0 = time.perf_counter()
+
+    def say(text):
+        print(text)
+        lines.append(text)
     with concurrent.futures.ThreadPoolExecutor(max(1, a.jobs)) as pool:
         for (cc, real, kind), t_build, res, probs in pool.map(one, jobs):
             if res is None:
-                print(f"{cc} {real} {kind}: caught ({t_build:.1f} s)" if not probs
-                      else f"{cc} {real} {kind}: NOT CAUGHT: {probs[0]}")
+                say(f"{cc} {real} {kind}: caught ({t_build:.1f} s)" if not probs
+                    else f"{cc} {real} {kind}: NOT CAUGHT: {probs[0]}")
             else:
                 s = res["summary"]
                 what = f"{cc} {real} {'asan+ubsan' if kind == 'asan' else 'valgrind memcheck'}"
-                print(f"{what}: build {t_build:.1f} s, run {res['wall']:.1f} s, "
-                      f"{s.get('ctrl_calls')} ctrl calls, {s.get('ticks')} ticks, "
-                      f"{s.get('checks_total')} checks, {s.get('failures')} failures: "
-                      + ("ok" if not probs else "FAILED"))
+                say(f"{what}: build {t_build:.1f} s, run {res['wall']:.1f} s, "
+                    f"{s.get('ctrl_calls')} ctrl calls, {s.get('ticks')} ticks, "
+                    f"{s.get('checks_total')} checks, {s.get('failures')} failures: "
+                    + ("ok" if not probs else "FAILED"))
                 print("  flags: " + json.dumps(s.get("flags")))
                 print("  notes: " + json.dumps(s.get("notes")))
                 for p in probs:
                     print(f"  {what}: {p}")
             bad += bool(probs)
-    print(f"{len(jobs)} jobs, {time.perf_counter() - t0:.1f} s: "
-          + ("all passed" if not bad else f"{bad} FAILED"))
+    say(f"{len(jobs)} jobs, {time.perf_counter() - t0:.1f} s: "
+        + ("all passed" if not bad else f"{bad} FAILED"))
+    if a.report:
+        a.report.parent.mkdir(parents=True, exist_ok=True)
+        a.report.write_text("```\n" + "\n".join(lines) + "\n```\n")
     return 1 if bad else 0
 
 
