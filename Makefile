@@ -46,13 +46,20 @@ run: install
 	$(BIN)/gimbalgen bench --out $(OUT)/bench.json
 	$(MAKE) -s hil
 	$(MAKE) -s fuzz
+	@mkdir -p out/kills
+	$(BIN)/python -m pytest -q -s -n 0 -p no:cacheprovider tests/test_generate_atomic.py \
+	  -k "killed or write_phase" | grep "kills by phase" > out/kills/phases.txt
+	@{ echo '`tests/test_generate_atomic.py`: `generate` killed (SIGKILL) at seeded random instants;'\
+	  'after each kill every precision folder is one complete version, old or new.'; echo;\
+	  echo '```'; cat out/kills/phases.txt; echo '```'; } > out/kills/report.md
 	$(BIN)/gimbalgen results --out docs/results.md \
 	  --run "Paper scenario, everything real (\`make run\`: simulate --estimator mekf --seeds 8 --offline-seeds 32)=$(OUT)" \
 	  --run "The published law with everything real (simulate --estimator mekf --rotational-ff 0)=$(OUT)/paper_ff" \
 	  --run "The generated float C in the loop (simulate --controller c-float)=$(OUT)/sil-c-float" \
 	  --bench $(OUT)/bench.json \
 	  --text "The firmware on an emulated STM32F405 (\`make hil\`)=out/hil/report.md" \
-	  --text "Sanitizer fuzzing of the generated C (\`make fuzz\`)=out/fuzz/report.md"
+	  --text "Sanitizer fuzzing of the generated C (\`make fuzz\`)=out/fuzz/report.md" \
+	  --text "Generation killed at random instants=out/kills/report.md"
 	@echo "report: $(OUT)/report.md; results: docs/results.md"
 
 test: install

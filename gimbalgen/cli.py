@@ -183,7 +183,9 @@ def _need(ap: argparse.ArgumentParser, flag: str, problem: str | None) -> None:
 
 
 def _load(a) -> None:
-    a.loaded = load_params(a.params)     # a ParamError names the file and the key: main()
+    # representable in the precisions this command emits or runs (generate --real: that one)
+    reals = (a.real,) if getattr(a, "cmd", "") == "generate" and a.real else ("float", "double")
+    a.loaded = load_params(a.params, reals=reals)   # a ParamError names the file and the key
 
 
 # Per-command checks after parsing, before any work; the output path is checked last, so that

@@ -226,3 +226,19 @@ def test_cli_generate_refuses_bad_files(tmp_path, kind):
     words = {"over-limit": "larger than", "dev-zero": "larger than",
              "directory": "Is a directory", "binary": "not valid TOML"}[kind]
     assert words in _generate(tmp_path, f, real_process=(kind == "dev-zero"))
+
+
+def test_generate_real_checks_its_own_precision(tmp_path):
+    """1e-40 is a normal double but a subnormal float: `generate --real double` writes, `--real
+    float` (and both, the default) refuse, naming the key."""
+    f = tmp_path / "p.toml"
+    f.write_text(TEXT.replace("viscous = [0.004,", "viscous = [1e-40,", 1))
+    out = tmp_path / "gen"
+    o, e = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(o), contextlib.redirect_stderr(e):
+        assert cli_main(["generate", "--params", str(f), "--real", "double",
+                         "--out", str(out)]) == 0
+    assert (out / "double" / "gimbal.c").is_file() and not (out / "float").exists()
+    refused = tmp_path / "float"
+    refused.mkdir()
+    assert "'friction.viscous[0]'" in _generate(refused, f)         # both, the default
