@@ -9,7 +9,6 @@ probed by creating and removing a temporary entry.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -38,8 +37,7 @@ def _cmd_simulate(a) -> int:
                          a.estimator, a.seeds or 0, a.offline_seeds or 0, a.bandwidth,
                          a.rotational_ff, not a.no_plots)
     out = Path(a.out)
-    paper.simulate(GimbalModel(a.loaded), get_scenario(a.scenario), opts, out)
-    summary = json.loads((out / "summary.json").read_text())
+    summary = paper.simulate(GimbalModel(a.loaded), get_scenario(a.scenario), opts, out)
     print("\n".join(report.format_summary(summary)))
     print(f"\nwrote {out / 'summary.json'} and {out / 'report.md'}")
     return 0

@@ -29,6 +29,8 @@ from .sim import N_X, LOG_FIELDS, SimResult, VariantSpec, initial_state, loop_pi
 
 __all__ = ["run_closed_loop_c", "EstRun", "run_closed_loop_mekf", "run_mekf_offline"]
 
+N_SAMPLE = abi.SENSORS.n_reals()      # one tick's sensor samples (gimbal_sensors' reals)
+
 
 @functools.lru_cache(maxsize=4)
 def _compiled_ideal(model: GimbalModel, scenario_name: str, n_sub: int):
@@ -157,7 +159,7 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
     r0_est = ffi.new("gimbal_real[4]")
     T, E, R0t, R0e, TAU, STA, SEN = (np.empty(n), np.empty((n, 3)), np.empty((n, 4)),
                                      np.empty((n, 4)), np.empty((n, 3)),
-                                     np.empty(n, np.uint32), np.empty((n, N_TRUTH_SENSORS)))
+                                     np.empty(n, np.uint32), np.empty((n, N_SAMPLE)))
     TR = np.empty((n, N_TRUTH))
     for k in range(n):
         t = t0 + k * Ts
@@ -175,8 +177,6 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
         x, tr, w3d, err = (np.array(v).ravel() for v in step(x, t, tau))
     return EstRun(T, E, R0t, R0e, TAU, STA, SEN, sim.turn_on, TR)
 
-
-N_TRUTH_SENSORS = abi.SENSORS.n_reals()
 
 
 def run_mekf_offline(model: GimbalModel, sensors: np.ndarray, valid: int, real: str = "double",

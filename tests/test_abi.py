@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gimbalgen import abi, load_params
+from gimbalgen import abi
 from gimbalgen.codegen import build_spec, render_variant
 from gimbalgen.codegen.cffi_build import load_generated, reals, view
 

@@ -9,7 +9,6 @@ GIMBAL_PARAMS_* flag and every kind of input it generates. Broken copies of gimb
 it. `make fuzz` runs 10^6 calls and 10^5 ticks, valgrind memcheck and every mutant.
 """
 import concurrent.futures
-import re
 import shutil
 
 import pytest
