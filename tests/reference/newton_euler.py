@@ -191,11 +191,19 @@ def skew(v):
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
+def cross(a, b):
+    """a x b of 3-vectors: the same arithmetic as np.cross (a1 b2 - a2 b1, ...), bit for bit,
+    without its axis handling, which dominates the run time of the recursion."""
+    a0, a1, a2 = np.asarray(a, dtype=float).tolist()
+    b0, b1, b2 = np.asarray(b, dtype=float).tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def quat_mul(a, b):
     """Hamilton product a (x) b, quaternions [w, x, y, z]."""
     aw, av = a[0], np.asarray(a[1:])
     bw, bv = b[0], np.asarray(b[1:])
-    return np.concatenate(([aw * bw - av @ bv], aw * bv + bw * av + np.cross(av, bv)))
+    return np.concatenate(([aw * bw - av @ bv], aw * bv + bw * av + cross(av, bv)))
 
 
 def quat_conj(a):
@@ -240,12 +248,15 @@ def axis_rotation(e, a):
 
     e = +-(coordinate axis) gives the elementary rotation Rx/Ry/Rz(+-a) exactly; otherwise
     Rodrigues' formula cos a 1 + sin a [e]x + (1 - cos a) e e^T."""
-    e = np.asarray(e, dtype=float)
-    nz = np.flatnonzero(e)
-    if nz.size == 1 and abs(e[nz[0]]) == 1.0:
-        return _ELEM[nz[0]](a if e[nz[0]] > 0 else -a)
+    ex, ey, ez = np.asarray(e, dtype=float).tolist()
+    for i, (u, v, w) in enumerate(((ex, ey, ez), (ey, ez, ex), (ez, ex, ey))):
+        if v == 0.0 and w == 0.0 and abs(u) == 1.0:
+            return _ELEM[i](a if u > 0 else -a)
     c, s = np.cos(a), np.sin(a)
-    return c * np.eye(3) + s * skew(e) + (1.0 - c) * np.outer(e, e)
+    t = 1.0 - c
+    return np.array([[c + t * ex * ex, t * ex * ey - s * ez, t * ex * ez + s * ey],
+                     [t * ey * ex + s * ez, c + t * ey * ey, t * ey * ez - s * ex],
+                     [t * ez * ex - s * ey, t * ez * ey + s * ex, c + t * ez * ez]])
 
 
 def _axes_of(axes):
@@ -289,44 +300,45 @@ def base_kinematics(r0, dr0, ddr0):
 # --------------------------------------------------------------------------- Newton-Euler
 
 
-def _outward(params, q, dq, ddq, w0, dw0, a0):
+def _outward(params, q, dq, ddq, w0, dw0, a0, Rj=None):
     """Outward recursion: per frame k = 0..3, in frame-k coordinates, the angular velocity and
     acceleration and the acceleration of the origin O_k minus g_I.  Also returns the joint
     rotations."""
     E, D = _axes_of(params), _origins_of(params)
-    Rj = joint_rotations(q, E)
+    if Rj is None:
+        Rj = joint_rotations(q, E)
     w, dw, a = [np.asarray(w0, float)], [np.asarray(dw0, float)], [np.asarray(a0, float)]
     for n in range(3):
         e, d, RT = E[n], D[n], Rj[n].T
         wn = RT @ w[n] + dq[n] * e
-        dwn = RT @ dw[n] + ddq[n] * e + np.cross(RT @ w[n], dq[n] * e)
+        dwn = RT @ dw[n] + ddq[n] * e + cross(RT @ w[n], dq[n] * e)
         # O_{n+1} = O_n + R_I^n d: rigid-body transport of the acceleration within frame n
-        an = RT @ (a[n] + np.cross(dw[n], d) + np.cross(w[n], np.cross(w[n], d)))
+        an = RT @ (a[n] + cross(dw[n], d) + cross(w[n], cross(w[n], d)))
         w.append(wn), dw.append(dwn), a.append(an)
     return w, dw, a, Rj
 
 
-def _rne_core(params, q, dq, ddq, w0, dw0, a0, full=False):
+def _rne_core(params, q, dq, ddq, w0, dw0, a0, full=False, Rj=None):
     """RNE with base kinematics given in frame-0 coordinates.
 
     w0, dw0: angular velocity / acceleration of frame 0; a0: acceleration of O_0 minus g_I, i.e.
     ``R_I^0^T (ddp - g_I)`` (gravity as fictitious upward acceleration).  Returns joint torques
-    (moments about O_n projected on e_n), no friction.
+    (moments about O_n projected on e_n), no friction.  Rj: the joint rotations at q, if known.
     """
     q, dq, ddq = (np.asarray(x, dtype=float).reshape(3) for x in (q, dq, ddq))
     E, D = _axes_of(params), _origins_of(params)
-    w, dw, a, Rj = _outward(params, q, dq, ddq, w0, dw0, a0)
+    w, dw, a, Rj = _outward(params, q, dq, ddq, w0, dw0, a0, Rj)
     # body wrenches (inertial force, and moment about the frame origin O_k), summed per frame
     f_body = [np.zeros(3) for _ in range(4)]
     n_body = [np.zeros(3) for _ in range(4)]
     for b in range(4):
         k = params["frame"][b]
         m, c, I = params["mass"][b], params["com"][b], params["inertia"][b]
-        ac = a[k] + np.cross(dw[k], c) + np.cross(w[k], np.cross(w[k], c))
+        ac = a[k] + cross(dw[k], c) + cross(w[k], cross(w[k], c))
         F = m * ac
-        N = I @ dw[k] + np.cross(w[k], I @ w[k])
+        N = I @ dw[k] + cross(w[k], I @ w[k])
         f_body[k] += F
-        n_body[k] += N + np.cross(c, F)
+        n_body[k] += N + cross(c, F)
     # inward recursion: wrench transmitted through joint k (from body k-1 onto bodies k..3),
     # frame-k coordinates, moment about O_k
     f = [None] * 4
@@ -340,7 +352,7 @@ def _rne_core(params, q, dq, ddq, w0, dw0, a0, full=False):
             R_next, d_next = np.eye(3), np.zeros(3)
         fk = R_next @ f_next
         f[k] = f_body[k] + fk
-        nm[k] = n_body[k] + R_next @ n_next + np.cross(d_next, fk)
+        nm[k] = n_body[k] + R_next @ n_next + cross(d_next, fk)
         tau[k - 1] = E[k - 1] @ nm[k]
         f_next, n_next = f[k], nm[k]
     if full:
@@ -376,7 +388,8 @@ def mass_matrix_rne(params, q):
     """3x3 joint-space mass matrix: columns = RNE with ddq = e_k, dq = 0, no gravity,
     fixed base, no friction."""
     z = np.zeros(3)
-    return np.column_stack([_rne_core(params, q, z, e, z, z, z) for e in np.eye(3)])
+    Rj = joint_rotations(np.asarray(q, dtype=float).reshape(3), params)
+    return np.column_stack([_rne_core(params, q, z, e, z, z, z, Rj=Rj) for e in np.eye(3)])
 
 
 def forward_dynamics(params, q, dq, tau, r0=(1.0, 0.0, 0.0, 0.0), dr0=np.zeros(4),
@@ -400,7 +413,7 @@ def imu_kinematics(params, q, dq, ddq, r0, dr0, ddr0, p, dp, ddp, imu3_position)
     q, dq, ddq = (np.asarray(x, dtype=float).reshape(3) for x in (q, dq, ddq))
     w, dw, a, _ = _outward(params, q, dq, ddq, w0, dw0, a0)
     r = np.asarray(imu3_position, dtype=float).reshape(3)
-    f3 = a[3] + np.cross(dw[3], r) + np.cross(w[3], np.cross(w[3], r))
+    f3 = a[3] + cross(dw[3], r) + cross(w[3], cross(w[3], r))
     return w[3].copy(), f3
 
 
