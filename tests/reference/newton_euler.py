@@ -194,8 +194,8 @@ def skew(v):
 def cross(a, b):
     """a x b of 3-vectors: the same arithmetic as np.cross (a1 b2 - a2 b1, ...), bit for bit,
     without its axis handling, which dominates the run time of the recursion."""
-    a0, a1, a2 = np.asarray(a, dtype=float).tolist()
-    b0, b1, b2 = np.asarray(b, dtype=float).tolist()
+    a0, a1, a2 = a.tolist() if isinstance(a, np.ndarray) else map(float, a)
+    b0, b1, b2 = b.tolist() if isinstance(b, np.ndarray) else map(float, b)
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
@@ -310,8 +310,9 @@ def _outward(params, q, dq, ddq, w0, dw0, a0, Rj=None):
     w, dw, a = [np.asarray(w0, float)], [np.asarray(dw0, float)], [np.asarray(a0, float)]
     for n in range(3):
         e, d, RT = E[n], D[n], Rj[n].T
-        wn = RT @ w[n] + dq[n] * e
-        dwn = RT @ dw[n] + ddq[n] * e + cross(RT @ w[n], dq[n] * e)
+        wp = RT @ w[n]                       # frame n-1's angular velocity, frame-n coordinates
+        wn = wp + dq[n] * e
+        dwn = RT @ dw[n] + ddq[n] * e + cross(wp, dq[n] * e)
         # O_{n+1} = O_n + R_I^n d: rigid-body transport of the acceleration within frame n
         an = RT @ (a[n] + cross(dw[n], d) + cross(w[n], cross(w[n], d)))
         w.append(wn), dw.append(dwn), a.append(an)
@@ -331,8 +332,7 @@ def _rne_core(params, q, dq, ddq, w0, dw0, a0, full=False, Rj=None):
     # body wrenches (inertial force, and moment about the frame origin O_k), summed per frame
     f_body = [np.zeros(3) for _ in range(4)]
     n_body = [np.zeros(3) for _ in range(4)]
-    for b in range(4):
-        k = params["frame"][b]
+    for b, k in enumerate(params["frame"].tolist()):
         m, c, I = params["mass"][b], params["com"][b], params["inertia"][b]
         ac = a[k] + cross(dw[k], c) + cross(w[k], cross(w[k], c))
         F = m * ac
@@ -344,17 +344,15 @@ def _rne_core(params, q, dq, ddq, w0, dw0, a0, full=False, Rj=None):
     f = [None] * 4
     nm = [None] * 4
     tau = np.zeros(3)
-    f_next, n_next = np.zeros(3), np.zeros(3)
-    for k in (3, 2, 1):
-        if k < 3:
-            R_next, d_next = Rj[k], D[k]       # R_k^{k+1}, O_{k+1} - O_k in frame k
-        else:
-            R_next, d_next = np.eye(3), np.zeros(3)
-        fk = R_next @ f_next
+    zero = np.zeros(3)
+    f[3], nm[3] = f_body[3] + zero, n_body[3] + zero     # nothing beyond body 3
+    tau[2] = E[2] @ nm[3]
+    for k in (2, 1):
+        R_next, d_next = Rj[k], D[k]           # R_k^{k+1}, O_{k+1} - O_k in frame k
+        fk = R_next @ f[k + 1]
         f[k] = f_body[k] + fk
-        nm[k] = n_body[k] + R_next @ n_next + cross(d_next, fk)
+        nm[k] = n_body[k] + R_next @ nm[k + 1] + cross(d_next, fk)
         tau[k - 1] = E[k - 1] @ nm[k]
-        f_next, n_next = f[k], nm[k]
     if full:
         return tau, {"omega": w, "domega": dw, "acc_O": a, "force": f, "moment": nm}
     return tau
