@@ -2,7 +2,8 @@
 
 Every check compares the RNE against something that does not share its structure: energy
 gradients, power balance, Euler-Lagrange equations from a numerically differentiated Lagrangian,
-and the quadratic form of the kinetic energy.
+and the quadratic form of the kinetic energy.  They run on the paper's gimbal (axes y, z, x
+through one point) and on random gimbals with arbitrary joint axes and joint offsets.
 """
 import numpy as np
 import pytest
@@ -43,9 +44,14 @@ def random_params(rng, gravity=9.81):
 
 
 def param_sets():
+    """The paper's gimbal (TOML, two random bodies sets) and three random gimbals (random axes,
+    joint offsets, bodies, friction)."""
     rng = np.random.default_rng(SEED)
-    return [("toml", ne.load_reference_params()), ("random0", random_params(rng)),
+    sets = [("toml", ne.load_reference_params()), ("random0", random_params(rng)),
             ("random1", random_params(rng))]
+    rng_g = np.random.default_rng(SEED + 100)
+    sets += [(f"gimbal{i}", ne.random_gimbal(rng_g)) for i in range(3)]
+    return sets
 
 
 PARAMS = param_sets()
@@ -289,3 +295,132 @@ def test_mass_matrix_spd_and_kinetic_energy(params):
         tau = ne.inverse_dynamics_rne(zero_g, q, z3, dq, random_unit_quat(rng), np.zeros(4),
                                       np.zeros(4), z3, z3, friction=False)
         np.testing.assert_allclose(tau, M @ dq, rtol=1e-12, atol=1e-15)
+
+
+# --------------------------------------------------------------------------- arbitrary axes, offsets
+
+
+PAPER_SETS = [(n, p) for n, p in PARAMS if not n.startswith("gimbal")]
+GIMBAL_SETS = [(n, p) for n, p in PARAMS if n.startswith("gimbal")]
+
+
+def test_random_gimbal_properties():
+    """random_gimbal: unit axes, consecutive axes >= 20 deg from parallel, offsets <= 0.10 m,
+    physical inertias (positive, triangle inequality), seeded."""
+    rng = np.random.default_rng(SEED + 8)
+    cmax = np.cos(np.radians(20.0))
+    for _ in range(20):
+        p = ne.random_gimbal(rng)
+        np.testing.assert_allclose(np.linalg.norm(p["axes"], axis=1), 1.0, rtol=0, atol=1e-15)
+        assert all(abs(p["axes"][n] @ p["axes"][n + 1]) <= cmax for n in range(2))
+        assert np.max(np.abs(p["origins"])) <= 0.10 and np.max(np.abs(p["origins"])) > 0.0
+        for I in p["inertia"]:
+            ev = np.linalg.eigvalsh(I)
+            assert ev[0] > 0 and ev[0] + ev[1] >= ev[2]
+        assert p["gravity"] == 9.81 and np.all(p["viscous"] > 0) and np.all(p["coulomb"] > 0)
+    a, b = ne.random_gimbal(np.random.default_rng(7)), ne.random_gimbal(np.random.default_rng(7))
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_axis_rotation_conventions():
+    """axis_rotation(e, a) = exp(a [e]x): proper, keeps e, equals the quaternion
+    [cos a/2, sin a/2 e]; +-coordinate axes give the elementary rotations exactly."""
+    rng = np.random.default_rng(SEED + 9)
+    for _ in range(10):
+        e = rng.normal(size=3)
+        e /= np.linalg.norm(e)
+        a = rng.uniform(-np.pi, np.pi)
+        R = ne.axis_rotation(e, a)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-15)
+        assert abs(np.linalg.det(R) - 1.0) < 1e-14
+        np.testing.assert_allclose(R @ e, e, atol=1e-15)
+        np.testing.assert_allclose(R, ne.quat_to_rot(np.concatenate(([np.cos(a / 2)], np.sin(a / 2) * e))),
+                                   atol=1e-15)
+        # right-handed: a small turn moves a vector v perpendicular to e towards e x v
+        v = np.cross(e, rng.normal(size=3))
+        np.testing.assert_allclose((ne.axis_rotation(e, 1e-7) @ v - v) / 1e-7, np.cross(e, v), atol=1e-6)
+    for name, Rf, sign in [("x", ne.Rx, 1), ("y", ne.Ry, 1), ("z", ne.Rz, 1),
+                           ("-x", ne.Rx, -1), ("-y", ne.Ry, -1), ("-z", ne.Rz, -1)]:
+        assert np.array_equal(ne.axis_rotation(ne.parse_axis(name), 0.7), Rf(sign * 0.7))
+    assert np.array_equal(np.array(ne.joint_rotations([0.1, 0.2, 0.3])),
+                          np.array([ne.Ry(0.1), ne.Rz(0.2), ne.Rx(0.3)]))
+
+
+def _toml_with(tmp_path, table):
+    path = tmp_path / "gimbal.toml"
+    path.write_text(ne.DEFAULT_TOML.read_text() + "\n" + table)
+    return path
+
+
+def test_kinematics_table_from_toml(tmp_path):
+    """[kinematics] absent = the paper's gimbal; names, "-x" and non-unit vectors; overrides."""
+    paper = ne.load_reference_params()
+    assert np.array_equal(paper["axes"], [[0, 1, 0], [0, 0, 1], [1, 0, 0]])
+    assert np.array_equal(paper["origins"], np.zeros((3, 3)))
+    explicit = ne.load_reference_params(_toml_with(tmp_path, '[kinematics]\naxes = ["y", "z", "x"]\n'
+                                                   "origins = [[0,0,0], [0,0,0], [0,0,0]]\n"))
+    assert paper.keys() == explicit.keys()
+    assert all(np.array_equal(paper[k], explicit[k]) for k in paper)
+    p = ne.load_reference_params(_toml_with(
+        tmp_path, '[kinematics]\naxes = [[0, 2.0, 0], [1, 1, 0], "-x"]\n'
+                  "origins = [[0.01, 0, 0], [0, -0.02, 0.03], [0, 0, 0.05]]\n"))
+    assert np.array_equal(p["axes"][0], [0, 1, 0])
+    np.testing.assert_allclose(p["axes"][1], [2 ** -0.5, 2 ** -0.5, 0], rtol=0, atol=3e-16)
+    assert np.array_equal(p["axes"][2], [-1, 0, 0])
+    assert np.array_equal(p["origins"], [[0.01, 0, 0], [0, -0.02, 0.03], [0, 0, 0.05]])
+    assert np.array_equal(ne.joint_rotations([0.1, 0.2, 0.3], p)[2], ne.Rx(-0.3))
+    only_axes = ne.load_reference_params(_toml_with(tmp_path, '[kinematics]\naxes = ["x", "y", "z"]\n'))
+    assert np.array_equal(only_axes["origins"], np.zeros((3, 3)))
+    o = ne.load_reference_params(axes=["z", "-y", [3, 0, 4]], origins=np.ones((3, 3)))
+    np.testing.assert_allclose(o["axes"], [[0, 0, 1], [0, -1, 0], [0.6, 0, 0.8]], rtol=0, atol=1e-16)
+    with pytest.raises(ValueError):
+        ne.make_params(paper["mass"], paper["com"], paper["inertia"], axes=["y", "w", "x"])
+    with pytest.raises(ValueError):
+        ne.make_params(paper["mass"], paper["com"], paper["inertia"], axes=["y", [0, 0, 0], "x"])
+
+
+def test_hand_computed_offset_case():
+    """A point mass m at O_2 = O_1 + d x1 (axes y, z, x; O_1 = O_0): joint 1 sees the lever arm d.
+    Level, static: tau1 = -m g d (as the camera case above). Fixed base, no gravity, q = dq = 0,
+    ddq1 = a: tau1 = m d^2 a; the mass lies on the axes of joints 2 and 3 and is pushed along them
+    or across through them, so tau2 = tau3 = 0. And a pure lever about joint 2: d along x1, mass
+    at O_3 + l y3 (offset O_3 = O_2 + l y2), ddq2 = a: tau2 = m l^2 a."""
+    m, d, g, a = 1.5, 0.07, 9.81, 3.0
+    z, z4, q0 = np.zeros(3), np.zeros(4), [1, 0, 0, 0]
+    p = ne.make_params([0, 0, 0, m], np.zeros((4, 3)), np.zeros((4, 3, 3)), gravity=g,
+                       origins=[[0, 0, 0], [d, 0, 0], [0, 0, 0]])
+    np.testing.assert_allclose(ne.inverse_dynamics_rne(p, z, z, z, q0, z4, z4, z, z), [-m * g * d, 0, 0],
+                               rtol=1e-15, atol=1e-16)
+    np.testing.assert_allclose(ne.inverse_dynamics_rne(dict(p, gravity=0.0), z, z, [a, 0, 0], q0, z4, z4,
+                                                       z, z), [m * d * d * a, 0, 0], atol=1e-16)
+    # joint 1 turning at constant rate: centripetal force points at the axis, no torque
+    np.testing.assert_allclose(ne.inverse_dynamics_rne(dict(p, gravity=0.0), z, [2.0, 0, 0], z, q0,
+                                                       z4, z4, z, z), z, atol=1e-16)
+    lv = 0.04
+    p2 = ne.make_params([0, 0, 0, m], [[0, 0, 0]] * 3 + [[0, lv, 0]], np.zeros((4, 3, 3)), gravity=0.0,
+                        origins=[[0, 0, 0], [d, 0, 0], [0, 0, 0]])
+    tau = ne.inverse_dynamics_rne(p2, z, z, [0, a, 0], q0, z4, z4, z, z)
+    np.testing.assert_allclose(tau, [0, m * lv * lv * a, 0], atol=1e-16)
+    M = ne.mass_matrix_rne(p2, z)
+    # joint 1 (y through O_0): the mass at (d, lv, 0) is at distance d from the y axis
+    np.testing.assert_allclose(M[0, 0], m * d * d, rtol=1e-14)
+    # d_n is fixed in frame n-1: turning q2 (z) leaves O_2 = Ry(q1) [d, 0, 0] where it is, and
+    # the mass at O_3 + lv y3 turns with q2 about z1 = x_I through O_2: y3 = Ry Rz y = +z_I
+    q = [np.pi / 2, np.pi / 2, 0.0]
+    np.testing.assert_allclose(ne.point_position(p2, q, q0, z, z, frame=2), [0, 0, -d], atol=1e-16)
+    np.testing.assert_allclose(ne.point_position(p2, q, q0, z, [0, lv, 0], frame=3), [0, 0, lv - d],
+                               atol=1e-16)
+
+
+@pytest.mark.parametrize("params", [p for _, p in GIMBAL_SETS] + [PARAM_VALUES[0]],
+                         ids=[n for n, _ in GIMBAL_SETS] + ["toml"])
+def test_forward_dynamics_inverts_inverse_dynamics(params):
+    rng = np.random.default_rng(SEED + 10)
+    base = BaseMotion(rng)
+    for _ in range(3):
+        q, dq, tau = rng.uniform(-np.pi, np.pi, 3), rng.normal(0, 2, 3), rng.normal(0, 0.5, 3)
+        r, dr, ddr = base.quat(0.4)
+        _, dp, ddp = base.pos(0.4)
+        ddq = ne.forward_dynamics(params, q, dq, tau, r, dr, ddr, ddp)
+        np.testing.assert_allclose(ne.inverse_dynamics_rne(params, q, dq, ddq, r, dr, ddr, dp, ddp), tau,
+                                   rtol=0, atol=1e-12)
