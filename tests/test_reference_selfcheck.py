@@ -2,8 +2,11 @@
 
 Every check compares the RNE against something that does not share its structure: energy
 gradients, power balance, Euler-Lagrange equations from a numerically differentiated Lagrangian,
-and the quadratic form of the kinetic energy.  They run on the paper's gimbal (axes y, z, x
-through one point) and on random gimbals with arbitrary joint axes and joint offsets.
+the quadratic form of the kinetic energy, energy conservation of a free gimbal integrated with the
+reference's own forward dynamics, and finite differences of point positions for the IMU kinematics.
+They run on the paper's gimbal (axes y, z, x through one point) and on random gimbals with
+arbitrary joint axes and joint offsets; a private copy of the paper-only formulas checks that the
+general code reproduces them.
 """
 import numpy as np
 import pytest
@@ -424,3 +427,185 @@ def test_forward_dynamics_inverts_inverse_dynamics(params):
         ddq = ne.forward_dynamics(params, q, dq, tau, r, dr, ddr, ddp)
         np.testing.assert_allclose(ne.inverse_dynamics_rne(params, q, dq, ddq, r, dr, ddr, dp, ddp), tau,
                                    rtol=0, atol=1e-12)
+
+
+def _rk4_energy_drift(params, x0, r0, dt, steps):
+    """Unactuated, frictionless gimbal on a fixed base: RK4 of M ddq = -h; returns
+    (max |E - E0| / max T, the largest joint excursion)."""
+    R0 = ne.quat_to_rot(r0)
+    z = np.zeros(3)
+
+    def f(x):
+        return np.concatenate((x[3:], ne.forward_dynamics(params, x[:3], x[3:], z, r0, friction=False)))
+
+    x = np.array(x0, float)
+    T0, V0 = ne.energies(params, x[:3], x[3:], R0)
+    worst, Tmax, excursion = 0.0, T0, 0.0
+    for _ in range(steps):
+        k1 = f(x)
+        k2 = f(x + 0.5 * dt * k1)
+        k3 = f(x + 0.5 * dt * k2)
+        k4 = f(x + dt * k3)
+        x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        T, V = ne.energies(params, x[:3], x[3:], R0)
+        worst, Tmax = max(worst, abs(T + V - T0 - V0)), max(Tmax, T)
+        excursion = max(excursion, np.max(np.abs(x[:3] - x0[:3])))
+    return worst / Tmax, excursion
+
+
+@pytest.mark.parametrize("name,dt", [("toml", 2.5e-3), ("gimbal0", 2e-3)])
+def test_energy_conservation_rk4(name, dt):
+    """Free motion (tau = 0, no friction, fixed base at a random attitude, gravity on) conserves
+    T + V: RK4 with the reference's forward dynamics over 1 s, drift < 1e-8 of the largest kinetic
+    energy (RK4's own error, ~dt^4: 2e-9 and 7e-9 here). The motion is large (joints turn by more
+    than a radian)."""
+    params = dict(PARAMS)[name]
+    rng = np.random.default_rng(SEED + 11)
+    r0 = random_unit_quat(rng)
+    x0 = np.concatenate((rng.uniform(-np.pi, np.pi, 3), rng.normal(0.0, 2.0, 3)))
+    drift, excursion = _rk4_energy_drift(params, x0, r0, dt, int(round(1.0 / dt)))
+    assert drift < 1e-8, drift
+    assert excursion > 1.0, excursion
+
+
+def d2(f, x, h):
+    """5-point central second derivative."""
+    return (-f(x + 2 * h) + 16 * f(x + h) - 30 * f(x) + 16 * f(x - h) - f(x - 2 * h)) / (12 * h * h)
+
+
+def vee(S):
+    """The vector of the skew-symmetric part of S."""
+    A = 0.5 * (S - S.T)
+    return np.array([A[2, 1], A[0, 2], A[1, 0]])
+
+
+@pytest.mark.parametrize("params", PARAM_VALUES, ids=PARAM_IDS)
+def test_imu_kinematics_finite_differences(params):
+    """imu_kinematics = finite differences of poses along q(t) = q + dq t + ddq t^2/2 and the
+    analytic base motion: omega_3 = vee(R_I3^T dR_I3/dt), f = R_I3^T (d^2x/dt^2 - g_I) with x the
+    inertial position of the IMU point (from the frame chain, not from the recursion)."""
+    rng = np.random.default_rng(SEED + 12)
+    base = BaseMotion(rng)
+    g_I = np.array([0.0, 0.0, -params["gravity"]])
+    for _ in range(3):
+        q, dq, ddq = random_state(rng)
+        t0 = rng.uniform(0.0, 3.0)
+        imu = rng.uniform(-0.1, 0.1, 3)
+        qt = lambda s: q + dq * (s - t0) + 0.5 * ddq * (s - t0) ** 2
+
+        def pose(s):
+            R, _, o, _ = ne.frame_poses(params, qt(s), np.zeros(3), ne.quat_to_rot(base.quat(s)[0]),
+                                        np.zeros((3, 3)), base.pos(s)[0])
+            return R[3], o[3] + R[3] @ imu
+
+        r, dr, ddr = base.quat(t0)
+        p, dp, ddp = base.pos(t0)
+        w3, f3 = ne.imu_kinematics(params, q, dq, ddq, r, dr, ddr, p, dp, ddp, imu)
+        R3 = pose(t0)[0]
+        w_fd = vee(R3.T @ d1(lambda s: pose(s)[0], t0, 1e-3))
+        f_fd = R3.T @ (d2(lambda s: pose(s)[1], t0, 2e-3) - g_I)
+        assert rel_err(w3, w_fd) < 1e-9, (w3, w_fd)
+        assert rel_err(f3, f_fd) < 1e-8, (f3, f_fd)
+        # the same point via point_position, and the IMU at the origin of a level, resting gimbal
+        np.testing.assert_allclose(ne.point_position(params, q, r, p, imu), pose(t0)[1], atol=1e-15)
+    z, z4 = np.zeros(3), np.zeros(4)
+    w3, f3 = ne.imu_kinematics(params, q, z, z, [1, 0, 0, 0], z4, z4, z, z, z, z)
+    np.testing.assert_allclose(w3, z, atol=0)
+    np.testing.assert_allclose(ne.frame_poses(params, q, z)[0][3] @ f3, [0, 0, params["gravity"]],
+                               atol=1e-14)
+
+
+# --------------------------------------------------------------------------- the paper-only formulas
+
+
+def _old_joint_rotations(q):
+    return [ne.Ry(q[0]), ne.Rz(q[1]), ne.Rx(q[2])]
+
+
+_OLD_AXES = (np.eye(3)[1], np.eye(3)[2], np.eye(3)[0])
+
+
+def _old_rne_core(params, q, dq, ddq, w0, dw0, a0):
+    """Private copy of the paper-only RNE (axes y, z, x, one common origin) before the kinematics
+    became configurable."""
+    q, dq, ddq = (np.asarray(x, dtype=float).reshape(3) for x in (q, dq, ddq))
+    Rj = _old_joint_rotations(q)
+    w, dw, a = [np.asarray(w0, float)], [np.asarray(dw0, float)], [np.asarray(a0, float)]
+    for n in range(3):
+        e, RT = _OLD_AXES[n], Rj[n].T
+        w.append(RT @ w[n] + dq[n] * e)
+        dw.append(RT @ dw[n] + ddq[n] * e + np.cross(RT @ w[n], dq[n] * e))
+        a.append(RT @ a[n])
+    f_body = [np.zeros(3) for _ in range(4)]
+    n_body = [np.zeros(3) for _ in range(4)]
+    for b in range(4):
+        k = params["frame"][b]
+        m, c, I = params["mass"][b], params["com"][b], params["inertia"][b]
+        F = m * (a[k] + np.cross(dw[k], c) + np.cross(w[k], np.cross(w[k], c)))
+        f_body[k] += F
+        n_body[k] += I @ dw[k] + np.cross(w[k], I @ w[k]) + np.cross(c, F)
+    tau = np.zeros(3)
+    f_next, n_next = np.zeros(3), np.zeros(3)
+    for k in (3, 2, 1):
+        R_next = Rj[k] if k < 3 else np.eye(3)
+        f_next, n_next = f_body[k] + R_next @ f_next, n_body[k] + R_next @ n_next
+        tau[k - 1] = _OLD_AXES[k - 1] @ n_next
+    return tau
+
+
+def _old_inverse_dynamics(params, q, dq, ddq, r0, dr0, ddr0, ddp, friction):
+    w0, dw0 = ne.base_kinematics(r0, dr0, ddr0)
+    a0 = ne.quat_to_rot(r0).T @ (np.asarray(ddp, float) - np.array([0.0, 0.0, -params["gravity"]]))
+    tau = _old_rne_core(params, q, dq, ddq, w0, dw0, a0)
+    return tau + ne.friction_torque(params, dq) if friction else tau
+
+
+def _old_energies(params, q, dq, R_I0, dR_I0, p, dp):
+    Rj = _old_joint_rotations(q)
+    R, dR = [R_I0], [dR_I0]
+    for n in range(3):
+        R.append(R[n] @ Rj[n])
+        dR.append(dR[n] @ Rj[n] + R[n] @ (Rj[n] @ ne.skew(_OLD_AXES[n]) * dq[n]))
+    T = V = 0.0
+    for b in range(4):
+        k = params["frame"][b]
+        m, c, I = params["mass"][b], params["com"][b], params["inertia"][b]
+        J = 0.5 * np.trace(I) * np.eye(3) - I
+        v = dp + dR[k] @ c
+        T += 0.5 * m * (v @ v) + 0.5 * np.trace(dR[k] @ J @ dR[k].T)
+        V += m * params["gravity"] * (p + R[k] @ c)[2]
+    return T, V
+
+
+def _close(new, old, tol=1e-14):
+    new, old = np.asarray(new, float), np.asarray(old, float)
+    return np.max(np.abs(new - old)) <= tol * max(1.0, np.max(np.abs(old)))
+
+
+@pytest.mark.parametrize("params", [p for _, p in PAPER_SETS], ids=[n for n, _ in PAPER_SETS])
+def test_paper_gimbal_matches_paper_only_formulas(params):
+    """With the default kinematics (axes y, z, x, zero origins) the general code gives what the
+    paper-only formulas gave, to 1e-14: torques (moving base, friction on/off), mass matrix,
+    energies, total energy."""
+    assert np.array_equal(params["axes"], np.array(_OLD_AXES))
+    assert np.array_equal(params["origins"], np.zeros((3, 3)))
+    rng = np.random.default_rng(SEED + 13)
+    base = BaseMotion(rng)
+    for _ in range(10):
+        q, dq, ddq = random_state(rng)
+        t0 = rng.uniform(0.0, 3.0)
+        r, dr, ddr = base.quat(t0)
+        p, dp, ddp = base.pos(t0)
+        for friction in (True, False):
+            assert _close(ne.inverse_dynamics_rne(params, q, dq, ddq, r, dr, ddr, dp, ddp, friction),
+                          _old_inverse_dynamics(params, q, dq, ddq, r, dr, ddr, ddp, friction))
+        z = np.zeros(3)
+        M_old = np.column_stack([_old_rne_core(params, q, z, e, z, z, z) for e in np.eye(3)])
+        assert _close(ne.mass_matrix_rne(params, q), M_old)
+        R, dR = ne.quat_to_rot(r), ne.quat_to_rot_dot(r, dr)
+        assert _close(ne.energies(params, q, dq, R, dR, p, dp), _old_energies(params, q, dq, R, dR, p, dp))
+        assert _close(ne.total_energy(params, q, dq, r),
+                      sum(_old_energies(params, q, dq, R, np.zeros((3, 3)), z, z)))
+    # a params dict without the kinematics entries (as built before them) is the paper's gimbal
+    legacy = {k: v for k, v in params.items() if k not in ("axes", "origins")}
+    assert np.array_equal(ne.mass_matrix_rne(legacy, q), ne.mass_matrix_rne(params, q))
