@@ -18,15 +18,19 @@ __all__ = ["ABI_VERSION", "UNIT_TOL", "Q_RANGE", "Field", "Struct", "Flag", "STR
            "PARAMS", "CTRL_INPUT", "CTRL_OUTPUT", "SENSORS", "SETPOINT", "MEKF_OUTPUT", "STATE",
            "STATUS_FLAGS", "VALID_FLAGS", "MEKF_FLAGS", "PARAMS_FLAGS", "CHECKS", "check_bounds", "FLAG_GROUPS", "FlagGroup", "flag", "valid_mask",
            "SENSOR_RANGE", "IMU0_ONLY", "ALL_SENSORS", "C_TYPES", "Function", "FUNCTIONS",
-           "N_ERR", "N_P"]
+           "N_ERR", "N_P", "ROTATION_TOL"]
 
 # Bumped whenever the C API or the layout of a struct changes (firmware_c checks it).
-ABI_VERSION = 6
+ABI_VERSION = 7
 
 # Quaternion inputs whose squared norm is outside (1 -+ UNIT_TOL)^2 are rejected.
 UNIT_TOL = 1e-2
-# Encoder samples beyond this magnitude are rejected [rad] (a wrapped or garbage reading).
+# Encoder samples beyond this magnitude are rejected [rad] (a wrapped or garbage reading); the
+# encoder zero of gimbal_params must lie within it too.
 Q_RANGE = 100.0
+# gimbal_params' IMU mountings: unit quaternions with | |r|^2 - 1 | within this (a float-rounded one
+# passes; the rotation matrix of a longer one would scale every rate and specific force).
+ROTATION_TOL = 1e-4
 
 C_TYPES = {"real": "gimbal_real", "uint32": "uint32_t"}
 
@@ -62,8 +66,10 @@ class Field:
 # positive and at most a tenth of the sampling rate (the tracking loop's discrete gains);
 # "scale" (positive), "scale0" (or zero) and "extent" (either sign) bound a value whose square,
 # divided by Ts twice, enters the estimator (noise densities, sigmas, full scales, lever arms):
-# within those bounds no such term leaves the precision's normal range.
-CHECKS = ("", "positive", "nonnegative", "unit", "spd", "bandwidth", "scale", "scale0", "extent")
+# within those bounds no such term leaves the precision's normal range. "quaternion": a unit
+# quaternion (w x y z) within ROTATION_TOL; "sign": each entry +1 or -1; "angle": within +-Q_RANGE.
+CHECKS = ("", "positive", "nonnegative", "unit", "spd", "bandwidth", "scale", "scale0", "extent",
+          "quaternion", "sign", "angle")
 
 
 def check_bounds(check: str, real: str, Ts: float) -> tuple[float, float]:
@@ -75,7 +81,9 @@ def check_bounds(check: str, real: str, Ts: float) -> tuple[float, float]:
     s_lo = float(np.sqrt(tiny)) / Ts
     bounds = {"": (-big, big), "positive": (tiny, big), "nonnegative": (0.0, big),
               "unit": (0.0, 1.0), "spd": (-big, big), "bandwidth": (tiny, 0.1 / Ts),
-              "scale": (s_lo, s_hi), "scale0": (0.0, s_hi), "extent": (-s_hi, s_hi)}[check]
+              "scale": (s_lo, s_hi), "scale0": (0.0, s_hi), "extent": (-s_hi, s_hi),
+              "quaternion": (-1.0 - ROTATION_TOL, 1.0 + ROTATION_TOL), "sign": (-1.0, 1.0),
+              "angle": (-Q_RANGE, Q_RANGE)}[check]
     cast = np.float32 if real == "float" else np.float64
     return tuple(float(cast(v)) for v in bounds)
 
@@ -177,8 +185,9 @@ class Flag:
 
 R = Field   # brevity in the tables below
 
-PARAMS = Struct("gimbal_params", "Runtime parameters: re-tune for another camera without "
-                "regenerating; the gimbal frames p1-p3 are folded into the code.", (
+PARAMS = Struct("gimbal_params", "Runtime parameters: re-tune for another camera, calibrate "
+                "another unit without regenerating; the gimbal's links p1-p3, joint axes and "
+                "offsets are folded into the code.", (
     R("camera_mass", 1, "kg", "camera mass", group="controller",
       check="positive", check_flag="CAMERA"),
     R("camera_com", 3, "m", "camera centre of gravity, frame 3", group="controller",
@@ -201,10 +210,18 @@ PARAMS = Struct("gimbal_params", "Runtime parameters: re-tune for another camera
     R("rot_ff", 1, "-", "weight of the handle-rotation feedforward, 0: eq. (21) as published",
       group="controller",
       check="unit", check_flag="ROT_FF"),
-    R("imu0_position", 3, "m", "IMU0 position, frame 0", group="estimator",
+    R("imu0_position", 3, "m", "IMU0 position, frame 0, from its origin", group="estimator",
       check="extent", check_flag="ESTIMATOR"),
-    R("imu3_position", 3, "m", "IMU3 position, frame 3", group="estimator",
+    R("imu3_position", 3, "m", "IMU3 position, frame 3, from its origin", group="estimator",
       check="extent", check_flag="ESTIMATOR"),
+    R("imu0_mounting", 4, "-", "IMU0's axes in frame 0 as a unit quaternion (w x y z): "
+      "v_frame0 = R(r) v_imu", group="estimator", check="quaternion", check_flag="CALIBRATION"),
+    R("imu3_mounting", 4, "-", "IMU3's axes in frame 3, likewise", group="estimator",
+      check="quaternion", check_flag="CALIBRATION"),
+    R("encoder_zero", 3, "rad", "encoder reading at q = 0: q = direction (reading - zero)",
+      group="estimator", check="angle", check_flag="CALIBRATION"),
+    R("encoder_direction", 3, "-", "+1 or -1: the encoder counts with or against q",
+      group="estimator", check="sign", check_flag="CALIBRATION"),
     R("gyro_noise", 1, "rad/s/sqrt(Hz)", "gyro noise density", group="estimator",
       check="scale", check_flag="ESTIMATOR"),
     R("gyro_bias_rw", 1, "rad/s/sqrt(s)", "gyro bias random walk", group="estimator",
@@ -246,11 +263,10 @@ PARAMS = Struct("gimbal_params", "Runtime parameters: re-tune for another camera
 ))
 
 CTRL_INPUT = Struct("gimbal_ctrl_input", "Inputs of one controller step (gimbal_ctrl_step).", (
-    R("q", 3, "rad", "encoder angles"),
+    R("q", 3, "rad", "joint angles (calibrated encoders)"),
     R("dq", 3, "rad/s", "joint rates"),
     R("r0", 4, "", "estimated base attitude r_I^0 (w x y z)"),
-    R("acc0", 3, "m/s^2", "IMU0 specific force at the joint-axes intersection, frame 0 "
-      "(+g up at rest)"),
+    R("acc0", 3, "m/s^2", "specific force at frame 0's origin, frame 0 (+g up at rest)"),
     R("omega3", 3, "rad/s", "camera rate omega_3^{I3}, frame 3"),
     R("r3d", 4, "", "desired camera attitude r_{I,d}^3 (w x y z)"),
     R("omega3d", 3, "rad/s", "desired camera rate, frame 3"),
@@ -269,11 +285,11 @@ CTRL_OUTPUT = Struct("gimbal_ctrl_output", "Outputs of a controller step.", (
 SENSORS = Struct("gimbal_sensors", "Raw sensor samples of one tick. valid: one bit per sensor "
                  "(GIMBAL_VALID_*); a sample whose bit is clear, or that is non-finite or beyond "
                  "full scale, is rejected.", (
-    R("omega0", 3, "rad/s", "IMU0 (handle) gyro, frame 0"),
-    R("acc0", 3, "m/s^2", "IMU0 specific force, frame 0"),
-    R("omega3", 3, "rad/s", "IMU3 (camera mount) gyro, frame 3"),
-    R("acc3", 3, "m/s^2", "IMU3 specific force, frame 3"),
-    R("q", 3, "rad", "encoders"),
+    R("omega0", 3, "rad/s", "IMU0 (handle) gyro, the IMU's own axes"),
+    R("acc0", 3, "m/s^2", "IMU0 specific force, the IMU's own axes"),
+    R("omega3", 3, "rad/s", "IMU3 (camera mount) gyro, the IMU's own axes"),
+    R("acc3", 3, "m/s^2", "IMU3 specific force, the IMU's own axes"),
+    R("q", 3, "rad", "encoder readings (continuous, not wrapped)"),
     R("valid", 1, "", "GIMBAL_VALID_* bits", ctype="uint32"),
 ), estimator=True)
 
@@ -289,8 +305,8 @@ MEKF_OUTPUT = Struct("gimbal_mekf_output", "What one estimator tick hands the co
     R("r3", 4, "", "camera attitude r_I^3, eq. (18)"),
     R("omega3", 3, "rad/s", "bias-corrected camera rate, frame 3"),
     R("dq", 3, "rad/s", "filtered joint rates"),
-    R("acc0", 3, "m/s^2", "IMU0 specific force at the joint-axes intersection"),
-    R("q", 3, "rad", "encoder angles used (held when rejected)"),
+    R("acc0", 3, "m/s^2", "specific force at frame 0's origin, frame 0"),
+    R("q", 3, "rad", "joint angles used (calibrated encoders, modulo 2 pi; held when rejected)"),
     R("domega0", 3, "rad/s^2", "base angular acceleration (tracking loop), frame 0"),
     R("status", 1, "", "GIMBAL_MEKF_* flags", ctype="uint32"),
 ), estimator=True)
@@ -319,6 +335,8 @@ STATE = Struct("gimbal_state", "Everything that persists between ticks (caller-o
     R("J_prev", 9, "", "last J3w (row-major)"),
     R("omega0", 3, "rad/s", "last bias-corrected base rate, frame 0"),
     R("omega3_prev", 3, "rad/s", "last bias-corrected camera rate, frame 3"),
+    R("vo3_prev", 3, "m/s", "last velocity of frame 3's origin relative to frame 0's, frame 0 "
+      "(0 where all origins coincide)"),
     R("prev_ok", 1, "", "1 when the *_prev gyro terms are valid"),
     R("phase", 1, "", "tick within the update window (0 .. WINDOW-1)"),
     R("own_gyro", 1, "", "IMU0 gyro's weight in the propagation: 1/2 with IMU3's, 1 alone, "
@@ -354,8 +372,8 @@ def struct(name: str) -> Struct:
 
 STATUS_FLAGS = (
     Flag("GIMBAL_STATUS_SATURATED", 0, "some |tau_ff + tau_fb| exceeded tau_max: clipped"),
-    Flag("GIMBAL_STATUS_SINGULAR", 1, "|cos q2| < cos 80 deg (within 10 deg of gimbal lock): "
-         "damped pseudo-inverse in use"),
+    Flag("GIMBAL_STATUS_SINGULAR", 1, "|det J3w| < cos 80 deg (near gimbal lock; |cos q2| for "
+         "the paper's gimbal): damped pseudo-inverse in use"),
     Flag("GIMBAL_STATUS_INPUT_NONFINITE", 2, "an input was NaN or inf: tau = 0"),
     Flag("GIMBAL_STATUS_NONUNIT", 3, f"| |r0| - 1 | or | |r3d| - 1 | > {UNIT_TOL:g}: tau = 0"),
     Flag("GIMBAL_STATUS_TAU_NONFINITE", 4, "the torque computed was not finite (beyond the "
@@ -387,6 +405,8 @@ PARAMS_FLAGS = (
     Flag("GIMBAL_PARAMS_ESTIMATOR", 6, "an estimator field out of its range (a noise, time "
          "constant, full scale or bound not > 0 or too large to square, an inflation < 0, "
          "domega_bandwidth above 0.1 / Ts)"),
+    Flag("GIMBAL_PARAMS_CALIBRATION", 7, "an IMU mounting not a unit quaternion, an encoder direction "
+         f"not +1 or -1, or an encoder zero beyond +-{Q_RANGE:g} rad"),
 )
 @dataclass(frozen=True)
 class FlagGroup:

@@ -37,7 +37,7 @@ def _cmd_simulate(a) -> int:
                          a.estimator, a.seeds or 0, a.offline_seeds or 0, a.bandwidth,
                          a.rotational_ff, not a.no_plots)
     out = Path(a.out)
-    summary = paper.simulate(GimbalModel(a.loaded), get_scenario(a.scenario), opts, out)
+    summary = paper.simulate(GimbalModel(a.loaded), get_scenario(a.scenario, a.loaded.scenario), opts, out)
     print("\n".join(report.format_summary(summary)))
     print(f"\nwrote {out / 'summary.json'} and {out / 'report.md'}")
     return 0

@@ -92,7 +92,7 @@ def controller_terms(model: GimbalModel, u: dict, rt, weights=None, rotational: 
     # delta is associated as r_0^3(q)* (x) (r_I^0* (x) r_{I,d}^3): two roundings fewer on the long
     # factor than forming r_I^3 first, which halves its float error.
     r3 = model.fc_rt(q, r0, cam, fric)                              # eq. (18)
-    delta = kin.quat_mul(kin.quat_conj(kin.r03(q)), kin.quat_mul(kin.quat_conj(r0), r3d))
+    delta = kin.quat_mul(kin.quat_conj(model.chain.r03(q)), kin.quat_mul(kin.quat_conj(r0), r3d))
     sgn = ca.if_else(delta[0] < 0, -1, 1)
     Jp = model.J3w_pinv_rt(q, cam, fric)
     e_q = -2 * sgn * (Jp @ delta[1:])
@@ -121,8 +121,8 @@ def controller_function(model: GimbalModel, rotational: bool = True) -> ca.Funct
     rt = ca.SX.sym("rt", N_RUNTIME)
     t = controller_terms(model, u, rt, PROPOSED, rotational)
     names = [n for n in CTRL_INPUTS if rotational or n not in ("omega0", "domega0")]
-    # 1 where the damped pseudo-inverse is active (|q2| beyond 80 deg), for the status word
-    singular = (1 - 2 * ca.sin(u["q"][1] / 2) ** 2) ** 2 < SINGULAR_COS2
+    # 1 where the damped pseudo-inverse is active (|det J3w| below cos 80 deg), for the status word
+    singular = model.chain.det_J3w(u["q"][1]) ** 2 < SINGULAR_COS2
     return ca.Function("gimbal_ctrl", [u[n] for n in names] + [rt],
                        [t["tau"], t["tau_ff"], t["tau_fb"], singular], names + ["rt"],
                        ["tau", "tau_ff", "tau_fb", "singular"])

@@ -41,7 +41,7 @@ from .model import GimbalModel, solve_spd3
 from .params import Params
 
 __all__ = ["N_ERR", "N_P", "N_STATE", "N_EST", "N_SENSORS", "N_FLAGS", "WINDOW", "SCHEDULE",
-           "estimator_vector", "mekf_functions", "unpack_P", "MekfReference"]
+           "estimator_vector", "wrap_pi", "mekf_functions", "unpack_P", "MekfReference"]
 
 N_ERR, N_P = abi.N_ERR, abi.N_P
 N_STATE = abi.STATE.n_reals()
@@ -67,12 +67,24 @@ def estimator_vector(params: Params) -> np.ndarray:
     if e is None or s is None:
         raise ValueError(f"{params.source}: no [estimator] and [sensors] tables")
     vals = dict(imu0_position=s.imu0_position, imu3_position=s.imu3_position,
+                imu0_mounting=kin.rotmat_to_quat(s.imu0_rotation),
+                imu3_mounting=kin.rotmat_to_quat(s.imu3_rotation),
+                encoder_zero=params.encoders.zero, encoder_direction=params.encoders.direction,
                 gyro_range=np.deg2rad(s.gyro_range), accel_range=s.accel_range,
                 encoder_resolution=2 * np.pi / 2 ** s.encoder_bits)
     for f in abi.PARAMS.real_fields("estimator"):
         if f.name not in vals:
             vals[f.name] = getattr(e, f.name)
     return abi.PARAMS.pack(vals, "estimator")
+
+
+def wrap_pi(x, steps: int = 1):
+    """x less the multiple of 2 pi that brings it into [-pi, pi), for x within +-(2 steps + 1) pi
+    (each step a comparison and a multiply-add: cheaper than floor on a Cortex-M4F); beyond,
+    still x modulo 2 pi. Exact (x itself) within [-pi, pi)."""
+    for _ in range(steps):
+        x = x - (2 * np.pi) * ((x >= np.pi) - (x < -np.pi))
+    return x
 
 
 def _triu_index():
@@ -182,6 +194,7 @@ class _Inputs:
 
     @property
     def sn(self) -> dict:
+        """The sample, calibrated (:func:`_calibrate`)."""
         return abi.SENSORS.split(self.sens)
 
     @property
@@ -206,16 +219,33 @@ class _Inputs:
                            ["state_next"])
 
 
+# ---- mekf_calibrate (every tick, before the others) ---------------------------------------------
+
+def _calibrate(I: _Inputs) -> ca.Function:
+    """mekf_calibrate: (raw sample, est) -> the sample the kernels take. The IMUs' own axes are
+    turned into their frames' (v = R v_imu, R of the mounting quaternion), the encoder readings
+    into joint angles, q = direction (reading - zero): modulo 2 pi, as a single-turn encoder
+    wraps (every use of q is periodic but the increment, which :func:`_joints` wraps). Its own
+    kernel, so that the code exists once for the init, tick and whole-step kernels."""
+    raw, e = abi.SENSORS.split(I.sens), I.e
+    R0, R3 = kin.quat_rotmat(e["imu0_mounting"]), kin.quat_rotmat(e["imu3_mounting"])
+    cal = dict(omega0=R0 @ raw["omega0"], acc0=R0 @ raw["acc0"], omega3=R3 @ raw["omega3"],
+               acc3=R3 @ raw["acc3"], q=e["encoder_direction"] * (raw["q"] - e["encoder_zero"]))
+    return ca.Function("mekf_calibrate", [I.sens, I.est],
+                       [ca.vertcat(*[cal[n] for n in abi.ALL_SENSORS])], ["sensors", "est"],
+                       ["sensors_cal"])
+
+
 # ---- mekf_tick (every tick) -------------------------------------------------------------------
 
 def _joints(I: _Inputs) -> dict:
     """Encoders (held when rejected), the joint-rate differentiator, R_3^0 and J3w at q."""
     st, sn, e, Ts, ue = I.st, I.sn, I.e, I.Ts, I.use("q")
     q = ca.if_else(ue > 0, sn["q"], st["q_prev"])
-    dq_inc = q - st["q_prev"]
+    dq_inc = wrap_pi(q - st["q_prev"])          # across the wrap at +-pi
     alpha = Ts / (e["dq_filter_tau"] + Ts)
     dq = st["dq"] + ue * alpha * (dq_inc / Ts - st["dq"])
-    R03 = kin.quat_rotmat(kin.r03(q))
+    R03 = kin.quat_rotmat(I.model.chain.r03(q))
     J = I.model.J3w_rt(q, ca.DM.zeros(10), ca.DM.zeros(9))
     return dict(q=q, dq_inc=dq_inc, dq=dq, R03=R03, R30=R03.T, J=J)
 
@@ -277,9 +307,9 @@ def _propagation(I: _Inputs, j: dict, w0) -> dict:
 
 def _strapdown(I: _Inputs, j: dict, w0, r0) -> dict:
     """Both accelerometers, centripetal lever-arm terms removed, in frame 0, and the strapdown
-    translation of the joint-axes intersection (held when no accelerometer is valid). The
-    lever-arm term domega x r integrates exactly over the tick to (omega_k - omega_{k-1}) x r,
-    so no differentiated gyro is needed."""
+    translation of frame 0's origin (held when no accelerometer is valid). The lever-arm term
+    domega x r integrates exactly over the tick to (omega_k - omega_{k-1}) x r, so no
+    differentiated gyro is needed; likewise the motion of frame 3's origin (offset gimbals)."""
     st, sn, e, Ts = I.st, I.sn, I.e, I.Ts
     ua0, ua3 = I.use("acc0"), I.use("acc3")
     ug3, ue = I.use("omega3"), I.use("q")
@@ -291,9 +321,27 @@ def _strapdown(I: _Inputs, j: dict, w0, r0) -> dict:
     g2 = ca.if_else(n_acc > 0, 1, 0)
     dv0 = f0 * Ts - ca.cross(w0 - st["omega0"], e["imu0_position"])
     dv3 = j["R03"] @ (f3 * Ts - ca.cross(w3 - st["omega3_prev"], e["imu3_position"]))
+    vo3 = _origin3_velocity(I, j["q"], j["dq"], w0)
+    if vo3 is not None:
+        # frame 3's origin moves relative to frame 0's: its inertial acceleration, in frame 0,
+        # is w0 x vo3 + d/dt vo3, the latter integrating exactly over the tick
+        dv3 = dv3 - ca.cross(w0, vo3) * Ts - (vo3 - st["vo3_prev"])
     dv = (ua0 * dv0 + u3 * dv3) / ca.fmax(n_acc, 1)
     vel = st["vel"] + g2 * (kin.quat_rotmat(r0) @ dv + I.g_I * Ts)
-    return dict(w3=w3, f0=f0, f3=f3, u3=u3, g2=g2, dv=dv, vel=vel, pos=st["pos"] + Ts * vel)
+    return dict(w3=w3, f0=f0, f3=f3, u3=u3, g2=g2, dv=dv, vel=vel, pos=st["pos"] + Ts * vel,
+                vo3=st["vo3_prev"] if vo3 is None else vo3)
+
+
+def _origin3_velocity(I: _Inputs, q, dq, w0):
+    """The velocity of frame 3's origin relative to frame 0's, frame 0 (the base's rotation
+    included): d o3/dq dq + w0 x o3; None where all origins coincide (the paper's gimbal)."""
+    qs = ca.SX.sym("q", 3)
+    o3 = I.model.chain.origin_chain(qs)[2][1]
+    if o3 is None:
+        return None
+    o3f = ca.Function("o3", [qs], [o3, ca.jacobian(o3, qs)])
+    o, Jo = o3f(q)
+    return Jo @ dq + ca.cross(w0, o)
 
 
 def _window_sums(I: _Inputs, pr: dict, sd: dict, w0) -> dict:
@@ -330,16 +378,18 @@ def _tick(I: _Inputs) -> ca.Function:
                R30_prev=_rotmat_rows(j["R30"]), J_prev=_rotmat_rows(j["J"]),
                prev_ok=ug0 * ug3 * ue, own_gyro=pr["own"],
                omega0=ca.if_else(ug0 > 0, sn["omega0"] - st["b0"], w0), omega3_prev=sd["w3"],
+               vo3_prev=sd["vo3"],
                **_window_sums(I, pr, sd, w0))
     w3_out = ca.if_else(ug3 > 0, sd["w3"], j["R30"] @ w0 + j["J"] @ j["dq"])
-    # IMU0's specific force moved to the joint-axes intersection (centripetal and, with the
-    # tracked angular acceleration, tangential terms): the controller's acc0.
+    # IMU0's specific force moved to frame 0's origin (centripetal and, with the tracked angular
+    # acceleration, tangential terms): the controller's acc0. (The IMU3 fallback leaves out the
+    # acceleration of frame 3's origin, which is small next to the specific force's g.)
     acc0_O = ca.if_else(I.use("acc0") > 0,
                         sd["f0"] - ca.cross(br["domega0"], e["imu0_position"]),
                         ca.if_else(sd["u3"] > 0, j["R03"] @ sd["f3"],
                                    kin.quat_rotmat(r0).T @ (-I.g_I)))
     out = dict(r0=r0, omega0=w0, dr0=kin.quat_rate(r0, w0),
-               r3=kin.quat_mul(r0, kin.r03(j["q"])),                  # eq. (18)
+               r3=kin.quat_mul(r0, I.model.chain.r03(j["q"])),        # eq. (18)
                omega3=w3_out, dq=j["dq"], acc0=acc0_O, q=j["q"], domega0=br["domega0"])
     return ca.Function("mekf_tick", [I.xs, I.sens, I.flags, I.est],
                        [_pack_state(new),
@@ -366,7 +416,7 @@ def _cov(I: _Inputs) -> ca.Function:
     w = _window_frame(I)
     I3, Z3 = ca.SX.eye(3), ca.SX.zeros(3, 3)
     own, R0c = st["own_gyro"], w["R0c"]
-    R03s = kin.quat_rotmat(kin.r03(st["q_prev"]))
+    R03s = kin.quat_rotmat(I.model.chain.r03(st["q_prev"]))
     fbar = st["fa_w"] / ca.fmax(st["fn_w"], 1)                        # window mean, frame 0
     F = ca.vertcat(ca.horzcat(Z3, -own * R0c, (own - 1) * R0c @ R03s, Z3, Z3),
                    ca.SX.zeros(6, N_ERR),
@@ -477,7 +527,7 @@ def _init(I: _Inputs) -> ca.Function:
     sn, e, g = I.sn, I.e, I.model.params.gravity
     ug0, ua0, ua3, ue = I.use("omega0"), I.use("acc0"), I.use("acc3"), I.use("q")
     q0 = ca.if_else(ue > 0, sn["q"], ca.DM.zeros(3))
-    R03_0 = kin.quat_rotmat(kin.r03(q0))
+    R03_0 = kin.quat_rotmat(I.model.chain.r03(q0))
     fi = ca.if_else(ua0 > 0, sn["acc0"],
                     ca.if_else(ua3 * ue > 0, R03_0 @ sn["acc3"], ca.vertcat(-g, 0, 0)))
     fnrm = fi / ca.norm_2(fi)
@@ -496,20 +546,22 @@ def _init(I: _Inputs) -> ca.Function:
     zero = {f.name: ca.SX.zeros(f.length) for f in abi.STATE.real_fields()}
     # the first rate sample, so that the first propagation (trapezoid) starts from it
     w00 = ca.if_else(ug0 > 0, sn["omega0"], ca.DM.zeros(3))
+    vo3 = _origin3_velocity(I, q0, ca.DM.zeros(3), w00)
     x0 = _pack_state(dict(zero, r0=r00, P=_pack(P0), q_prev=q0, own_gyro=1, omega0=w00,
-                          trk_w=w00))
+                          trk_w=w00, vo3_prev=zero["vo3_prev"] if vo3 is None else vo3))
     return ca.Function("mekf_init", [I.sens, I.flags, I.est], [x0], ["sensors", "flags", "est"],
                        ["state"])
 
 
 def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
-    """The MEKF graphs by name: mekf_tick, mekf_cov, mekf_gyro, mekf_acc, mekf_joseph_a/_b,
-    mekf_init and mekf_attitude (the current r_I^0 held in a state)."""
+    """The MEKF graphs by name: mekf_calibrate (the raw sample into what the others take),
+    mekf_tick, mekf_cov, mekf_gyro, mekf_acc, mekf_joseph_a/_b, mekf_init and mekf_attitude
+    (the current r_I^0 held in a state)."""
     S = ca.SX.sym
     I = _Inputs(model, S("state", N_STATE), S("sensors", N_SENSORS), S("flags", N_FLAGS),
                 S("est", N_EST))
     jos_a, jos_b = _joseph_halves(I)
-    return {"mekf_tick": _tick(I), "mekf_cov": _cov(I), "mekf_gyro": _gyro_block(I),
+    return {"mekf_calibrate": _calibrate(I), "mekf_tick": _tick(I), "mekf_cov": _cov(I), "mekf_gyro": _gyro_block(I),
             "mekf_acc": _acc_block(I),
             "mekf_attitude": ca.Function("mekf_attitude", [I.xs], [_attitude(I.st)], ["state"],
                                          ["r0"]),
@@ -524,11 +576,17 @@ class MekfReference:
         self.est = estimator_vector(model.params) if est is None else est
         self._phase = abi.STATE.slice("phase")
 
+    def calibrate(self, sensors) -> np.ndarray:
+        """A raw sample (gimbal_sensors' reals) as the kernels take it."""
+        return np.array(self.f["mekf_calibrate"](sensors, self.est)).ravel()
+
     def init(self, sensors, flags) -> np.ndarray:
-        return np.array(self.f["mekf_init"](sensors, flags, self.est)).ravel()
+        """The state from a raw first sample."""
+        return np.array(self.f["mekf_init"](self.calibrate(sensors), flags, self.est)).ravel()
 
     def step(self, state, sensors, flags):
-        state, out = self.f["mekf_tick"](state, sensors, flags, self.est)
+        """One tick on a raw sample: (state', gimbal_mekf_output's reals)."""
+        state, out = self.f["mekf_tick"](state, self.calibrate(sensors), flags, self.est)
         state = np.array(state).ravel()
         k = SCHEDULE.get(int(round(state[self._phase][0])))
         if k:

@@ -14,13 +14,15 @@ quasi-velocities v_b = [omega_0^{I0} (frame 0), dp_I^{I0} (inertial)] instead, s
     tau_a = D(q) ddq + C(q, dq) dq + E(q, r_I^0) dv_b + Gamma(q, dq, r_I^0, v_b) v_b + g(q, r_I^0) + tau_f(dq)   (16)
 
 with E = [E_r(q) | E_t(q, r_I^0)]: E_r multiplies domega_0^{I0}, E_t multiplies ddp_I^{I0} (eq. 20).
-Since all frame origins coincide at the joint-axes intersection, the kinetic energy (11) is written
-with the body-frame angular velocities and |R x| = |x|, so D depends on q alone (no leftover
-|r_I^0| factor) -- exactly, not just on the unit sphere.
+Any gimbal (:class:`kinematics.Chain`: joint axes and the offsets between them, from the
+parameter file's [kinematics]); the paper's has all frame origins at the joint-axes intersection.
+The kinetic energy (11) is written with body-frame velocities (each frame's origin velocity
+carried along the chain) and |R x| = |x|, so D depends on q alone (no leftover |r_I^0| factor) --
+exactly, not just on the unit sphere.
 
 Runtime parameters: the camera (mass, COG, inertia) and the friction coefficients stay symbolic
-inputs of the "_rt" Functions, so generated firmware can be re-tuned without regenerating; p1-p3
-are folded into constants. The plain Functions (``D``, ``Et``, ...) substitute the loaded values.
+inputs of the "_rt" Functions, so generated firmware can be re-tuned without regenerating; p1-p3,
+the axes and the offsets are folded into constants. The plain Functions (``D``, ``Et``, ...) substitute the loaded values.
 """
 from __future__ import annotations
 
@@ -75,6 +77,7 @@ FUNCTIONS = (
     ("Jr", ("q", "r0")),
     ("A", ("q", "r0")),
     ("J3w", ("q",)),
+    ("det_J3w", ("q",)),
     ("J3w_pinv", ("q",)),
     ("tau_rot", ("q", "dq", "omega0", "domega0")),
     ("ddq_hold", ("q", "dq", "omega0", "domega0")),
@@ -105,8 +108,10 @@ class GimbalModel:
     - ``tau_f(dq)`` 3: joint friction, eq. (17)
     - ``fc(q, r0)`` 4: camera attitude r_I^3, eq. (18)
     - ``Jr(q, r0)`` 4x3: d fc / dq, eq. (24)
-    - ``A(q, r0)`` 3x4: (J_r^T J_r)^-1 J_r^T, eq. (29), damped near q2 = +-pi/2
+    - ``A(q, r0)`` 3x4: (J_r^T J_r)^-1 J_r^T, eq. (29), damped near gimbal lock
     - ``J3w(q)`` 3x3: omega_3^{03} = J3w dq
+    - ``det_J3w(q)`` 1: det J3w, the triple product of the joint axes (cos q2 for the paper's
+      gimbal): 1 for orthogonal axes, 0 in gimbal lock
     - ``J3w_pinv(q)`` 3x3: damped pseudo-inverse of J3w (Remark 1)
     - ``tau_rot(q, dq, omega0, domega0)`` 3: handle-rotation feedforward torques
     - ``ddq_hold(q, dq, omega0, domega0)`` 3: the joint acceleration holding the camera's rate
@@ -121,16 +126,18 @@ class GimbalModel:
     def __init__(self, params: Params):
         self.params = params
         self.sym = s = _symbols()
-        chain = _body_chain(params, s)
-        en = _energies(chain, s, params.gravity)
+        k = params.kinematics
+        self.chain = kin.Chain(k.axes, k.origins)
+        bc = _body_chain(params, s, self.chain)
+        en = _energies(bc, s, params.gravity)
         lt = _lagrangian_terms(en, s)
         dyn = _dynamics(lt, s)
-        em = _error_maps(s)
+        em = _error_maps(s, self.chain)
         # Handle-rotation feedforward (our extension of eq. 21, docs/controller.md) by Newton-Euler
         # over the same bodies: the same torques as the Lagrangian terms (tests/test_controller.py
         # checks it) at far fewer operations, which the firmware's control tick needs.
-        tau_rot, ddq_h = _rnea_hold(chain["bodies"], chain["rots"], chain["omegas"], s["dq"],
-                                    s["domega0"], em["J3w_pinv"], em["J3w"])
+        tau_rot, ddq_h = _rnea_hold(self.chain, bc, s["dq"], s["omega0"], s["domega0"],
+                                    em["J3w_pinv"], em["J3w"])
         _check_depends(tau_rot, "tau_rot",
                        allowed=[s["q"], s["dq"], s["omega0"], s["domega0"], s["camera"]])
 
@@ -138,7 +145,7 @@ class GimbalModel:
                          D=lt["D"], C=lt["C"], E=lt["E"], Er=lt["Er"], Et=lt["Et"],
                          Gamma=lt["Gamma"], g=lt["g"], tau_f=lt["tau_f"], tau_id=dyn["tau_id"],
                          ddq=dyn["ddq"], fc=em["fc"], Jr=em["Jr"], A=em["A"], J3w=em["J3w"],
-                         J3w_pinv=em["J3w_pinv"], h1=lt["h1"], h2=lt["h2"], ddq_h=ddq_h,
+                         det_J3w=em["det_J3w"], J3w_pinv=em["J3w_pinv"], h1=lt["h1"], h2=lt["h2"], ddq_h=ddq_h,
                          tau_rot=tau_rot)
         e = self.expr
         out = dict(e, ddq_hold=e["ddq_h"], energy=e["T"] + e["V"],
@@ -202,43 +209,57 @@ def _symbols() -> dict:
                 ddp=ddp, tau=tau, camera=cam, friction=fric)
 
 
-def _body_chain(params: Params, sym: dict) -> dict:
-    """Body chain (eqs. 4, 8): the base rotation R_I^0, the joint rotations R_{n-1}^n, the
-    angular velocity w_n of frame n in frame-n axes, and the bodies on the links.
+def _body_chain(params: Params, sym: dict, chain: kin.Chain) -> dict:
+    """Body chain (eqs. 4, 8) of any gimbal: the base rotation R_I^0, the joint rotations
+    R_{n-1}^n, the angular velocity w_n of frame n in frame-n axes, and the bodies on the links.
 
-    Returns R_I0, rots = (R_0^1, R_1^2, R_2^3), omegas = (w_1, w_2, w_3) and bodies: (mass, COG,
-    inertia about the COG, R_0^n, w_n) for p1, p2, p3 (constants) and the camera (from the camera
-    vector, on link 3). A body's w_n is the very object in omegas: that is how
-    :func:`_rnea_hold` finds the link it rides on."""
+    Returns R_I0, rots = (R_0^1, R_1^2, R_2^3), omegas = (w_1, w_2, w_3), vos = the velocity of
+    frame n's origin relative to frame 0's (base rotation included, dp not), frame-n axes, and
+    origins = frame n's origin in frame 0 (both None where every origin so far is zero), and
+    bodies: (mass, COG, inertia about the COG, R_0^n, w_n, vo_n, o_n) for p1, p2, p3
+    (constants) and the camera (from the camera vector, on link 3). A body's w_n is the very
+    object in omegas: that is how :func:`_rnea_hold` finds the link it rides on."""
     q, dq, omega0, cam = sym["q"], sym["dq"], sym["omega0"], sym["camera"]
     R_I0 = kin.quat_rotmat(sym["r0"])
-    R01 = kin.rot_y(q[0])
-    R12 = kin.rot_z(q[1])
-    R23 = kin.rot_x(q[2])
-    w1 = R01.T @ omega0 + ca.vertcat(0, dq[0], 0)
-    w2 = R12.T @ w1 + ca.vertcat(0, 0, dq[1])
-    w3 = R23.T @ w2 + ca.vertcat(dq[2], 0, 0)
-    R02 = R01 @ R12
-    R03 = R02 @ R23
-    bodies = [(params.p1.mass, ca.DM(params.p1.com), ca.DM(params.p1.inertia), R01, w1),
-              (params.p2.mass, ca.DM(params.p2.com), ca.DM(params.p2.inertia), R02, w2),
-              (params.p3.mass, ca.DM(params.p3.com), ca.DM(params.p3.inertia), R03, w3),
-              (cam[0], cam[1:4], inertia_from_vector(cam[4:10]), R03, w3)]
-    return dict(R_I0=R_I0, rots=(R01, R12, R23), omegas=(w1, w2, w3), bodies=bodies)
+    rots = tuple(chain.R(n, q[n]) for n in range(3))
+    omegas, vos, w, vo = [], [], omega0, None
+    for n in range(3):
+        off = chain.origins[n]
+        if any(off):                    # the origin moves with the previous frame's rotation
+            v = ca.cross(w, ca.DM(off))
+            vo = v if vo is None else vo + v
+        vo = None if vo is None else rots[n].T @ vo
+        w = rots[n].T @ w + chain.joint_axis(n, dq[n])
+        omegas.append(w)
+        vos.append(vo)
+    frames = chain.origin_chain(q)
+    R0n = [f[0] for f in frames]
+    on = [f[1] for f in frames]
+    links = [(params.p1.mass, ca.DM(params.p1.com), ca.DM(params.p1.inertia), 0),
+             (params.p2.mass, ca.DM(params.p2.com), ca.DM(params.p2.inertia), 1),
+             (params.p3.mass, ca.DM(params.p3.com), ca.DM(params.p3.inertia), 2),
+             (cam[0], cam[1:4], inertia_from_vector(cam[4:10]), 2)]
+    bodies = [(m, c, J, R0n[k], omegas[k], vos[k], on[k]) for m, c, J, k in links]
+    return dict(R_I0=R_I0, rots=rots, omegas=tuple(omegas), vos=tuple(vos), origins=tuple(on),
+                bodies=bodies)
 
 
 def _energies(chain: dict, sym: dict, grav: float) -> dict:
-    """Kinetic (11) and potential (15) energy of the bodies, v_C = dp + R_I^0 R_0^n (w_n x c_n).
+    """Kinetic (11) and potential (15) energy of the bodies, v_C = dp + R_I^0 R_0^n u with
+    u = vo_n + w_n x c_n, the COG's velocity relative to frame 0's origin in frame-n axes.
 
     T is split by degree in dq, T = T0 + T1 + T2 of eq. (13) (the D, E and F parts): T0
     quadratic in dq, T1 bilinear in dq and v_b, T2 free of dq. Returns T, T0, T1, T2, V."""
     dq, p, dp, R_I0 = sym["dq"], sym["p"], sym["dp"], chain["R_I0"]
     T0 = T1 = T2 = V = 0
-    for m, c, J, R0n, w in chain["bodies"]:
-        u = ca.cross(w, c)                      # COG velocity relative to O, frame-n axes
+    for m, c, J, R0n, w, vo, o in chain["bodies"]:
+        u = ca.cross(w, c)                      # COG velocity relative to frame 0's origin
+        if vo is not None:
+            u = vo + u
         T = 0.5 * m * (ca.dot(dp, dp) + 2 * ca.dot(dp, R_I0 @ (R0n @ u)) + ca.dot(u, u)) \
             + 0.5 * ca.dot(w, J @ w)
-        V = V + m * grav * (p[2] + (R_I0 @ (R0n @ c))[2])
+        x = R0n @ c if o is None else o + R0n @ c
+        V = V + m * grav * (p[2] + (R_I0 @ x)[2])
         Tq0 = ca.substitute(T, dq, ca.DM.zeros(3))
         T2 = T2 + Tq0
         Tlin = ca.jtimes(T, dq, dq)             # = 2 T0 + T1  (Euler, homogeneous in dq)
@@ -297,56 +318,99 @@ def _dynamics(lt: dict, sym: dict) -> dict:
     return dict(tau_id=tau_id, ddq=solve_spd3(D, rhs))
 
 
-def _error_maps(sym: dict) -> dict:
+def _error_maps(sym: dict, chain: kin.Chain) -> dict:
     """The camera attitude and its maps to the joints: fc = r_I^3 (eq. 18), Jr = d fc/dq
-    (eq. 24), J3w with omega_3^{03} = J3w dq (eq. 9 at omega_0 = 0), its damped pseudo-inverse
-    J3w_pinv (Remark 1), and A of eq. (29)."""
+    (eq. 24), J3w with omega_3^{03} = J3w dq (eq. 9 at omega_0 = 0), det J3w (the conditioning
+    measure of :meth:`kinematics.Chain.det_J3w`), the damped pseudo-inverse J3w_pinv
+    (Remark 1), and A of eq. (29)."""
     q, dq, r0 = sym["q"], sym["dq"], sym["r0"]
-    f_c = kin.fc(q, r0)
+    f_c = chain.fc(q, r0)
     Jr = ca.jacobian(f_c, q)
-    J3w = ca.jacobian(kin.omega3_I3(q, dq, ca.DM.zeros(3)), dq)
+    J3w = ca.jacobian(chain.omega3_I3(q, dq, ca.DM.zeros(3)), dq)
+    det = chain.det_J3w(q[1])
     # Eq. (29), A = (J_r^T J_r)^-1 J_r^T, in closed form: column i of J_r is 1/2 r_I^3 (x) [0, a_i]
     # with a_i the joint axes in frame 3 (the columns of J3w), so for a unit r_I^3
     # A v = 2 J3w^-1 vec(r_I^3* (x) v). Same map, fewer operations, and no products of r_I^0
     # inside a 3x3 inverse, which keeps its float error down.
     v4 = ca.SX.sym("v", 4)
     Lc = ca.jacobian(kin.quat_mul(kin.quat_conj(f_c), v4)[1:], v4)
-    J3w_pinv = _damped_pinv(J3w, q, 4 * MU2_MAX)
+    J3w_pinv = _damped_pinv(J3w, det, 4 * MU2_MAX)
     A = 2 * J3w_pinv @ Lc
-    return dict(fc=f_c, Jr=Jr, J3w=J3w, J3w_pinv=J3w_pinv, A=A)
+    return dict(fc=f_c, Jr=Jr, J3w=J3w, det_J3w=det, J3w_pinv=J3w_pinv, A=A)
 
 
-_AXES = (1, 2, 0)     # joint n turns about y1, z2, x3 (eq. 4)
+def _axis_component(axis, v):
+    """axis . v, as the plain entry for a coordinate axis."""
+    name = kin.axis_name(axis)
+    if name is None:
+        return ca.dot(ca.DM(axis), v)
+    x = v["xyz".index(name[-1])]
+    return -x if name[0] == "-" else x
 
 
-def _rnea_hold(bodies, rots, omegas, dq, domega0, J3w_pinv, J3w):
-    """Newton-Euler on the chain p1, p2, p3 (+ camera) with the base's origin unaccelerated and no
+def _link_inertias(bodies, omegas):
+    """Per link: mass, first moment h = sum m c and inertia about the frame's origin
+    (sum J + m (|c|^2 1 - c c^T)) of the bodies riding on it."""
+    out = [[0, 0, 0] for _ in range(3)]
+    for m, c, J, _, w, _, _ in bodies:
+        k = [o is w for o in omegas].index(True)         # the link this body rides on
+        out[k][0] = out[k][0] + m
+        out[k][1] = out[k][1] + m * c
+        out[k][2] = out[k][2] + J + m * (ca.dot(c, c) * ca.DM.eye(3) - c @ c.T)
+    return out
+
+
+def _rnea_hold(chain: kin.Chain, bc: dict, dq, omega0, domega0, J3w_pinv, J3w):
+    """Newton-Euler on the chain p1, p2, p3 (+ camera) with frame 0's origin unaccelerated and no
     gravity: the joint torques that the rotational inertial terms of eq. (16) take at
     ddq_h = -J3w^+ (d omega_3/dt at ddq = 0), the joint acceleration holding the camera's rate.
-    All frames share the origin O, which does not accelerate here, so each link turns about a
-    fixed point: its moment about O in its own axes is I_O dw + w x I_O w, with I_O the link's
-    inertia about O (its bodies' J + m (|c|^2 1 - c c^T)). Returns (tau_rot, ddq_h)."""
-    def axis(k, x):
-        return ca.vertcat(*[x if i == _AXES[k] else 0 for i in range(3)])
 
+    Each link's moment about its frame's origin, in its own axes, is I dw + w x I w + h x a
+    (I, h: its inertia and first moment about that origin, a: the origin's acceleration), its
+    force m a + dw x h + w x (w x h); the backward pass adds the next link's moment and the
+    moment of its force about the joint's offset. With all origins at O (the paper's gimbal)
+    no origin accelerates here and the forces drop out: each link turns about a fixed point.
+    Returns (tau_rot, ddq_h)."""
+    rots, omegas = bc["rots"], bc["omegas"]
     # angular accelerations outwards at ddq = 0; ddq enters linearly: S_k ddq
     dw0, dw = [], domega0
     for k in range(3):
-        dw = rots[k].T @ dw + ca.cross(omegas[k], axis(k, dq[k]))
+        dw = rots[k].T @ dw + ca.cross(omegas[k], chain.joint_axis(k, dq[k]))
         dw0.append(dw)
     ddq_h = -J3w_pinv @ dw0[2]
-    dws = [dw0[0] + axis(0, ddq_h[0]),
-           dw0[1] + rots[1].T @ axis(0, ddq_h[0]) + axis(1, ddq_h[1]),
+    dws = [dw0[0] + chain.joint_axis(0, ddq_h[0]),
+           dw0[1] + rots[1].T @ chain.joint_axis(0, ddq_h[0]) + chain.joint_axis(1, ddq_h[1]),
            dw0[2] + J3w @ ddq_h]
-    I_O = [0, 0, 0]
-    for m, c, J, _, w in bodies:
-        k = [o is w for o in omegas].index(True)         # the link this body rides on
-        I_O[k] = I_O[k] + J + m * (ca.dot(c, c) * ca.DM.eye(3) - c @ c.T)
-    tau, n = [None] * 3, 0
+    links = _link_inertias(bc["bodies"], omegas)
+    # the origins' accelerations (None: zero), frame-k axes
+    acc, a = [], None
+    for k in range(3):
+        off = chain.origins[k]
+        if any(off):
+            w_prev, dw_prev = (omega0, domega0) if k == 0 else (omegas[k - 1], dws[k - 1])
+            o = ca.DM(off)
+            t = ca.cross(dw_prev, o) + ca.cross(w_prev, ca.cross(w_prev, o))
+            a = t if a is None else a + t
+        a = None if a is None else rots[k].T @ a
+        acc.append(a)
+    tau, n, f = [None] * 3, 0, None
     for k in (2, 1, 0):                      # moments of everything beyond joint k, frame k
-        I, w = I_O[k], omegas[k]
-        n = I @ dws[k] + ca.cross(w, I @ w) + (rots[k + 1] @ n if k < 2 else 0)
-        tau[k] = n[_AXES[k]]
+        m, h, I = links[k]
+        w, dwk = omegas[k], dws[k]
+        fk = None if chain.concurrent else (ca.cross(dwk, h) + ca.cross(w, ca.cross(w, h))
+                                            + (m * acc[k] if acc[k] is not None else 0))
+        nk = I @ dwk + ca.cross(w, I @ w)
+        if acc[k] is not None:
+            nk = nk + ca.cross(h, acc[k])
+        if k < 2:
+            nk = nk + rots[k + 1] @ n
+            if f is not None:
+                Rf = rots[k + 1] @ f
+                if any(chain.origins[k + 1]):
+                    nk = nk + ca.cross(ca.DM(chain.origins[k + 1]), Rf)
+                fk = fk + Rf
+        n, f = nk, fk
+        tau[k] = _axis_component(chain.axes[k], n)
     return ca.vertcat(*tau), ddq_h
 
 
@@ -362,18 +426,19 @@ def solve_spd3(D, b):
     return (adj @ b) / det
 
 
-# Damped least squares near the q2 = +-pi/2 singularity (Remark 1): below |cos q2| = cos(80 deg)
-# a damping mu^2 that grows smoothly to MU2_MAX keeps A bounded; elsewhere A is exactly eq. (29).
+# Damped least squares near gimbal lock (Remark 1): below |det J3w| = cos(80 deg) (|cos q2| for the
+# paper's gimbal, within 10 deg of the lock) a damping mu^2 that grows smoothly to MU2_MAX keeps A
+# bounded; elsewhere A is exactly eq. (29).
 SINGULAR_COS2 = float(np.cos(np.deg2rad(80.0)) ** 2)
 MU2_MAX = 0.01
 
 
-def _damped_pinv(J, q, mu2_max=MU2_MAX):
-    """(J^T J + mu^2 I)^-1 J^T for a joint-axes Jacobian whose Gram determinant is cos^2(q2)."""
+def _damped_pinv(J, det, mu2_max=MU2_MAX):
+    """(J^T J + mu^2 I)^-1 J^T for a joint-axes Jacobian J with det(J^T J) = det^2."""
     JtJ = J.T @ J
-    # det(J3w^T J3w) = det(4 J_r^T J_r) = cos^2(q2); taken from q so the damping is cheap.
-    # cos q2 through the half angle, whose sine and cosine the kinematics already computes
-    c2 = (1 - 2 * ca.sin(q[1] / 2) ** 2) ** 2
+    # det(J3w^T J3w) = det(J3w)^2, from the triple product of the axes (a function of q2 alone:
+    # cos^2 q2 for the paper's gimbal), so the damping is cheap.
+    c2 = det ** 2
     s = ca.fmax(0, 1 - c2 / SINGULAR_COS2)
     mu2 = mu2_max * s * s
     return solve_spd3(JtJ + mu2 * ca.DM.eye(3), J.T)

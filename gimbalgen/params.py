@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["ParamError", "Body", "Friction", "Gains", "Controller", "Sensors", "Estimator",
-           "Params", "Range", "RANGES", "MAX_FILE_BYTES", "PRECISIONS", "range_of",
+           "Kinematics", "Encoders", "Shot", "PAPER_AXES", "paper_kinematics", "identity_encoders",
+           "paper_shot", "AXIS_NAMES", "MIN_AXIS_ANGLE_DEG", "Params", "Range", "RANGES", "MAX_FILE_BYTES", "PRECISIONS", "range_of",
            "check_representable", "params_from_dict", "load_params", "default_params_path"]
 
 # A parameter file is a few kB; anything larger is a mistake (a wrong path, a device, a log), and
@@ -122,6 +123,52 @@ class Sensors:
     accel_range: float                 # m/s^2, saturation
     encoder_bits: int
     seed: int
+    # the IMUs' own axes: v_frame = R v_imu (columns: the IMU's x, y, z in frame coordinates);
+    # runtime fields of gimbal_params (per-unit calibration)
+    imu0_rotation: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(3))  # frame 0
+    imu3_rotation: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(3))  # frame 3
+
+
+@dataclass(frozen=True)
+class Kinematics:
+    """[kinematics]: frame n is frame n-1 translated by ``origins[n]`` (frame n-1 coordinates,
+    at q = 0) and then turned by q_n about ``axes[n]``. Folded into the generated code."""
+    axes: np.ndarray         # (3, 3), row n: unit axis of joint n, frame n-1 (= frame n) coords
+    origins: np.ndarray      # (3, 3) m, row n: frame n's origin in frame n-1 coordinates
+
+
+PAPER_AXES = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])   # y, z, x (eq. 4)
+
+
+def paper_kinematics() -> Kinematics:
+    return Kinematics(PAPER_AXES.copy(), np.zeros((3, 3)))
+
+
+@dataclass(frozen=True)
+class Encoders:
+    """[encoders]: q = direction * (reading - zero); runtime fields of gimbal_params."""
+    zero: np.ndarray         # rad
+    direction: np.ndarray    # +1 or -1 per joint
+
+
+def identity_encoders() -> Encoders:
+    return Encoders(np.zeros(3), np.ones(3))
+
+
+@dataclass(frozen=True)
+class Shot:
+    """[scenario]: the shot `gimbalgen simulate` runs on this gimbal (gimbalgen.scenario)."""
+    handle_attitude: np.ndarray   # rad, [phi, theta, psi] of eq. (6): the nominal r_I^0
+    joints: np.ndarray            # rad, q at the start; the set-point starts at fc(q, r_I^0)
+    pan_axis: np.ndarray          # frame-3 unit vectors the camera moves about
+    tilt_axis: np.ndarray
+    roll_axis: np.ndarray
+
+
+def paper_shot() -> Shot:
+    """The paper's: handle at theta = 90 deg (x0 down), q = 0, pan x3, tilt y3, roll z3."""
+    return Shot(np.array([0.0, np.pi / 2, 0.0]), np.zeros(3), np.eye(3)[0], np.eye(3)[1],
+                np.eye(3)[2])
 
 
 @dataclass(frozen=True)
@@ -155,6 +202,9 @@ class Params:
     source: str = "<memory>"
     sensors: Sensors | None = None
     estimator: Estimator | None = None
+    kinematics: Kinematics = dataclasses.field(default_factory=paper_kinematics)
+    encoders: Encoders = dataclasses.field(default_factory=identity_encoders)
+    scenario: Shot = dataclasses.field(default_factory=paper_shot)
 
     @property
     def bodies(self) -> tuple[Body, Body, Body]:
@@ -209,7 +259,7 @@ class Range:
 # a typo of a few orders of magnitude, or a value that no float holds, is caught on load.
 # Keys are fnmatch patterns of the dotted key; a vector's or matrix's entries share its range.
 _MASS = Range(1e-4, 100.0, "kg", "0.1 g, lighter than any camera mount, to a 100 kg rig")
-_COM = Range(-2.0, 2.0, "m", "a centre of gravity within 2 m of the joint-axes intersection")
+_COM = Range(-2.0, 2.0, "m", "a centre of gravity within 2 m of its frame's origin")
 _INERTIA = Range(-100.0, 100.0, "kg m^2", "above a 100 kg, 2 m cube (67)")
 _GAIN = "far beyond the bandwidth of any gimbal's mechanics"
 _TAU = Range(1e-4, 1e3, "s", "time constants from 0.1 ms to 17 min")
@@ -229,7 +279,16 @@ RANGES: dict[str, Range] = {
     "controller.Ts": Range(1e-6, 1.0, "s", "control rates from 1 Hz to 1 MHz"),
     "controller.rotational_feedforward": Range(0.0, 1.0, "", "a weight"),
     "actuators.tau_max": Range(1e-6, 1e3, "N m", "1 uN m, a micro gimbal, to 1 kN m"),
-    "sensors.imu?_position": Range(-2.0, 2.0, "m", "an IMU within 2 m of the joint axes"),
+    "sensors.imu?_position": Range(-2.0, 2.0, "m", "an IMU within 2 m of its frame's origin"),
+    "sensors.imu?_rotation": Range(-1.0, 1.0, "", "a rotation matrix's entries"),
+    "kinematics.axes": Range(-1.0, 1.0, "", "a unit vector's entries (normalised within 1e-6)"),
+    "kinematics.origins": Range(-2.0, 2.0, "m", "a joint within 2 m of the one before"),
+    "encoders.zero": Range(-2 * math.pi, 2 * math.pi, "rad", "within a turn either way"),
+    "encoders.direction": Range(-1, 1, "", "+1 or -1 (the encoder counts with or against q)",
+                                integer=True),
+    "scenario.handle_attitude": Range(-360.0, 360.0, "deg", "Euler angles of eq. (6)"),
+    "scenario.joints": Range(-math.pi, math.pi, "rad", "a turn"),
+    "scenario.*_axis": Range(-1.0, 1.0, "", "a unit vector's entries (normalised within 1e-6)"),
     # Simulation only, in datasheet units; from strategic-grade IMUs to the noisiest MEMS.
     "sensors.gyro_arw": Range(1e-5, 100.0, "deg/sqrt(h)", "strategic grade 1e-4, MEMS ~0.2-5"),
     "sensors.gyro_bias_instability": Range(1e-5, 1e4, "deg/h",
@@ -393,15 +452,133 @@ def _gains(v, key):
                  _vector(v["Lambda1"], f"{key}.Lambda1", positive=True))
 
 
+# --- kinematics, calibration, the shot ---------------------------------------------------------------
+
+AXIS_NAMES = {f"{sign}{c}": (-1.0 if sign == "-" else 1.0) * np.eye(3)[i] + 0.0
+              for i, c in enumerate("xyz") for sign in ("", "+", "-")}
+UNIT_TOL = 1e-6                 # |axis| and R^T R - 1 within this are normalised, else an error
+# Consecutive joint axes are at a fixed angle (axis n has the same coordinates in frames n-1
+# and n); below this the gimbal would be in gimbal lock everywhere.
+MIN_AXIS_ANGLE_DEG = 5.0
+_SNAP = 1e-12                   # entries below this after normalisation are exactly 0
+
+
+def _snap(a: np.ndarray) -> np.ndarray:
+    """Tiny entries to 0, so that [6e-17, 1, 0] is the axis "y" (and prints as it)."""
+    a = np.where(np.abs(a) < _SNAP, 0.0, a)
+    return a + 0.0                  # no -0.0
+
+
+def _axis(v, key):
+    """A unit vector: a name ("x", "-y", "+z") or three numbers of norm 1 within UNIT_TOL."""
+    if isinstance(v, str):
+        if v.strip().lower() not in AXIS_NAMES:
+            raise ParamError(key, f"expected an axis name ({', '.join(AXIS_NAMES)}) or three "
+                                  f"numbers, got {_show(v)}")
+        return AXIS_NAMES[v.strip().lower()].copy()
+    a = _vector(v, key)
+    n = float(np.linalg.norm(a))
+    if abs(n - 1.0) > UNIT_TOL:
+        raise ParamError(key, f"must be a unit vector (|a| = 1 within {UNIT_TOL:g}), "
+                              f"got |a| = {n:.9g}")
+    return _snap(a / n)
+
+
+def _three(v, key, what):
+    if not isinstance(v, list) or len(v) != 3:
+        got = f"{len(v)} entries" if isinstance(v, list) else type(v).__name__
+        raise ParamError(key, f"expected a list of three {what}, got {got}")
+    return v
+
+
+def _rotation(v, key):
+    """A rotation matrix R (v_frame = R v_imu): three axis names (the IMU's own x, y, z in frame
+    coordinates, i.e. the columns) or a 3x3 matrix (rows), orthonormal within UNIT_TOL, det +1."""
+    _three(v, key, "axis names or a 3x3 matrix")
+    if all(isinstance(x, str) for x in v):
+        R = np.column_stack([_axis(x, f"{key}[{i}]") for i, x in enumerate(v)])
+    elif all(isinstance(x, list) for x in v):
+        R = np.array([_vector(row, f"{key}[{i}]") for i, row in enumerate(v)])
+    else:
+        raise ParamError(key, "expected three axis names or a 3x3 matrix (three lists of three "
+                              "numbers)")
+    err = float(np.abs(R.T @ R - np.eye(3)).max())
+    if err > UNIT_TOL:
+        raise ParamError(key, f"must be orthonormal (R^T R = 1 within {UNIT_TOL:g}), off by "
+                              f"{err:.3g}: the axes are not three perpendicular unit vectors")
+    if np.linalg.det(R) < 0:
+        raise ParamError(key, "must have determinant +1 (a rotation), got -1: a mirror image "
+                              "(left-handed axes)")
+    U, _, Vt = np.linalg.svd(R)
+    return _snap(U @ Vt)             # the nearest rotation
+
+
+def _kinematics(v, key="kinematics") -> Kinematics:
+    _table(v, key, (), ("axes", "origins"))
+    axes = (np.array([_axis(a, f"{key}.axes[{i}]")
+                      for i, a in enumerate(_three(v["axes"], f"{key}.axes", "axes"))])
+            if "axes" in v else PAPER_AXES.copy())
+    for n in range(2):
+        s = float(np.linalg.norm(np.cross(axes[n], axes[n + 1])))
+        ang = math.degrees(math.asin(min(s, 1.0)))
+        if ang < MIN_AXIS_ANGLE_DEG:
+            raise ParamError(f"{key}.axes", f"joint axes {n + 1} and {n + 2} must not be parallel "
+                                            f"(at least {MIN_AXIS_ANGLE_DEG:g} deg apart), got "
+                                            f"{ang:.3g} deg: the gimbal would be locked "
+                                            "everywhere")
+    origins = (np.array([_vector(o, f"{key}.origins[{i}]") for i, o in
+                         enumerate(_three(v["origins"], f"{key}.origins", "vectors"))])
+               if "origins" in v else np.zeros((3, 3)))
+    return Kinematics(axes, origins)
+
+
+def _direction(v, key):
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or v not in (1, -1):
+        raise ParamError(key, f"must be +1 or -1 (the encoder counts with or against q), "
+                              f"got {_show(v)}")
+    return float(v)
+
+
+def _encoders(v, key="encoders") -> Encoders:
+    _table(v, key, (), ("zero", "direction"))
+    zero = _vector(v["zero"], f"{key}.zero") if "zero" in v else np.zeros(3)
+    if "direction" in v:
+        d = _three(v["direction"], f"{key}.direction", "signs")
+        direction = np.array([_direction(x, f"{key}.direction[{i}]") for i, x in enumerate(d)])
+    else:
+        direction = np.ones(3)
+    return Encoders(zero, direction)
+
+
+def _shot(v, key="scenario") -> Shot:
+    names = ("pan_axis", "tilt_axis", "roll_axis")
+    _table(v, key, (), ("handle_attitude", "joints") + names)
+    base = paper_shot()
+    att = (np.radians(_vector(v["handle_attitude"], f"{key}.handle_attitude"))
+           if "handle_attitude" in v else base.handle_attitude)
+    joints = _vector(v["joints"], f"{key}.joints") if "joints" in v else base.joints
+    axes = {n: _axis(v[n], f"{key}.{n}") if n in v else getattr(base, n) for n in names}
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            if abs(float(axes[a] @ axes[b])) > UNIT_TOL:
+                raise ParamError(f"{key}.{b}", f"must be perpendicular to {key}.{a} (the camera "
+                                               f"axes of the shot), got cos = "
+                                               f"{float(axes[a] @ axes[b]):.3g}")
+    return Shot(att, joints, **axes)
+
+
 SENSOR_KEYS = ("imu0_position", "imu3_position", "gyro_arw", "gyro_bias_instability",
                "gyro_turn_on_bias", "accel_vrw", "accel_bias_instability", "accel_turn_on_bias",
                "gyro_range", "accel_range", "encoder_bits", "seed")
 ESTIMATOR_KEYS = tuple(f.name for f in dataclasses.fields(Estimator))
 
 
+SENSOR_OPTIONAL = ("imu0_rotation", "imu3_rotation")
+
+
 def _sensors(v, key="sensors"):
-    _table(v, key, SENSOR_KEYS)
-    out = {}
+    _table(v, key, SENSOR_KEYS, SENSOR_OPTIONAL)
+    out = {k: _rotation(v[k], f"{key}.{k}") for k in SENSOR_OPTIONAL if k in v}
     for k in SENSOR_KEYS:
         if k.endswith("_position"):
             out[k] = _vector(v[k], f"{key}.{k}")
@@ -455,6 +632,7 @@ def _code_values(p: Params) -> list[tuple[str | None, tuple]]:
             out.append((f"gravity * mass * com[{i}]", (g, m, c[i])))
             for j in range(i, 3):
                 out.append((f"mass * com[{i}] * com[{j}]", (m, c[i], c[j])))
+    out += _kinematics_values(p, g)
     for name in ("viscous", "coulomb", "tanh_shape"):
         vec(f"friction.{name}", getattr(p.friction, name))
     vec("controller.Lambda0", p.controller.Lambda0)
@@ -474,11 +652,36 @@ def _code_values(p: Params) -> list[tuple[str | None, tuple]]:
     return out
 
 
+def _kinematics_values(p: Params, g) -> list:
+    """The joint axes and origins (folded into the code) with the products the model forms of an
+    origin and a body beyond it (m o, g m o, m o o'), and the encoder zeros."""
+    out = []
+    k = p.kinematics
+    for name, arr in (("kinematics.axes", k.axes), ("kinematics.origins", k.origins)):
+        for i, row in enumerate(arr):
+            for j, x in enumerate(row):
+                out.append((None, ((f"{name}[{i}][{j}]", float(x), float(x)),)))
+    offs = [(f"kinematics.origins[{i}][{j}]", float(x), float(x))
+            for i, row in enumerate(k.origins) for j, x in enumerate(row) if x != 0]
+    for b_name, b in (("bodies.p1", p.p1), ("bodies.p2", p.p2), ("bodies.p3", p.p3),
+                      ("camera", p.camera)):
+        m = (f"{b_name}.mass", b.mass, b.mass)
+        for o in offs:
+            out.append(("mass * origin", (m, o)))
+            out.append(("gravity * mass * origin", (g, m, o)))
+            out += [("mass * origin * origin", (m, o, o2)) for o2 in offs]
+    out += [(None, ((f"encoders.zero[{i}]", float(x), float(x)),))
+            for i, x in enumerate(p.encoders.zero)]
+    return out
+
+
 def _sensor_values(s: Sensors, Ts) -> list:
     """The sensors' part of gimbal_params: positions, full scales (the gyro's in rad/s) and the
     encoder resolution 2 pi / 2^bits, with the quantisation variance the filter derives from it."""
     out = [(None, ((f"sensors.{k}[{i}]", float(x), float(x)),))
            for k in ("imu0_position", "imu3_position") for i, x in enumerate(getattr(s, k))]
+    out += [(None, ((f"sensors.{k}[{i // 3}][{i % 3}]", float(x), float(x)),))
+            for k in SENSOR_OPTIONAL for i, x in enumerate(np.ravel(getattr(s, k)))]
     res = ("sensors.encoder_bits", s.encoder_bits, 2 * math.pi / 2.0 ** s.encoder_bits)
     out += [("gyro_range in rad/s",
              (("sensors.gyro_range", s.gyro_range, math.radians(s.gyro_range)),)),
@@ -551,7 +754,7 @@ def params_from_dict(d: dict, source: str = "<memory>", reals=("float", "double"
     each of ``reals`` (the precisions the C will be generated in)."""
     try:
         _table(d, "", ("gravity", "bodies", "camera", "friction", "controller", "actuators"),
-               ("sensors", "estimator"))
+               ("sensors", "estimator", "kinematics", "encoders", "scenario"))
         bodies = _table(d["bodies"], "bodies", ("p1", "p2", "p3"))
         fr = _table(d["friction"], "friction", ("viscous", "coulomb", "tanh_shape"))
         ctl = _table(d["controller"], "controller", ("Lambda0", "Lambda1", "Ts"),
@@ -585,7 +788,10 @@ def params_from_dict(d: dict, source: str = "<memory>", reals=("float", "double"
             tau_max=_vector(act["tau_max"], "actuators.tau_max", positive=True),
             source=source,
             sensors=_sensors(d["sensors"]) if "sensors" in d else None,
-            estimator=est)
+            estimator=est,
+            kinematics=_kinematics(d.get("kinematics", {})),
+            encoders=_encoders(d.get("encoders", {})),
+            scenario=_shot(d.get("scenario", {})))
         check_representable(params, reals)
         return params
     except ParamError as e:

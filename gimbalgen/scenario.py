@@ -4,7 +4,8 @@ Everything is an SX expression of the time t, so the first and second derivative
 plant (omega_0^{I0}, its derivative, dp, ddp) are exact, by symbolic differentiation.
 
 Scenario ``paper`` (mimics Fig. 4 of the paper, "the fastest motions expected in the real
-application"), 10 s:
+application"), 10 s, about the gimbal's nominal handle attitude and along its camera axes (the
+parameter file's [scenario]; the values below are the paper gimbal's):
 * base rotation, eq. (6): phi = 15 deg sin(2 pi 1.0 Hz t), theta = 90 deg + 10 deg sin(2 pi 0.7 Hz t + 1),
   psi = 15 deg sin(2 pi 1.2 Hz t + 0.5): up to 15 deg at 1.2 Hz, i.e. ~110 deg/s and ~850 deg/s^2;
 * base translation: p_i = a_i / w_i^2 sin(w_i t + phase_i) with a = 5 m/s^2 on each axis at 1.0, 1.3
@@ -14,7 +15,8 @@ application"), 10 s:
 * desired camera rate omega_{3,d}^{I3} (frame 3): a pan about x3 (vertical at the start) peaking at
   60 deg/s between 2.0 and 4.5 s (75 deg in all), a tilt about y3 of +30 deg/s (5.0-7.0 s) and
   -30 deg/s (7.5-9.5 s), a roll about z3 of 20 deg/s (3.0-5.0 s); each a sin^2 bump, integrated
-  into r_{I,d}^3 by the simulator (eq. 10), starting from r_{I,d}^3(0) = r_I^3(0).
+  into r_{I,d}^3 by the simulator (eq. 10), starting from r_{I,d}^3(0) = r_I^3(0) at the
+  scenario's start joints.
 """
 from __future__ import annotations
 
@@ -24,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from . import kinematics as kin
+from .params import Shot, paper_shot
 
 __all__ = ["Scenario", "paper_scenario", "SCENARIOS", "get_scenario"]
 
@@ -49,6 +52,7 @@ class Scenario:
     omega3d: ca.Function            # t -> desired camera rate (frame 3) [rad/s]
     description: str
     angles: ca.Function | None = None   # t -> [phi, theta, psi] of eq. (6) [rad], for plots
+    joints: np.ndarray | None = None    # q at the start [rad] (None: 0)
 
 
 def _base_function(r0, p, t):
@@ -62,40 +66,60 @@ def _base_function(r0, p, t):
                        ["r0", "omega0", "domega0", "p", "dp", "ddp"])
 
 
-def paper_scenario() -> Scenario:
+def _handle(shot: Shot, t, phi_t, theta_t, psi_t):
+    """Eq. (6) at the shot's nominal handle attitude plus the motion (a zero angle adds nothing)."""
+    phi0, theta0, psi0 = (float(x) for x in shot.handle_attitude)
+    add = lambda a, b: b if a == 0 else a + b       # noqa: E731
+    return add(phi0, phi_t), add(theta0, theta_t), add(psi0, psi_t)
+
+
+def _camera_moves(shot: Shot, pan, tilt, roll):
+    """The desired camera rate (frame 3) of pan, tilt and roll rates about the shot's axes."""
+    return (kin.scaled_axis(shot.pan_axis, pan) + kin.scaled_axis(shot.tilt_axis, tilt)
+            + kin.scaled_axis(shot.roll_axis, roll))
+
+
+def paper_scenario(shot: Shot | None = None) -> Scenario:
+    """The paper's shot (module docstring) about the nominal handle attitude and along the camera
+    axes of ``shot`` (a parameter file's [scenario]; default: the paper's gimbal)."""
+    shot = shot or paper_shot()
     t = ca.SX.sym("t")
     env = _smoothstep(t, 0.0, 1.0)
     w = 2 * np.pi
-    phi = env * 15 * DEG * ca.sin(w * 1.0 * t)
-    theta = np.pi / 2 + env * 10 * DEG * ca.sin(w * 0.7 * t + 1.0)
-    psi = env * 15 * DEG * ca.sin(w * 1.2 * t + 0.5)
+    phi, theta, psi = _handle(shot, t, env * 15 * DEG * ca.sin(w * 1.0 * t),
+                              env * 10 * DEG * ca.sin(w * 0.7 * t + 1.0),
+                              env * 15 * DEG * ca.sin(w * 1.2 * t + 0.5))
     r0 = kin.r_I0_euler(phi, theta, psi)
     acc, freq, phase = 5.0, np.array([1.0, 1.3, 0.8]), np.array([0.0, 0.7, 1.9])
     p = ca.vertcat(*[env * acc / (w * f) ** 2 * ca.sin(w * f * t + ph)
                      for f, ph in zip(freq, phase)])
-    omega3d = ca.vertcat(60 * DEG * _bump(t, 2.0, 4.5),
-                         30 * DEG * (_bump(t, 5.0, 7.0) - _bump(t, 7.5, 9.5)),
-                         20 * DEG * _bump(t, 3.0, 5.0))
+    omega3d = _camera_moves(shot, 60 * DEG * _bump(t, 2.0, 4.5),
+                            30 * DEG * (_bump(t, 5.0, 7.0) - _bump(t, 7.5, 9.5)),
+                            20 * DEG * _bump(t, 3.0, 5.0))
     return Scenario("paper", 10.0, _base_function(r0, p, t),
                     ca.Function("omega3d", [t], [omega3d], ["t"], ["omega3d"]),
                     __doc__.split("Scenario ``paper``")[1].strip(),
-                    ca.Function("angles", [t], [ca.vertcat(phi, theta, psi)]))
+                    ca.Function("angles", [t], [ca.vertcat(phi, theta, psi)]), shot.joints)
 
 
-def still_scenario(duration: float = 10.0) -> Scenario:
-    """Base at rest at the paper's nominal attitude (theta = pi/2), no camera motion."""
+def still_scenario(shot: Shot | None = None, duration: float = 10.0) -> Scenario:
+    """Base at rest at the nominal attitude, no camera motion."""
+    shot = shot or paper_shot()
     t = ca.SX.sym("t")
-    r0 = kin.r_I0_euler(0 * t, np.pi / 2 + 0 * t, 0 * t)
+    phi, theta, psi = (float(x) + 0 * t for x in shot.handle_attitude)
+    r0 = kin.r_I0_euler(phi, theta, psi)
     return Scenario("still", duration, _base_function(r0, ca.SX.zeros(3) + 0 * t, t),
                     ca.Function("omega3d", [t], [ca.SX.zeros(3) + 0 * t]), "base at rest",
-                    ca.Function("angles", [t], [ca.vertcat(0 * t, np.pi / 2 + 0 * t, 0 * t)]))
+                    ca.Function("angles", [t], [ca.vertcat(phi, theta, psi)]), shot.joints)
 
 
 SCENARIOS = {"paper": paper_scenario, "still": still_scenario}
 
 
-def get_scenario(name: str) -> Scenario:
+def get_scenario(name: str, shot: Shot | None = None) -> Scenario:
+    """A scenario by name, on the gimbal whose [scenario] is ``shot`` (default: the paper's)."""
     try:
-        return SCENARIOS[name]()
+        make = SCENARIOS[name]
     except KeyError:
         raise ValueError(f"unknown scenario {name!r} (known: {', '.join(SCENARIOS)})") from None
+    return make(shot)

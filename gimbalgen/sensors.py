@@ -9,8 +9,12 @@ real sensors add. Per 1 kHz sample (Ts):
   bias uniform in +-accel_turn_on_bias, and a random walk of the bias instability the same way;
 * both clipped at full scale;
 * encoders: quantised to 2 pi / 2^bits.
-The specific forces include the lever arms exactly: f = R^T (ddp - g_I) + domega x r +
-omega x (omega x r) at each IMU's position (IMU3's angular acceleration includes ddq).
+The specific forces include the lever arms exactly: f = R^T (ddp - g_I) plus the acceleration
+of each IMU's position relative to frame 0's origin (IMU3's through the joints' offsets and
+ddq). The truth is in the frames' coordinates; the samples are what the sensors report: each IMU
+in its own axes (v_imu = R^T v_frame, its mounting), the encoders as readings
+(reading = direction q + zero, wrapped into [-pi, pi)), the noise and the full scale applied in
+the sensor's axes.
 """
 from __future__ import annotations
 
@@ -26,7 +30,8 @@ from .model import GimbalModel
 from .params import Params
 from .scenario import Scenario
 
-__all__ = ["TRUTH_FIELDS", "N_TRUTH", "truth_expressions", "split_truth", "SensorSim",
+__all__ = ["TRUTH_FIELDS", "N_TRUTH", "truth_expressions", "split_truth", "in_sensor_axes",
+           "SensorSim",
            "open_loop_truth", "sample_many"]
 
 # the exact sensor quantities (a simulation record, not a C struct)
@@ -37,28 +42,32 @@ D2R = np.pi / 180
 
 
 def truth_expressions(model: GimbalModel, scenario: Scenario, x, t, tau):
-    """Exact sensor quantities at (x, t) with the torque tau acting (for ddq)."""
+    """Exact sensor quantities at (x, t) with the torque tau acting (for ddq), in the frames'
+    coordinates (the IMUs' mounting and the encoders' calibration are applied by SensorSim)."""
     p = model.params
     s = p.sensors
+    chain = model.chain
     g_I = ca.DM([0, 0, -p.gravity])
     r0, omega0, domega0, _, dp, ddp = scenario.base(t)
     q, dq = x[0:3], x[3:6]
     ddq = model.forward_dynamics(q, dq, tau, r0, omega0, domega0, dp, ddp)
     R0 = kin.quat_rotmat(r0)
-    R03 = kin.quat_rotmat(kin.r03(q))
-    qs, dqs, ws = ca.SX.sym("q", 3), ca.SX.sym("dq", 3), ca.SX.sym("w", 3)
-    w3s = kin.omega3_I3(qs, dqs, ws)
-    # d/dt omega_3^{I3}(q, dq, omega0), the camera's angular acceleration in frame 3
-    ddqs, dws = ca.SX.sym("ddq", 3), ca.SX.sym("dw", 3)
-    dw3f = ca.Function("dw3", [qs, dqs, ws, ddqs, dws],
-                       [ca.jtimes(w3s, qs, dqs) + ca.jtimes(w3s, dqs, ddqs)
-                        + ca.jtimes(w3s, ws, dws)])
-    w3 = kin.omega3_I3(q, dq, omega0)
-    dw3 = dw3f(q, dq, omega0, ddq, domega0)
-    r_0, r_3 = ca.DM(s.imu0_position), ca.DM(s.imu3_position)
+    R03 = kin.quat_rotmat(chain.r03(q))
+    qs, dqs, ddqs = ca.SX.sym("q", 3), ca.SX.sym("dq", 3), ca.SX.sym("ddq", 3)
+    # IMU3's position s(q) relative to frame 0's origin (frame 0) and its relative velocity and
+    # acceleration, so that its inertial acceleration is, in frame 0,
+    # R^T ddp + domega0 x s + omega0 x (omega0 x s) + 2 omega0 x ds + dds
+    s3 = chain.point3(qs, ca.DM(s.imu3_position))
+    ds3 = ca.jtimes(s3, qs, dqs)
+    dds3 = ca.jtimes(ds3, qs, dqs) + ca.jtimes(ds3, dqs, ddqs)
+    pos3 = ca.Function("imu3_point", [qs, dqs, ddqs], [s3, ds3, dds3])
+    w3 = chain.omega3_I3(q, dq, omega0)
+    r_0 = ca.DM(s.imu0_position)
     f0 = R0.T @ (ddp - g_I) + ca.cross(domega0, r_0) + ca.cross(omega0, ca.cross(omega0, r_0))
-    f3 = (R03.T @ R0.T @ (ddp - g_I) + ca.cross(dw3, r_3) + ca.cross(w3, ca.cross(w3, r_3)))
-    r3 = kin.fc(q, r0)
+    p3, v3, a3 = pos3(q, dq, ddq)
+    f3 = R03.T @ (R0.T @ (ddp - g_I) + ca.cross(domega0, p3)
+                  + ca.cross(omega0, ca.cross(omega0, p3)) + 2 * ca.cross(omega0, v3) + a3)
+    r3 = chain.fc(q, r0)
     d = dict(r0=r0, omega0=omega0, f0=f0, omega3=w3, f3=f3, q=q, dq=dq, r3=r3)
     return ca.vertcat(*[d[n] for n, _ in TRUTH_FIELDS])
 
@@ -100,22 +109,38 @@ class SensorSim:
         for b, sd in ((self.bg0, self.sgb), (self.bg3, self.sgb), (self.ba0, self.sab),
                       (self.ba3, self.sab)):
             b += n(0, sd, 3)
-        w0 = np.clip(truth["omega0"] + self.bg0 + n(0, self.sg, 3), -self.wmax, self.wmax)
-        w3 = np.clip(truth["omega3"] + self.bg3 + n(0, self.sg, 3), -self.wmax, self.wmax)
-        a0 = np.clip(truth["f0"] + self.ba0 + n(0, self.sa, 3), -self.amax, self.amax)
-        a3 = np.clip(truth["f3"] + self.ba3 + n(0, self.sa, 3), -self.amax, self.amax)
-        q = np.round(truth["q"] / self.res) * self.res
+        tr = in_sensor_axes(self.params, truth)
+        w0 = np.clip(tr["omega0"] + self.bg0 + n(0, self.sg, 3), -self.wmax, self.wmax)
+        w3 = np.clip(tr["omega3"] + self.bg3 + n(0, self.sg, 3), -self.wmax, self.wmax)
+        a0 = np.clip(tr["f0"] + self.ba0 + n(0, self.sa, 3), -self.amax, self.amax)
+        a3 = np.clip(tr["f3"] + self.ba3 + n(0, self.sa, 3), -self.amax, self.amax)
+        q = np.round(tr["q"] / self.res) * self.res
         return abi.SENSORS.pack(dict(omega0=w0, acc0=a0, omega3=w3, acc3=a3, q=q))
+
+
+def in_sensor_axes(params: Params, truth: dict) -> dict:
+    """The truth (rows or one sample) as the sensors see it before noise: each IMU's rate and
+    specific force in its own axes, the encoders' readings direction q + zero, wrapped into
+    [-pi, pi) as a single-turn absolute encoder reports them."""
+    s, enc = params.sensors, params.encoders
+    R0, R3 = np.asarray(s.imu0_rotation), np.asarray(s.imu3_rotation)
+    reading = enc.direction * truth["q"] + enc.zero
+    return dict(truth, omega0=truth["omega0"] @ R0, f0=truth["f0"] @ R0,   # R^T v, row-wise
+                omega3=truth["omega3"] @ R3, f3=truth["f3"] @ R3,
+                q=reading - 2 * np.pi * np.floor((reading + np.pi) / (2 * np.pi)))
 
 
 def open_loop_truth(model: GimbalModel, scenario: Scenario, t: np.ndarray) -> np.ndarray:
     """Truth (rows of TRUTH_FIELDS) for the scenario's base motion with the joints moving on a
     prescribed analytic path instead of under control: for long estimator runs, where only the
-    sensors matter. q(t) mixes slow sweeps: 0.2, 0.15, 0.5 rad at 0.3, 0.5, 0.1 Hz."""
+    sensors matter. q(t) mixes slow sweeps about the scenario's start joints: 0.2, 0.15, 0.5 rad
+    at 0.3, 0.5, 0.1 Hz."""
     ts = ca.SX.sym("t")
     w = 2 * np.pi
     q = ca.vertcat(0.2 * ca.sin(w * 0.3 * ts), 0.15 * ca.sin(w * 0.5 * ts + 1.0),
                    0.5 * ca.sin(w * 0.1 * ts))
+    if scenario.joints is not None and np.any(scenario.joints):
+        q = q + ca.DM(scenario.joints)           # about the gimbal's start pose
     dq, ddq = ca.jacobian(q, ts), ca.jacobian(ca.jacobian(q, ts), ts)
     x = ca.vertcat(q, dq, ca.DM([1, 0, 0, 0]))
     # a torque that produces exactly this ddq, so truth_expressions' forward dynamics return it
@@ -136,7 +161,7 @@ def open_loop_truth(model: GimbalModel, scenario: Scenario, t: np.ndarray) -> np
 def sample_many(sim: "SensorSim", truth: np.ndarray) -> np.ndarray:
     """sim.sample over many rows at once (same noise model, vectorised)."""
     n = len(truth)
-    tr = split_truth(truth)
+    tr = in_sensor_axes(sim.params, split_truth(truth))
     rng = sim.rng
 
     def walk(b0, sd):

@@ -25,6 +25,7 @@ from .model import GimbalModel
 from .scenario import Scenario, get_scenario
 from .sensors import N_TRUTH, SensorSim, split_truth, truth_expressions
 from .sim import N_X, LOG_FIELDS, SimResult, VariantSpec, initial_state, loop_pieces, rk4_hold, \
+    shot_basis_of, \
     split_log, wrap_angle
 
 __all__ = ["run_closed_loop_c", "EstRun", "run_closed_loop_mekf", "run_mekf_offline"]
@@ -36,7 +37,7 @@ N_SAMPLE = abi.SENSORS.n_reals()      # one tick's sensor samples (gimbal_sensor
 def _compiled_ideal(model: GimbalModel, scenario_name: str, n_sub: int):
     """One period of the plant under a given torque, with the ideal sensors at the next sample
     and the reference controller's log at this one."""
-    sc = get_scenario(scenario_name)
+    sc = get_scenario(scenario_name, model.params.scenario)
     Ts = model.params.controller.Ts
     rhs, sensors, sample = loop_pieces(model, sc)
     X, Tk, TAU = ca.MX.sym("x", N_X), ca.MX.sym("t"), ca.MX.sym("tau", 3)
@@ -100,13 +101,14 @@ def run_closed_loop_c(model: GimbalModel, scenario: Scenario, spec: VariantSpec,
 def _compiled_real(model: GimbalModel, scenario_name: str, n_sub: int):
     """One period of the plant, with the exact sensor quantities, the desired rate and the
     camera's angle error at the next sample; and the same truth at any (x, t, tau)."""
-    sc = get_scenario(scenario_name)
+    sc = get_scenario(scenario_name, model.params.scenario)
     Ts = model.params.controller.Ts
     rhs, _, _ = loop_pieces(model, sc)
     x, t, tau = ca.SX.sym("x", N_X), ca.SX.sym("t"), ca.SX.sym("tau", 3)
     tr = truth_expressions(model, sc, x, t, tau)
     r3 = tr[N_TRUTH - 4:]
-    err = wrap_angle(kin.abg_from_quat(r3) - kin.abg_from_quat(x[6:10]))
+    b = shot_basis_of(model)
+    err = wrap_angle(kin.camera_angles(r3, b) - kin.camera_angles(x[6:10], b))
     truth = ca.Function("truth", [x, t, tau], [tr, sc.omega3d(t), err])
     X, Tk, TAU = ca.MX.sym("x", N_X), ca.MX.sym("t"), ca.MX.sym("tau", 3)
     xn = rk4_hold(rhs, X, Tk, TAU, Ts, n_sub)

@@ -26,7 +26,7 @@ from .model import GimbalModel, camera_vector, friction_vector
 from .scenario import Scenario, get_scenario
 
 __all__ = ["LOG_FIELDS", "N_X", "VariantSpec", "run_closed_loop", "SimResult", "wrap_angle",
-           "simulate_free", "loop_pieces", "rk4_hold", "initial_state", "split_log"]
+           "simulate_free", "loop_pieces", "rk4_hold", "initial_state", "split_log", "shot_basis_of"]
 
 # Logged at each controller sample t_k (before the plant moves on).
 LOG_FIELDS = [("t", 1), ("q", 3), ("dq", 3), ("err_abg", 3), ("abg", 3), ("abg_d", 3),
@@ -34,6 +34,12 @@ LOG_FIELDS = [("t", 1), ("q", 3), ("dq", 3), ("err_abg", 3), ("abg", 3), ("abg_d
               ("tau_g", 3), ("tau_f", 3), ("e_r", 4), ("r3d", 4)]
 N_X = 10   # q, dq, r3d
 N_W = 4    # w_ff, w_fb, w_conv, lambda1_conv
+
+
+def shot_basis_of(model: GimbalModel):
+    """The basis of the camera angles (kinematics.camera_angles) of the gimbal's [scenario]."""
+    sh = model.params.scenario
+    return kin.shot_basis(sh.pan_axis, sh.tilt_axis, sh.roll_axis)
 
 
 def wrap_angle(a):
@@ -75,13 +81,14 @@ def loop_pieces(model: GimbalModel, scenario: Scenario):
 
     # Ideal sensors at the sample instant, then the controller.
     acc0 = kin.quat_rotmat(r0).T @ (ddp - g_I)           # IMU0 specific force, frame 0
-    omega3 = kin.omega3_I3(q, dq, omega0)                # eq. (9)
+    omega3 = model.chain.omega3_I3(q, dq, omega0)        # eq. (9)
     u = dict(q=q, dq=dq, r0=r0, acc0=acc0, omega3=omega3, r3d=r3d, omega3d=omega3d,
              omega0=omega0, domega0=domega0)
     sensors = ca.Function("sensors", [x, t], [ca.vertcat(*[u[n] for n in CTRL_INPUTS])])
     c = controller_terms(model, u, rt, (w[0], w[1], w[2], w[3]))
     r3 = c["r3"]
-    abg, abg_d = kin.abg_from_quat(r3), kin.abg_from_quat(r3d)
+    b = shot_basis_of(model)
+    abg, abg_d = kin.camera_angles(r3, b), kin.camera_angles(r3d, b)
     log = dict(t=t, q=q, dq=dq, err_abg=wrap_angle(abg - abg_d), abg=abg, abg_d=abg_d,
                rate_err=omega3d - omega3, tau=c["tau"], tau_ff=c["tau_ff"], tau_fb=c["tau_fb"],
                tau_e=c["tau_e"], tau_g=c["tau_g"], tau_f=c["tau_fr"], e_r=c["e_r"], r3d=r3d)
@@ -117,7 +124,7 @@ def _period_function(model: GimbalModel, scenario: Scenario, n_sub: int) -> ca.F
 
 @functools.lru_cache(maxsize=8)
 def _compiled(model: GimbalModel, scenario_name: str, n_sub: int, n_steps: int):
-    sc = get_scenario(scenario_name)
+    sc = get_scenario(scenario_name, model.params.scenario)
     period = _period_function(model, sc, n_sub)
     chain = period.mapaccum("closed_loop", n_steps, [0], [0])
     # Name the chain for the cache; the hash of the C keys the library.
@@ -141,9 +148,11 @@ class SimResult:
 
 
 def initial_state(model: GimbalModel, scenario: Scenario) -> np.ndarray:
-    """Gimbal at rest at q = 0, desired camera attitude = the actual one (eq. 7)."""
+    """Gimbal at rest at the scenario's start joints, desired camera attitude = the actual one
+    (eq. 7)."""
     r0 = kin.numeric(scenario.base(0.0)[0])
-    return np.concatenate([np.zeros(6), kin.numeric(model.fc(np.zeros(3), r0))])
+    q0 = np.zeros(3) if scenario.joints is None else np.asarray(scenario.joints, float)
+    return np.concatenate([q0, np.zeros(3), kin.numeric(model.fc(q0, r0))])
 
 
 def run_closed_loop(model: GimbalModel, scenario: Scenario, spec: VariantSpec,

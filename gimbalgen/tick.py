@@ -17,7 +17,8 @@ __all__ = ["gimbal_step_function"]
 
 def gimbal_step_function(model: GimbalModel, mekf: dict) -> ca.Function:
     """(state, sensors, flags, rt, est, r3d, omega3d) -> (state', out, tau, tau_ff, tau_fb,
-    singular), with ``mekf`` the graphs of :func:`gimbalgen.mekf.mekf_functions`."""
+    singular), with ``mekf`` the graphs of :func:`gimbalgen.mekf.mekf_functions` and
+    ``sensors`` calibrated (mekf_calibrate)."""
     ctrl = controller_function(model)
     S = ca.SX.sym
     xs, sens, flags = S("state", N_STATE), S("sensors", N_SENSORS), S("flags", N_FLAGS)

@@ -50,8 +50,8 @@ def _ddq_hold_fd(q, dq, w0, dw0, h=1e-6):
     """The joint acceleration that keeps omega_3^{I3} constant, from eq. (9) alone: the rate of
     omega_3 at ddq = 0 by central differences, cancelled through J3w (numpy)."""
     def w3(t):
-        return n(kin.omega3_I3(q + t * dq, dq, w0 + t * dw0))
-    J = np.column_stack([n(kin.omega3_I3(q, e, np.zeros(3))) for e in np.eye(3)])
+        return n(kin.PAPER.omega3_I3(q + t * dq, dq, w0 + t * dw0))
+    J = np.column_stack([n(kin.PAPER.omega3_I3(q, e, np.zeros(3))) for e in np.eye(3)])
     return -np.linalg.solve(J, (w3(h) - w3(-h)) / (2 * h))
 
 
@@ -85,11 +85,11 @@ def test_full_feedforward_holds_the_camera_rate(ctrl, rt, model, params, rng):
             dq, w0, dw0 = rng.normal(size=3) * 2, rng.normal(size=3) * 2, rng.normal(size=3) * 15
             r0, ddp, dp = random_quat(rng), rng.normal(size=3) * 5, rng.normal(size=3)
             acc0 = n(kin.quat_rotmat(r0)).T @ (ddp - g_I)
-            w3 = n(kin.omega3_I3(q, dq, w0))
+            w3 = n(kin.PAPER.omega3_I3(q, dq, w0))
             r3 = n(model.fc(q, r0))
             tau_ff = n(ctrl(q, dq, r0, acc0, w3, r3, np.zeros(3), w0, dw0, rt_w)[1])
             ddq = n(model.forward_dynamics(q, dq, tau_ff, r0, w0, dw0, dp, ddp))
-            J = np.column_stack([n(kin.omega3_I3(q, e, np.zeros(3))) for e in np.eye(3)])
+            J = np.column_stack([n(kin.PAPER.omega3_I3(q, e, np.zeros(3))) for e in np.eye(3)])
             # d/dt omega_3 = (rate at ddq = 0) + J3w ddq
             dw3.append(-J @ _ddq_hold_fd(q, dq, w0, dw0) + J @ ddq)
         worst[w_rot] = np.abs(dw3).max()
@@ -159,7 +159,7 @@ def test_feedback_drives_attitude_error_down(ctrl, rt, model, params, rng):
     q, dq, r0, acc0, _, _, _, w0, dw0 = _inputs(model, params, rng)
     e_q = np.array([0.01, -0.02, 0.015])
     r3d = n(model.fc(q - e_q, r0))
-    w3 = n(kin.omega3_I3(q, np.zeros(3), np.zeros(3)))
+    w3 = n(kin.PAPER.omega3_I3(q, np.zeros(3), np.zeros(3)))
     tau_fb = ctrl(q, np.zeros(3), r0, acc0, w3, r3d, np.zeros(3), w0, dw0, rt)[2]
     expect = -n(model.D(q)) @ (params.gains.Lambda0 * e_q)
     np.testing.assert_allclose(n(tau_fb), expect, rtol=2e-2)

@@ -56,7 +56,7 @@ def _fill(s, model, rng):
     Rm = kin.numeric(kin.quat_rotmat(r0))
     s.q[0:3] = list(q)
     s.acc0[0:3] = list(Rm.T @ [0, 0, 9.81] + rng.normal(size=3) * 0.01)
-    R03 = kin.numeric(kin.quat_rotmat(kin.r03(q)))
+    R03 = kin.numeric(kin.quat_rotmat(kin.PAPER.r03(q)))
     s.acc3[0:3] = list(R03.T @ Rm.T @ [0, 0, 9.81])
     s.omega0[0:3] = list(rng.normal(size=3) * 0.01)
     s.omega3[0:3] = list(rng.normal(size=3) * 0.01)

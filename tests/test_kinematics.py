@@ -13,7 +13,7 @@ def n(x):
 def test_nominal_attitude_eq7():
     r0 = n(kin.r_I0_euler(0.0, np.pi / 2, 0.0))
     np.testing.assert_allclose(r0, [np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0], atol=1e-15)
-    np.testing.assert_allclose(n(kin.fc(np.zeros(3), r0)), r0, atol=1e-15)
+    np.testing.assert_allclose(n(kin.PAPER.fc(np.zeros(3), r0)), r0, atol=1e-15)
 
 
 def test_rotmat_matches_elementary_rotations(rng):
@@ -51,11 +51,11 @@ def test_omega3_eq9_is_the_body_rate_of_fc(rng):
     ang = ca.norm_2(w0) * t
     ax = w0 / np.linalg.norm(w0)
     r0t = kin.quat_mul(r00, ca.vertcat(ca.cos(ang / 2), ca.sin(ang / 2) * ax))
-    r3 = ca.Function("r3", [t], [kin.fc(q0 + dq * t, r0t)])
+    r3 = ca.Function("r3", [t], [kin.PAPER.fc(q0 + dq * t, r0t)])
     h = 1e-5
     dr3 = (n(r3(h)) - n(r3(-h))) / (2 * h)
     w_fd = n(kin.omega_from_quat_rate(n(r3(0)), dr3))
-    np.testing.assert_allclose(n(kin.omega3_I3(q0, dq, w0)), w_fd, atol=1e-8)
+    np.testing.assert_allclose(n(kin.PAPER.omega3_I3(q0, dq, w0)), w_fd, atol=1e-8)
 
 
 def test_domega_from_quat_rate(rng):

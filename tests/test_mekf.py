@@ -55,7 +55,7 @@ def _random_state(ref, rng):
     q = rng.uniform(-0.8, 0.8, 3)
     x[sl("q_prev")], x[sl("dq")] = q, rng.normal(0, 0.5, 3)
     x[sl("m_prev")] = rng.normal(0, 0.5, 3)
-    R30 = kin.numeric(kin.quat_rotmat(kin.r03(q))).T
+    R30 = kin.numeric(kin.quat_rotmat(kin.PAPER.r03(q))).T
     x[sl("R30_prev")] = R30.ravel()
     x[sl("J_prev")] = rng.normal(0, 0.5, 9)
     x[sl("omega0")], x[sl("omega3_prev")] = rng.normal(0, 0.5, 3), rng.normal(0, 0.5, 3)
@@ -406,7 +406,7 @@ def test_both_gyros_halve_the_attitude_noise(model, params):
     nudges the yaw on a still handle.)"""
     n, g = 20_000, params.gravity
     q = np.array([0.3, -0.2, 0.5])
-    R03 = np.array(kin.numeric(kin.quat_rotmat(kin.r03(q))))
+    R03 = np.array(kin.numeric(kin.quat_rotmat(kin.PAPER.r03(q))))
     err = {"both": [], "imu0": []}
     for sd in range(12):
         sim = SensorSim(params, 100 + sd)

@@ -31,7 +31,23 @@ def _leaves(node, path=()):
             yield path + (k,), v
 
 
-LEAVES = [(p, v) for p, v in _leaves(DOC) if isinstance(v, (int, float))]
+# The tables the paper's file leaves out (its gimbal is their default) are taken from the
+# shipped handheld's file, which has them all.
+NEW_TABLES = ("kinematics", "encoders", "scenario")
+EXTRA_PATH = default_params_path().with_name("handheld_prt.toml")
+EXTRA_DOC = tomllib.loads(EXTRA_PATH.read_text())
+
+
+def _is_extra(path) -> bool:
+    return path[0] in NEW_TABLES or (path[0] == "sensors" and str(path[1]).endswith("_rotation"))
+
+
+LEAVES = [(p, v) for p, v in _leaves(DOC) if isinstance(v, (int, float))] + [
+    (p, v) for p, v in _leaves(EXTRA_DOC) if isinstance(v, (int, float)) and _is_extra(p)]
+SHIPPED = {f.name: tomllib.loads(f.read_text())
+           for f in sorted(default_params_path().parent.glob("*.toml"))}
+# keys that the shipped files give as names ("x", "-y"): their numeric form is tested apart
+NAME_VALUED = {"kinematics.axes", "scenario.*_axis", "sensors.imu?_rotation"}
 
 
 def dotted(path) -> str:
@@ -44,8 +60,9 @@ def base_key(key: str) -> str:
 
 
 def with_leaf(path, value, doc=None) -> dict:
-    """A copy of ``doc`` (default: the packaged file) with one leaf replaced."""
-    d = copy.deepcopy(DOC if doc is None else doc)
+    """A copy of ``doc`` (default: the packaged file, or the handheld's for the tables the
+    paper's leaves out) with one leaf replaced."""
+    d = copy.deepcopy(doc if doc is not None else EXTRA_DOC if _is_extra(path) else DOC)
     node = d
     for k in path[:-1]:
         node = node[k]
@@ -54,13 +71,18 @@ def with_leaf(path, value, doc=None) -> dict:
 
 
 def test_every_leaf_has_a_range_that_holds_its_packaged_value():
+    """Every numeric leaf of every shipped file, within its range; every pattern of the table
+    used by some shipped leaf (no stale pattern), but those the files give by name."""
     used = set()
-    for path, v in LEAVES:
-        key = dotted(path)
-        r = range_of(key)
-        used |= {p for p, rr in RANGES.items() if rr is r}
-        assert v in r, (key, v, r.interval())
-    assert used == set(RANGES), set(RANGES) - used      # no stale pattern in the table
+    for name, doc in SHIPPED.items():
+        for path, v in _leaves(doc):
+            if isinstance(v, str):
+                continue
+            key = dotted(path)
+            r = range_of(key)
+            used |= {p for p, rr in RANGES.items() if rr is r}
+            assert v in r, (name, key, v, r.interval())
+    assert used | NAME_VALUED == set(RANGES), set(RANGES) - used - NAME_VALUED
 
 
 def test_packaged_file_is_representable_in_both_precisions(params):
@@ -122,13 +144,14 @@ def test_extreme_values_are_refused_or_render_finite():
                 continue
             assert isinstance(value, (int, float)) and not isinstance(value, bool), (key, value)
             accepted.setdefault(path, value)          # one accepted value per leaf suffices
+    extra = {p: v for p, v in accepted.items() if _is_extra(p)}
     folded = {p: v for p, v in accepted.items() if p[0] in ("gravity", "bodies")
               or p[:2] == ("controller", "Ts")}
-    runtime = {p: v for p, v in accepted.items() if p not in folded}
-    for group in (folded, runtime):
+    runtime = {p: v for p, v in accepted.items() if p not in folded and p not in extra}
+    for group in (folded, runtime, extra):
         if not group:
             continue
-        d = DOC
+        d = EXTRA_DOC if group is extra else DOC
         for path, value in group.items():
             d = with_leaf(path, value, d)
         try:

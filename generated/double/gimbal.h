@@ -8,7 +8,7 @@
 #include <stdint.h>
 
 /* Bumped whenever this API or a struct layout changes; firmware checks it. */
-#define GIMBALGEN_ABI_VERSION 6
+#define GIMBALGEN_ABI_VERSION 7
 #define GIMBALGEN_REAL_IS_DOUBLE 1
 
 #ifdef __cplusplus
@@ -17,8 +17,8 @@ extern "C" {
 
 typedef double gimbal_real;
 
-/* Runtime parameters: re-tune for another camera without regenerating; the gimbal frames p1-p3 are
- * folded into the code. */
+/* Runtime parameters: re-tune for another camera, calibrate another unit without regenerating; the
+ * gimbal's links p1-p3, joint axes and offsets are folded into the code. */
 typedef struct {
   gimbal_real camera_mass;           /* camera mass [kg] */
   gimbal_real camera_com[3];         /* camera centre of gravity, frame 3 [m] */
@@ -30,8 +30,12 @@ typedef struct {
   gimbal_real lambda1[3];            /* feedback gain Lambda1, eq. (22) [1/s] */
   gimbal_real tau_max[3];            /* torque limit per joint [N m] */
   gimbal_real rot_ff;                /* weight of the handle-rotation feedforward, 0: eq. (21) as published [-] */
-  gimbal_real imu0_position[3];      /* IMU0 position, frame 0 [m] */
-  gimbal_real imu3_position[3];      /* IMU3 position, frame 3 [m] */
+  gimbal_real imu0_position[3];      /* IMU0 position, frame 0, from its origin [m] */
+  gimbal_real imu3_position[3];      /* IMU3 position, frame 3, from its origin [m] */
+  gimbal_real imu0_mounting[4];      /* IMU0's axes in frame 0 as a unit quaternion (w x y z): v_frame0 = R(r) v_imu [-] */
+  gimbal_real imu3_mounting[4];      /* IMU3's axes in frame 3, likewise [-] */
+  gimbal_real encoder_zero[3];       /* encoder reading at q = 0: q = direction (reading - zero) [rad] */
+  gimbal_real encoder_direction[3];  /* +1 or -1: the encoder counts with or against q [-] */
   gimbal_real gyro_noise;            /* gyro noise density [rad/s/sqrt(Hz)] */
   gimbal_real gyro_bias_rw;          /* gyro bias random walk [rad/s/sqrt(s)] */
   gimbal_real accel_noise;           /* accelerometer noise density [m/s^2/sqrt(Hz)] */
@@ -54,13 +58,14 @@ typedef struct {
 void gimbal_params_default(gimbal_params *p);
 
 /* What gimbal_params_check() finds out of range. */
-#define GIMBAL_PARAMS_NONFINITE (1u << 0) /* a field is NaN or inf (its group's flag is set too) */
-#define GIMBAL_PARAMS_CAMERA    (1u << 1) /* camera: mass not > 0, or inertia not positive definite */
-#define GIMBAL_PARAMS_FRICTION  (1u << 2) /* friction: a coefficient < 0, or a tanh shape not > 0 */
-#define GIMBAL_PARAMS_GAINS     (1u << 3) /* a feedback gain not > 0 */
-#define GIMBAL_PARAMS_TAU_MAX   (1u << 4) /* a torque limit not > 0 */
-#define GIMBAL_PARAMS_ROT_FF    (1u << 5) /* rot_ff outside [0, 1] */
-#define GIMBAL_PARAMS_ESTIMATOR (1u << 6) /* an estimator field out of its range (a noise, time constant, full scale or bound not > 0 or too large to square, an inflation < 0, domega_bandwidth above 0.1 / Ts) */
+#define GIMBAL_PARAMS_NONFINITE   (1u << 0) /* a field is NaN or inf (its group's flag is set too) */
+#define GIMBAL_PARAMS_CAMERA      (1u << 1) /* camera: mass not > 0, or inertia not positive definite */
+#define GIMBAL_PARAMS_FRICTION    (1u << 2) /* friction: a coefficient < 0, or a tanh shape not > 0 */
+#define GIMBAL_PARAMS_GAINS       (1u << 3) /* a feedback gain not > 0 */
+#define GIMBAL_PARAMS_TAU_MAX     (1u << 4) /* a torque limit not > 0 */
+#define GIMBAL_PARAMS_ROT_FF      (1u << 5) /* rot_ff outside [0, 1] */
+#define GIMBAL_PARAMS_ESTIMATOR   (1u << 6) /* an estimator field out of its range (a noise, time constant, full scale or bound not > 0 or too large to square, an inflation < 0, domega_bandwidth above 0.1 / Ts) */
+#define GIMBAL_PARAMS_CALIBRATION (1u << 7) /* an IMU mounting not a unit quaternion, an encoder direction not +1 or -1, or an encoder zero beyond +-100 rad */
 
 /* The GIMBAL_PARAMS_* flags of the fields out of range (0: all good). Every entry point runs the
  * part it reads; call it after changing parameters to learn which. */
@@ -68,10 +73,10 @@ uint32_t gimbal_params_check(const gimbal_params *p);
 
 /* Inputs of one controller step (gimbal_ctrl_step). */
 typedef struct {
-  gimbal_real q[3];       /* encoder angles [rad] */
+  gimbal_real q[3];       /* joint angles (calibrated encoders) [rad] */
   gimbal_real dq[3];      /* joint rates [rad/s] */
   gimbal_real r0[4];      /* estimated base attitude r_I^0 (w x y z) */
-  gimbal_real acc0[3];    /* IMU0 specific force at the joint-axes intersection, frame 0 (+g up at rest) [m/s^2] */
+  gimbal_real acc0[3];    /* specific force at frame 0's origin, frame 0 (+g up at rest) [m/s^2] */
   gimbal_real omega3[3];  /* camera rate omega_3^{I3}, frame 3 [rad/s] */
   gimbal_real r3d[4];     /* desired camera attitude r_{I,d}^3 (w x y z) */
   gimbal_real omega3d[3]; /* desired camera rate, frame 3 [rad/s] */
@@ -89,7 +94,7 @@ typedef struct {
 
 /* Status flags of gimbal_ctrl_output.status (also the return value of gimbal_ctrl_step). */
 #define GIMBAL_STATUS_SATURATED       (1u << 0) /* some |tau_ff + tau_fb| exceeded tau_max: clipped */
-#define GIMBAL_STATUS_SINGULAR        (1u << 1) /* |cos q2| < cos 80 deg (within 10 deg of gimbal lock): damped pseudo-inverse in use */
+#define GIMBAL_STATUS_SINGULAR        (1u << 1) /* |det J3w| < cos 80 deg (near gimbal lock; |cos q2| for the paper's gimbal): damped pseudo-inverse in use */
 #define GIMBAL_STATUS_INPUT_NONFINITE (1u << 2) /* an input was NaN or inf: tau = 0 */
 #define GIMBAL_STATUS_NONUNIT         (1u << 3) /* | |r0| - 1 | or | |r3d| - 1 | > 0.01: tau = 0 */
 #define GIMBAL_STATUS_TAU_NONFINITE   (1u << 4) /* the torque computed was not finite (beyond the precision's range): tau = 0 */
@@ -105,20 +110,20 @@ int gimbal_ctrl_step(const gimbal_params *p, const gimbal_ctrl_input *in, gimbal
 /* Raw sensor samples of one tick. valid: one bit per sensor (GIMBAL_VALID_*); a sample whose bit is
  * clear, or that is non-finite or beyond full scale, is rejected. */
 typedef struct {
-  gimbal_real omega0[3]; /* IMU0 (handle) gyro, frame 0 [rad/s] */
-  gimbal_real acc0[3];   /* IMU0 specific force, frame 0 [m/s^2] */
-  gimbal_real omega3[3]; /* IMU3 (camera mount) gyro, frame 3 [rad/s] */
-  gimbal_real acc3[3];   /* IMU3 specific force, frame 3 [m/s^2] */
-  gimbal_real q[3];      /* encoders [rad] */
+  gimbal_real omega0[3]; /* IMU0 (handle) gyro, the IMU's own axes [rad/s] */
+  gimbal_real acc0[3];   /* IMU0 specific force, the IMU's own axes [m/s^2] */
+  gimbal_real omega3[3]; /* IMU3 (camera mount) gyro, the IMU's own axes [rad/s] */
+  gimbal_real acc3[3];   /* IMU3 specific force, the IMU's own axes [m/s^2] */
+  gimbal_real q[3];      /* encoder readings (continuous, not wrapped) [rad] */
   uint32_t valid;        /* GIMBAL_VALID_* bits */
 } gimbal_sensors;
 
 /* gimbal_sensors.valid. */
-#define GIMBAL_VALID_OMEGA0 (1u << 0) /* IMU0 (handle) gyro, frame 0 */
-#define GIMBAL_VALID_ACC0   (1u << 1) /* IMU0 specific force, frame 0 */
-#define GIMBAL_VALID_OMEGA3 (1u << 2) /* IMU3 (camera mount) gyro, frame 3 */
-#define GIMBAL_VALID_ACC3   (1u << 3) /* IMU3 specific force, frame 3 */
-#define GIMBAL_VALID_Q      (1u << 4) /* encoders */
+#define GIMBAL_VALID_OMEGA0 (1u << 0) /* IMU0 (handle) gyro, the IMU's own axes */
+#define GIMBAL_VALID_ACC0   (1u << 1) /* IMU0 specific force, the IMU's own axes */
+#define GIMBAL_VALID_OMEGA3 (1u << 2) /* IMU3 (camera mount) gyro, the IMU's own axes */
+#define GIMBAL_VALID_ACC3   (1u << 3) /* IMU3 specific force, the IMU's own axes */
+#define GIMBAL_VALID_Q      (1u << 4) /* encoder readings (continuous, not wrapped) */
 #define GIMBAL_VALID_ALL    0x1Fu
 
 /* The operator's set-point. */
@@ -135,8 +140,8 @@ typedef struct {
   gimbal_real r3[4];      /* camera attitude r_I^3, eq. (18) */
   gimbal_real omega3[3];  /* bias-corrected camera rate, frame 3 [rad/s] */
   gimbal_real dq[3];      /* filtered joint rates [rad/s] */
-  gimbal_real acc0[3];    /* IMU0 specific force at the joint-axes intersection [m/s^2] */
-  gimbal_real q[3];       /* encoder angles used (held when rejected) [rad] */
+  gimbal_real acc0[3];    /* specific force at frame 0's origin, frame 0 [m/s^2] */
+  gimbal_real q[3];       /* joint angles used (calibrated encoders, modulo 2 pi; held when rejected) [rad] */
   gimbal_real domega0[3]; /* base angular acceleration (tracking loop), frame 0 [rad/s^2] */
   uint32_t status;        /* GIMBAL_MEKF_* flags */
 } gimbal_mekf_output;
@@ -160,6 +165,7 @@ typedef struct {
   gimbal_real J_prev[9];      /* last J3w (row-major) */
   gimbal_real omega0[3];      /* last bias-corrected base rate, frame 0 [rad/s] */
   gimbal_real omega3_prev[3]; /* last bias-corrected camera rate, frame 3 [rad/s] */
+  gimbal_real vo3_prev[3];    /* last velocity of frame 3's origin relative to frame 0's, frame 0 (0 where all origins coincide) [m/s] */
   gimbal_real prev_ok;        /* 1 when the *_prev gyro terms are valid */
   gimbal_real phase;          /* tick within the update window (0 .. WINDOW-1) */
   gimbal_real own_gyro;       /* IMU0 gyro's weight in the propagation: 1/2 with IMU3's, 1 alone, 0 fallback */

@@ -139,11 +139,26 @@ def _params_checks(spec: GenSpec, prec: Precision, group: str) -> dict:
         if f.check == "spd":
             detail.append(f"  else if (!positive_definite({ref})) bad |= {flag};")
             fast.append(f"  ok &= positive_definite({ref});")
+        # a rotation's and a sign's own test fails for NaN and inf, and bounds the entries
+        if f.check == "quaternion":
+            detail.append(f"  else if (!unit_quaternion({ref})) bad |= {flag};")
+            fast.append(f"  ok &= unit_quaternion({ref});")
+            continue
+        if f.check == "sign":
+            detail.append(f"  else if (!all_signs({ref}, {f.length})) bad |= {flag};")
+            fast += [f"  ok &= p->{f.name}[{j}] * p->{f.name}[{j}] == {literal(1.0, prec)};"
+                     for j in range(f.length)]
+            continue
         for j in range(f.length):
             x = f"p->{f.name}" + (f"[{j}]" if f.length > 1 else "")
+            if lo == -hi and hi != big:       # one comparison; NaN and inf fail it
+                fast.append(f"  ok &= fabs{prec.suffix}({x}) <= {literal(hi, prec)};")
+                continue
             tests = ([f"{x} >= {literal(lo, prec)}"] if lo != -big else []) \
                 + ([f"{x} <= {literal(hi, prec)}"] if hi != big else [])
-            fast.append(f"  acc += {x} - {x};" + "".join(f" ok &= {t};" for t in tests))
+            # with both bounds finite the comparisons fail for NaN and inf: no x - x needed
+            finite = [] if lo != -big and hi != big else [f"acc += {x} - {x};"]
+            fast.append("  " + " ".join(finite + [f"ok &= {t};" for t in tests]))
     return dict(detail=detail, fast=fast)
 
 
@@ -195,12 +210,14 @@ def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
                use={n: i for i, n in enumerate(abi.ALL_SENSORS)},
                n_check=sum(f.length for f in check),
                state_finite_doc=_comment(
-                   f"1 if the state's {', '.join(f.name for f in check)} are all finite: x - x "
-                   "is 0 for finite x and NaN otherwise, and NaN survives the sum (cheaper than "
-                   "a classification per entry)."),
+                   f"1 if the state's {', '.join(f.name for f in check)} are all finite: a NaN "
+                   "or an inf makes their sum s non-finite, and then s - s is NaN (cheaper than "
+                   "a classification per entry). Entries so large that the sum overflows "
+                   "(beyond 1e36 in float) count as non-finite too: no estimate is that large."),
                one=literal(1.0, prec), params_name=spec.params_name, fields=fields,
                kernels=[_kernel_ctx(k, prec) for k in spec.kernels],
                zero=literal(0.0, prec), unit_lo=literal(unit_lo, prec),
+               rotation_tol=literal(abi.ROTATION_TOL, prec),
                unit_hi=literal(unit_hi, prec))
     env = _env()
     return {out: env.get_template(tpl).render(banner=_banner(tpl, spec, prec), **ctx)

@@ -166,7 +166,12 @@ def _mekf_kernels(model: GimbalModel) -> list[Kernel]:
     flat = lambda r: ca.densify(ca.vec(r))   # noqa: E731  (state vectors are already flat)
     samples = f"const gimbal_real sens[{N_SENSORS}], const gimbal_real flags[{N_FLAGS}]"
     sig_tick = f"gimbal_state *s, {samples}, const gimbal_params *p, gimbal_mekf_output *o"
-    K = [_kernel_from("gimbal_mekf_init_kernel", f["mekf_init"], [sens, flags, est], [st],
+    cal = Arg("sens", N_SENSORS, refs=[f"sens[{j}]" for j in range(N_SENSORS)])
+    K = [_kernel_from("gimbal_mekf_calibrate_kernel", f["mekf_calibrate"], [cal, est], [cal],
+                      "The sanitised raw sample calibrated in place: IMU mountings, encoder zero "
+                      "and direction (docs/mekf.md).", flat, False,
+                      f"gimbal_real sens[{N_SENSORS}], const gimbal_params *p", in_place=True),
+         _kernel_from("gimbal_mekf_init_kernel", f["mekf_init"], [sens, flags, est], [st],
                       "MEKF initialisation from the first sample (docs/mekf.md).", flat, False,
                       f"gimbal_state *s, {samples}, const gimbal_params *p"),
          _kernel_from("gimbal_mekf_tick_kernel", f["mekf_tick"], [st_in, sens, flags, est],

@@ -303,6 +303,7 @@ static int singular_oracle(real q2) {
 typedef struct {
   uint32_t group[2];  /* expected flags of the controller's and the estimator's fields */
   int spd_undecided;  /* the inertia's definiteness not decidable in this precision */
+  int rotation_undecided; /* an IMU mounting within rounding of the tolerance */
 } params_verdict;
 
 /* Positive definiteness of xx yy zz xy xz yz by its leading minors: 1, 0, or -1 where the
@@ -323,6 +324,14 @@ static int spd_oracle(const real v[6]) {
                                  fabs(d * t[4]) + fabs(e * t[6])))
     return -1;
   return m2 > 0 && m3 > 0;
+}
+
+/* A unit quaternion within FZ_ROTATION_TOL (the ABI's rule | |r|^2 - 1 | <= tol): 1, 0, or -1
+ * within rounding of the tolerance. */
+static int mounting_oracle(const real r[4]) {
+  const double n = norm4(r), d = fabs(n * n - 1.0) - FZ_ROTATION_TOL;
+  if (fabs(d) <= 64 * R_EPS) return -1;
+  return d < 0;
 }
 
 /* The rule's range, per entry (spd: only finiteness here), from the ABI's bounds. */
@@ -348,6 +357,14 @@ static params_verdict params_oracle(const gimbal_params *p) {
       if (pd == 0) bad = 1;
       if (pd < 0) v.spd_undecided = 1;
     }
+    if (!nonfinite && f->check == FZ_CHECK_QUATERNION) {
+      const int rot = mounting_oracle(x);
+      bad = rot == 0;                 /* the entries' bounds follow from the rule */
+      if (rot < 0) v.rotation_undecided = 1;
+    }
+    if (!nonfinite && f->check == FZ_CHECK_SIGN) {
+      for (j = 0; j < f->length; ++j) bad |= !(x[j] == 1 || x[j] == -1);
+    }
     if (nonfinite || bad) v.group[f->group] |= f->flag | (nonfinite ? GIMBAL_PARAMS_NONFINITE : 0u);
   }
   return v;
@@ -358,20 +375,22 @@ static params_verdict params_oracle(const gimbal_params *p) {
 static int check_params(const gimbal_params *p) {
   const params_verdict v = params_oracle(p);
   const uint32_t got = gimbal_params_check(p), want = v.group[0] | v.group[1];
+  /* where the oracle cannot decide, the undecided rule's flag may be set beyond the rules' */
+  const uint32_t maybe = (v.spd_undecided ? GIMBAL_PARAMS_CAMERA : 0u) |
+                         (v.rotation_undecided ? GIMBAL_PARAMS_CALIBRATION : 0u);
+  const int agree = (got & ~maybe) == (want & ~maybe) && (want & maybe & ~got) == 0u;
   int broken;
   count_params_flags(got);
   if (v.spd_undecided) ++case_count[params_spd_undecided];
-  CHECK(params_check_rules,
-        got == want || (v.spd_undecided && got == (want | GIMBAL_PARAMS_CAMERA)),
-        "gimbal_params_check() differs from the ABI's rules");
-  if (got != want && !(v.spd_undecided && got == (want | GIMBAL_PARAMS_CAMERA))) {
+  CHECK(params_check_rules, agree, "gimbal_params_check() differs from the ABI's rules");
+  if (!agree) {
     char m[96];
     sprintf(m, "gimbal_params_check = 0x%lx, rules: 0x%lx", (unsigned long)got,
             (unsigned long)want);
     if (failures <= MAX_MESSAGES) printf("     %s\n", m);
   }
   broken = (v.group[0] != 0u || (v.spd_undecided && (got & GIMBAL_PARAMS_CAMERA))) ? 1 : 0;
-  if (v.group[1] != 0u) broken |= 2;
+  if (v.group[1] != 0u || (v.rotation_undecided && (got & GIMBAL_PARAMS_CALIBRATION))) broken |= 2;
   return broken;
 }
 
@@ -466,6 +485,10 @@ static void vary_params(gimbal_params *p, int extreme) {
           v = extreme ? (real)(rnd_sign() * (rnd_chance(0.3) ? f->hi
                                              : pow(10.0, rnd_range(-6, log10(f->hi)))))
                       : (real)(x[j] + rnd_range(-0.02, 0.02));
+          break;
+        case FZ_CHECK_QUATERNION:        /* the world model's sensors are frame-aligned */
+        case FZ_CHECK_SIGN:
+        case FZ_CHECK_ANGLE:
           break;
         default:
           v = extreme ? adv_finite() : (real)(x[j] + rnd_range(-0.02, 0.02));

@@ -84,6 +84,7 @@ def abi_header() -> str:
            "enum { FZ_GROUP_CONTROLLER = 0, FZ_GROUP_ESTIMATOR = 1 };", "",
            f"#define FZ_UNIT_TOL {abi.UNIT_TOL!r}",
            f"#define FZ_Q_RANGE {abi.Q_RANGE!r}",
+           f"#define FZ_ROTATION_TOL {abi.ROTATION_TOL!r}",
            f"#define FZ_BANDWIDTH_MAX {0.1 / Ts!r} /* 0.1 / Ts, Ts = {Ts!r} s */",
            "/* gimbal_state: the leading reals that the REINIT check covers (r0 .. P) */",
            f"#define FZ_STATE_CHECKED {abi.STATE.offset('P') + abi.N_P}", "",
