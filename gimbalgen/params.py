@@ -280,15 +280,18 @@ RANGES: dict[str, Range] = {
     "controller.rotational_feedforward": Range(0.0, 1.0, "", "a weight"),
     "actuators.tau_max": Range(1e-6, 1e3, "N m", "1 uN m, a micro gimbal, to 1 kN m"),
     "sensors.imu?_position": Range(-2.0, 2.0, "m", "an IMU within 2 m of its frame's origin"),
-    "sensors.imu?_rotation": Range(-1.0, 1.0, "", "a rotation matrix's entries"),
-    "kinematics.axes": Range(-1.0, 1.0, "", "a unit vector's entries (normalised within 1e-6)"),
+    "sensors.imu?_rotation": Range(-1.000001, 1.000001, "", "a rotation matrix's entries, "
+                                   "orthonormal within 1e-6"),
+    "kinematics.axes": Range(-1.000001, 1.000001, "", "a unit vector's entries (normalised "
+                             "within 1e-6)"),
     "kinematics.origins": Range(-2.0, 2.0, "m", "a joint within 2 m of the one before"),
     "encoders.zero": Range(-2 * math.pi, 2 * math.pi, "rad", "within a turn either way"),
     "encoders.direction": Range(-1, 1, "", "+1 or -1 (the encoder counts with or against q)",
                                 integer=True),
     "scenario.handle_attitude": Range(-360.0, 360.0, "deg", "Euler angles of eq. (6)"),
     "scenario.joints": Range(-math.pi, math.pi, "rad", "a turn"),
-    "scenario.*_axis": Range(-1.0, 1.0, "", "a unit vector's entries (normalised within 1e-6)"),
+    "scenario.*_axis": Range(-1.000001, 1.000001, "", "a unit vector's entries (normalised "
+                             "within 1e-6)"),
     # Simulation only, in datasheet units; from strategic-grade IMUs to the noisiest MEMS.
     "sensors.gyro_arw": Range(1e-5, 100.0, "deg/sqrt(h)", "strategic grade 1e-4, MEMS ~0.2-5"),
     "sensors.gyro_bias_instability": Range(1e-5, 1e4, "deg/h",

@@ -128,7 +128,45 @@ CASES = [
      "number"),
     (("camera", "com"), {"x": 1}, "camera.com", "list of 3"),
     (("camera", "com"), [0.0, [0.0], 0.0], "camera.com[1]", "number"),
+    # [kinematics], [encoders], [scenario] and the IMU rotations (issue: any gimbal)
+    (("kinematics",), {"axes": ["y", "z", "w"]}, "kinematics.axes[2]", "axis name"),
+    (("kinematics",), {"axes": ["y", [0, 0.1, 0.99], "x"]}, "kinematics.axes[1]", "unit vector"),
+    (("kinematics",), {"axes": ["y", "-y", "x"]}, "kinematics.axes", "must not be parallel"),
+    (("kinematics",), {"axes": ["y", [0, math.cos(0.05), math.sin(0.05)], "x"]},
+     "kinematics.axes", "parallel"),
+    (("kinematics",), {"axes": ["y", "z"]}, "kinematics.axes", "list of three"),
+    (("kinematics",), {"origins": [[0, 0, 0], [0, 0, 3.0], [0, 0, 0]]},
+     "kinematics.origins[1][2]", "must lie in"),
+    (("kinematics",), {"offsets": [0, 0, 0]}, "kinematics.offsets", "unknown key"),
+    (("kinematics",), 3, "kinematics", "table"),
+    (("encoders",), {"direction": [1, 0.5, 1]}, "encoders.direction[1]", "+1 or -1"),
+    (("encoders",), {"direction": [1, True, 1]}, "encoders.direction[1]", "+1 or -1"),
+    (("encoders",), {"zero": [0, 7.0, 0]}, "encoders.zero[1]", "must lie in"),
+    (("sensors", "imu0_rotation"), ["x", "x", "z"], "sensors.imu0_rotation", "orthonormal"),
+    (("sensors", "imu0_rotation"), ["y", "x", "z"], "sensors.imu0_rotation", "determinant +1"),
+    (("sensors", "imu3_rotation"), [[1, 0, 0], [0, 1, 0.01], [0, 0, 1]],
+     "sensors.imu3_rotation", "orthonormal"),
+    (("sensors", "imu3_rotation"), ["x", [0, 1, 0], "z"], "sensors.imu3_rotation",
+     "three axis names or a 3x3 matrix"),
+    (("scenario",), {"pan_axis": "x", "tilt_axis": "x"}, "scenario.tilt_axis", "perpendicular"),
+    (("scenario",), {"joints": [0, 4.0, 0]}, "scenario.joints[1]", "must lie in"),
+    (("scenario",), {"handle": [0, 0, 0]}, "scenario.handle", "unknown key"),
 ]
+
+
+def test_kinematics_forms_agree():
+    """Names, signed names and (nearly) unit vectors give the same gimbal; a rotation given by
+    the IMU's axes equals the same matrix given by rows; tiny entries snap to 0."""
+    a = params_from_dict(_mutate(("kinematics",), {"axes": ["y", "+z", "x"]}))
+    b = params_from_dict(_mutate(("kinematics",), {"axes": [[0, 1, 0], [0, 0, 1 + 5e-7],
+                                                            [1, 6e-17, 0]]}))
+    np.testing.assert_array_equal(a.kinematics.axes, b.kinematics.axes)
+    np.testing.assert_array_equal(a.kinematics.axes, load_params().kinematics.axes)
+    c = params_from_dict(_mutate(("sensors", "imu0_rotation"), ["y", "-x", "z"]))
+    d = params_from_dict(_mutate(("sensors", "imu0_rotation"), [[0, -1, 0], [1, 0, 0],
+                                                                [0, 0, 1]]))
+    np.testing.assert_array_equal(c.sensors.imu0_rotation, d.sensors.imu0_rotation)
+    np.testing.assert_array_equal(c.sensors.imu0_rotation @ [1, 0, 0], [0, 1, 0])  # IMU x = y0
 
 
 @pytest.mark.parametrize("path,value,key,words", CASES)
@@ -181,6 +219,12 @@ CLI_CASES = [
     ("Ts = 0.001", "Ts = 1e-320", "'controller.Ts'"),
     ("Ts = 0.001", "Ts = inf", "'controller.Ts'"),
     ("viscous = [0.004,", "viscous = [1e-40,", "'friction.viscous[0]'"),
+    ("gravity = 9.81", "gravity = 9.81\n[kinematics]\naxes = [\"y\", \"y\", \"x\"]",
+     "'kinematics.axes'"),
+    ("gravity = 9.81", "gravity = 9.81\n[kinematics]\norigins = [[0,0,0], [0,0,1e-300], [0,0,0]]",
+     "'kinematics.origins[1][2]'"),
+    ("seed = 20170612", "seed = 20170612\nimu3_rotation = [\"x\", \"-y\", \"z\"]",
+     "'sensors.imu3_rotation'"),
 ]
 
 
