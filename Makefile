@@ -4,6 +4,8 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 OUT    ?= out/paper
+# the shipped gimbals besides the paper's, simulated by `make run` on their own shots
+OTHER_GIMBALS := handheld_prt underslung
 APT_PACKAGES := gcc make gcc-arm-none-eabi libnewlib-arm-none-eabi binutils-arm-none-eabi
 # for tests that skip without them (and fail under CI=true): clang with its sanitizer runtime,
 # the emulated board, memcheck
@@ -43,6 +45,9 @@ run: install
 	  --variant proposed --no-integration-check --out $(OUT)/paper_ff
 	$(BIN)/gimbalgen simulate --scenario paper --controller c-float --variant proposed \
 	  --no-integration-check --out $(OUT)/sil-c-float
+	for g in $(OTHER_GIMBALS); do \
+	  $(BIN)/gimbalgen simulate --params gimbalgen/data/$$g.toml --estimator mekf --seeds 8 \
+	    --no-plots --out $(OUT)/$$g || exit 1; done
 	$(BIN)/gimbalgen bench --out $(OUT)/bench.json
 	$(MAKE) -s hil
 	$(MAKE) -s fuzz
@@ -56,6 +61,8 @@ run: install
 	  --run "Paper scenario, everything real (\`make run\`: simulate --estimator mekf --seeds 8 --offline-seeds 32)=$(OUT)" \
 	  --run "The published law with everything real (simulate --estimator mekf --rotational-ff 0)=$(OUT)/paper_ff" \
 	  --run "The generated float C in the loop (simulate --controller c-float)=$(OUT)/sil-c-float" \
+	  --run "Pan-roll-tilt handheld, 3.8 kg camera, its own shot, everything real (simulate --params gimbalgen/data/handheld_prt.toml --estimator mekf --seeds 8)=$(OUT)/handheld_prt" \
+	  --run "Underslung drone gimbal, 2.4 kg camera, its own shot, everything real (simulate --params gimbalgen/data/underslung.toml --estimator mekf --seeds 8)=$(OUT)/underslung" \
 	  --bench $(OUT)/bench.json \
 	  --text "The firmware on an emulated STM32F405 (\`make hil\`)=out/hil/report.md" \
 	  --text "Sanitizer fuzzing of the generated C (\`make fuzz\`)=out/fuzz/report.md" \

@@ -25,8 +25,9 @@ all: m4 host
 
 vpath %.c $(GEN) app m4 host
 
+# -MMD -MP: each object also depends on the headers it includes (gimbal.h after a regeneration)
 $(BUILD)/m4/%.o: %.c | $(BUILD)/m4
-	$(ARM)gcc $(M4FLAGS) -c $< -o $@
+	$(ARM)gcc $(M4FLAGS) -MMD -MP -c $< -o $@
 
 $(ELF): $(M4OBJ) m4/stm32f4.ld
 	$(ARM)gcc $(M4CPU) -T m4/stm32f4.ld -nostartfiles --specs=nano.specs --specs=nosys.specs \
@@ -39,7 +40,7 @@ $(ELF): $(M4OBJ) m4/stm32f4.ld
 m4: $(ELF)
 
 $(BUILD)/host/%.o: %.c | $(BUILD)/host
-	$(HOSTCC) $(STRICT) -O2 -fPIC -Ihost $(INC) -c $< -o $@
+	$(HOSTCC) $(STRICT) -O2 -fPIC -Ihost $(INC) -MMD -MP -c $< -o $@
 
 $(BUILD)/host/libgimbal_fw.a: $(HOSTOBJ)
 	ar rcs $@ $^
@@ -61,7 +62,7 @@ HILHOST := $(BUILD)/hil/replay_host
 hil: $(ELF) $(HILELF) $(HILHOST)
 
 $(BUILD)/hil/%.o: hil/%.c hil/board_replay.h hil/semihosting.h | $(BUILD)/hil
-	$(ARM)gcc $(M4FLAGS) -Ihil -c $< -o $@
+	$(ARM)gcc $(M4FLAGS) -Ihil -MMD -MP -c $< -o $@
 
 $(HILELF): $(HILOBJ) m4/stm32f4.ld
 	$(ARM)gcc $(M4CPU) -T m4/stm32f4.ld -nostartfiles --specs=nano.specs --specs=nosys.specs \
@@ -81,3 +82,5 @@ $(BUILD)/m4 $(BUILD)/host:
 
 clean:
 	rm -rf $(BUILD)
+
+-include $(wildcard $(BUILD)/*/*.d)

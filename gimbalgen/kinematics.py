@@ -181,6 +181,16 @@ class Chain:
         a3 = self.R(1, q2) @ ca.DM(self.axes[2])
         return ca.dot(a1, ca.cross(a2, a3))
 
+    def lock_q2(self) -> tuple[float, float]:
+        """The two q2 of gimbal lock, in (-pi, pi]: with Rodrigues' R_1^2(q2) a3,
+        det J3w = A cos q2 + B sin q2, A = a1 . (a2 x a3), B = (a1 . a2)(a2 . a3) - a1 . a3."""
+        a1, a2, a3 = (np.asarray(a) for a in self.axes)
+        A = float(a1 @ np.cross(a2, a3))
+        B = float((a1 @ a2) * (a2 @ a3) - a1 @ a3)
+        q = float(np.arctan2(-A, B))
+        other = q - np.pi if q > 0 else q + np.pi
+        return tuple(sorted((q, float(other))))
+
     def origin_chain(self, q):
         """Per link n: (R_0^n, the position of frame n's origin in frame 0), q symbolic or
         numeric; a zero offset adds nothing to the graph."""

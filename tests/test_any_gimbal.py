@@ -233,19 +233,17 @@ def test_full_feedforward_holds_the_camera_rate(gimbal):
     assert worst < 1e-5, worst
 
 
-def singular_q2(m):
-    """A q2 of gimbal lock (det J3w = 0), by bisection on a sign change."""
-    grid = np.linspace(-np.pi, np.pi, 721)
-    d = [float(m.det_J3w([0, a, 0])) for a in grid]
-    i = next(i for i in range(len(grid) - 1) if d[i] * d[i + 1] <= 0)
-    lo, hi = grid[i], grid[i + 1]
-    for _ in range(60):
-        mid = (lo + hi) / 2
-        if float(m.det_J3w([0, lo, 0])) * float(m.det_J3w([0, mid, 0])) <= 0:
-            hi = mid
-        else:
-            lo = mid
-    return (lo + hi) / 2
+def test_lock_angles_zero_the_determinant(gimbal):
+    p, m = gimbal
+    locks = m.chain.lock_q2()
+    assert abs(locks[1] - locks[0] - np.pi) < 1e-12
+    for a in locks:
+        assert abs(float(m.det_J3w([0.3, a, -0.2]))) < 1e-14
+    grid = np.linspace(-np.pi, np.pi, 3601)
+    d = np.array([float(m.det_J3w([0, a, 0])) for a in grid])
+    assert np.count_nonzero(np.diff(np.sign(d))) == 2          # no other lock
+    if not p.kinematics.origins.any() and np.array_equal(p.kinematics.axes[0], [0, 1, 0]):
+        np.testing.assert_allclose(locks, [-np.pi / 2, np.pi / 2], atol=1e-15)
 
 
 def test_torque_bounded_and_continuous_through_gimbal_lock(gimbal):
@@ -255,8 +253,7 @@ def test_torque_bounded_and_continuous_through_gimbal_lock(gimbal):
     p, m = gimbal
     ctrl = controller_function(m)
     rt = runtime_vector(p)
-    q2s = singular_q2(m)
-    assert abs(float(m.det_J3w([0, q2s, 0]))) < 1e-12
+    q2s = m.chain.lock_q2()[1]
     rng = np.random.default_rng(SEED)
     r0 = n(kin.r_I0_euler(*p.scenario.handle_attitude))
     dq, w0, dw0 = rng.normal(size=3) * 0.2, rng.normal(size=3) * 0.2, rng.normal(size=3)

@@ -200,3 +200,38 @@ def test_mekf_and_whole_step_match_reference(c, gimbal):
     assert err[1] / np.abs(want_t[:, 1]).max() < tol
     assert err[0] <= err[1] + 1e-12
     assert params.kinematics.origins.any()        # the offsets' terms were exercised
+
+
+def test_c_torque_through_gimbal_lock(c, gimbal):
+    """gimbal_ctrl_step swept through this gimbal's own singular q2 (det J3w = 0): finite,
+    within tau_max, continuous, SINGULAR where |det J3w| < cos 80 deg (away from the threshold's
+    rounding band)."""
+    real, ffi, lib = c
+    _, params, model, _ = gimbal
+    p = ffi.new("gimbal_params*")
+    lib.gimbal_params_default(p)
+    inp, out = ffi.new("gimbal_ctrl_input*"), ffi.new("gimbal_ctrl_output*")
+    q2s = model.chain.lock_q2()[1]
+    r0 = kin.numeric(kin.r_I0_euler(*params.scenario.handle_attitude))
+    q1, q3 = params.scenario.joints[0], params.scenario.joints[2]
+    r3d = kin.numeric(kin.quat_mul(kin.numeric(model.fc([q1, q2s, q3], r0)),
+                                   kin.quat_abg(0.01, -0.01, 0.02)))
+    fixed = dict(dq=[0.05, -0.1, 0.08], r0=r0, acc0=kin.numeric(kin.quat_rotmat(r0)).T @
+                 [0, 0, params.gravity], r3d=r3d, omega3d=[0, 0, 0], omega0=[0.1, 0, -0.1],
+                 domega0=[0.5, -0.5, 0.2])
+    for k, v in fixed.items():
+        getattr(inp, k)[0:len(v)] = [float(x) for x in v]
+    taus = []
+    for a in np.linspace(q2s - 0.3, q2s + 0.3, 601):
+        q = np.array([q1, a, q3])
+        inp.q[0:3] = list(q)
+        inp.omega3[0:3] = list(kin.numeric(model.chain.omega3_I3(q, fixed["dq"], fixed["omega0"])))
+        status = lib.gimbal_ctrl_step(p, inp, out)
+        taus.append(list(out.tau))
+        d2 = float(model.det_J3w(np.array(list(inp.q)))) ** 2
+        if abs(d2 - np.cos(np.radians(80)) ** 2) > 1e-5:
+            assert bool(status & lib.GIMBAL_STATUS_SINGULAR) == (d2 < np.cos(np.radians(80)) ** 2)
+        assert status & ~(lib.GIMBAL_STATUS_SINGULAR | lib.GIMBAL_STATUS_SATURATED) == 0
+    taus = np.array(taus)
+    assert np.all(np.isfinite(taus)) and np.all(np.abs(taus) <= params.tau_max * (1 + 1e-6))
+    assert np.all(np.abs(np.diff(taus, axis=0)).max(axis=0) < 0.02 * params.tau_max)

@@ -37,8 +37,8 @@ def ctrl_case(model, rng, kind: str = "random", rng_base=None):
     acc0 = kin.numeric(kin.quat_rotmat(r0)).T @ ([0, 0, 9.81] + rng.normal(size=3) * 5)
     w3, w3d = rng.normal(size=3), rng.normal(size=3)
     dist = 0.02
-    if kind == "singular":
-        q[1] = np.pi / 2 * rng.choice([-1, 1]) + rng.uniform(-0.05, 0.05)
+    if kind == "singular":                  # near this gimbal's lock (the paper's: +-pi/2)
+        q[1] = rng.choice(model.chain.lock_q2()) + rng.uniform(-0.05, 0.05)
     elif kind == "zero_rates":
         dq[:], w3[:], w3d[:] = 0, 0, 0
     elif kind == "large_rates":

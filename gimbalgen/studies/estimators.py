@@ -6,13 +6,14 @@ import numpy as np
 
 from .. import abi
 from .. import kinematics as kin
+from ..mekf import estimator_vector, mekf_functions
 from ..model import GimbalModel
 from ..scenario import Scenario
 from ..sensors import SensorSim, sample_many
 from ..sil import EstRun, run_closed_loop_mekf, run_mekf_offline
 from .metrics import ANGLES, estimator_errors, summarise_camera
 
-__all__ = ["bandwidth_gains", "mahony", "simulate_estimators", "monte_carlo_estimators",
+__all__ = ["bandwidth_gains", "mahony", "calibrated", "simulate_estimators", "monte_carlo_estimators",
            "offline_monte_carlo", "offline_comparison"]
 
 
@@ -24,7 +25,8 @@ def bandwidth_gains(f_hz: float, zeta: float = 0.8) -> tuple[np.ndarray, np.ndar
 
 def mahony(sensors: np.ndarray, Ts: float, g: float, kp: float = 0.5, ki: float = 0.05,
            gate: float = 0.1) -> np.ndarray:
-    """Mahony's complementary filter on IMU0 alone, as in the usual open-source gimbal firmware:
+    """Mahony's complementary filter on IMU0 alone (calibrated samples: frame-0 axes), as in the
+    usual open-source gimbal firmware:
     proportional-integral correction of the gyro by the accelerometer's gravity direction,
     applied only while | |f| - g | < gate g. Initialised like the MEKF (tilt from the first
     sample, yaw zero). Returns r_I^0 per sample."""
@@ -49,6 +51,13 @@ def mahony(sensors: np.ndarray, Ts: float, g: float, kp: float = 0.5, ki: float 
     return out
 
 
+def calibrated(model: GimbalModel, sensors: np.ndarray) -> np.ndarray:
+    """Raw samples (rows of gimbal_sensors' reals) as the estimator's kernels see them: the IMU
+    mountings and the encoders' zero and direction applied (the mekf_calibrate graph)."""
+    f = mekf_functions(model)["mekf_calibrate"]
+    return np.array(f.map(len(sensors))(sensors.T, estimator_vector(model.params))).T
+
+
 def simulate_estimators(model: GimbalModel, scenario: Scenario, real: str = "float",
                         seed: int | None = None, bandwidth_hz: float | None = None,
                         rotational_ff: float | None = None) -> dict:
@@ -60,7 +69,8 @@ def simulate_estimators(model: GimbalModel, scenario: Scenario, real: str = "flo
     run = run_closed_loop_mekf(model, scenario, real, seed=seed, gains=gains,
                                rot_ff=rotational_ff)
     r_imu0 = run_mekf_offline(model, run.sensors, abi.valid_mask(abi.IMU0_ONLY), real)
-    r_mah = mahony(run.sensors, model.params.controller.Ts, model.params.gravity)
+    r_mah = mahony(calibrated(model, run.sensors), model.params.controller.Ts,
+                   model.params.gravity)
     est = {"mekf": estimator_errors(run.t, run.r0_true, run.r0_est),
            "mekf_imu0_only": estimator_errors(run.t, run.r0_true, r_imu0),
            "mahony_imu0": estimator_errors(run.t, run.r0_true, r_mah)}
