@@ -1033,6 +1033,7 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
   int plausible = !w->tainted; /* ordinary parameters so far and now, a good set-point */
   int ordinary, broke = 0;
   const real *q_used;
+  real q_cal[3];
   sprintf(where, "episode %lu tick %lu", e, t);
   unit_failed = 0;
   world_step(w);
@@ -1107,7 +1108,9 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
     if (!accepted[i]) rej |= f->reject;
   }
   coast = !accepted[idx_omega0] && (!accepted[idx_omega3] || !accepted[idx_q]);
-  q_used = accepted[idx_q] ? in.q : before.q_prev;
+  /* the sample calibrated as the kernel does it, in the same precision: direction (reading - zero) */
+  for (j = 0; j < 3; ++j) q_cal[j] = p.encoder_direction[j] * (in.q[j] - p.encoder_zero[j]);
+  q_used = accepted[idx_q] ? q_cal : before.q_prev;
   broken = check_params(&p);
   /* a "broken" finite-only field may hold a valid but extreme value: the state may go wild */
   if (broke && (use_mekf ? !(broken & 2) : !broken)) w->tainted = 1;
@@ -1151,7 +1154,7 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
         note(estimate_nonfinite);
       }
       CHECK(q_used_is_sample_or_held, o.q[0] == q_used[0] && o.q[1] == q_used[1] && o.q[2] == q_used[2],
-            "out->q is neither the encoder sample nor the last one held");
+            "out->q is neither the calibrated encoder sample nor the last one held");
       DETAIL("out->q %a %a %a, expected (%s) %a %a %a", (double)o.q[0], (double)o.q[1],
              (double)o.q[2], accepted[idx_q] ? "the sample" : "held", (double)q_used[0],
              (double)q_used[1], (double)q_used[2]);
