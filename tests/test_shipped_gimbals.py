@@ -221,17 +221,25 @@ def test_c_torque_through_gimbal_lock(c, gimbal):
                  domega0=[0.5, -0.5, 0.2])
     for k, v in fixed.items():
         getattr(inp, k)[0:len(v)] = [float(x) for x in v]
-    taus = []
-    for a in np.linspace(q2s - 0.3, q2s + 0.3, 601):
-        q = np.array([q1, a, q3])
-        inp.q[0:3] = list(q)
-        inp.omega3[0:3] = list(kin.numeric(model.chain.omega3_I3(q, fixed["dq"], fixed["omega0"])))
-        status = lib.gimbal_ctrl_step(p, inp, out)
-        taus.append(list(out.tau))
-        d2 = float(model.det_J3w(np.array(list(inp.q)))) ** 2
-        if abs(d2 - np.cos(np.radians(80)) ** 2) > 1e-5:
-            assert bool(status & lib.GIMBAL_STATUS_SINGULAR) == (d2 < np.cos(np.radians(80)) ** 2)
-        assert status & ~(lib.GIMBAL_STATUS_SINGULAR | lib.GIMBAL_STATUS_SATURATED) == 0
-    taus = np.array(taus)
-    assert np.all(np.isfinite(taus)) and np.all(np.abs(taus) <= params.tau_max * (1 + 1e-6))
-    assert np.all(np.abs(np.diff(taus, axis=0)).max(axis=0) < 0.02 * params.tau_max)
+    def sweep(n):
+        taus = []
+        for a in np.linspace(q2s - 0.3, q2s + 0.3, n):
+            q = np.array([q1, a, q3])
+            inp.q[0:3] = list(q)
+            inp.omega3[0:3] = list(kin.numeric(model.chain.omega3_I3(q, fixed["dq"],
+                                                                     fixed["omega0"])))
+            status = lib.gimbal_ctrl_step(p, inp, out)
+            taus.append(list(out.tau))
+            d2 = float(model.det_J3w(np.array(list(inp.q)))) ** 2
+            if abs(d2 - np.cos(np.radians(80)) ** 2) > 1e-5:
+                assert bool(status & lib.GIMBAL_STATUS_SINGULAR) == (
+                    d2 < np.cos(np.radians(80)) ** 2)
+            assert status & ~(lib.GIMBAL_STATUS_SINGULAR | lib.GIMBAL_STATUS_SATURATED) == 0
+        taus = np.array(taus)
+        assert np.all(np.isfinite(taus))
+        assert np.all(np.abs(taus) <= params.tau_max * (1 + 1e-6))
+        return np.abs(np.diff(taus, axis=0)).max()
+    # continuous: the largest step between neighbours halves with the sweep's step (a jump
+    # would not shrink)
+    coarse, fine = sweep(601), sweep(1201)
+    assert fine < 0.6 * coarse + 1e-6, (coarse, fine)
