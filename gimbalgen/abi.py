@@ -18,10 +18,10 @@ __all__ = ["ABI_VERSION", "UNIT_TOL", "Q_RANGE", "Field", "Struct", "Flag", "STR
            "PARAMS", "CTRL_INPUT", "CTRL_OUTPUT", "SENSORS", "SETPOINT", "MEKF_OUTPUT", "STATE",
            "STATUS_FLAGS", "VALID_FLAGS", "MEKF_FLAGS", "PARAMS_FLAGS", "CHECKS", "check_bounds", "FLAG_GROUPS", "FlagGroup", "flag", "valid_mask",
            "SENSOR_RANGE", "IMU0_ONLY", "ALL_SENSORS", "C_TYPES", "Function", "FUNCTIONS",
-           "N_ERR", "N_P", "ROTATION_TOL"]
+           "N_ERR", "N_P", "ROTATION_TOL", "STATE_CHECKED"]
 
 # Bumped whenever the C API or the layout of a struct changes (firmware_c checks it).
-ABI_VERSION = 7
+ABI_VERSION = 8
 
 # Quaternion inputs whose squared norm is outside (1 -+ UNIT_TOL)^2 are rejected.
 UNIT_TOL = 1e-2
@@ -341,6 +341,9 @@ STATE = Struct("gimbal_state", "Everything that persists between ticks (caller-o
     R("phase", 1, "", "tick within the update window (0 .. WINDOW-1)"),
     R("own_gyro", 1, "", "IMU0 gyro's weight in the propagation: 1/2 with IMU3's, 1 alone, "
       "0 fallback"),
+    R("motion", 1, "m^2", "operator-motion part of the position bound's variance"),
+    # the window's sums, their snapshots and the pending Joseph update: each is rewritten within
+    # a window, so a non-finite entry there is flushed or reaches the checked fields above
     R("gz", 3, "rad/s", "window sum of IMU3-gyro residuals"),
     R("gR", 9, "", "window sum of mean R_3^0 (row-major)"),
     R("gn", 1, "", "window count of IMU3-gyro samples"),
@@ -353,12 +356,15 @@ STATE = Struct("gimbal_state", "Everything that persists between ticks (caller-o
     R("fa_w", 3, "m/s^2", "snapshot of fa, kept in the current frame 0"),
     R("fn_w", 1, "", "snapshot of fn"),
     R("fw_w", 1, "rad^2/s^2", "snapshot of fw"),
-    R("motion", 1, "m^2", "operator-motion part of the position bound's variance"),
     R("jK", 3 * N_ERR, "", "gain of the block being applied (row-major 15x3)"),
     R("jU", 3 * N_ERR, "", "P H^T of that block (row-major 15x3)"),
     R("jS", 9, "", "its innovation covariance S (row-major 3x3)"),
 ), estimator=True)
 del R
+
+# gimbal_state's leading real entries checked for finiteness after every tick (r0 .. motion:
+# everything that persists from window to window); a non-finite one re-initialises (REINIT)
+STATE_CHECKED = STATE.offset("motion") + 1
 
 STRUCTS = (PARAMS, CTRL_INPUT, CTRL_OUTPUT, SENSORS, SETPOINT, MEKF_OUTPUT, STATE)
 

@@ -5,7 +5,7 @@
 
 #include <math.h>
 
-#if GIMBALGEN_ABI_VERSION != 7
+#if GIMBALGEN_ABI_VERSION != 8
 #error "gimbal.h and gimbal.c come from different gimbalgen generations"
 #endif
 
@@ -3763,6 +3763,7 @@ static void gimbal_mekf_init_kernel(gimbal_state *s, const gimbal_real sens[15],
   s->prev_ok = w0;
   s->phase = w0;
   s->own_gyro = w3;
+  s->motion = w0;
   s->gz[0] = w0;
   s->gz[1] = w0;
   s->gz[2] = w0;
@@ -3799,7 +3800,6 @@ static void gimbal_mekf_init_kernel(gimbal_state *s, const gimbal_real sens[15],
   s->fa_w[2] = w0;
   s->fn_w = w0;
   s->fw_w = w0;
-  s->motion = w0;
   s->jK[0] = w0;
   s->jK[1] = w0;
   s->jK[2] = w0;
@@ -8179,12 +8179,12 @@ static GIMBAL_NOINLINE void gimbal_mekf_acc_kernel(gimbal_state *s, const gimbal
   w44 = (w7 != 0.0) ? w44 : 0.0;
   w52 = w52 + w44;
   s->pos[2] = w52;
-  s->fn_w = w5;
   w18 = (w7 != 0.0) ? w18 : 0.0;
-  w22 = (w7 == 0.0) ? 1.0 : 0.0;
-  w22 = (w22 != 0.0) ? w21 : 0.0;
-  w18 = w18 + w22;
+  w52 = (w7 == 0.0) ? 1.0 : 0.0;
+  w52 = (w52 != 0.0) ? w21 : 0.0;
+  w18 = w18 + w52;
   s->motion = w18;
+  s->fn_w = w5;
   w35 = (w7 != 0.0) ? w35 : 0.0;
   s->jK[0] = w35;
   w46 = (w7 != 0.0) ? w46 : 0.0;
@@ -13651,15 +13651,15 @@ static uint32_t sanitize(const gimbal_params *p, const gimbal_sensors *in,
   return rejected;
 }
 
-/* 1 if the state's r0, rot_c, rot_v, b0, b3, vel, pos, trk_w, trk_dw, P are all finite: a NaN or an
- * inf makes their sum s non-finite, and then s - s is NaN (cheaper than a classification per
- * entry). Entries so large that the sum overflows (beyond 1e36 in float) count as non-finite too:
- * no estimate is that large. */
+/* 1 if the state's r0 .. motion (everything that persists from window to window) are all finite: a
+ * NaN or an inf makes their sum s non-finite, and then s - s is NaN (cheaper than a classification
+ * per entry). Entries so large that the sum overflows (beyond 1e36 in float) count as non-finite
+ * too: no estimate is that large. */
 static int state_finite(const gimbal_state *s) {
   const gimbal_real *x = s->r0;
   gimbal_real acc = 0.0;
   size_t i;
-  for (i = 0; i < 146; ++i) acc += x[i];
+  for (i = 0; i < 186; ++i) acc += x[i];
   return acc - acc == 0.0;
 }
 
@@ -13675,7 +13675,9 @@ uint32_t gimbal_state_init(gimbal_state *s, const gimbal_params *p, const gimbal
 static uint32_t mekf_schedule(gimbal_state *s, const gimbal_params *p,
                               const gimbal_real sens[15], const gimbal_real flags[5]) {
   uint32_t status = 0;
-  switch ((int)s->phase) {
+  const gimbal_real phase = s->phase;
+  /* a corrupted (NaN, huge) phase runs no kernel: (int) of it would be undefined behaviour */
+  if (phase >= 1.0 && phase <= 7.0) switch ((int)phase) {
     case 1: gimbal_mekf_cov_kernel(s, p); break;
     case 2: gimbal_mekf_gyro_kernel(s, p); break;
     case 3: gimbal_mekf_joseph_a_kernel(s, p); break;

@@ -8,7 +8,7 @@
 #include <stdint.h>
 
 /* Bumped whenever this API or a struct layout changes; firmware checks it. */
-#define GIMBALGEN_ABI_VERSION 7
+#define GIMBALGEN_ABI_VERSION 8
 #define GIMBALGEN_REAL_IS_DOUBLE 1
 
 #ifdef __cplusplus
@@ -169,6 +169,7 @@ typedef struct {
   gimbal_real prev_ok;        /* 1 when the *_prev gyro terms are valid */
   gimbal_real phase;          /* tick within the update window (0 .. WINDOW-1) */
   gimbal_real own_gyro;       /* IMU0 gyro's weight in the propagation: 1/2 with IMU3's, 1 alone, 0 fallback */
+  gimbal_real motion;         /* operator-motion part of the position bound's variance [m^2] */
   gimbal_real gz[3];          /* window sum of IMU3-gyro residuals [rad/s] */
   gimbal_real gR[9];          /* window sum of mean R_3^0 (row-major) */
   gimbal_real gn;             /* window count of IMU3-gyro samples */
@@ -181,7 +182,6 @@ typedef struct {
   gimbal_real fa_w[3];        /* snapshot of fa, kept in the current frame 0 [m/s^2] */
   gimbal_real fn_w;           /* snapshot of fn */
   gimbal_real fw_w;           /* snapshot of fw [rad^2/s^2] */
-  gimbal_real motion;         /* operator-motion part of the position bound's variance [m^2] */
   gimbal_real jK[45];         /* gain of the block being applied (row-major 15x3) */
   gimbal_real jU[45];         /* P H^T of that block (row-major 15x3) */
   gimbal_real jS[9];          /* its innovation covariance S (row-major 3x3) */

@@ -186,11 +186,14 @@ def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
                    vals=[literal(v, prec) for v in spec.defaults[f.name]])
               for f in abi.PARAMS.real_fields()]
     # entries of gimbal_state checked for finiteness: r0 .. P, contiguous at its start
-    check = abi.STATE.real_fields()[:[f.name for f in abi.STATE.real_fields()].index("P") + 1]
+    names = [f.name for f in abi.STATE.real_fields()]
+    check = abi.STATE.real_fields()[:names.index("motion") + 1]
+    assert sum(f.length for f in check) == abi.STATE_CHECKED
     sensors, reject_bit0 = _sensor_ctx(prec)
     unit_lo, unit_hi = (1 - abi.UNIT_TOL) ** 2, (1 + abi.UNIT_TOL) ** 2
     ctx = dict(real=real, fsuffix=prec.suffix, abi_version=spec.abi_version,
                has_estimator=spec.has_estimator, schedule=spec.schedule,
+               last_phase=literal(float(max(spec.schedule, default=0)), prec),
                structs={s.name: _struct_ctx(s) for s in abi.STRUCTS},
                flag_groups=_flag_groups(),
                functions={f.name: dict(doc=_comment(f.doc), prototype=_prototype(f))
@@ -210,7 +213,8 @@ def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
                use={n: i for i, n in enumerate(abi.ALL_SENSORS)},
                n_check=sum(f.length for f in check),
                state_finite_doc=_comment(
-                   f"1 if the state's {', '.join(f.name for f in check)} are all finite: a NaN "
+                   f"1 if the state's {check[0].name} .. {check[-1].name} (everything that "
+                   "persists from window to window) are all finite: a NaN "
                    "or an inf makes their sum s non-finite, and then s - s is NaN (cheaper than "
                    "a classification per entry). Entries so large that the sum overflows "
                    "(beyond 1e36 in float) count as non-finite too: no estimate is that large."),

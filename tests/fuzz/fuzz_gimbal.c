@@ -988,8 +988,18 @@ static void check_state_after(const gimbal_state *s, const gimbal_params *p, con
                               uint32_t status, int fault, int ordinary) {
   const int reinit = (status & GIMBAL_MEKF_REINIT) != 0u;
   real r0[4];
-  if (fault)
-    CHECK(reinit_after_injected_fault, reinit, "a non-finite state (fault injected) without REINIT");
+  /* a fault in a field the tick rewrites before reading it vanishes: then the whole state is
+   * finite again, propagated, not re-initialised (a re-initialisation must say so) */
+  if (fault) {
+    int ok = reinit;
+    if (!ok) {
+      gimbal_state fresh;
+      prefill(&fresh, 0x3C, sizeof fresh);
+      (void)gimbal_state_init(&fresh, p, in);
+      ok = state_all_finite(s, FZ_N_REALS_STATE) && memcmp(&fresh, s, sizeof fresh) != 0;
+    }
+    CHECK(reinit_after_injected_fault, ok, "a non-finite state (fault injected) without REINIT");
+  }
   if (reinit) {
     gimbal_state ref;
     prefill(&ref, 0x3C, sizeof ref);
