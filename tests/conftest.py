@@ -2,6 +2,8 @@ import numpy as np
 import pytest
 
 from gimbalgen import GimbalModel, load_params
+from gimbalgen import kinematics as kin
+from tests.reference import newton_euler as ne
 
 
 @pytest.fixture(scope="session")
@@ -22,6 +24,31 @@ def rng():
 def random_quat(rng):
     r = rng.normal(size=4)
     return r / np.linalg.norm(r)
+
+
+def quat_derivatives(r0, w, dw):
+    """dr0, ddr0 of the base attitude r0 turning at the body rate w with its rate dw."""
+    dr0 = kin.numeric(kin.quat_rate(r0, w))
+    ddr0 = kin.numeric(0.5 * kin.quat_mul(dr0, kin.quat_vec(w))
+                       + 0.5 * kin.quat_mul(r0, kin.quat_vec(dw)))
+    return dr0, ddr0
+
+
+def base_motion(rng):
+    """A random base motion as inverse_dynamics takes it: r0, dr0, ddr0, dp, ddp."""
+    r0 = random_quat(rng)
+    dr0, ddr0 = quat_derivatives(r0, rng.normal(size=3) * 3, rng.normal(size=3) * 20)
+    return r0, dr0, ddr0, rng.normal(size=3), rng.normal(size=3) * 5
+
+
+def ref_dict(p):
+    """The independent reference's description of a gimbal (read from Params, not from the
+    derivation)."""
+    b = [p.p1, p.p2, p.p3, p.camera]
+    return ne.make_params([x.mass for x in b], [x.com for x in b], [x.inertia for x in b],
+                          p.gravity, p.friction.viscous, p.friction.coulomb,
+                          p.friction.tanh_shape, axes=p.kinematics.axes,
+                          origins=p.kinematics.origins)
 
 
 def require_tool(name: str) -> str:

@@ -16,7 +16,7 @@ from gimbalgen.params import Body, Encoders, Friction, Kinematics, default_param
 from gimbalgen.scenario import get_scenario
 from gimbalgen.sensors import in_sensor_axes, split_truth, truth_expressions
 from gimbalgen.sim import simulate_free
-from tests.conftest import random_quat
+from tests.conftest import base_motion, quat_derivatives, random_quat, ref_dict
 from tests.reference import newton_euler as ne
 
 SHIPPED = sorted(p.stem for p in default_params_path().parent.glob("*.toml"))
@@ -31,15 +31,6 @@ def n(x):
 def gimbal(request):
     p = load_params(default_params_path().with_name(request.param + ".toml"))
     return p, GimbalModel(p)
-
-
-def ref_dict(p):
-    """The reference's description of a gimbal (read from Params, not from the derivation)."""
-    b = [p.p1, p.p2, p.p3, p.camera]
-    return ne.make_params([x.mass for x in b], [x.com for x in b], [x.inertia for x in b],
-                          p.gravity, p.friction.viscous, p.friction.coulomb,
-                          p.friction.tanh_shape, axes=p.kinematics.axes,
-                          origins=p.kinematics.origins)
 
 
 def params_of_reference(ref, base):
@@ -60,15 +51,6 @@ def random_gimbals(k):
         ref = ne.random_gimbal(rng)
         out.append((ref, params_of_reference(ref, base)))
     return out
-
-
-def base_motion(rng):
-    """r0 with dr0, ddr0 of a random rate and angular acceleration, dp, ddp."""
-    r0 = random_quat(rng)
-    w, dw = rng.normal(size=3) * 3, rng.normal(size=3) * 20
-    dr0 = n(kin.quat_rate(r0, w))
-    ddr0 = n(0.5 * kin.quat_mul(dr0, kin.quat_vec(w)) + 0.5 * kin.quat_mul(r0, kin.quat_vec(dw)))
-    return r0, dr0, ddr0, rng.normal(size=3), rng.normal(size=3) * 5
 
 
 def J3w(model, q):
@@ -200,9 +182,7 @@ def test_rotational_feedforward_with_offsets_is_the_inverse_dynamics(k):
         np.testing.assert_allclose(n(m.ddq_hold(q, dq, w0, dw0)), ddq,
                                    atol=1e-6 * max(1, np.abs(ddq).max()))
         r0 = random_quat(rng)
-        dr0 = n(kin.quat_rate(r0, w0))
-        ddr0 = n(0.5 * kin.quat_mul(dr0, kin.quat_vec(w0))
-                 + 0.5 * kin.quat_mul(r0, kin.quat_vec(dw0)))
+        dr0, ddr0 = quat_derivatives(r0, w0, dw0)
         z = np.zeros(3)
         want = ne.inverse_dynamics_rne(ref0, q, dq, ddq, r0, dr0, ddr0, z, z, friction=False)
         got = n(m.tau_rot(q, dq, w0, dw0))
@@ -291,9 +271,7 @@ def test_simulated_sensors_equal_the_reference_kinematics(gimbal):
         tr = split_truth(n(f(np.r_[q, dq, 1, 0, 0, 0], tk, tau_k)))
         r0, w0, dw0, pos, dp, ddp = (n(v) for v in sc.base(tk))
         ddq = n(m.forward_dynamics(q, dq, tau_k, r0, w0, dw0, dp, ddp))
-        dr0 = n(kin.quat_rate(r0, w0))
-        ddr0 = n(0.5 * kin.quat_mul(dr0, kin.quat_vec(w0))
-                 + 0.5 * kin.quat_mul(r0, kin.quat_vec(dw0)))
+        dr0, ddr0 = quat_derivatives(r0, w0, dw0)
         w3, f3 = ne.imu_kinematics(ref, q, dq, ddq, r0, dr0, ddr0, pos, dp, ddp,
                                    p.sensors.imu3_position)
         np.testing.assert_allclose(tr["omega3"], w3, atol=1e-12)

@@ -7,7 +7,7 @@ from gimbalgen import GimbalModel, kinematics as kin
 from gimbalgen.model import FUNCTIONS, N_CAMERA, N_FRICTION
 from gimbalgen.params import Body
 from gimbalgen.sim import simulate_free
-from tests.conftest import random_quat
+from tests.conftest import base_motion, random_quat, ref_dict
 from tests.reference import newton_euler as ne
 
 
@@ -83,32 +83,16 @@ def _random_params(params, rng):
                           p3=body(rng.uniform(0.1, 0.5)), camera=body(rng.uniform(0.5, 3)))
 
 
-def _ref_dict(p):
-    b = [p.p1, p.p2, p.p3, p.camera]
-    return ne.make_params([x.mass for x in b], [x.com for x in b], [x.inertia for x in b],
-                          p.gravity, p.friction.viscous, p.friction.coulomb,
-                          p.friction.tanh_shape)
-
-
-def _random_base_motion(rng):
-    r0 = random_quat(rng)
-    w, dw = rng.normal(size=3) * 3, rng.normal(size=3) * 20
-    dr0 = n(kin.quat_rate(r0, w))
-    # ddr0 consistent with omega0 = w and domega0 = dw
-    ddr0 = n(0.5 * kin.quat_mul(dr0, kin.quat_vec(w)) + 0.5 * kin.quat_mul(r0, kin.quat_vec(dw)))
-    return r0, dr0, ddr0, rng.normal(size=3), rng.normal(size=3) * 5
-
-
 @pytest.mark.parametrize("which", ["packaged", "random"])
 def test_inverse_dynamics_equals_newton_euler(params, which, rng):
     p = params if which == "packaged" else _random_params(params, rng)
     m = GimbalModel(p)
-    ref = _ref_dict(p)
+    ref = ref_dict(p)
     worst = 0.0
     for _ in range(200):
         q = rng.uniform(-np.pi, np.pi, 3)
         dq, ddq = rng.normal(size=3) * 3, rng.normal(size=3) * 30
-        base = _random_base_motion(rng)
+        base = base_motion(rng)
         tau = m.inverse_dynamics(q, dq, ddq, *base)
         tau_ref = ne.inverse_dynamics_rne(ref, q, dq, ddq, *base)
         worst = max(worst, np.abs(tau - tau_ref).max() / max(1.0, np.abs(tau_ref).max()))
@@ -116,7 +100,7 @@ def test_inverse_dynamics_equals_newton_euler(params, which, rng):
 
 
 def test_mass_matrix_equals_newton_euler(model, params, rng):
-    ref = _ref_dict(params)
+    ref = ref_dict(params)
     for _ in range(50):
         q = rng.uniform(-np.pi, np.pi, 3)
         np.testing.assert_allclose(n(model.D(q)), ne.mass_matrix_rne(ref, q), atol=1e-14)
@@ -125,7 +109,7 @@ def test_mass_matrix_equals_newton_euler(model, params, rng):
 def test_forward_dynamics_inverts_inverse_dynamics(model, rng):
     for _ in range(50):
         q, dq, tau = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
-        r0, dr0, ddr0, dp, ddp = _random_base_motion(rng)
+        r0, dr0, ddr0, dp, ddp = base_motion(rng)
         w = n(kin.omega_from_quat_rate(r0, dr0))
         dw = n(kin.domega_from_quat_rate(r0, dr0, ddr0))
         ddq = n(model.forward_dynamics(q, dq, tau, r0, w, dw, dp, ddp))
@@ -134,7 +118,7 @@ def test_forward_dynamics_inverts_inverse_dynamics(model, rng):
 
 
 def test_g_is_gradient_of_potential_and_Et_identity(model, params, rng):
-    ref = _ref_dict(params)
+    ref = ref_dict(params)
     for _ in range(20):
         q, r0 = rng.normal(size=3), random_quat(rng)
         z = np.zeros(3)

@@ -2,6 +2,8 @@
 on IMU0 alone and against Mahony's complementary filter, on one power-up or many (sensor seeds)."""
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from .. import abi
@@ -54,8 +56,14 @@ def mahony(sensors: np.ndarray, Ts: float, g: float, kp: float = 0.5, ki: float 
 def calibrated(model: GimbalModel, sensors: np.ndarray) -> np.ndarray:
     """Raw samples (rows of gimbal_sensors' reals) as the estimator's kernels see them: the IMU
     mountings and the encoders' zero and direction applied (the mekf_calibrate graph)."""
-    f = mekf_functions(model)["mekf_calibrate"]
+    f = _calibrate_function(model)
     return np.array(f.map(len(sensors))(sensors.T, estimator_vector(model.params))).T
+
+
+@functools.lru_cache(maxsize=4)
+def _calibrate_function(model: GimbalModel):
+    """The model's mekf_calibrate graph, built once per model (per power-up it is the same)."""
+    return mekf_functions(model)["mekf_calibrate"]
 
 
 def simulate_estimators(model: GimbalModel, scenario: Scenario, real: str = "float",
