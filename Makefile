@@ -49,6 +49,7 @@ run: install
 	  $(BIN)/gimbalgen simulate --params gimbalgen/data/$$g.toml --estimator mekf --seeds 8 \
 	    --no-plots --out $(OUT)/$$g || exit 1; done
 	$(BIN)/gimbalgen bench --out $(OUT)/bench.json
+	$(BIN)/python -m gimbalgen.studies.faults --out out/faults/report.md
 	$(MAKE) -s hil
 	$(MAKE) -s fuzz
 	@mkdir -p out/kills
@@ -65,6 +66,7 @@ run: install
 	  --run "Underslung drone gimbal, 2.4 kg camera, its own shot, everything real (simulate --params gimbalgen/data/underslung.toml --estimator mekf --seeds 8)=$(OUT)/underslung" \
 	  --bench $(OUT)/bench.json \
 	  --text "The firmware on an emulated STM32F405 (\`make hil\`)=out/hil/report.md" \
+	  --text "Sensor faults in the closed loop (python -m gimbalgen.studies.faults)=out/faults/report.md" \
 	  --text "Sanitizer fuzzing of the generated C (\`make fuzz\`)=out/fuzz/report.md" \
 	  --text "Generation killed at random instants=out/kills/report.md"
 	@echo "report: $(OUT)/report.md; results: docs/results.md"

@@ -18,10 +18,10 @@ __all__ = ["ABI_VERSION", "UNIT_TOL", "Q_RANGE", "Field", "Struct", "Flag", "STR
            "PARAMS", "CTRL_INPUT", "CTRL_OUTPUT", "SENSORS", "SETPOINT", "MEKF_OUTPUT", "STATE",
            "STATUS_FLAGS", "VALID_FLAGS", "MEKF_FLAGS", "PARAMS_FLAGS", "CHECKS", "check_bounds", "FLAG_GROUPS", "FlagGroup", "flag", "valid_mask",
            "SENSOR_RANGE", "IMU0_ONLY", "ALL_SENSORS", "C_TYPES", "Function", "FUNCTIONS",
-           "N_ERR", "N_P", "ROTATION_TOL", "STATE_CHECKED"]
+           "N_ERR", "N_P", "ROTATION_TOL", "STATE_CHECKED", "STATE_BOUND", "DIAG_FLAGS"]
 
 # Bumped whenever the C API or the layout of a struct changes (firmware_c checks it).
-ABI_VERSION = 8
+ABI_VERSION = 9
 
 # Quaternion inputs whose squared norm is outside (1 -+ UNIT_TOL)^2 are rejected.
 UNIT_TOL = 1e-2
@@ -341,7 +341,23 @@ STATE = Struct("gimbal_state", "Everything that persists between ticks (caller-o
     R("phase", 1, "", "tick within the update window (0 .. WINDOW-1)"),
     R("own_gyro", 1, "", "IMU0 gyro's weight in the propagation: 1/2 with IMU3's, 1 alone, "
       "0 fallback"),
+    R("q_held", 3, "ticks", "per encoder: ticks since its sample was last accepted (0: this "
+      "tick); dead-reckoned meanwhile"),
+    R("fault", 1, "", "the sensor the consistency monitor blames: 0 none, 1 IMU0 gyro, 2 IMU3 "
+      "gyro, 3 encoders"),
+    R("calm", 1, "ticks", "consecutive consistent ticks since the blame (released at "
+      "PARITY_RELEASE)"),
+    R("w0_ok", 3, "rad/s", "IMU0 gyro sample at the last consistent tick, frame 0"),
+    R("w3_ok", 3, "rad/s", "IMU3 gyro sample at the last consistent tick, frame 3"),
+    R("last", 4, "", "the sums of the axes of the last samples omega0, acc0, omega3, acc3 "
+      "(frozen test)"),
+    R("frozen", 4, "ticks", "per IMU sensor: consecutive samples bit-identical to the last"),
+    R("q_raw_prev", 3, "rad", "last calibrated encoder sample as read (the monitor's increment)"),
+    R("raw_ok", 1, "", "1 when last tick's gyros and encoders were all usable by the monitor"),
+    R("gate_run", 1, "windows", "consecutive accelerometer-block windows rejected by the gate"),
     R("motion", 1, "m^2", "operator-motion part of the position bound's variance"),
+    # this tick's diagnoses (DIAG_FLAGS), written by the tick kernel and the window kernel after it
+    R("diag", 1, "", "this tick's diagnoses: sum of 2^i over the DIAG_FLAGS set (i-th flag)"),
     # the window's sums, their snapshots and the pending Joseph update: each is rewritten within
     # a window, so a non-finite entry there is flushed or reaches the checked fields above
     R("gz", 3, "rad/s", "window sum of IMU3-gyro residuals"),
@@ -362,9 +378,12 @@ STATE = Struct("gimbal_state", "Everything that persists between ticks (caller-o
 ), estimator=True)
 del R
 
-# gimbal_state's leading real entries checked for finiteness after every tick (r0 .. motion:
-# everything that persists from window to window); a non-finite one re-initialises (REINIT)
-STATE_CHECKED = STATE.offset("motion") + 1
+# gimbal_state's integrity check (docs/mekf.md): every real entry, a slice of them per tick
+# (the slice of the window phase), their magnitudes summed against STATE_BOUND; a NaN, an inf
+# or an entry beyond the bound re-initialises (REINIT). No entry of a working estimator comes
+# near it (counters stop at 1e6, covariances, rates and sums are far smaller).
+STATE_CHECKED = STATE.n_reals()
+STATE_BOUND = 1.0e7
 
 STRUCTS = (PARAMS, CTRL_INPUT, CTRL_OUTPUT, SENSORS, SETPOINT, MEKF_OUTPUT, STATE)
 
@@ -397,9 +416,27 @@ MEKF_FLAGS = (
     Flag("GIMBAL_MEKF_REJECT_ACC3", 11, "IMU3 accelerometer sample rejected"),
     Flag("GIMBAL_MEKF_REJECT_Q", 12, "encoder sample rejected: last angles held"),
     Flag("GIMBAL_MEKF_COASTING", 13, "no gyro for propagation: last rate held"),
-    Flag("GIMBAL_MEKF_REINIT", 14, "the state went non-finite: re-initialised"),
+    Flag("GIMBAL_MEKF_REINIT", 14, "the state went non-finite or beyond STATE_BOUND: "
+         "re-initialised"),
     Flag("GIMBAL_STATUS_BAD_SETPOINT", 15, "set-point non-finite or non-unit: tau = 0"),
-)
+) + (DIAG_FLAGS := (
+    # the estimator's own diagnoses (docs/mekf.md, fault detection): the entries of state.diag
+    Flag("GIMBAL_MEKF_FAULT_OMEGA0", 16, "the gyro consistency monitor blames IMU0's gyro: "
+         "excluded until consistent again"),
+    Flag("GIMBAL_MEKF_FAULT_OMEGA3", 17, "the monitor blames IMU3's gyro: excluded likewise"),
+    Flag("GIMBAL_MEKF_FAULT_Q", 18, "an encoder sample off its gyro prediction, or the "
+         "monitor blames the encoders: dead-reckoned"),
+    Flag("GIMBAL_MEKF_FROZEN", 19, "an IMU sensor's samples bit-identical for FROZEN_TICKS "
+         "ticks: excluded"),
+    Flag("GIMBAL_MEKF_GATED_GYRO", 20, "the IMU3-gyro block's innovation failed the chi-square "
+         "gate: update skipped"),
+    Flag("GIMBAL_MEKF_GATED_ACC", 21, "the accelerometer block's innovation failed the gate: "
+         "update skipped"),
+    Flag("GIMBAL_MEKF_DIVERGED", 22, "the accelerometer block gated for DIVERGE_WINDOWS "
+         "windows in a row: re-initialised"),
+    Flag("GIMBAL_MEKF_COASTING_FDI", 23, "no gyro left after the exclusions above: last rate "
+         "held (COASTING: none valid to begin with)"),
+))
 # gimbal_params_check(): what is out of range (the groups of PARAMS' check_flag)
 PARAMS_FLAGS = (
     Flag("GIMBAL_PARAMS_NONFINITE", 0, "a field is NaN or inf (its group's flag is set too)"),
@@ -488,3 +525,5 @@ FUNCTIONS = (
              "The whole 1 kHz tick: estimator, then the controller on its outputs. Returns "
              "out->status.", estimator=True),
 )
+if len(DIAG_FLAGS) > 24:
+    raise ValueError("gimbal_state.diag holds DIAG_FLAGS as an integer exact in float")

@@ -30,6 +30,7 @@ corrected.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import casadi as ca
@@ -41,7 +42,7 @@ from .model import GimbalModel, solve_spd3
 from .params import Params
 
 __all__ = ["N_ERR", "N_P", "N_STATE", "N_EST", "N_SENSORS", "N_FLAGS", "WINDOW", "SCHEDULE",
-           "estimator_vector", "wrap_pi", "mekf_functions", "unpack_P", "MekfReference"]
+           "state_check_slice", "state_sane", "DIAG_NAMES", "decode_diag", "estimator_vector", "wrap_pi", "mekf_functions", "unpack_P", "MekfReference"]
 
 N_ERR, N_P = abi.N_ERR, abi.N_P
 N_STATE = abi.STATE.n_reals()
@@ -53,12 +54,32 @@ N_OUT = abi.MEKF_OUTPUT.n_reals()
 WINDOW = 10                      # ticks per update window (100 Hz updates at Ts = 1 ms)
 # window phase -> the kernel run after mekf_tick on that tick
 # Each measurement block: its gain and state correction on one tick, then the Joseph-form
-# covariance update split over two ticks (the entries of P are independent given K, U, S).
+# covariance update split over three ticks (the entries of P are independent given K, U, S).
 SCHEDULE = {1: "mekf_cov", 2: "mekf_gyro", 3: "mekf_joseph_a", 4: "mekf_joseph_b",
-            5: "mekf_acc", 6: "mekf_joseph_a", 7: "mekf_joseph_b"}
+            5: "mekf_joseph_c", 6: "mekf_acc", 7: "mekf_joseph_a", 8: "mekf_joseph_b",
+            9: "mekf_joseph_c"}
 
 TRACK_ZETA = 0.8      # damping of the angular-acceleration tracking loop
-JOSEPH_SPLIT = N_P // 2   # packed entries of P updated on the first Joseph tick
+JOSEPH_PARTS = ("mekf_joseph_a", "mekf_joseph_b", "mekf_joseph_c")   # P's packed entries in thirds
+
+
+def state_check_slice(phase: float) -> slice:
+    """The entries of gimbal_state's real vector that the integrity check sums on a tick that
+    ends at window phase ``phase``: one of WINDOW slices, so that each entry is checked once per
+    window at a tenth of the cost; all of them when the phase is not an integer of 0 ..
+    WINDOW - 1 (a corrupted phase)."""
+    n = abi.STATE_CHECKED
+    chunk = -(-n // WINDOW)
+    if not (0 <= phase <= WINDOW - 1 and phase == int(phase)):
+        return slice(0, n)
+    return slice(chunk * int(phase), min(chunk * (int(phase) + 1), n))
+
+
+def state_sane(state: np.ndarray) -> bool:
+    """The integrity check of the C (state_sane): the slice's magnitudes sum to at most
+    abi.STATE_BOUND (False for NaN and inf)."""
+    x = state[state_check_slice(float(state[abi.STATE.offset("phase")]))]
+    return bool(np.sum(np.abs(x)) <= abi.STATE_BOUND)
 
 
 def estimator_vector(params: Params) -> np.ndarray:
@@ -111,19 +132,6 @@ def _pack(P):
 
 def _rotmat_rows(R):
     return ca.vec(R.T)
-
-
-def _block_gain(P, H, R, gate, C=None):
-    """One 3-dim measurement block: U = P H^T (+ C), S = H U + R (+ C^T H^T) and the gated gain
-    K = U S^-1. C = E[dx v^T] is the correlation of the error state with the measurement noise
-    v (zero for an independent measurement); with it, the same U and S serve the Joseph form
-    below (Simon, Optimal State Estimation, sec. 7.1)."""
-    U = P @ H.T
-    S = H @ U + R
-    if C is not None:
-        U = U + C
-        S = S + H @ C + C.T @ H.T
-    return gate * solve_spd3(S, U.T).T, U, S
 
 
 def _joseph(P, K, U, S):
@@ -238,13 +246,158 @@ def _calibrate(I: _Inputs) -> ca.Function:
 
 # ---- mekf_tick (every tick) -------------------------------------------------------------------
 
-def _joints(I: _Inputs) -> dict:
-    """Encoders (held when rejected), the joint-rate differentiator, R_3^0 and J3w at q."""
-    st, sn, e, Ts, ue = I.st, I.sn, I.e, I.Ts, I.use("q")
-    q = ca.if_else(ue > 0, sn["q"], st["q_prev"])
+# ---- fault detection and isolation (every tick, before the rest; docs/mekf.md) ----------------
+
+FROZEN_TICKS = 10         # an IMU sensor whose 3 axes repeat bit for bit this many samples: frozen
+PARITY_CHI2 = 100.0       # per-tick consistency test: |e|^2 > this times 3 sigma^2 (10 sigma)
+PARITY_REL = 0.02         # and more than this fraction of |omega0| + |omega3| (scale factors)
+PARITY_RELEASE = 20       # consistent ticks that release a blamed sensor
+ENC_TOL = 2e-3            # rad: an encoder sample this far off its gyro prediction is rejected,
+ENC_GROWTH_GYRO = 0.05    # rad/s: the tolerance growing with the time dead-reckoned on the gyros
+ENC_GROWTH_HELD = 1.0     # rad/s: ... or on the held joint rate (no gyro prediction)
+DR_DET_MIN = 0.2          # |det J3w| below which the gyros give no joint-rate prediction
+HELD_MAX = 1.0e6          # cap of the q_held counters (ticks)
+CHI2_GATE_GYRO = 40.0     # chi-square (3 dof) gates of the two measurement blocks
+CHI2_GATE_ACC = 40.0
+DIVERGE_WINDOWS = 20      # accelerometer windows gated in a row that re-initialise
+_IMU_SENSORS = ("omega0", "acc0", "omega3", "acc3")
+
+
+def _solve3(A, b):
+    """A^-1 b for a 3x3 A by its adjugate (Cramer): no pivoting needed where |det A| is bounded
+    away from 0, as it is where this is used."""
+    c0, c1, c2 = A[:, 0], A[:, 1], A[:, 2]
+    det = ca.dot(c0, ca.cross(c1, c2))
+    return ca.vertcat(ca.dot(b, ca.cross(c1, c2)), ca.dot(c0, ca.cross(b, c2)),
+                      ca.dot(c0, ca.cross(c1, b))) / det
+
+
+DIAG_NAMES = tuple(f.name.removeprefix("GIMBAL_MEKF_").lower() for f in abi.DIAG_FLAGS)
+
+
+def _diag(base, **entries) -> ca.SX:
+    """gimbal_state.diag: ``base`` plus 2^i for each named diagnosis (DIAG_NAMES, the i-th of
+    abi.DIAG_FLAGS) that is 1 (each entry 0/1; a diagnosis is set by one kernel of a tick)."""
+    unknown = set(entries) - set(DIAG_NAMES)
+    if unknown:
+        raise KeyError(f"no diagnosis {sorted(unknown)}")
+    return base + sum(float(2 ** DIAG_NAMES.index(n)) * v for n, v in entries.items())
+
+
+def decode_diag(code: float) -> tuple[str, ...]:
+    """The names of the diagnoses set in a gimbal_state.diag value."""
+    c = int(code)
+    return tuple(n for i, n in enumerate(DIAG_NAMES) if (c >> i) & 1)
+
+
+def _frozen(I: _Inputs, raw: dict):
+    """Per IMU sensor: frozen (1/0), the count of repeats, the sum of the sample's axes. A
+    sample repeats when the sum of its axes does (a live sensor's sums do not repeat
+    FROZEN_TICKS times in a row either: one comparison instead of three)."""
+    st, sn = I.st, I.sn
+    sums = [ca.sum1(sn[n]) for n in _IMU_SENSORS]
+    frozen, count = {}, []
+    for k, n in enumerate(_IMU_SENSORS):
+        c = (st["frozen"][k] + 1) * (raw[n] * (sums[k] == st["last"][k]))
+        count.append(ca.fmin(c, FROZEN_TICKS))
+        frozen[n] = c >= FROZEN_TICKS - 1
+    return frozen, count, sums
+
+
+def _fdi(I: _Inputs) -> dict:
+    """The sample's faults, from the redundancy of eq. (9): omega3 = R_3^0 omega0 + J3w dq.
+
+    * frozen: an IMU sensor whose three axes repeat bit for bit for FROZEN_TICKS samples (noise
+      makes that practically impossible for a live sensor) is excluded while it repeats;
+    * the consistency monitor: the per-tick parity residual
+      e = mean(omega3 - R_3^0 omega0) - J3w dq_inc / Ts - (b3 - R_3^0 b0) over the tick, from the
+      samples as read (previous tick's R_3^0 and J3w: the difference is second order). Its noise
+      per axis is sigma^2 = sg2 + senc2 (the gyro block's R at one tick). When it exceeds
+      PARITY_CHI2 3 sigma^2 (plus PARITY_REL of the rates, for scale-factor errors), the sensor
+      whose sample changed most since the last consistent tick is blamed (a knock, a spike, a
+      railed or a dropped reading is a jump of the faulty sensor; a healthy pair follows the
+      true motion, which keeps the residual small) and excluded until PARITY_RELEASE
+      consistent ticks;
+    * the encoder step test: each encoder axis is predicted from the last one by the gyros'
+      joint rate J3w^-1 (omega3 - R_3^0 omega0) (the filtered rate without them), and a sample
+      more than ENC_TOL (growing while dead-reckoned) off the prediction is rejected and the
+      prediction used: a glitch, a reading stuck at 0, a frozen encoder while the joint moves.
+    Returns the effective use flags and the encoder's per-axis verdict."""
+    st, sn, e, Ts = I.st, I.sn, I.e, I.Ts
+    raw = {n: I.use(n) for n in abi.ALL_SENSORS}
+    frozen, count, sums = _frozen(I, raw)
+    live = {n: raw[n] * (1 - frozen[n]) if n in frozen else raw[n] for n in abi.ALL_SENSORS}
+    # the monitor, on the samples as read
+    R30p = ca.reshape(st["R30_prev"], 3, 3).T
+    Jp = ca.reshape(st["J_prev"], 3, 3).T
+    m_now = sn["omega3"] - R30p @ sn["omega0"]
+    dq_raw = wrap_pi(sn["q"] - st["q_raw_prev"]) * (1 / Ts)
+    ok = live["omega0"] * live["omega3"] * live["q"]
+    mon = ok * st["raw_ok"]
+    res = (m_now + st["m_prev"]) / 2 - Jp @ dq_raw - (st["b3"] - R30p @ st["b0"])
+    sg2 = e["gyro_noise"] ** 2 / Ts
+    senc2 = (e["encoder_resolution"] ** 2 / 6) / Ts ** 2
+    w2 = ca.dot(sn["omega0"], sn["omega0"]) + ca.dot(sn["omega3"], sn["omega3"])
+    thr = PARITY_CHI2 * 3 * (sg2 + senc2) + 2 * PARITY_REL ** 2 * w2
+    alarm = mon * (ca.dot(res, res) > thr)
+    d0 = sn["omega0"] - st["w0_ok"]
+    d3 = sn["omega3"] - st["w3_ok"]
+    de = Jp @ (dq_raw - st["dq"])
+    n0, n3, ne = ca.dot(d0, d0), ca.dot(d3, d3), ca.dot(de, de)
+    blame = ca.if_else(n0 >= ca.fmax(n3, ne), 1, ca.if_else(n3 >= ne, 2, 3))
+    onset = alarm * (st["fault"] == 0)
+    calm = ca.if_else(alarm > 0, 0, ca.if_else(mon > 0, ca.fmin(st["calm"] + 1, PARITY_RELEASE),
+                                                st["calm"]))
+    fault = ca.if_else(onset > 0, blame,
+                       ca.if_else(calm >= PARITY_RELEASE, 0, st["fault"]))
+    calm = ca.if_else(fault == 0, 0, calm)
+    consistent = mon * (1 - alarm)
+    ug0 = live["omega0"] * (fault != 1)
+    ug3 = live["omega3"] * (fault != 2)
+    # the encoders, per axis, against their prediction
+    # the gyros predict the joints when the monitor vouches for them: consistent on this tick,
+    # or with the encoders the ones blamed
+    vouched = ca.fmax(consistent, fault == 3)
+    gyro_dr = (ug0 * ug3 * vouched
+               * (ca.fabs(ca.dot(Jp[:, 0], ca.cross(Jp[:, 1], Jp[:, 2]))) > DR_DET_MIN))
+    Jp_safe = ca.if_else(gyro_dr > 0, Jp, ca.DM.eye(3))
+    dq_gyro = _solve3(Jp_safe, m_now - (st["b3"] - R30p @ st["b0"]))
+    dq_pred = ca.if_else(gyro_dr > 0, dq_gyro, st["dq"])
+    q_pred = st["q_prev"] + Ts * dq_pred
+    growth = ca.if_else(gyro_dr > 0, ENC_GROWTH_GYRO, ENC_GROWTH_HELD) * Ts
+    tol = ENC_TOL + growth * st["q_held"]
+    dev = wrap_pi(sn["q"] - q_pred)
+    ax_ok = live["q"] * (fault != 3) * (ca.fabs(dev) <= tol)
+    ue = ax_ok[0] * ax_ok[1] * ax_ok[2]
+    use = dict(live, omega0=ug0, omega3=ug3, q=ue)
+    eff = ca.vertcat(*[use[n] for n in abi.ALL_SENSORS])
+    coast_fdi = (1 - ug0) * (1 - ug3 * ue) * (raw["omega0"] + raw["omega3"] * raw["q"] > 0)
+    return dict(flags=eff, ax_ok=ax_ok, q_pred=q_pred, dq_pred=dq_pred,
+                state=dict(frozen=ca.vertcat(*count), fault=fault, calm=calm,
+                           w0_ok=ca.if_else(consistent > 0, sn["omega0"], st["w0_ok"]),
+                           w3_ok=ca.if_else(consistent > 0, sn["omega3"], st["w3_ok"]),
+                           last=ca.vertcat(*sums),
+                           q_raw_prev=sn["q"], raw_ok=ok,
+                           q_held=ca.if_else(ax_ok > 0, ca.DM.zeros(3),
+                                             ca.fmin(st["q_held"] + 1, HELD_MAX))),
+                diag=dict(fault_omega0=fault == 1, fault_omega3=fault == 2,
+                          fault_q=ca.fmax(fault == 3, live["q"] * (1 - ue)),
+                          frozen=ca.fmax(ca.fmax(frozen["omega0"], frozen["acc0"]),
+                                         ca.fmax(frozen["omega3"], frozen["acc3"])),
+                          coasting_fdi=coast_fdi))
+
+
+def _joints(I: _Inputs, fd: dict) -> dict:
+    """Encoders (per axis: the sample, or its prediction when rejected or off it; see
+    :func:`_fdi`), the joint-rate differentiator, R_3^0 and J3w at q. The differentiator runs
+    on an axis accepted on this tick and the last; otherwise the predicted rate stands in."""
+    st, sn, e, Ts = I.st, I.sn, I.e, I.Ts
+    ok = fd["ax_ok"]
+    q = ca.if_else(ok > 0, sn["q"], fd["q_pred"])
     dq_inc = wrap_pi(q - st["q_prev"])          # across the wrap at +-pi
     alpha = Ts / (e["dq_filter_tau"] + Ts)
-    dq = st["dq"] + ue * alpha * (dq_inc / Ts - st["dq"])
+    run = ok * (st["q_held"] == 0)
+    dq = ca.if_else(run > 0, st["dq"] + alpha * (dq_inc / Ts - st["dq"]), fd["dq_pred"])
     R03 = kin.quat_rotmat(I.model.chain.r03(q))
     J = I.model.J3w_rt(q, ca.DM.zeros(10), ca.DM.zeros(9))
     return dict(q=q, dq_inc=dq_inc, dq=dq, R03=R03, R30=R03.T, J=J)
@@ -259,7 +412,9 @@ def _base_rate(I: _Inputs, j: dict) -> dict:
     st, sn, e, Ts = I.st, I.sn, I.e, I.Ts
     ug0, ug3, ue = I.use("omega0"), I.use("omega3"), I.use("q")
     b0, b3 = st["b0"], st["b3"]
-    w_from3 = j["R03"] @ (sn["omega3"] - b3 - j["J"] @ j["dq"])      # eq. (9) solved for omega0
+    # eq. (9) solved for omega0, with this tick's encoder increment rather than the filtered
+    # rate (which lags a moving joint by dq_filter_tau: integrated, an attitude error)
+    w_from3 = j["R03"] @ (sn["omega3"] - b3 - j["J"] @ j["dq_inc"] * (1 / Ts))
     w0 = ca.if_else(ug0 > 0, sn["omega0"] - b0,
                     ca.if_else(ug3 * ue > 0, w_from3, st["omega0"]))
     wn = 2 * np.pi * e["domega_bandwidth"]
@@ -365,9 +520,12 @@ def _window_sums(I: _Inputs, pr: dict, sd: dict, w0) -> dict:
 
 def _tick(I: _Inputs) -> ca.Function:
     """mekf_tick: (state, sensors, flags, est) -> (state_next, gimbal_mekf_output's reals)."""
+    fd = _fdi(I)
+    flags_in = I.flags
+    I = dataclasses.replace(I, flags=fd["flags"])          # the sample as the monitor lets it
     st, sn, e = I.st, I.sn, I.e
     ug0, ug3, ue = I.use("omega0"), I.use("omega3"), I.use("q")
-    j = _joints(I)
+    j = _joints(I, fd)
     br = _base_rate(I, j)
     w0 = br["w0"]
     pr = _propagation(I, j, w0)
@@ -378,7 +536,7 @@ def _tick(I: _Inputs) -> ca.Function:
                R30_prev=_rotmat_rows(j["R30"]), J_prev=_rotmat_rows(j["J"]),
                prev_ok=ug0 * ug3 * ue, own_gyro=pr["own"],
                omega0=ca.if_else(ug0 > 0, sn["omega0"] - st["b0"], w0), omega3_prev=sd["w3"],
-               vo3_prev=sd["vo3"],
+               vo3_prev=sd["vo3"], **fd["state"], diag=_diag(0, **fd["diag"]),
                **_window_sums(I, pr, sd, w0))
     w3_out = ca.if_else(ug3 > 0, sd["w3"], j["R30"] @ w0 + j["J"] @ j["dq"])
     # IMU0's specific force moved to frame 0's origin (centripetal and, with the tracked angular
@@ -391,7 +549,7 @@ def _tick(I: _Inputs) -> ca.Function:
     out = dict(r0=r0, omega0=w0, dr0=kin.quat_rate(r0, w0),
                r3=kin.quat_mul(r0, I.model.chain.r03(j["q"])),        # eq. (18)
                omega3=w3_out, dq=j["dq"], acc0=acc0_O, q=j["q"], domega0=br["domega0"])
-    return ca.Function("mekf_tick", [I.xs, I.sens, I.flags, I.est],
+    return ca.Function("mekf_tick", [I.xs, I.sens, flags_in, I.est],
                        [_pack_state(new),
                         ca.vertcat(*[out[f.name] for f in abi.MEKF_OUTPUT.real_fields()])],
                        ["state", "sensors", "flags", "est"], ["state_next", "out"])
@@ -431,18 +589,34 @@ def _cov(I: _Inputs) -> ca.Function:
                                      P=_pack(Phi @ w["P"] @ Phi.T + Q)))
 
 
-def _apply_block(I: _Inputs, w: dict, name: str, H, R, innov, consumed: str, C=None,
-                 rows=None, attitude: bool = True, extra: dict | None = None) -> ca.Function:
-    """A measurement block's kernel: gain (gated on the window having samples of it), the
-    correction of the error states selected by ``rows`` (all by default) reset into the nominal
-    state, and K, U, S kept for the Joseph-form update of the next two ticks. ``attitude``: the
-    gain has attitude rows."""
+def _apply_block(I: _Inputs, w: dict, name: str, H, R, innov, consumed: str, gate: float,
+                 C=None, rows=None, attitude: bool = True,
+                 extra=None) -> ca.Function:
+    """A measurement block's kernel: the chi-square test of the innovation (d2 = nu^T S^-1 nu
+    against ``gate``; 3 degrees of freedom), the gain (on the window having samples of the block
+    and the test passed), the correction of the error states selected by ``rows`` (all by
+    default) reset into the nominal state, and K, U, S kept for the Joseph-form update of the
+    next two ticks (K = 0 when gated: P unchanged). ``attitude``: the gain has attitude rows.
+    ``extra(passed, gated)``: further state entries, from the test's outcome.
+
+    U = P H^T (+ C), S = H U + R (+ C^T H^T), K = U S^-1, where C = E[dx v^T] is the correlation
+    of the error state with the measurement noise v (None for an independent measurement); with
+    it, the same U and S serve the Joseph form (Simon, Optimal State Estimation, sec. 7.1)."""
     st = I.st
-    K, U, S = _block_gain(w["P"], H, R, ca.if_else(st[consumed] > 0, 1, 0), C)
+    U = w["P"] @ H.T
+    S = H @ U + R
+    if C is not None:
+        U = U + C
+        S = S + H @ C + C.T @ H.T
+    d2 = ca.dot(innov, solve_spd3(S, innov))
+    have = st[consumed] > 0
+    passed = have * (d2 <= gate)
+    gated = have * (1 - passed)
+    K = ca.if_else(passed, 1, 0) * solve_spd3(S, U.T).T
     if rows is not None:
         K = rows @ K
     new = dict(_reset(st, K @ innov, w["R0c"] if attitude else None), jK=_rotmat_rows(K),
-               jU=_rotmat_rows(U), jS=_rotmat_rows(S), **(extra or {}))
+               jU=_rotmat_rows(U), jS=_rotmat_rows(S), **(extra(passed, gated) if extra else {}))
     new[consumed] = ca.DM(0)
     return I.kernel(name, new)
 
@@ -477,8 +651,9 @@ def _gyro_block(I: _Inputs) -> ca.Function:
     C1 = ca.vertcat((2 * st["own_gyro"] - 1) * Ts * sg2 * wsq * n1 * (w["R0c"] @ Rm.T),
                     ca.SX.zeros(N_ERR - 3, 3))
     bias_only = ca.diag(ca.DM([0.0] * 3 + [1.0] * 6 + [0.0] * 6))
-    return _apply_block(I, w, "mekf_gyro", H1, R1, innov1, "gn_w", C=C1, rows=bias_only,
-                        attitude=False)
+    return _apply_block(I, w, "mekf_gyro", H1, R1, innov1, "gn_w", CHI2_GATE_GYRO, C=C1,
+                        rows=bias_only, attitude=False,
+                        extra=lambda passed, gated: dict(diag=_diag(st["diag"], gated_gyro=gated)))
 
 
 def _acc_block(I: _Inputs) -> ca.Function:
@@ -501,21 +676,27 @@ def _acc_block(I: _Inputs) -> ca.Function:
     motion = ca.fmax(dev ** 2 + rate ** 2, (1 - rel) * st["motion"])
     R2 = (e["handle_position_sigma"] ** 2 + motion) * ca.SX.eye(3)
     H2 = ca.horzcat(Z3, Z3, Z3, Z3, ca.SX.eye(3))
-    return _apply_block(I, w, "mekf_acc", H2, R2, -st["pos"], "fn_w",
-                        extra=dict(motion=ca.if_else(st["fn_w"] > 0, motion, st["motion"])))
+
+    def extra(passed, gated):
+        run = ca.if_else(gated > 0, st["gate_run"] + 1, ca.if_else(passed > 0, 0, st["gate_run"]))
+        return dict(motion=ca.if_else(st["fn_w"] > 0, motion, st["motion"]), gate_run=run,
+                    diag=_diag(st["diag"], gated_acc=gated,
+                                   diverged=run >= DIVERGE_WINDOWS))
+    return _apply_block(I, w, "mekf_acc", H2, R2, -st["pos"], "fn_w", CHI2_GATE_ACC,
+                        extra=extra)
 
 
-def _joseph_halves(I: _Inputs) -> tuple[ca.Function, ca.Function]:
-    """mekf_joseph_a / _b: the covariance update of the last block, in two halves of P."""
+def _joseph_parts(I: _Inputs) -> dict[str, ca.Function]:
+    """mekf_joseph_a / _b / _c: the covariance update of the last block, a third of P each."""
     st = I.st
     Kj = ca.reshape(st["jK"], 3, N_ERR).T
     Uj = ca.reshape(st["jU"], 3, N_ERR).T
     Sj = ca.reshape(st["jS"], 3, 3).T
     Pj = _pack(_joseph(unpack_P(st["P"]), Kj, Uj, Sj))
-    return (I.kernel("mekf_joseph_a", dict(st, P=ca.vertcat(Pj[:JOSEPH_SPLIT],
-                                                            st["P"][JOSEPH_SPLIT:]))),
-            I.kernel("mekf_joseph_b", dict(st, P=ca.vertcat(st["P"][:JOSEPH_SPLIT],
-                                                            Pj[JOSEPH_SPLIT:]))))
+    n = len(JOSEPH_PARTS)
+    cuts = [N_P * k // n for k in range(n + 1)]
+    return {name: I.kernel(name, dict(st, P=ca.vertcat(st["P"][:lo], Pj[lo:hi], st["P"][hi:])))
+            for name, lo, hi in zip(JOSEPH_PARTS, cuts, cuts[1:])}
 
 
 def _init(I: _Inputs) -> ca.Function:
@@ -547,25 +728,28 @@ def _init(I: _Inputs) -> ca.Function:
     # the first rate sample, so that the first propagation (trapezoid) starts from it
     w00 = ca.if_else(ug0 > 0, sn["omega0"], ca.DM.zeros(3))
     vo3 = _origin3_velocity(I, q0, ca.DM.zeros(3), w00)
+    # the monitor starts from this sample; an encoder without one accepts its first sample
+    fdi = dict(last=ca.vertcat(*[ca.sum1(sn[n]) for n in _IMU_SENSORS]), q_raw_prev=sn["q"],
+               w0_ok=sn["omega0"], w3_ok=sn["omega3"],
+               q_held=ca.if_else(ue > 0, 0, HELD_MAX) * ca.DM.ones(3))
     x0 = _pack_state(dict(zero, r0=r00, P=_pack(P0), q_prev=q0, own_gyro=1, omega0=w00,
-                          trk_w=w00, vo3_prev=zero["vo3_prev"] if vo3 is None else vo3))
+                          trk_w=w00, vo3_prev=zero["vo3_prev"] if vo3 is None else vo3, **fdi))
     return ca.Function("mekf_init", [I.sens, I.flags, I.est], [x0], ["sensors", "flags", "est"],
                        ["state"])
 
 
 def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     """The MEKF graphs by name: mekf_calibrate (the raw sample into what the others take),
-    mekf_tick, mekf_cov, mekf_gyro, mekf_acc, mekf_joseph_a/_b, mekf_init and mekf_attitude
+    mekf_tick, mekf_cov, mekf_gyro, mekf_acc, mekf_joseph_a/_b/_c, mekf_init and mekf_attitude
     (the current r_I^0 held in a state)."""
     S = ca.SX.sym
     I = _Inputs(model, S("state", N_STATE), S("sensors", N_SENSORS), S("flags", N_FLAGS),
                 S("est", N_EST))
-    jos_a, jos_b = _joseph_halves(I)
     return {"mekf_calibrate": _calibrate(I), "mekf_tick": _tick(I), "mekf_cov": _cov(I), "mekf_gyro": _gyro_block(I),
             "mekf_acc": _acc_block(I),
             "mekf_attitude": ca.Function("mekf_attitude", [I.xs], [_attitude(I.st)], ["state"],
                                          ["r0"]),
-            "mekf_joseph_a": jos_a, "mekf_joseph_b": jos_b, "mekf_init": _init(I)}
+            **_joseph_parts(I), "mekf_init": _init(I)}
 
 
 class MekfReference:
@@ -575,6 +759,8 @@ class MekfReference:
         self.f = mekf_functions(model)
         self.est = estimator_vector(model.params) if est is None else est
         self._phase = abi.STATE.slice("phase")
+        self._diag = abi.STATE.offset("diag")
+        self.last_diag = ()
 
     def calibrate(self, sensors) -> np.ndarray:
         """A raw sample (gimbal_sensors' reals) as the kernels take it."""
@@ -585,10 +771,16 @@ class MekfReference:
         return np.array(self.f["mekf_init"](self.calibrate(sensors), flags, self.est)).ravel()
 
     def step(self, state, sensors, flags):
-        """One tick on a raw sample: (state', gimbal_mekf_output's reals)."""
-        state, out = self.f["mekf_tick"](state, self.calibrate(sensors), flags, self.est)
+        """One tick on a raw sample: (state', gimbal_mekf_output's reals). A state that went
+        non-finite, or that the divergence watchdog condemns, is re-initialised from the sample
+        as the C does (the diagnoses of the tick are then in ``self.last_diag``)."""
+        cal = self.calibrate(sensors)
+        state, out = self.f["mekf_tick"](state, cal, flags, self.est)
         state = np.array(state).ravel()
         k = SCHEDULE.get(int(round(state[self._phase][0])))
         if k:
             state = np.array(self.f[k](state, self.est)).ravel()
+        self.last_diag = decode_diag(state[self._diag])
+        if not state_sane(state) or "diverged" in self.last_diag:
+            state = np.array(self.f["mekf_init"](cal, flags, self.est)).ravel()
         return state, np.array(out).ravel()

@@ -135,9 +135,12 @@ class EstRun:
 def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "float",
                          t_still: float = 2.0, valid: int | None = None, seed: int | None = None,
                          n_sub: int = 5, gains: tuple | None = None,
-                         rot_ff: float | None = None) -> EstRun:
+                         rot_ff: float | None = None, inject=None) -> EstRun:
     """``gains``: (Lambda0, Lambda1) and ``rot_ff`` (the weight of the handle-rotation
-    feedforward) set in gimbal_params at run time instead of the defaults."""
+    feedforward) set in gimbal_params at run time instead of the defaults. ``inject(t, z,
+    valid) -> (z, valid)``: what the sensors deliver instead of the sample z (gimbal_sensors'
+    reals, raw) with its valid bits, at time t (a fault campaign); ``sensors`` logs what was
+    delivered."""
     params = model.params
     Ts = params.controller.Ts
     mod = load_generated(params, real)
@@ -151,7 +154,8 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
     st, sens = ffi.new("gimbal_state*"), ffi.new("gimbal_sensors*")
     sp, out = ffi.new("gimbal_setpoint*"), ffi.new("gimbal_ctrl_output*")
     z_c, spv = reals(ffi, sens, "gimbal_sensors"), view(ffi, sp, "gimbal_setpoint")
-    sens.valid = lib.GIMBAL_VALID_ALL if valid is None else valid
+    valid0 = lib.GIMBAL_VALID_ALL if valid is None else valid
+    sens.valid = valid0
     step, truth_fn = _compiled_real(model, scenario.name, n_sub)
     sim = SensorSim(params, seed)
     n = int(round((scenario.duration + t_still) / Ts))
@@ -168,6 +172,8 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
         TR[k] = tr
         truth = split_truth(tr)
         z = sim.sample(truth)
+        if inject is not None:
+            z, sens.valid = inject(t, z.copy(), valid0)
         z_c[:] = z
         if k == 0:
             lib.gimbal_state_init(st, p, sens)

@@ -13,7 +13,8 @@ from gimbalgen.codegen import build_spec
 from gimbalgen.codegen.cffi_build import cdef_text, load_generated, reals
 from gimbalgen.codegen.render import render_variant
 from gimbalgen.controller import N_RUNTIME, controller_function, runtime_vector
-from gimbalgen.mekf import N_EST, N_P, N_STATE, MekfReference, estimator_vector, unpack_P
+from gimbalgen.mekf import (DIAG_NAMES, N_EST, N_P, N_STATE, MekfReference, estimator_vector,
+                            unpack_P)
 from gimbalgen.scenario import get_scenario
 from gimbalgen.sensors import SensorSim, open_loop_truth, sample_many
 from gimbalgen.sil import run_closed_loop_mekf, run_mekf_offline
@@ -72,10 +73,22 @@ def _random_state(ref, rng):
     S = Hs @ U + np.eye(3) * 1e-4
     x[sl("jK")] = np.linalg.solve(S, U.T).T.ravel()
     x[sl("jU")], x[sl("jS")] = U.ravel(), S.ravel()
+    # the monitor's state: some encoders dead-reckoned, counters and blames anywhere in range
+    x[sl("q_held")] = rng.choice([0, 0, 3, 1e6], 3)
+    x[sl("fault")], x[sl("calm")] = rng.choice([0, 0, 0, 1, 2, 3]), rng.integers(0, 20)
+    x[sl("frozen")], x[sl("gate_run")] = rng.integers(0, 10, 4), rng.integers(0, 20)
+    x[sl("raw_ok")] = rng.integers(0, 2)
+    x[sl("q_raw_prev")] = q + rng.normal(0, 1e-3, 3)
+    x[sl("w0_ok")], x[sl("w3_ok")] = rng.normal(0, 0.5, 3), rng.normal(0, 0.5, 3)
     q_meas = q + rng.normal(0, 1e-3, 3)
     sens = np.r_[rng.normal(0, 0.5, 3), rng.normal(0, 2, 3) + [-9.81, 0, 0],
                  rng.normal(0, 0.5, 3), rng.normal(0, 2, 3) + [-9.81, 0, 0], q_meas]
     return x, sens
+
+
+def diag_status(names) -> int:
+    """The GIMBAL_MEKF_* bits of these diagnoses (mekf.DIAG_NAMES)."""
+    return sum(abi.DIAG_FLAGS[DIAG_NAMES.index(n)].mask for n in names)
 
 
 def _struct_to_array(ffi, s, name):
@@ -101,8 +114,8 @@ def test_mekf_step_matches_reference(c, model, ref, rng):
         reals(ffi, sens, "gimbal_sensors")[:] = z
         sens.valid = lib.GIMBAL_VALID_ALL
         status = lib.gimbal_mekf_step(st, p, sens, out)
-        assert status == 0
         xr, outr = ref_.step(x, z, np.ones(5))
+        assert status == diag_status(ref_.last_diag), (hex(status), ref_.last_diag)
         got.append(_struct_to_array(ffi, st, "gimbal_state"))
         want.append(xr)
         got_o.append(_struct_to_array(ffi, out, "gimbal_mekf_output"))
@@ -168,10 +181,11 @@ def test_bad_samples_are_rejected_and_the_state_stays_finite(params, rng):
     f = kin.numeric(kin.quat_rotmat(r0)).T @ [0, 0, 9.81]
 
     def still():
-        sens.omega0[0:3] = [0.001, -0.002, 0.0005]
-        sens.acc0[0:3] = list(f)
-        sens.omega3[0:3] = [0.0, 0.001, 0.0]
-        sens.acc3[0:3] = list(f)
+        # with a little noise: bit-identical samples are a frozen sensor (GIMBAL_MEKF_FROZEN)
+        sens.omega0[0:3] = list(np.array([0.001, -0.002, 0.0005]) + rng.normal(0, 3e-3, 3))
+        sens.acc0[0:3] = list(f + rng.normal(0, 0.01, 3))
+        sens.omega3[0:3] = list(np.array([0.0, 0.001, 0.0]) + rng.normal(0, 3e-3, 3))
+        sens.acc3[0:3] = list(f + rng.normal(0, 0.01, 3))
         sens.q[0:3] = [0.0, 0.0, 0.0]
         sens.valid = lib.GIMBAL_VALID_ALL
     still()

@@ -8,15 +8,15 @@
 #include "gimbal_hal.h"
 
 /* This firmware was written against this API of the generated code. */
-#define GIMBAL_APP_EXPECTS_ABI 8
+#define GIMBAL_APP_EXPECTS_ABI 9
 #if GIMBALGEN_ABI_VERSION != GIMBAL_APP_EXPECTS_ABI
 #error "generated/ comes from another gimbalgen ABI version: regenerate or update firmware_c"
 #endif
 
 /* The tick's own flags, above the generated GIMBAL_* bits. */
-#define GIMBAL_APP_SENSOR_FAULT (1u << 16) /* a HAL read failed: that sensor marked invalid */
-#define GIMBAL_APP_SETPOINT_FAULT (1u << 17) /* no set-point: torques zeroed */
-#define GIMBAL_APP_STARTED      (1u << 18) /* this tick initialised the estimator */
+#define GIMBAL_APP_SENSOR_FAULT (1u << 29) /* a HAL read failed: that sensor marked invalid */
+#define GIMBAL_APP_SETPOINT_FAULT (1u << 30) /* no set-point: torques zeroed */
+#define GIMBAL_APP_STARTED      (1u << 31) /* this tick initialised the estimator */
 
 typedef struct {
   gimbal_params params;      /* runtime parameters (gimbal_params_default at init) */

@@ -8,7 +8,7 @@
 #include <stdint.h>
 
 /* Bumped whenever this API or a struct layout changes; firmware checks it. */
-#define GIMBALGEN_ABI_VERSION 8
+#define GIMBALGEN_ABI_VERSION 9
 #define GIMBALGEN_REAL_IS_DOUBLE 1
 
 #ifdef __cplusplus
@@ -169,7 +169,18 @@ typedef struct {
   gimbal_real prev_ok;        /* 1 when the *_prev gyro terms are valid */
   gimbal_real phase;          /* tick within the update window (0 .. WINDOW-1) */
   gimbal_real own_gyro;       /* IMU0 gyro's weight in the propagation: 1/2 with IMU3's, 1 alone, 0 fallback */
+  gimbal_real q_held[3];      /* per encoder: ticks since its sample was last accepted (0: this tick); dead-reckoned meanwhile [ticks] */
+  gimbal_real fault;          /* the sensor the consistency monitor blames: 0 none, 1 IMU0 gyro, 2 IMU3 gyro, 3 encoders */
+  gimbal_real calm;           /* consecutive consistent ticks since the blame (released at PARITY_RELEASE) [ticks] */
+  gimbal_real w0_ok[3];       /* IMU0 gyro sample at the last consistent tick, frame 0 [rad/s] */
+  gimbal_real w3_ok[3];       /* IMU3 gyro sample at the last consistent tick, frame 3 [rad/s] */
+  gimbal_real last[4];        /* the sums of the axes of the last samples omega0, acc0, omega3, acc3 (frozen test) */
+  gimbal_real frozen[4];      /* per IMU sensor: consecutive samples bit-identical to the last [ticks] */
+  gimbal_real q_raw_prev[3];  /* last calibrated encoder sample as read (the monitor's increment) [rad] */
+  gimbal_real raw_ok;         /* 1 when last tick's gyros and encoders were all usable by the monitor */
+  gimbal_real gate_run;       /* consecutive accelerometer-block windows rejected by the gate [windows] */
   gimbal_real motion;         /* operator-motion part of the position bound's variance [m^2] */
+  gimbal_real diag;           /* this tick's diagnoses: sum of 2^i over the DIAG_FLAGS set (i-th flag) */
   gimbal_real gz[3];          /* window sum of IMU3-gyro residuals [rad/s] */
   gimbal_real gR[9];          /* window sum of mean R_3^0 (row-major) */
   gimbal_real gn;             /* window count of IMU3-gyro samples */
@@ -194,8 +205,16 @@ typedef struct {
 #define GIMBAL_MEKF_REJECT_ACC3    (1u << 11) /* IMU3 accelerometer sample rejected */
 #define GIMBAL_MEKF_REJECT_Q       (1u << 12) /* encoder sample rejected: last angles held */
 #define GIMBAL_MEKF_COASTING       (1u << 13) /* no gyro for propagation: last rate held */
-#define GIMBAL_MEKF_REINIT         (1u << 14) /* the state went non-finite: re-initialised */
+#define GIMBAL_MEKF_REINIT         (1u << 14) /* the state went non-finite or beyond STATE_BOUND: re-initialised */
 #define GIMBAL_STATUS_BAD_SETPOINT (1u << 15) /* set-point non-finite or non-unit: tau = 0 */
+#define GIMBAL_MEKF_FAULT_OMEGA0   (1u << 16) /* the gyro consistency monitor blames IMU0's gyro: excluded until consistent again */
+#define GIMBAL_MEKF_FAULT_OMEGA3   (1u << 17) /* the monitor blames IMU3's gyro: excluded likewise */
+#define GIMBAL_MEKF_FAULT_Q        (1u << 18) /* an encoder sample off its gyro prediction, or the monitor blames the encoders: dead-reckoned */
+#define GIMBAL_MEKF_FROZEN         (1u << 19) /* an IMU sensor's samples bit-identical for FROZEN_TICKS ticks: excluded */
+#define GIMBAL_MEKF_GATED_GYRO     (1u << 20) /* the IMU3-gyro block's innovation failed the chi-square gate: update skipped */
+#define GIMBAL_MEKF_GATED_ACC      (1u << 21) /* the accelerometer block's innovation failed the gate: update skipped */
+#define GIMBAL_MEKF_DIVERGED       (1u << 22) /* the accelerometer block gated for DIVERGE_WINDOWS windows in a row: re-initialised */
+#define GIMBAL_MEKF_COASTING_FDI   (1u << 23) /* no gyro left after the exclusions above: last rate held (COASTING: none valid to begin with) */
 
 /* Initialise from the first sample: tilt from the accelerometers, yaw zero, biases zero. Returns
  * gimbal_params_check()'s flags of the estimator's part: with any set, the state is not touched. */

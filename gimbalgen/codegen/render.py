@@ -28,6 +28,7 @@ import jinja2
 import numpy as np
 
 from .. import __version__, abi
+from ..mekf import WINDOW
 from .printer import DOUBLE, FLOAT, Precision, literal, print_body
 from .spec import GenSpec, Kernel
 
@@ -113,6 +114,17 @@ def _sensor_ctx(prec: Precision) -> tuple[list[dict], int]:
     return sensors, bits[0]
 
 
+def _diag_ctx(prec: Precision) -> dict:
+    """The estimator's diagnoses: bit i of gimbal_state.diag (an exact integer) is the i-th of
+    the contiguous GIMBAL_MEKF_* bits of abi.DIAG_FLAGS; DIVERGED asks for a re-initialisation."""
+    bits = [f.bit for f in abi.DIAG_FLAGS]
+    if bits != list(range(bits[0], bits[0] + len(bits))):
+        raise ValueError("the DIAG_FLAGS bits must be contiguous, in gimbal_state.diag's order")
+    names = [f.name for f in abi.DIAG_FLAGS]
+    return dict(diag_bit0=bits[0], diag_end=literal(float(2 ** len(bits)), prec),
+                diverged_index=names.index("GIMBAL_MEKF_DIVERGED"))
+
+
 def _kernel_ctx(k: Kernel, prec: Precision) -> dict:
     body = print_body(k.function, k.input_refs(), k.output_refs(), prec, in_place=k.in_place)
     return dict(name=k.name, doc=k.doc, public=k.public, signature=k.c_signature(),
@@ -185,10 +197,6 @@ def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
                    pad=1 + width - len(f.declarator),
                    vals=[literal(v, prec) for v in spec.defaults[f.name]])
               for f in abi.PARAMS.real_fields()]
-    # entries of gimbal_state checked for finiteness: r0 .. P, contiguous at its start
-    names = [f.name for f in abi.STATE.real_fields()]
-    check = abi.STATE.real_fields()[:names.index("motion") + 1]
-    assert sum(f.length for f in check) == abi.STATE_CHECKED
     sensors, reject_bit0 = _sensor_ctx(prec)
     unit_lo, unit_hi = (1 - abi.UNIT_TOL) ** 2, (1 + abi.UNIT_TOL) ** 2
     ctx = dict(real=real, fsuffix=prec.suffix, abi_version=spec.abi_version,
@@ -208,16 +216,12 @@ def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
                                        for i, x in enumerate(sensors)], " ", "", "  "),
                sensor_range=_wrap("  ", [f"range[{i}] = {x['range']};"
                                          for i, x in enumerate(sensors)], " ", "", "  "),
-               reject_bit0=reject_bit0,
+               reject_bit0=reject_bit0, **_diag_ctx(prec),
                n_sens=abi.SENSORS.n_reals(), n_flags=len(abi.VALID_FLAGS),
                use={n: i for i, n in enumerate(abi.ALL_SENSORS)},
-               n_check=sum(f.length for f in check),
-               state_finite_doc=_comment(
-                   f"1 if the state's {check[0].name} .. {check[-1].name} (everything that "
-                   "persists from window to window) are all finite: a NaN "
-                   "or an inf makes their sum s non-finite, and then s - s is NaN (cheaper than "
-                   "a classification per entry). Entries so large that the sum overflows "
-                   "(beyond 1e36 in float) count as non-finite too: no estimate is that large."),
+               n_check=abi.STATE_CHECKED, check_chunk=-(-abi.STATE_CHECKED // WINDOW),
+               window_last=literal(float(WINDOW - 1), prec),
+               state_bound=literal(abi.STATE_BOUND, prec),
                one=literal(1.0, prec), params_name=spec.params_name, fields=fields,
                kernels=[_kernel_ctx(k, prec) for k in spec.kernels],
                zero=literal(0.0, prec), unit_lo=literal(unit_lo, prec),

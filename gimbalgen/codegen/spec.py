@@ -180,8 +180,9 @@ def _mekf_kernels(model: GimbalModel) -> list[Kernel]:
     for name, doc in (("mekf_cov", "covariance propagation over the window"),
                       ("mekf_gyro", "IMU3-gyro block: gain and state correction"),
                       ("mekf_acc", "accelerometer block: gain and state correction"),
-                      ("mekf_joseph_a", "Joseph-form covariance update, first half of P"),
-                      ("mekf_joseph_b", "Joseph-form covariance update, second half of P")):
+                      ("mekf_joseph_a", "Joseph-form covariance update, first third of P"),
+                      ("mekf_joseph_b", "Joseph-form covariance update, second third of P"),
+                      ("mekf_joseph_c", "Joseph-form covariance update, last third of P")):
         K.append(_kernel_from(f"gimbal_{name}_kernel", f[name], [st_in, est], [st],
                               f"MEKF {doc} (docs/mekf.md).", flat, False,
                               "gimbal_state *s, const gimbal_params *p", in_place=True))

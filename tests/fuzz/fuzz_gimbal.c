@@ -29,9 +29,11 @@
  *    magnitude is not <= the full scale (gyro_range, accel_range; Q_RANGE for the encoders);
  *    COASTING == no IMU0 gyro and (no IMU3 gyro or no encoders); BAD_SETPOINT == the set-point
  *    non-finite or non-unit, with torques 0 and no torque flag; the encoder angles used == the
- *    sample, or the last one held; without REINIT the state's r0 .. P (what the REINIT test
- *    covers) are finite; a state made non-finite (a fault injected between ticks) is flagged
- *    REINIT, and REINIT leaves exactly the state that gimbal_state_init makes from the same
+ *    sample when it is accepted and not flagged FAULT_Q (off its gyro prediction); no flag but
+ *    the documented ones (REJECT_*, COASTING, REINIT and the diagnoses); without a fault the
+ *    state is finite; a state made non-finite (a fault injected between ticks) is flagged
+ *    REINIT within FZ_WINDOW ticks (the check runs on a slice per tick), and REINIT leaves
+ *    exactly the state that gimbal_state_init makes from the same
  *    sample; gimbal_step == gimbal_mekf_step then gimbal_ctrl_step on its outputs, bit for bit;
  *  - "ordinary" episodes (no valid but extreme parameter, no accepted encoder outlier so far):
  *    the whole state finite after every tick, never REINIT without a fault, the estimate finite
@@ -136,7 +138,7 @@ static double rnd_normal(void) {
   X(params_bad_boundary) X(params_bad_other_group) X(params_spd_undecided)                      \
   X(ep_default) X(ep_valid) X(ep_extreme_valid) X(ep_lock) X(tick_gimbal_step)                  \
   X(tick_mekf_step) X(tick_valid_bits) X(tick_bad_sample) X(tick_full_scale_edge)               \
-  X(tick_outage) X(tick_inrange_outlier) X(tick_bad_setpoint)                                   \
+  X(tick_outage) X(tick_frozen) X(tick_acc_lie) X(tick_state_wild) X(tick_inrange_outlier) X(tick_bad_setpoint)                                   \
   X(tick_bad_params_controller) X(tick_bad_params_estimator) X(tick_state_fault)                \
   X(tick_compare) X(init_bad_params)
 
@@ -290,9 +292,11 @@ static int unit_oracle(const real r[4]) {
   return d < 0;
 }
 
-/* SINGULAR: |cos q2| < cos 80 deg; -1 within rounding of the threshold. */
+/* SINGULAR: |cos q2| < cos 80 deg; -1 within rounding of the threshold, or for q2 NaN (not
+ * known: the controller's angles of a tick that re-initialised are gone). */
 static int singular_oracle(real q2) {
   const double c = cos((double)q2);
+  if (q2 != q2) return -1;
   const double d = c * c - COS80_SQ;
   if (fabs(d) <= 1024 * R_EPS) return -1;
   return d < 0;
@@ -547,7 +551,7 @@ static int choose_params(gimbal_params *p) {
 #define REJECT_ALL                                                                          \
   (GIMBAL_MEKF_REJECT_OMEGA0 | GIMBAL_MEKF_REJECT_ACC0 | GIMBAL_MEKF_REJECT_OMEGA3 |        \
    GIMBAL_MEKF_REJECT_ACC3 | GIMBAL_MEKF_REJECT_Q)
-#define MEKF_ALL (REJECT_ALL | GIMBAL_MEKF_COASTING | GIMBAL_MEKF_REINIT)
+#define MEKF_ALL (REJECT_ALL | GIMBAL_MEKF_COASTING | GIMBAL_MEKF_REINIT | FZ_DIAG_MASK)
 
 static int zero_torque(const gimbal_ctrl_output *o) {
   return zero_n(o->tau, 3) && zero_n(o->tau_ff, 3) && zero_n(o->tau_fb, 3);
@@ -806,6 +810,10 @@ typedef struct {
   double sp_off[4];     /* the set-point: the camera's attitude turned by this (a degree or two) */
   double q2_target;
   int lock, shake, outage[FZ_N_SENSORS], fault_pending;
+  int frozen[FZ_N_SENSORS];             /* ticks a sensor still repeats frz_val (a frozen bus) */
+  real frz_val[FZ_N_SENSORS][3];
+  int acc_lie;                          /* ticks both accelerometers still read lie[] too much */
+  double lie[3];
   int tainted; /* a tick ran with valid but extreme parameters (or the episode has them) */
 } world;
 
@@ -984,12 +992,17 @@ static int idx_omega0 = -1, idx_omega3 = -1, idx_q = -1;
 /* After a tick that ran (no BAD_PARAMS): the state, REINIT. */
 /* After a tick that ran (no BAD_PARAMS). ordinary: the episode so far had only ordinary
  * parameters (no valid but extreme value); fault: a non-finite state was injected. */
-static void check_state_after(const gimbal_state *s, const gimbal_params *p, const gimbal_sensors *in,
-                              uint32_t status, int fault, int ordinary) {
+static int nonfinite_run; /* ticks in a row that ended with a non-finite state, no REINIT */
+
+static int check_state_after(const gimbal_state *s, const gimbal_params *p, const gimbal_sensors *in,
+                             uint32_t status, int fault, int ordinary) {
   const int reinit = (status & GIMBAL_MEKF_REINIT) != 0u;
+  int pending = 0;
   real r0[4];
   /* a fault in a field the tick rewrites before reading it vanishes: then the whole state is
-   * finite again, propagated, not re-initialised (a re-initialisation must say so) */
+   * finite again, propagated, not re-initialised (a re-initialisation must say so). The check
+   * covers a slice of the state per tick: a fault still present is caught within FZ_WINDOW
+   * ticks of its injection (fault counts the ticks since). */
   if (fault) {
     int ok = reinit;
     if (!ok) {
@@ -997,8 +1010,10 @@ static void check_state_after(const gimbal_state *s, const gimbal_params *p, con
       prefill(&fresh, 0x3C, sizeof fresh);
       (void)gimbal_state_init(&fresh, p, in);
       ok = state_all_finite(s, FZ_N_REALS_STATE) && memcmp(&fresh, s, sizeof fresh) != 0;
+      if (!ok && fault <= FZ_WINDOW) pending = 1, ok = 1;
     }
-    CHECK(reinit_after_injected_fault, ok, "a non-finite state (fault injected) without REINIT");
+    CHECK(reinit_after_injected_fault, ok,
+          "a non-finite state (fault injected) without REINIT within FZ_WINDOW ticks");
   }
   if (reinit) {
     gimbal_state ref;
@@ -1010,12 +1025,15 @@ static void check_state_after(const gimbal_state *s, const gimbal_params *p, con
       CHECK(no_reinit_when_ordinary, !ordinary, "REINIT from in-range samples and ordinary parameters");
       note(reinit_without_fault);
     }
+    nonfinite_run = 0;
   } else {
-    /* the part that the REINIT test covers is finite whenever REINIT is not flagged */
-    CHECK(state_checked_part_finite, state_all_finite(s, FZ_STATE_CHECKED),
-          "r0 .. P non-finite after the tick without REINIT");
+    /* the state is non-finite for at most FZ_WINDOW ticks without REINIT (the check covers a
+     * slice per tick) */
+    nonfinite_run = state_all_finite(s, FZ_STATE_CHECKED) ? 0 : nonfinite_run + 1;
+    CHECK(state_checked_part_finite, nonfinite_run <= FZ_WINDOW,
+          "the state non-finite for more than FZ_WINDOW ticks without REINIT");
   }
-  if (ordinary) {
+  if (ordinary && !pending) {
     CHECK(state_finite, state_all_finite(s, N_STATE), "a state entry non-finite after the tick");
     fail_detail("first non-finite state field", first_nonfinite(FZ_FIELDS_STATE, FZ_N_FIELDS_STATE, s));
   } else if (!state_all_finite(s, N_STATE) && !reinit) {
@@ -1023,13 +1041,14 @@ static void check_state_after(const gimbal_state *s, const gimbal_params *p, con
   }
   gimbal_state_attitude(s, r0);
   if (!ordinary && !(finite_n(r0, 4) && fabs(norm4(r0) - 1) <= FZ_UNIT_TOL)) note(attitude_nonunit);
-  if (ordinary) {
+  if (ordinary && !pending) {
     CHECK(estimate_unit, finite_n(r0, 4) && fabs(norm4(r0) - 1) <= FZ_UNIT_TOL,
           "gimbal_state_attitude not a unit quaternion");
     DETAIL("|gimbal_state_attitude| = %.9g, |s->r0| = %.9g, rot_c %g rot_v %g %g %g", norm4(r0),
            norm4(s->r0), (double)s->rot_c, (double)s->rot_v[0], (double)s->rot_v[1],
            (double)s->rot_v[2]);
   }
+  return pending;
 }
 
 static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned long e,
@@ -1056,6 +1075,27 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
     } else if (rnd_chance(0.0002)) {
       w->outage[i] = 1 + (int)rnd_below(400);
     }
+  }
+  for (i = 0; i < FZ_N_SENSORS; ++i) {
+    real *x = at(&in, FZ_SENSORS[i].offset);
+    if (w->frozen[i] > 0) {
+      --w->frozen[i];
+      for (j = 0; j < 3; ++j) x[j] = w->frz_val[i][j];
+      ++case_count[tick_frozen];
+    } else if (rnd_chance(0.0005)) {
+      w->frozen[i] = 5 + (int)rnd_below(60);
+      for (j = 0; j < 3; ++j) w->frz_val[i][j] = x[j];
+    }
+  }
+  if (w->acc_lie > 0) {
+    /* both accelerometers agree on a wrong specific force: the position bound runs away, the
+     * accelerometer block gates, the watchdog re-initialises */
+    --w->acc_lie;
+    for (j = 0; j < 3; ++j) in.acc0[j] += (real)w->lie[j], in.acc3[j] += (real)w->lie[j];
+    ++case_count[tick_acc_lie];
+  } else if (rnd_chance(0.001)) {
+    w->acc_lie = 300 + (int)rnd_below(500);
+    for (j = 0; j < 3; ++j) w->lie[j] = 15 * rnd_normal();
   }
   if (rnd_chance(0.08)) {
     ++case_count[tick_valid_bits];
@@ -1093,13 +1133,20 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
     if (hit & 1) ++case_count[tick_bad_params_controller];
     if (hit & 2) ++case_count[tick_bad_params_estimator];
   }
-  if (w->fault_pending) fault = 1;
+  if (w->fault_pending) fault = w->fault_pending + 1;    /* ticks since the injection */
   if (rnd_chance(0.003)) {
     ++case_count[tick_state_fault];
     const unsigned idx = rnd_below(FZ_STATE_CHECKED);
     state_reals(s)[idx] = rnd_chance(0.7) ? (real)NAN : adv_nonfinite();
     if (verbose) printf("%s: fault injected: state real %u := %g\n", where, idx, (double)state_reals(s)[idx]);
     fault = 1;
+  }
+  if (rnd_chance(0.002)) {
+    /* a finite but wrong estimate (the handle 50 m away): the accelerometer block gates it
+     * window after window until the watchdog re-initialises (DIVERGED) */
+    ++case_count[tick_state_wild];
+    for (i = 0; i < 3; ++i) s->pos[i] = (real)(50.0 * rnd_sign());
+    plausible = 0;
   }
   if (fault) plausible = 0;
   use_mekf = rnd_chance(0.2);
@@ -1120,7 +1167,7 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
   coast = !accepted[idx_omega0] && (!accepted[idx_omega3] || !accepted[idx_q]);
   /* the sample calibrated as the kernel does it, in the same precision: direction (reading - zero) */
   for (j = 0; j < 3; ++j) q_cal[j] = p.encoder_direction[j] * (in.q[j] - p.encoder_zero[j]);
-  q_used = accepted[idx_q] ? q_cal : before.q_prev;
+  q_used = q_cal;
   broken = check_params(&p);
   /* a "broken" finite-only field may hold a valid but extreme value: the state may go wild */
   if (broke && (use_mekf ? !(broken & 2) : !broken)) w->tainted = 1;
@@ -1143,13 +1190,13 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
       if (fill)
         CHECK(bad_params_outputs_untouched, !memcmp(&o, &o0, offsetof(gimbal_mekf_output, status)),
               "BAD_PARAMS but gimbal_mekf_step wrote its outputs");
-      if (fault) w->fault_pending = 1;
+      if (fault) w->fault_pending = fault > 1 ? fault - 1 : 1;    /* no tick ran */
     } else {
       if (broken & 1)
         CHECK(other_group_params_ignored, !(o.status & GIMBAL_STATUS_BAD_PARAMS),
               "BAD_PARAMS from a controller parameter, which gimbal_mekf_step does not read");
       CHECK(only_documented_flags, (o.status & ~MEKF_ALL) == 0u,
-            "gimbal_mekf_step: a flag other than REJECT_*, COASTING, REINIT");
+            "gimbal_mekf_step: a flag other than REJECT_*, COASTING, REINIT, the diagnoses");
       CHECK(reject_bits, (o.status & REJECT_ALL) == rej, "REJECT_* != the samples rejected");
       CHECK(coasting, ((o.status & GIMBAL_MEKF_COASTING) != 0u) == coast,
             "COASTING != no IMU0 gyro and (no IMU3 gyro or no encoders)");
@@ -1163,13 +1210,14 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
                  !finite_n((const real *)(const void *)&o, (int)(offsetof(gimbal_mekf_output, status) / sizeof(real)))) {
         note(estimate_nonfinite);
       }
-      CHECK(q_used_is_sample_or_held, o.q[0] == q_used[0] && o.q[1] == q_used[1] && o.q[2] == q_used[2],
-            "out->q is neither the calibrated encoder sample nor the last one held");
+      /* an encoder off its gyro prediction is dead-reckoned (FAULT_Q), as is a rejected one */
+      if (accepted[idx_q] && !(o.status & GIMBAL_MEKF_FAULT_Q))
+        CHECK(q_used_is_sample_or_held, o.q[0] == q_used[0] && o.q[1] == q_used[1] && o.q[2] == q_used[2],
+              "out->q is not the calibrated encoder sample, accepted without FAULT_Q");
       DETAIL("out->q %a %a %a, expected (%s) %a %a %a", (double)o.q[0], (double)o.q[1],
              (double)o.q[2], accepted[idx_q] ? "the sample" : "held", (double)q_used[0],
              (double)q_used[1], (double)q_used[2]);
-      check_state_after(s, &p, &in, o.status, fault, ordinary);
-      w->fault_pending = 0;
+      w->fault_pending = check_state_after(s, &p, &in, o.status, fault, ordinary) ? fault : 0;
     }
   } else {
     gimbal_ctrl_output out;
@@ -1187,7 +1235,7 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
       CHECK(bad_params_zero_torque, zero_torque(&out), "BAD_PARAMS with a torque != 0");
       CHECK(bad_params_state_untouched, !memcmp(s, &before, sizeof before),
             "BAD_PARAMS but the state changed");
-      if (fault) w->fault_pending = 1;
+      if (fault) w->fault_pending = fault > 1 ? fault - 1 : 1;    /* no tick ran */
     } else {
       CHECK(reject_bits, (out.status & REJECT_ALL) == rej, "REJECT_* != the samples rejected");
       CHECK(coasting, ((out.status & GIMBAL_MEKF_COASTING) != 0u) == coast,
@@ -1203,7 +1251,10 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
                                             !(out.status & ~(MEKF_ALL | GIMBAL_STATUS_BAD_SETPOINT)),
               "BAD_SETPOINT with a torque != 0 or a torque flag");
       } else {
-        check_torque(&p, &out, q_used[1], plausible, MEKF_ALL);
+        /* the joint angles the controller used: the sample, or its prediction (the state keeps
+         * them; a re-initialisation took the sample's) */
+        check_torque(&p, &out, (out.status & GIMBAL_MEKF_REINIT) ? (real)NAN : s->q_prev[1],
+                     plausible, MEKF_ALL);
         if (rnd_chance(0.1)) {
           /* the whole tick is the estimator, then the controller on its outputs */
           gimbal_state s2 = before;
@@ -1236,8 +1287,7 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
                  same_state, same_torque);
         }
       }
-      check_state_after(s, &p, &in, out.status, fault, ordinary);
-      w->fault_pending = 0;
+      w->fault_pending = check_state_after(s, &p, &in, out.status, fault, ordinary) ? fault : 0;
     }
   }
   if (verbose)

@@ -32,6 +32,7 @@ if str(ROOT) not in sys.path:           # run as a script from the checkout
     sys.path.insert(0, str(ROOT))
 
 from gimbalgen import abi, load_params  # noqa: E402
+from gimbalgen.mekf import WINDOW  # noqa: E402
 
 HARNESS = Path(__file__).resolve().parent / "fuzz_gimbal.c"
 GENERATED = ROOT / "generated"
@@ -86,8 +87,12 @@ def abi_header() -> str:
            f"#define FZ_Q_RANGE {abi.Q_RANGE!r}",
            f"#define FZ_ROTATION_TOL {abi.ROTATION_TOL!r}",
            f"#define FZ_BANDWIDTH_MAX {0.1 / Ts!r} /* 0.1 / Ts, Ts = {Ts!r} s */",
-           "/* gimbal_state: the leading reals that the REINIT check covers (r0 .. motion) */",
-           f"#define FZ_STATE_CHECKED {abi.STATE_CHECKED}", "",
+           "/* gimbal_state: the reals that the REINIT check covers, a slice per tick: each",
+           " * within FZ_WINDOW ticks */",
+           f"#define FZ_STATE_CHECKED {abi.STATE_CHECKED}",
+           f"#define FZ_WINDOW {WINDOW}",
+           "/* the estimator's own diagnoses (abi.DIAG_FLAGS) */",
+           "#define FZ_DIAG_MASK (" + " | ".join(f.name for f in abi.DIAG_FLAGS) + ")", "",
            "/* each rule's [lo, hi] in this precision (abi.check_bounds) */",
            "#ifdef GIMBALGEN_REAL_IS_FLOAT",
            "#define FZ_BOUNDS(lf, hf, ld, hd) lf, hf",

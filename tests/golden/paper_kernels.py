@@ -4,7 +4,10 @@ on seeded inputs, stored by field name so that a later layout (new fields) still
 ``python -m tests.golden.paper_kernels --update`` rewrites ``paper_kernels.npz`` from the code
 as it is; the record in the repository was made by the code before the kinematics became
 configurable (the paper's axes and origins hard-wired), and tests/test_paper_unchanged.py holds
-today's code to it within 1e-12.
+today's code to it within 1e-12. The estimator's part was recorded again when the fault monitor
+came: its random samples are mutually inconsistent (IMU3's rates unrelated to IMU0's and the
+encoders'), which the monitor now rejects by design; the model and controller parts are the
+original record's.
 """
 from __future__ import annotations
 
@@ -120,7 +123,8 @@ def record(params=None) -> dict:
         _store_state(rec, f"out/mekf/{k}/mekf_tick", np.array(x1).ravel())
         for n, v in abi.MEKF_OUTPUT.split(np.array(out).ravel()).items():
             rec[f"out/mekf/{k}/mekf_tick/out/{n}"] = v
-        for name in ("mekf_cov", "mekf_gyro", "mekf_acc", "mekf_joseph_a", "mekf_joseph_b"):
+        for name in ("mekf_cov", "mekf_gyro", "mekf_acc", "mekf_joseph_a", "mekf_joseph_b",
+                     "mekf_joseph_c"):
             _store_state(rec, f"out/mekf/{k}/{name}", np.array(f[name](c["state"], est)).ravel())
         rec[f"out/mekf/{k}/mekf_attitude"] = np.array(f["mekf_attitude"](c["state"])).ravel()
         _store_state(rec, f"out/mekf/{k}/mekf_init",
