@@ -335,10 +335,9 @@ def _fdi(I: _Inputs) -> dict:
     ok = live["omega0"] * live["omega3"] * live["q"]
     mon = ok * st["raw_ok"]
     res = (m_now + st["m_prev"]) / 2 - Jp @ dq_raw - (st["b3"] - R30p @ st["b0"])
-    sg2 = e["gyro_noise"] ** 2 / Ts
-    senc2 = (e["encoder_resolution"] ** 2 / 6) / Ts ** 2
     w2 = ca.dot(sn["omega0"], sn["omega0"]) + ca.dot(sn["omega3"], sn["omega3"])
-    thr = PARITY_CHI2 * 3 * (sg2 + senc2) + 2 * PARITY_REL ** 2 * w2
+    thr = (PARITY_CHI2 * 3 * (e["gyro_noise"] ** 2 / Ts + (e["encoder_resolution"] ** 2 / 6)
+                              / Ts ** 2) + 2 * PARITY_REL ** 2 * w2)
     alarm = mon * (ca.dot(res, res) > thr)
     d0 = sn["omega0"] - st["w0_ok"]
     d3 = sn["omega3"] - st["w3_ok"]
@@ -355,10 +354,9 @@ def _fdi(I: _Inputs) -> dict:
     ug0 = live["omega0"] * (fault != 1)
     ug3 = live["omega3"] * (fault != 2)
     # the encoders, per axis, against their prediction
-    # the gyros predict the joints when the monitor vouches for them: consistent on this tick,
-    # or with the encoders the ones blamed
-    vouched = ca.fmax(consistent, fault == 3)
-    gyro_dr = (ug0 * ug3 * vouched
+    # the gyros predict the joints when the monitor vouches for them (consistent, or the
+    # encoders blamed)
+    gyro_dr = (ug0 * ug3 * ca.fmax(consistent, fault == 3)
                * (ca.fabs(ca.dot(Jp[:, 0], ca.cross(Jp[:, 1], Jp[:, 2]))) > DR_DET_MIN))
     Jp_safe = ca.if_else(gyro_dr > 0, Jp, ca.DM.eye(3))
     dq_gyro = _solve3(Jp_safe, m_now - (st["b3"] - R30p @ st["b0"]))

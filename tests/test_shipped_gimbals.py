@@ -18,7 +18,7 @@ from gimbalgen.params import default_params_path
 from gimbalgen.studies.accuracy import ctrl_case, params_vector
 from tests.conftest import random_quat, require_tool
 from tests.test_codegen import FLOAT_TAU_ABS_Nm, STRICT, TOL
-from tests.test_mekf import _random_state
+from tests.test_mekf import _random_state, diag_status
 
 ROOT = Path(__file__).resolve().parents[1]
 FW = ROOT / "firmware_c"
@@ -167,8 +167,9 @@ def test_mekf_and_whole_step_match_reference(c, gimbal):
         reals(ffi, st, "gimbal_state")[:] = x
         reals(ffi, sens, "gimbal_sensors")[:] = z
         sens.valid = lib.GIMBAL_VALID_ALL
-        assert lib.gimbal_mekf_step(st, p, sens, out) == 0
+        status = lib.gimbal_mekf_step(st, p, sens, out)
         xr, o = ref.step(x, z, np.ones(5))
+        assert status == diag_status(ref.last_diag), (hex(status), ref.last_diag)
         got.append(reals(ffi, st, "gimbal_state").astype(float))
         want.append(xr)
         # set-points near the estimate's camera attitude, as in operation (a random one, up to

@@ -8,21 +8,24 @@ acc0, omega3, acc3, q) and the valid bits, applied from ``t0`` for ``duration`` 
 """
 from __future__ import annotations
 
+import argparse
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from .. import abi
 from ..model import GimbalModel
+from ..params import load_params
 from ..scenario import get_scenario
 from ..sil import run_closed_loop_mekf
 
 __all__ = ["Fault", "FAULTS", "FLAG_CLASSES", "FaultResult", "run_fault", "campaign"]
 
-_SL = {n: abi.SENSORS.slice(n) for n in abi.ALL_SENSORS}
+SLICES = {n: abi.SENSORS.slice(n) for n in abi.ALL_SENSORS}
 # what counts as "the fault flagged": every estimator diagnosis and rejection
 FLAG_CLASSES = tuple(f for f in abi.MEKF_FLAGS if f.name != "GIMBAL_STATUS_BAD_SETPOINT")
-_FLAG_MASK = sum(f.mask for f in FLAG_CLASSES)
+FLAG_MASK = sum(f.mask for f in FLAG_CLASSES)
 T0 = 3.0                  # s into the shot's motion: the fault starts
 RECOVER_DEG = 0.5         # the camera back within this
 SETTLE_S = 5.0            # ... within this long after the fault's end
@@ -39,21 +42,21 @@ class Fault:
 
 def _set(name, value, axes=slice(None)):
     def f(z, valid, p, z0):
-        z[_SL[name]][axes] = value(p) if callable(value) else value
+        z[SLICES[name]][axes] = value(p) if callable(value) else value
         return z, valid
     return f
 
 
 def _hold(name, axes=slice(None)):
     def f(z, valid, p, z0):
-        z[_SL[name]][axes] = z0[_SL[name]][axes]
+        z[SLICES[name]][axes] = z0[SLICES[name]][axes]
         return z, valid
     return f
 
 
 def _add(name, value, axes):
     def f(z, valid, p, z0):
-        z[_SL[name]][axes] += value(p) if callable(value) else value
+        z[SLICES[name]][axes] += value(p) if callable(value) else value
         return z, valid
     return f
 
@@ -71,8 +74,8 @@ def _all(value):
     return f
 
 
-_FS_G = lambda p: 0.99 * np.deg2rad(p.sensors.gyro_range)        # noqa: E731
-_FS_A = lambda p: 0.99 * p.sensors.accel_range                    # noqa: E731
+FS_GYRO = lambda p: 0.99 * np.deg2rad(p.sensors.gyro_range)        # noqa: E731
+FS_ACC = lambda p: 0.99 * p.sensors.accel_range                    # noqa: E731
 
 FAULTS = (
     Fault("encoders_zero_10ms", "all encoders read 0 (connector glitch), valid bit set", 0.010,
@@ -83,13 +86,13 @@ FAULTS = (
     Fault("encoder_frozen_1s", "one encoder repeats its reading for 1 s", 1.0, "q",
           _hold("q", 0)),
     Fault("gyro_railed_100ms", "IMU0's gyro at 0.99 of full scale on one axis (a knock)", 0.100,
-          "omega0", _set("omega0", _FS_G, 0)),
+          "omega0", _set("omega0", FS_GYRO, 0)),
     Fault("gyro_stuck_zero_1s", "IMU0's gyro reads 0 on every axis for 1 s", 1.0, "omega0",
           _set("omega0", 0.0)),
     Fault("gyro_spike", "IMU3's gyro: one sample 0.9 of full scale off", 0.001, "omega3",
           _add("omega3", lambda p: 0.9 * np.deg2rad(p.sensors.gyro_range), 2)),
     Fault("accel_railed_100ms", "IMU0's accelerometer at 0.99 of full scale on one axis",
-          0.100, "acc0", _set("acc0", _FS_A, 0)),
+          0.100, "acc0", _set("acc0", FS_ACC, 0)),
     Fault("all_zero_100ms", "every sensor reads 0.0 for 100 ms", 0.100, "all", _all(0.0)),
     Fault("imu3_absent_5s", "IMU3 gone (its valid bits clear) for 5 s", 5.0, "imu3",
           _absent("omega3", "acc3")),
@@ -131,7 +134,7 @@ def run_fault(model: GimbalModel, fault: Fault, real: str = "float", seed: int =
     err = np.rad2deg(np.abs(r.err_abg)).max(axis=1)
     t_end = t0 + fault.duration
     on = np.flatnonzero(r.t >= t0 - 1e-9)[0]
-    hit = np.flatnonzero((r.status[on:] & _FLAG_MASK) != 0)
+    hit = np.flatnonzero((r.status[on:] & FLAG_MASK) != 0)
     window = (r.t >= t0 - 1e-9) & (r.t < t_end + 0.1)
     seen = int(np.bitwise_or.reduce(r.status[window]))
     flags = tuple(f.name.removeprefix("GIMBAL_") for f in FLAG_CLASSES if seen & f.mask)
@@ -189,10 +192,6 @@ def report(results) -> str:
 
 
 def main(argv=None) -> int:
-    import argparse
-    from pathlib import Path
-
-    from ..params import load_params
     ap = argparse.ArgumentParser(prog="python -m gimbalgen.studies.faults",
                                  description="the sensor-fault campaign (docs/results.md)")
     ap.add_argument("--out", required=True, help="markdown file to write")
