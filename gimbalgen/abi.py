@@ -344,7 +344,7 @@ STATE = Struct("gimbal_state", "Everything that persists between ticks (caller-o
     R("q_held", 3, "ticks", "per encoder: ticks since its sample was last accepted (0: this "
       "tick); dead-reckoned meanwhile"),
     R("fault", 1, "", "the sensor the consistency monitor blames: 0 none, 1 IMU0 gyro, 2 IMU3 "
-      "gyro, 3 encoders"),
+      "gyro, 3 encoders, 4 all three"),
     R("calm", 1, "ticks", "consecutive consistent ticks since the blame (released at "
       "PARITY_RELEASE)"),
     R("w0_ok", 3, "rad/s", "IMU0 gyro sample at the last consistent tick, frame 0"),
@@ -353,7 +353,16 @@ STATE = Struct("gimbal_state", "Everything that persists between ticks (caller-o
       "(frozen test)"),
     R("frozen", 4, "ticks", "per IMU sensor: consecutive samples bit-identical to the last"),
     R("q_raw_prev", 3, "rad", "last calibrated encoder sample as read (the monitor's increment)"),
+    R("q_sync", 3, "ticks", "per encoder off its prediction: increments in a row that moved "
+      "and matched the gyros (ENC_SYNC re-synchronise it)"),
     R("raw_ok", 1, "", "1 when last tick's gyros and encoders were all usable by the monitor"),
+    R("acc_fault", 1, "", "the accelerometer the monitor blames: 0 none, 1 IMU0's, 2 IMU3's"),
+    R("acc_calm", 1, "ticks", "consecutive consistent ticks since that blame"),
+    R("a0_ok", 3, "m/s^2", "IMU0 accelerometer sample at the last consistent tick, frame 0"),
+    R("a3_ok", 3, "m/s^2", "IMU3 accelerometer sample at the last consistent tick, frame 3"),
+    R("degraded", 1, "", "1 when this tick's estimate is extrapolated, not measured (DEGRADED)"),
+    R("deg_run", 1, "ticks", "consecutive degraded ticks (up to RESUME_TICKS)"),
+    R("tau_hold", 3, "N m", "feedforward of the last tick that was not degraded (gimbal_step)"),
     R("gate_run", 1, "windows", "consecutive accelerometer-block windows rejected by the gate"),
     R("motion", 1, "m^2", "operator-motion part of the position bound's variance"),
     # this tick's diagnoses (DIAG_FLAGS), written by the tick kernel and the window kernel after it
@@ -434,8 +443,14 @@ MEKF_FLAGS = (
          "update skipped"),
     Flag("GIMBAL_MEKF_DIVERGED", 22, "the accelerometer block gated for DIVERGE_WINDOWS "
          "windows in a row: re-initialised"),
-    Flag("GIMBAL_MEKF_COASTING_FDI", 23, "no gyro left after the exclusions above: last rate "
-         "held (COASTING: none valid to begin with)"),
+    Flag("GIMBAL_MEKF_FAULT_ACC0", 23, "the accelerometers disagree and IMU0's is blamed: "
+         "excluded until they agree again"),
+    Flag("GIMBAL_MEKF_FAULT_ACC3", 24, "likewise, IMU3's accelerometer blamed"),
+    Flag("GIMBAL_MEKF_DEGRADED", 25, "the estimate is extrapolated (no gyro left to drive the "
+         "attitude, or the joints have neither encoders nor a gyro prediction): gimbal_step "
+         "holds the last trusted feedforward, no feedback"),
+    Flag("GIMBAL_MEKF_RESUMED", 26, "the sensors back after RESUME_TICKS degraded ticks: "
+         "re-initialised (the heading kept)"),
 ))
 # gimbal_params_check(): what is out of range (the groups of PARAMS' check_flag)
 PARAMS_FLAGS = (

@@ -18,7 +18,7 @@ one of them. Each piece is one CasADi graph serving the Python reference and the
   velocity and
   position; accumulation of the window's measurements, the specific-force sum rotated along with
   the body so it stays in the current frame 0; at the window's end a snapshot of the sums.
-* ``mekf_cov``: P <- Phi P Phi^T + Q over the window.
+* ``mekf_cov_a``, ``mekf_cov_b``: P <- Phi P Phi^T + Q over the window, over two ticks.
 * ``mekf_gyro``: IMU3's gyro through the encoders, trapezoidal per tick so the encoder increment
   needs no differentiation: z = mean over the window of the residual = -mean(R_3^0) b0 + b3 + v;
   the noise's correlation with the attitude error is modelled, and only the biases are corrected.
@@ -53,11 +53,12 @@ N_OUT = abi.MEKF_OUTPUT.n_reals()
 
 WINDOW = 10                      # ticks per update window (100 Hz updates at Ts = 1 ms)
 # window phase -> the kernel run after mekf_tick on that tick
-# Each measurement block: its gain and state correction on one tick, then the Joseph-form
-# covariance update split over three ticks (the entries of P are independent given K, U, S).
-SCHEDULE = {1: "mekf_cov", 2: "mekf_gyro", 3: "mekf_joseph_a", 4: "mekf_joseph_b",
-            5: "mekf_joseph_c", 6: "mekf_acc", 7: "mekf_joseph_a", 8: "mekf_joseph_b",
-            9: "mekf_joseph_c"}
+# The covariance propagation over two ticks; each measurement block: its gain and state
+# correction on one tick, then the Joseph-form covariance update split over three ticks (the
+# entries of P are independent given K, U, S). Phase 0 is the tick that snapshots the window.
+SCHEDULE = {1: "mekf_cov_a", 2: "mekf_cov_b", 3: "mekf_gyro", 4: "mekf_joseph_a",
+            5: "mekf_joseph_b", 6: "mekf_joseph_c", 7: "mekf_acc", 8: "mekf_joseph_a",
+            9: "mekf_joseph_b", 0: "mekf_joseph_c"}
 
 TRACK_ZETA = 0.8      # damping of the angular-acceleration tracking loop
 JOSEPH_PARTS = ("mekf_joseph_a", "mekf_joseph_b", "mekf_joseph_c")   # P's packed entries in thirds
@@ -256,10 +257,15 @@ ENC_TOL = 2e-3            # rad: an encoder sample this far off its gyro predict
 ENC_GROWTH_GYRO = 0.05    # rad/s: the tolerance growing with the time dead-reckoned on the gyros
 ENC_GROWTH_HELD = 1.0     # rad/s: ... or on the held joint rate (no gyro prediction)
 DR_DET_MIN = 0.2          # |det J3w| below which the gyros give no joint-rate prediction
+ENC_SYNC = 10             # moving increments matching the gyros that re-synchronise an encoder
+ENC_SYNC_RATE = 0.2       # rad/s: an increment matches the gyros' joint rate within this
 HELD_MAX = 1.0e6          # cap of the q_held counters (ticks)
 CHI2_GATE_GYRO = 40.0     # chi-square (3 dof) gates of the two measurement blocks
 CHI2_GATE_ACC = 40.0
 DIVERGE_WINDOWS = 20      # accelerometer windows gated in a row that re-initialise
+RESUME_TICKS = 200        # degraded this long: the estimate is re-initialised when sensors return
+ACC_TOL = 15.0            # m/s^2: the two accelerometers disagree (lever arms taken out; the
+                          # offset gimbals reach 4.2 fault-free, the origin motion from dq)
 _IMU_SENSORS = ("omega0", "acc0", "omega3", "acc3")
 
 
@@ -343,7 +349,11 @@ def _fdi(I: _Inputs) -> dict:
     d3 = sn["omega3"] - st["w3_ok"]
     de = Jp @ (dq_raw - st["dq"])
     n0, n3, ne = ca.dot(d0, d0), ca.dot(d3, d3), ca.dot(de, de)
-    blame = ca.if_else(n0 >= ca.fmax(n3, ne), 1, ca.if_else(n3 >= ne, 2, 3))
+    # more than one sensor jumped by more than the residual allows: all three are suspect (a
+    # common fault, a bus or a power glitch): 4, none is used until they agree again
+    several = ((n0 > thr) + (n3 > thr) + (ne > thr)) >= 2
+    blame = ca.if_else(several, 4, ca.if_else(n0 >= ca.fmax(n3, ne), 1,
+                                              ca.if_else(n3 >= ne, 2, 3)))
     onset = alarm * (st["fault"] == 0)
     calm = ca.if_else(alarm > 0, 0, ca.if_else(mon > 0, ca.fmin(st["calm"] + 1, PARITY_RELEASE),
                                                 st["calm"]))
@@ -351,38 +361,51 @@ def _fdi(I: _Inputs) -> dict:
                        ca.if_else(calm >= PARITY_RELEASE, 0, st["fault"]))
     calm = ca.if_else(fault == 0, 0, calm)
     consistent = mon * (1 - alarm)
-    ug0 = live["omega0"] * (fault != 1)
-    ug3 = live["omega3"] * (fault != 2)
-    # the encoders, per axis, against their prediction
-    # the gyros predict the joints when the monitor vouches for them (consistent, or the
-    # encoders blamed)
-    gyro_dr = (ug0 * ug3 * ca.fmax(consistent, fault == 3)
-               * (ca.fabs(ca.dot(Jp[:, 0], ca.cross(Jp[:, 1], Jp[:, 2]))) > DR_DET_MIN))
+    ug0 = live["omega0"] * (fault != 1) * (fault != 4)
+    ug3 = live["omega3"] * (fault != 2) * (fault != 4)
+    enc = _encoder_test(I, live["q"] * (fault < 3), ug0 * ug3 * ca.fmax(consistent, fault == 3),
+                        Jp, R30p, m_now, dq_raw)
+    ax_ok = enc["ax_ok"]
+    ue = ax_ok[0] * ax_ok[1] * ax_ok[2]
+    use = dict(live, omega0=ug0, omega3=ug3, q=ue)
+    eff = ca.vertcat(*[use[n] for n in abi.ALL_SENSORS])
+    return dict(flags=eff, ax_ok=ax_ok, q_pred=enc["q_pred"], dq_pred=enc["dq_pred"],
+                consistent=consistent,
+                state=dict(frozen=ca.vertcat(*count), fault=fault, calm=calm,
+                           w0_ok=ca.if_else(consistent > 0, sn["omega0"], st["w0_ok"]),
+                           w3_ok=ca.if_else(consistent > 0, sn["omega3"], st["w3_ok"]),
+                           last=ca.vertcat(*sums),
+                           q_raw_prev=sn["q"], raw_ok=ok, q_sync=enc["sync"],
+                           q_held=ca.if_else(ax_ok > 0, ca.DM.zeros(3),
+                                             ca.fmin(st["q_held"] + 1, HELD_MAX))),
+                diag=dict(fault_omega0=ca.fmax(fault == 1, fault == 4),
+                          fault_omega3=ca.fmax(fault == 2, fault == 4),
+                          fault_q=ca.fmax(fault >= 3, live["q"] * (1 - ue)),
+                          frozen=ca.fmax(ca.fmax(frozen["omega0"], frozen["acc0"]),
+                                         ca.fmax(frozen["omega3"], frozen["acc3"]))))
+
+
+def _encoder_test(I: _Inputs, usable, vouched, Jp, R30p, m_now, dq_raw) -> dict:
+    """Each encoder axis against its prediction q_prev + Ts dq_pred, dq_pred the gyros' joint
+    rate J3w^-1 (omega3 - R_3^0 omega0) less the biases where the monitor ``vouched`` for them
+    and |det J3w| > DR_DET_MIN, else the filtered rate. A sample within the tolerance (growing
+    while dead-reckoned) is accepted. One off it is accepted again, re-synchronised, once
+    ENC_SYNC of its increments in a row moved and matched the gyros' joint rate within
+    ENC_SYNC_RATE: the encoder is absolute, the prediction drifts. A reading stuck or frozen
+    does not move, and a jump does not match, so neither re-synchronises."""
+    st, sn, Ts = I.st, I.sn, I.Ts
+    gyro_dr = vouched * (ca.fabs(ca.dot(Jp[:, 0], ca.cross(Jp[:, 1], Jp[:, 2]))) > DR_DET_MIN)
     Jp_safe = ca.if_else(gyro_dr > 0, Jp, ca.DM.eye(3))
     dq_gyro = _solve3(Jp_safe, m_now - (st["b3"] - R30p @ st["b0"]))
     dq_pred = ca.if_else(gyro_dr > 0, dq_gyro, st["dq"])
     q_pred = st["q_prev"] + Ts * dq_pred
     growth = ca.if_else(gyro_dr > 0, ENC_GROWTH_GYRO, ENC_GROWTH_HELD) * Ts
-    tol = ENC_TOL + growth * st["q_held"]
-    dev = wrap_pi(sn["q"] - q_pred)
-    ax_ok = live["q"] * (fault != 3) * (ca.fabs(dev) <= tol)
-    ue = ax_ok[0] * ax_ok[1] * ax_ok[2]
-    use = dict(live, omega0=ug0, omega3=ug3, q=ue)
-    eff = ca.vertcat(*[use[n] for n in abi.ALL_SENSORS])
-    coast_fdi = (1 - ug0) * (1 - ug3 * ue) * (raw["omega0"] + raw["omega3"] * raw["q"] > 0)
-    return dict(flags=eff, ax_ok=ax_ok, q_pred=q_pred, dq_pred=dq_pred,
-                state=dict(frozen=ca.vertcat(*count), fault=fault, calm=calm,
-                           w0_ok=ca.if_else(consistent > 0, sn["omega0"], st["w0_ok"]),
-                           w3_ok=ca.if_else(consistent > 0, sn["omega3"], st["w3_ok"]),
-                           last=ca.vertcat(*sums),
-                           q_raw_prev=sn["q"], raw_ok=ok,
-                           q_held=ca.if_else(ax_ok > 0, ca.DM.zeros(3),
-                                             ca.fmin(st["q_held"] + 1, HELD_MAX))),
-                diag=dict(fault_omega0=fault == 1, fault_omega3=fault == 2,
-                          fault_q=ca.fmax(fault == 3, live["q"] * (1 - ue)),
-                          frozen=ca.fmax(ca.fmax(frozen["omega0"], frozen["acc0"]),
-                                         ca.fmax(frozen["omega3"], frozen["acc3"])),
-                          coasting_fdi=coast_fdi))
+    near = ca.fabs(wrap_pi(sn["q"] - q_pred)) <= ENC_TOL + growth * st["q_held"]
+    match = gyro_dr * (dq_raw != 0) * (ca.fabs(dq_raw - dq_gyro) <= ENC_SYNC_RATE)
+    miss = (1 - gyro_dr * (ca.fabs(dq_raw - dq_gyro) <= ENC_SYNC_RATE)) * (dq_raw != 0)
+    sync = usable * (1 - near) * (1 - miss) * ca.fmin(st["q_sync"] + match, ENC_SYNC)
+    return dict(ax_ok=usable * ca.fmax(near, sync >= ENC_SYNC), q_pred=q_pred, dq_pred=dq_pred,
+                sync=sync)
 
 
 def _joints(I: _Inputs, fd: dict) -> dict:
@@ -450,7 +473,7 @@ def _propagation(I: _Inputs, j: dict, w0) -> dict:
     # exp(th/2) to third order in th, as (1 - c, v). In float a unit quaternion rounded every tick walks
     # off (one-sided rounding in the products and the renormalisation), so the tick's rotation
     # is accumulated exactly in the small quantities (rot_c, rot_v), which keep their relative
-    # precision, and folded into r0 once per window (mekf_cov).
+    # precision, and folded into r0 once per window (mekf_cov_a).
     c, v = th2 / 8, th / 2 * (1 - th2 / 24)
     rot_c, rot_v = _rot_compose(st["rot_c"], st["rot_v"], c, v)
     return dict(m=m, z1=z1, Rbar=Rbar, g1=g1, own=own, rot_c=rot_c, rot_v=rot_v,
@@ -458,11 +481,13 @@ def _propagation(I: _Inputs, j: dict, w0) -> dict:
                 dRt=kin.quat_rotmat(ca.vertcat(1 - c, v)).T)     # old frame 0 -> new
 
 
-def _strapdown(I: _Inputs, j: dict, w0, r0) -> dict:
+def _strapdown(I: _Inputs, j: dict, w0, r0, vouched) -> dict:
     """Both accelerometers, centripetal lever-arm terms removed, in frame 0, and the strapdown
     translation of frame 0's origin (held when no accelerometer is valid). The lever-arm term
     domega x r integrates exactly over the tick to (omega_k - omega_{k-1}) x r, so no
-    differentiated gyro is needed; likewise the motion of frame 3's origin (offset gimbals)."""
+    differentiated gyro is needed; likewise the motion of frame 3's origin (offset gimbals).
+    ``vouched``: the gyro monitor found this tick's rates consistent (the lever-arm terms
+    depend on them: only then are the accelerometers compared, :func:`_acc_monitor`)."""
     st, sn, e, Ts = I.st, I.sn, I.e, I.Ts
     ua0, ua3 = I.use("acc0"), I.use("acc3")
     ug3, ue = I.use("omega3"), I.use("q")
@@ -470,8 +495,6 @@ def _strapdown(I: _Inputs, j: dict, w0, r0) -> dict:
     f0 = sn["acc0"] - ca.cross(w0, ca.cross(w0, e["imu0_position"]))
     f3 = sn["acc3"] - ca.cross(w3, ca.cross(w3, e["imu3_position"]))
     u3 = ua3 * ue * ug3
-    n_acc = ua0 + u3
-    g2 = ca.if_else(n_acc > 0, 1, 0)
     dv0 = f0 * Ts - ca.cross(w0 - st["omega0"], e["imu0_position"])
     dv3 = j["R03"] @ (f3 * Ts - ca.cross(w3 - st["omega3_prev"], e["imu3_position"]))
     vo3 = _origin3_velocity(I, j["q"], j["dq"], w0)
@@ -479,10 +502,39 @@ def _strapdown(I: _Inputs, j: dict, w0, r0) -> dict:
         # frame 3's origin moves relative to frame 0's: its inertial acceleration, in frame 0,
         # is w0 x vo3 + d/dt vo3, the latter integrating exactly over the tick
         dv3 = dv3 - ca.cross(w0, vo3) * Ts - (vo3 - st["vo3_prev"])
+    mon = _acc_monitor(I, ua0, u3, dv0, dv3, vouched)
+    ua0, u3 = mon["ua0"], mon["u3"]
+    n_acc = ua0 + u3
+    g2 = ca.if_else(n_acc > 0, 1, 0)
     dv = (ua0 * dv0 + u3 * dv3) / ca.fmax(n_acc, 1)
     vel = st["vel"] + g2 * (kin.quat_rotmat(r0) @ dv + I.g_I * Ts)
-    return dict(w3=w3, f0=f0, f3=f3, u3=u3, g2=g2, dv=dv, vel=vel, pos=st["pos"] + Ts * vel,
-                vo3=st["vo3_prev"] if vo3 is None else vo3)
+    return dict(w3=w3, f0=f0, f3=f3, ua0=ua0, u3=u3, g2=g2, dv=dv, vel=vel,
+                pos=st["pos"] + Ts * vel, vo3=st["vo3_prev"] if vo3 is None else vo3,
+                state=mon["state"], diag=mon["diag"])
+
+
+def _acc_monitor(I: _Inputs, ua0, u3, dv0, dv3, vouched) -> dict:
+    """The two accelerometers against each other: both measure the specific force of frame 0's
+    origin once the lever arms (and the motion of frame 3's origin) are taken out. When they
+    differ by more than ACC_TOL, the one whose sample moved most since the last consistent
+    tick is blamed and left out of the strapdown until ACC_RELEASE consistent ticks (as the gyro
+    monitor of :func:`_fdi`; a rail, a spike, a dropped reading is a jump)."""
+    st, sn, Ts = I.st, I.sn, I.Ts
+    both = ua0 * u3 * vouched
+    ra = (dv0 - dv3) * (1 / Ts)
+    alarm = both * (ca.dot(ra, ra) > ACC_TOL ** 2)
+    d0, d3 = sn["acc0"] - st["a0_ok"], sn["acc3"] - st["a3_ok"]
+    blame = ca.if_else(ca.dot(d0, d0) >= ca.dot(d3, d3), 1, 2)
+    calm = ca.if_else(alarm > 0, 0, ca.if_else(both > 0, ca.fmin(st["acc_calm"] + 1,
+                                                                  PARITY_RELEASE), st["acc_calm"]))
+    fault = ca.if_else(alarm * (st["acc_fault"] == 0) > 0, blame,
+                       ca.if_else(calm >= PARITY_RELEASE, 0, st["acc_fault"]))
+    consistent = both * (1 - alarm)
+    return dict(ua0=ua0 * (fault != 1), u3=u3 * (fault != 2),
+                state=dict(acc_fault=fault, acc_calm=ca.if_else(fault == 0, 0, calm),
+                           a0_ok=ca.if_else(consistent > 0, sn["acc0"], st["a0_ok"]),
+                           a3_ok=ca.if_else(consistent > 0, sn["acc3"], st["a3_ok"])),
+                diag=dict(fault_acc0=fault == 1, fault_acc3=fault == 2))
 
 
 def _origin3_velocity(I: _Inputs, q, dq, w0):
@@ -528,19 +580,27 @@ def _tick(I: _Inputs) -> ca.Function:
     w0 = br["w0"]
     pr = _propagation(I, j, w0)
     r0 = pr["r0"]
-    sd = _strapdown(I, j, w0, r0)
+    sd = _strapdown(I, j, w0, r0, fd["consistent"])
+    # the estimate is extrapolated, not measured: no gyro drives the attitude, or no encoder
+    # sample and no gyro prediction for the joints (docs/mekf.md, degraded torque)
+    degraded = ca.fmax((1 - ug0) * (1 - ug3 * ue), (1 - ue) * (1 - ug0 * ug3))
+    # back from a long extrapolation: the estimate is not worth keeping (RESUMED re-initialises)
+    resumed = (1 - degraded) * (st["deg_run"] >= RESUME_TICKS)
+    deg_run = degraded * ca.fmin(st["deg_run"] + 1, RESUME_TICKS)
     new = dict(st, rot_c=pr["rot_c"], rot_v=pr["rot_v"], pos=sd["pos"], vel=sd["vel"],
                q_prev=j["q"], dq=j["dq"], m_prev=pr["m"], trk_w=br["trk_w"], trk_dw=br["trk_dw"],
                R30_prev=_rotmat_rows(j["R30"]), J_prev=_rotmat_rows(j["J"]),
                prev_ok=ug0 * ug3 * ue, own_gyro=pr["own"],
                omega0=ca.if_else(ug0 > 0, sn["omega0"] - st["b0"], w0), omega3_prev=sd["w3"],
-               vo3_prev=sd["vo3"], **fd["state"], diag=_diag(0, **fd["diag"]),
+               vo3_prev=sd["vo3"], **fd["state"], **sd["state"],
+               degraded=degraded, deg_run=deg_run,
+               diag=_diag(0, **fd["diag"], **sd["diag"], degraded=degraded, resumed=resumed),
                **_window_sums(I, pr, sd, w0))
     w3_out = ca.if_else(ug3 > 0, sd["w3"], j["R30"] @ w0 + j["J"] @ j["dq"])
     # IMU0's specific force moved to frame 0's origin (centripetal and, with the tracked angular
     # acceleration, tangential terms): the controller's acc0. (The IMU3 fallback leaves out the
     # acceleration of frame 3's origin, which is small next to the specific force's g.)
-    acc0_O = ca.if_else(I.use("acc0") > 0,
+    acc0_O = ca.if_else(sd["ua0"] > 0,
                         sd["f0"] - ca.cross(br["domega0"], e["imu0_position"]),
                         ca.if_else(sd["u3"] > 0, j["R03"] @ sd["f3"],
                                    kin.quat_rotmat(r0).T @ (-I.g_I)))
@@ -561,8 +621,15 @@ def _window_frame(I: _Inputs) -> dict:
     return dict(P=unpack_P(I.st["P"]), r0c=r0c, R0c=kin.quat_rotmat(r0c))
 
 
-def _cov(I: _Inputs) -> ca.Function:
-    """mekf_cov: fold the window's rotation into r0, P <- Phi P Phi^T + Q over the window.
+COV_SPLIT = 24      # packed entries of the new P on the first cov tick (about half the work)
+_SCRATCH = ("jK", "jU", "jS")   # free between the last Joseph tick and the gyro block
+
+
+def _cov(I: _Inputs) -> dict[str, ca.Function]:
+    """mekf_cov_a / _b: fold the window's rotation into r0, P <- Phi P Phi^T + Q over the window,
+    over two ticks: the first computes Phi's varying blocks and the first COV_SPLIT entries of
+    the new P into the scratch of the Joseph update (free then), the second the rest from the
+    still unchanged P with the same Phi, and then installs both halves.
 
     dtheta is the attitude error in the inertial frame, so its vertical (the yaw, which no sensor
     here observes and whose variance grows to degrees) is one coordinate: in frame-0 coordinates
@@ -570,21 +637,36 @@ def _cov(I: _Inputs) -> ca.Function:
     propagation then lost the tilt to rounding (docs/mekf.md)."""
     st, e, Tw = I.st, I.e, WINDOW * I.Ts
     w = _window_frame(I)
-    I3, Z3 = ca.SX.eye(3), ca.SX.zeros(3, 3)
     own, R0c = st["own_gyro"], w["R0c"]
     R03s = kin.quat_rotmat(I.model.chain.r03(st["q_prev"]))
     fbar = st["fa_w"] / ca.fmax(st["fn_w"], 1)                        # window mean, frame 0
-    F = ca.vertcat(ca.horzcat(Z3, -own * R0c, (own - 1) * R0c @ R03s, Z3, Z3),
-                   ca.SX.zeros(6, N_ERR),
-                   ca.horzcat(-kin.skew(R0c @ fbar), Z3, Z3, Z3, Z3),   # dv' = -[R f]x dtheta
-                   ca.horzcat(Z3, Z3, Z3, I3, Z3))                      # dp' = dv
-    Phi = ca.SX.eye(N_ERR) + F * Tw
     qg = e["gyro_noise"] ** 2 * Tw * (own ** 2 + (1 - own) ** 2)      # weighted mean of gyros
-    qb = e["gyro_bias_rw"] ** 2 * Tw
-    qv = (e["accel_noise"] ** 2 + e["accel_model_noise"] ** 2) * Tw
-    Q = ca.diag(ca.vertcat(qg, qg, qg, qb, qb, qb, qb, qb, qb, qv, qv, qv, 0, 0, 0))
-    return I.kernel("mekf_cov", dict(_fold(st, w["r0c"]),
-                                     P=_pack(Phi @ w["P"] @ Phi.T + Q)))
+    blocks = ca.vertcat(_rotmat_rows(-own * Tw * R0c), _rotmat_rows((own - 1) * Tw * R0c @ R03s),
+                        Tw * (R0c @ fbar), qg)
+    scratch = ca.vertcat(*[st[k] for k in _SCRATCH])
+    sizes = [abi.STATE.field(k).length for k in _SCRATCH]
+
+    def new_P(P, b):
+        """Phi P Phi^T + Q, packed, from Phi's blocks b: F's rows are dtheta' = -own R0c b0 +
+        (own - 1) R0c R03 b3, dv' = -[R0c fbar]x dtheta, dp' = dv."""
+        a1, a3 = ca.reshape(b[0:9], 3, 3).T, ca.reshape(b[9:18], 3, 3).T
+        I3, Z3 = ca.SX.eye(3), ca.SX.zeros(3, 3)
+        F = ca.vertcat(ca.horzcat(Z3, a1, a3, Z3, Z3), ca.SX.zeros(6, N_ERR),
+                       ca.horzcat(-kin.skew(b[18:21]), Z3, Z3, Z3, Z3),
+                       ca.horzcat(Z3, Z3, Z3, Tw * I3, Z3))
+        Phi = ca.SX.eye(N_ERR) + F
+        qb = e["gyro_bias_rw"] ** 2 * Tw
+        qv = (e["accel_noise"] ** 2 + e["accel_model_noise"] ** 2) * Tw
+        Q = ca.diag(ca.vertcat(b[21], b[21], b[21], qb, qb, qb, qb, qb, qb, qv, qv, qv, 0, 0, 0))
+        return _pack(Phi @ P @ Phi.T + Q)
+
+    head = new_P(w["P"], blocks)[:COV_SPLIT]
+    filled = ca.vertcat(head, blocks, scratch[COV_SPLIT + blocks.numel():])
+    a = dict(_fold(st, w["r0c"]), **dict(zip(_SCRATCH, ca.vertsplit(filled, np.cumsum(
+        [0] + sizes).tolist()))))
+    b_blocks = scratch[COV_SPLIT:COV_SPLIT + blocks.numel()]
+    b = dict(st, P=ca.vertcat(scratch[:COV_SPLIT], new_P(unpack_P(st["P"]), b_blocks)[COV_SPLIT:]))
+    return {"mekf_cov_a": I.kernel("mekf_cov_a", a), "mekf_cov_b": I.kernel("mekf_cov_b", b)}
 
 
 def _apply_block(I: _Inputs, w: dict, name: str, H, R, innov, consumed: str, gate: float,
@@ -697,8 +779,27 @@ def _joseph_parts(I: _Inputs) -> dict[str, ca.Function]:
             for name, lo, hi in zip(JOSEPH_PARTS, cuts, cuts[1:])}
 
 
+def _reinit(I: _Inputs) -> ca.Function:
+    """mekf_reinit: the watchdog's re-initialisation (DIVERGED). As mekf_init, but the heading
+    is kept from the current estimate (eq. 6's psi = atan2(-R_01, R_11) of r_I^0): no sensor
+    observes it, so the estimate's is the best there is, and resetting it to 0 would turn the
+    camera by the handle's heading. A non-finite estimate gives psi = 0."""
+    R = kin.quat_rotmat(_attitude(I.st))
+    psi = ca.atan2(-R[0, 1], R[1, 1])
+    psi = ca.if_else(psi - psi == 0, psi, 0)
+    return ca.Function("mekf_reinit", [I.xs, I.sens, I.flags, I.est],
+                       [_init_state(I, psi)],
+                       ["state", "sensors", "flags", "est"], ["state_next"])
+
+
 def _init(I: _Inputs) -> ca.Function:
-    """mekf_init: tilt from the accelerometer(s), yaw zero, biases zero.
+    """mekf_init: :func:`_init_state` with the heading 0."""
+    return ca.Function("mekf_init", [I.sens, I.flags, I.est], [_init_state(I, 0)],
+                       ["sensors", "flags", "est"], ["state"])
+
+
+def _init_state(I: _Inputs, psi) -> ca.SX:
+    """The initial state: tilt from the accelerometer(s), heading psi, biases zero.
 
     Eq. (6) with psi = 0: f/|f| = [-sin(theta) cos(phi), sin(phi), cos(theta) cos(phi)]. IMU0
     first: the handle is held still at power-up, while the gimbal (and IMU3 on it) may still be
@@ -712,7 +813,7 @@ def _init(I: _Inputs) -> ca.Function:
     fnrm = fi / ca.norm_2(fi)
     phi0 = ca.asin(ca.fmin(ca.fmax(fnrm[1], -1), 1))
     theta0 = ca.atan2(-fnrm[0], fnrm[2])
-    r00 = kin.r_I0_euler(phi0, theta0, 0)
+    r00 = kin.r_I0_euler(phi0, theta0, psi)
     s_t, s_b, s_a = e["init_tilt_sigma"], e["init_bias_sigma"], e["init_velocity_sigma"]
     yaw_sigma = 1e-3                                                   # yaw is defined as 0
     P0 = ca.SX.zeros(N_ERR, N_ERR)
@@ -728,26 +829,26 @@ def _init(I: _Inputs) -> ca.Function:
     vo3 = _origin3_velocity(I, q0, ca.DM.zeros(3), w00)
     # the monitor starts from this sample; an encoder without one accepts its first sample
     fdi = dict(last=ca.vertcat(*[ca.sum1(sn[n]) for n in _IMU_SENSORS]), q_raw_prev=sn["q"],
-               w0_ok=sn["omega0"], w3_ok=sn["omega3"],
+               w0_ok=sn["omega0"], w3_ok=sn["omega3"], a0_ok=sn["acc0"], a3_ok=sn["acc3"],
                q_held=ca.if_else(ue > 0, 0, HELD_MAX) * ca.DM.ones(3))
     x0 = _pack_state(dict(zero, r0=r00, P=_pack(P0), q_prev=q0, own_gyro=1, omega0=w00,
                           trk_w=w00, vo3_prev=zero["vo3_prev"] if vo3 is None else vo3, **fdi))
-    return ca.Function("mekf_init", [I.sens, I.flags, I.est], [x0], ["sensors", "flags", "est"],
-                       ["state"])
+    return x0
 
 
 def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     """The MEKF graphs by name: mekf_calibrate (the raw sample into what the others take),
-    mekf_tick, mekf_cov, mekf_gyro, mekf_acc, mekf_joseph_a/_b/_c, mekf_init and mekf_attitude
+    mekf_tick, mekf_cov_a/_b, mekf_gyro, mekf_acc, mekf_joseph_a/_b/_c, mekf_init and mekf_attitude
     (the current r_I^0 held in a state)."""
     S = ca.SX.sym
     I = _Inputs(model, S("state", N_STATE), S("sensors", N_SENSORS), S("flags", N_FLAGS),
                 S("est", N_EST))
-    return {"mekf_calibrate": _calibrate(I), "mekf_tick": _tick(I), "mekf_cov": _cov(I), "mekf_gyro": _gyro_block(I),
+    return {"mekf_calibrate": _calibrate(I), "mekf_tick": _tick(I), **_cov(I),
+            "mekf_gyro": _gyro_block(I),
             "mekf_acc": _acc_block(I),
             "mekf_attitude": ca.Function("mekf_attitude", [I.xs], [_attitude(I.st)], ["state"],
                                          ["r0"]),
-            **_joseph_parts(I), "mekf_init": _init(I)}
+            **_joseph_parts(I), "mekf_init": _init(I), "mekf_reinit": _reinit(I)}
 
 
 class MekfReference:
@@ -779,6 +880,8 @@ class MekfReference:
         if k:
             state = np.array(self.f[k](state, self.est)).ravel()
         self.last_diag = decode_diag(state[self._diag])
-        if not state_sane(state) or "diverged" in self.last_diag:
+        if not state_sane(state):
             state = np.array(self.f["mekf_init"](cal, flags, self.est)).ravel()
+        elif {"diverged", "resumed"} & set(self.last_diag):
+            state = np.array(self.f["mekf_reinit"](state, cal, flags, self.est)).ravel()
         return state, np.array(out).ravel()

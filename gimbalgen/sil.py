@@ -191,7 +191,7 @@ def run_mekf_offline(model: GimbalModel, sensors: np.ndarray, valid: int, real: 
                      outputs: bool = False):
     """The generated MEKF alone on a recorded sensor stream (rows of gimbal_sensors' reals);
     returns r_I^0 per sample, or with ``outputs`` every field of gimbal_mekf_output per sample
-    (name -> array)."""
+    (name -> array; "status": the status words)."""
     mod = load_generated(model.params, real)
     ffi, lib = mod.ffi, mod.lib
     p, st = _params(ffi, lib), ffi.new("gimbal_state*")
@@ -199,11 +199,13 @@ def run_mekf_offline(model: GimbalModel, sensors: np.ndarray, valid: int, real: 
     z_c, o = reals(ffi, sens, "gimbal_sensors"), reals(ffi, out, "gimbal_mekf_output")
     sens.valid = valid
     rows = np.empty((len(sensors), abi.MEKF_OUTPUT.n_reals()))
+    status = np.empty(len(sensors), np.uint32)
     for k, z in enumerate(sensors):
         z_c[:] = z
         if k == 0:
             lib.gimbal_state_init(st, p, sens)
-        lib.gimbal_mekf_step(st, p, sens, out)
+        status[k] = lib.gimbal_mekf_step(st, p, sens, out)
         rows[k] = o
     res = {name: v.T for name, v in abi.MEKF_OUTPUT.split(rows.T).items()}
+    res["status"] = status
     return res if outputs else res["r0"]

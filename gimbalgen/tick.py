@@ -28,6 +28,18 @@ def gimbal_step_function(model: GimbalModel, mekf: dict) -> ca.Function:
     o = abi.MEKF_OUTPUT.split(out)
     tau, tau_ff, tau_fb, sing = ctrl(o["q"], o["dq"], o["r0"], o["acc0"], o["omega3"], r3d, w3d,
                                      o["omega0"], o["domega0"], rt)
+    # degraded (the estimate extrapolated): the last trusted feedforward (kept saturated) and
+    # no feedback on an estimate that is not measured
+    s1 = abi.STATE.split(x1)
+    deg, hold = s1["degraded"], s1["tau_hold"]
+    tau_max = abi.PARAMS.split(rt, "controller")["tau_max"]
+    tau = ca.if_else(deg > 0, ca.fmin(ca.fmax(hold, -tau_max), tau_max), tau)
+    tau_fb = ca.if_else(deg > 0, ca.DM.zeros(3), tau_fb)
+    # kept saturated: within the limits, finite (fmin, fmax take a NaN's other operand)
+    hold = ca.if_else(deg > 0, hold, ca.fmin(ca.fmax(tau_ff, -tau_max), tau_max))
+    tau_ff = ca.if_else(deg > 0, s1["tau_hold"], tau_ff)
+    x1 = ca.vertcat(x1[:abi.STATE.offset("tau_hold")], hold,
+                    x1[abi.STATE.offset("tau_hold") + 3:])
     return ca.Function("gimbal_step", [xs, sens, flags, rt, est, r3d, w3d],
                        [x1, out, tau, tau_ff, tau_fb, sing],
                        ["state", "sensors", "flags", "rt", "est", "r3d", "omega3d"],

@@ -13,8 +13,8 @@ from gimbalgen.codegen import build_spec
 from gimbalgen.codegen.cffi_build import cdef_text, load_generated, reals
 from gimbalgen.codegen.render import render_variant
 from gimbalgen.controller import N_RUNTIME, controller_function, runtime_vector
-from gimbalgen.mekf import (DIAG_NAMES, N_EST, N_P, N_STATE, MekfReference, estimator_vector,
-                            unpack_P)
+from gimbalgen.mekf import (DIAG_NAMES, N_EST, N_P, N_STATE, PARITY_RELEASE, MekfReference,
+                            estimator_vector, unpack_P)
 from gimbalgen.scenario import get_scenario
 from gimbalgen.sensors import SensorSim, open_loop_truth, sample_many
 from gimbalgen.sil import run_closed_loop_mekf, run_mekf_offline
@@ -78,6 +78,7 @@ def _random_state(ref, rng):
     x[sl("fault")], x[sl("calm")] = rng.choice([0, 0, 0, 1, 2, 3]), rng.integers(0, 20)
     x[sl("frozen")], x[sl("gate_run")] = rng.integers(0, 10, 4), rng.integers(0, 20)
     x[sl("raw_ok")] = rng.integers(0, 2)
+    x[sl("tau_hold")] = rng.normal(0, 0.5, 3)
     x[sl("q_raw_prev")] = q + rng.normal(0, 1e-3, 3)
     x[sl("w0_ok")], x[sl("w3_ok")] = rng.normal(0, 0.5, 3), rng.normal(0, 0.5, 3)
     q_meas = q + rng.normal(0, 1e-3, 3)
@@ -165,6 +166,8 @@ def test_gimbal_step_matches_reference(c, model, ref, params, rng):
         o = abi.MEKF_OUTPUT.split(o)
         tau = kin.numeric(ctrl(o["q"], o["dq"], o["r0"], o["acc0"], o["omega3"], r3d, w3d,
                                o["omega0"], o["domega0"], rt)[0])
+        if xr[abi.STATE.offset("degraded")]:      # the held feedforward, no feedback
+            tau = np.clip(x[abi.STATE.slice("tau_hold")], -params.tau_max, params.tau_max)
         got.append(list(out.tau))
         want.append(tau)
     got, want = np.array(got), np.array(want)
@@ -473,3 +476,38 @@ def test_estimator_parameters_are_in_the_params_struct(params):
     assert len(runtime_vector(params)) == N_RUNTIME
     assert len(estimator_vector(params)) == N_EST
     assert abi.PARAMS.n_reals() == N_RUNTIME + N_EST
+
+
+@pytest.mark.parametrize("real", ["float", "double"])
+def test_one_tick_encoder_glitch_is_rejected(params, real, rng):
+    """The glitch the fuzz harness found (tests/fuzz/README.md): one encoder reading 0.5 rad for
+    the last tick of an update window, every sample valid, the handle still and level. Before
+    the step test it threw IMU0's gyro-bias estimate to 12.7 rad/s and the torque to tau_max;
+    now the sample is rejected (FAULT_Q) and the biases stay at noise level."""
+    mod = load_generated(params, real)
+    ffi, lib = mod.ffi, mod.lib
+    p, st = ffi.new("gimbal_params*"), ffi.new("gimbal_state*")
+    sens, sp, out = ffi.new("gimbal_sensors*"), ffi.new("gimbal_setpoint*"), \
+        ffi.new("gimbal_ctrl_output*")
+    lib.gimbal_params_default(p)
+    sp.r3d[0] = 1.0
+
+    def sample(t):
+        sens.omega0[0:3] = list(rng.normal(0, 3e-3, 3))
+        sens.omega3[0:3] = list(rng.normal(0, 3e-3, 3))
+        sens.acc0[0:3] = list(np.array([0, 0, 9.81]) + rng.normal(0, 0.02, 3))
+        sens.acc3[0:3] = list(np.array([0, 0, 9.81]) + rng.normal(0, 0.02, 3))
+        sens.q[0:3] = [0.0, 0.5 if t == 19 else 0.0, 0.0]
+        sens.valid = lib.GIMBAL_VALID_ALL
+    sample(0)
+    lib.gimbal_state_init(st, p, sens)
+    status, tau = [], []
+    for t in range(2000):
+        sample(t)
+        status.append(lib.gimbal_step(st, p, sens, sp, out))
+        tau.append(list(out.tau))
+    assert status[19] & lib.GIMBAL_MEKF_FAULT_Q
+    # the encoders blamed until PARITY_RELEASE consistent ticks after the glitch's two jumps
+    assert not any(s & lib.GIMBAL_MEKF_FAULT_Q for s in status[21 + PARITY_RELEASE + 1:])
+    assert np.abs(list(st.b0)).max() < 0.01 and np.abs(list(st.b3)).max() < 0.01
+    assert np.all(np.abs(np.array(tau)).max(axis=0) < np.array(list(p.tau_max)))

@@ -187,7 +187,11 @@ def test_mekf_and_whole_step_match_reference(c, gimbal):
                                   reals(ffi, out, "gimbal_mekf_output").astype(float))
         res = ctrl(o["q"], o["dq"], o["r0"], o["acc0"], o["omega3"], r3d, np.zeros(3),
                    o["omega0"], o["domega0"], rt)
-        want_t.append([kin.numeric(res[0]), kin.numeric(res[1]) + kin.numeric(res[2])])
+        if xr[abi.STATE.offset("degraded")]:      # the held feedforward, no feedback
+            hold = x[abi.STATE.slice("tau_hold")]
+            want_t.append([np.clip(hold, -params.tau_max, params.tau_max), hold])
+        else:
+            want_t.append([kin.numeric(res[0]), kin.numeric(res[1]) + kin.numeric(res[2])])
         got_t.append([list(cout.tau), np.add(list(cout.tau_ff), list(cout.tau_fb))])
     got, want = np.array(got), np.array(want)
     for f in abi.STATE.real_fields():

@@ -170,14 +170,22 @@ typedef struct {
   gimbal_real phase;          /* tick within the update window (0 .. WINDOW-1) */
   gimbal_real own_gyro;       /* IMU0 gyro's weight in the propagation: 1/2 with IMU3's, 1 alone, 0 fallback */
   gimbal_real q_held[3];      /* per encoder: ticks since its sample was last accepted (0: this tick); dead-reckoned meanwhile [ticks] */
-  gimbal_real fault;          /* the sensor the consistency monitor blames: 0 none, 1 IMU0 gyro, 2 IMU3 gyro, 3 encoders */
+  gimbal_real fault;          /* the sensor the consistency monitor blames: 0 none, 1 IMU0 gyro, 2 IMU3 gyro, 3 encoders, 4 all three */
   gimbal_real calm;           /* consecutive consistent ticks since the blame (released at PARITY_RELEASE) [ticks] */
   gimbal_real w0_ok[3];       /* IMU0 gyro sample at the last consistent tick, frame 0 [rad/s] */
   gimbal_real w3_ok[3];       /* IMU3 gyro sample at the last consistent tick, frame 3 [rad/s] */
   gimbal_real last[4];        /* the sums of the axes of the last samples omega0, acc0, omega3, acc3 (frozen test) */
   gimbal_real frozen[4];      /* per IMU sensor: consecutive samples bit-identical to the last [ticks] */
   gimbal_real q_raw_prev[3];  /* last calibrated encoder sample as read (the monitor's increment) [rad] */
+  gimbal_real q_sync[3];      /* per encoder off its prediction: increments in a row that moved and matched the gyros (ENC_SYNC re-synchronise it) [ticks] */
   gimbal_real raw_ok;         /* 1 when last tick's gyros and encoders were all usable by the monitor */
+  gimbal_real acc_fault;      /* the accelerometer the monitor blames: 0 none, 1 IMU0's, 2 IMU3's */
+  gimbal_real acc_calm;       /* consecutive consistent ticks since that blame [ticks] */
+  gimbal_real a0_ok[3];       /* IMU0 accelerometer sample at the last consistent tick, frame 0 [m/s^2] */
+  gimbal_real a3_ok[3];       /* IMU3 accelerometer sample at the last consistent tick, frame 3 [m/s^2] */
+  gimbal_real degraded;       /* 1 when this tick's estimate is extrapolated, not measured (DEGRADED) */
+  gimbal_real deg_run;        /* consecutive degraded ticks (up to RESUME_TICKS) [ticks] */
+  gimbal_real tau_hold[3];    /* feedforward of the last tick that was not degraded (gimbal_step) [N m] */
   gimbal_real gate_run;       /* consecutive accelerometer-block windows rejected by the gate [windows] */
   gimbal_real motion;         /* operator-motion part of the position bound's variance [m^2] */
   gimbal_real diag;           /* this tick's diagnoses: sum of 2^i over the DIAG_FLAGS set (i-th flag) */
@@ -214,7 +222,10 @@ typedef struct {
 #define GIMBAL_MEKF_GATED_GYRO     (1u << 20) /* the IMU3-gyro block's innovation failed the chi-square gate: update skipped */
 #define GIMBAL_MEKF_GATED_ACC      (1u << 21) /* the accelerometer block's innovation failed the gate: update skipped */
 #define GIMBAL_MEKF_DIVERGED       (1u << 22) /* the accelerometer block gated for DIVERGE_WINDOWS windows in a row: re-initialised */
-#define GIMBAL_MEKF_COASTING_FDI   (1u << 23) /* no gyro left after the exclusions above: last rate held (COASTING: none valid to begin with) */
+#define GIMBAL_MEKF_FAULT_ACC0     (1u << 23) /* the accelerometers disagree and IMU0's is blamed: excluded until they agree again */
+#define GIMBAL_MEKF_FAULT_ACC3     (1u << 24) /* likewise, IMU3's accelerometer blamed */
+#define GIMBAL_MEKF_DEGRADED       (1u << 25) /* the estimate is extrapolated (no gyro left to drive the attitude, or the joints have neither encoders nor a gyro prediction): gimbal_step holds the last trusted feedforward, no feedback */
+#define GIMBAL_MEKF_RESUMED        (1u << 26) /* the sensors back after RESUME_TICKS degraded ticks: re-initialised (the heading kept) */
 
 /* Initialise from the first sample: tilt from the accelerometers, yaw zero, biases zero. Returns
  * gimbal_params_check()'s flags of the estimator's part: with any set, the state is not touched. */

@@ -116,13 +116,15 @@ def _sensor_ctx(prec: Precision) -> tuple[list[dict], int]:
 
 def _diag_ctx(prec: Precision) -> dict:
     """The estimator's diagnoses: bit i of gimbal_state.diag (an exact integer) is the i-th of
-    the contiguous GIMBAL_MEKF_* bits of abi.DIAG_FLAGS; DIVERGED asks for a re-initialisation."""
+    the contiguous GIMBAL_MEKF_* bits of abi.DIAG_FLAGS; DIVERGED and RESUMED ask for a
+    re-initialisation that keeps the heading."""
     bits = [f.bit for f in abi.DIAG_FLAGS]
     if bits != list(range(bits[0], bits[0] + len(bits))):
         raise ValueError("the DIAG_FLAGS bits must be contiguous, in gimbal_state.diag's order")
     names = [f.name for f in abi.DIAG_FLAGS]
+    reinit = sum(1 << names.index(n) for n in ("GIMBAL_MEKF_DIVERGED", "GIMBAL_MEKF_RESUMED"))
     return dict(diag_bit0=bits[0], diag_end=literal(float(2 ** len(bits)), prec),
-                diverged_index=names.index("GIMBAL_MEKF_DIVERGED"))
+                reinit_mask=f"0x{reinit:X}u")
 
 
 def _kernel_ctx(k: Kernel, prec: Precision) -> dict:

@@ -174,10 +174,16 @@ def _mekf_kernels(model: GimbalModel) -> list[Kernel]:
          _kernel_from("gimbal_mekf_init_kernel", f["mekf_init"], [sens, flags, est], [st],
                       "MEKF initialisation from the first sample (docs/mekf.md).", flat, False,
                       f"gimbal_state *s, {samples}, const gimbal_params *p"),
+         _kernel_from("gimbal_mekf_reinit_kernel", f["mekf_reinit"], [st_in, sens, flags, est],
+                      [st], "The watchdog's re-initialisation: as the initialisation, the heading "
+                      "kept from the current estimate (docs/mekf.md).", flat, False,
+                      f"gimbal_state *s, {samples}, const gimbal_params *p", in_place=True),
          _kernel_from("gimbal_mekf_tick_kernel", f["mekf_tick"], [st_in, sens, flags, est],
                       [st, out], "MEKF tick: propagation and accumulation (docs/mekf.md).",
                       flat, False, sig_tick, in_place=True)]
-    for name, doc in (("mekf_cov", "covariance propagation over the window"),
+    for name, doc in (("mekf_cov_a", "covariance propagation over the window, first tick: "
+                                     "Phi and the first half of the new P into the scratch"),
+                      ("mekf_cov_b", "covariance propagation, second tick: the rest of P"),
                       ("mekf_gyro", "IMU3-gyro block: gain and state correction"),
                       ("mekf_acc", "accelerometer block: gain and state correction"),
                       ("mekf_joseph_a", "Joseph-form covariance update, first third of P"),

@@ -16,9 +16,10 @@ import numpy as np
 
 from .. import abi
 from ..model import GimbalModel
-from ..params import load_params
+from ..params import default_params_path, load_params
 from ..scenario import get_scenario
-from ..sil import run_closed_loop_mekf
+from ..sensors import SensorSim, open_loop_truth, sample_many
+from ..sil import run_closed_loop_mekf, run_mekf_offline
 
 __all__ = ["Fault", "FAULTS", "FLAG_CLASSES", "FaultResult", "run_fault", "campaign"]
 
@@ -157,6 +158,25 @@ def run_fault(model: GimbalModel, fault: Fault, real: str = "float", seed: int =
                        bool(np.all(np.isfinite(r.tau))))
 
 
+def false_alarms(model: GimbalModel, seeds=range(1, 9), seconds: float = 75.0,
+                 real: str = "float") -> dict:
+    """Fault-free: the generated MEKF on each seed's sensors of the paper shot's motion (open
+    loop: the joints on their prescribed path, sensors.open_loop_truth), ``seconds`` per seed;
+    how many ticks carry each diagnosis, and the total time."""
+    params = model.params
+    sc = get_scenario("paper", params.scenario)
+    t = np.arange(int(round(seconds / params.controller.Ts))) * params.controller.Ts
+    truth = open_loop_truth(model, sc, t)
+    counts = {f.name: 0 for f in abi.DIAG_FLAGS}
+    for seed in seeds:
+        z = sample_many(SensorSim(params, seed), truth)
+        st = run_mekf_offline(model, z, abi.valid_mask(abi.ALL_SENSORS), real,
+                              outputs=True)["status"]
+        for f in abi.DIAG_FLAGS:
+            counts[f.name] += int(np.count_nonzero(st & f.mask))
+    return dict(counts=counts, minutes=len(t) * len(list(seeds)) * params.controller.Ts / 60)
+
+
 def campaign(model: GimbalModel, reals=("float", "double"), seeds=(1,), faults=FAULTS):
     return [run_fault(model, f, real, seed) for f in faults for real in reals for seed in seeds]
 
@@ -179,9 +199,17 @@ def table(results) -> list[str]:
     return lines
 
 
-def report(results) -> str:
-    """The campaign's section for docs/results.md."""
-    lines = [f"Paper shot, everything real, sensor seed {sorted({r.seed for r in results})}; each "
+def report(results, alarms: dict | None = None) -> str:
+    """The campaign's section for docs/results.md; ``alarms``: gimbal name -> false_alarms()."""
+    lines = []
+    for name, a in (alarms or {}).items():
+        seen = {k.removeprefix("GIMBAL_MEKF_"): v for k, v in a["counts"].items() if v}
+        lines.append(f"Fault-free, {name}: {a['minutes']:.1f} min of the paper shot's motion "
+                     f"(8 sensor seeds, open loop, float): ticks with a diagnosis: "
+                     f"{seen or 'none'}.")
+    if lines:
+        lines.append("")
+    lines += [f"Paper shot, everything real, sensor seed {sorted({r.seed for r in results})}; each "
              f"fault from {T0:g} s into the motion. Flagged: the first tick with an estimator "
              "flag after the onset; recovered: after the fault's end, until the camera error "
              f"(largest of alpha, beta, gamma) stays below {RECOVER_DEG} deg (inf: not by the "
@@ -197,10 +225,15 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True, help="markdown file to write")
     ap.add_argument("--seeds", type=int, default=1)
     a = ap.parse_args(argv)
-    res = campaign(GimbalModel(load_params()), seeds=tuple(range(1, a.seeds + 1)))
+    model = GimbalModel(load_params())
+    alarms = {"paper gimbal": false_alarms(model)}
+    for name in ("handheld_prt", "underslung"):
+        alarms[name] = false_alarms(GimbalModel(load_params(default_params_path().with_name(
+            f"{name}.toml"))))
+    res = campaign(model, seeds=tuple(range(1, a.seeds + 1)))
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(report(res))
+    out.write_text(report(res, alarms))
     print(out.read_text())
     return 0
 

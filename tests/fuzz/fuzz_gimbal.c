@@ -138,7 +138,7 @@ static double rnd_normal(void) {
   X(params_bad_boundary) X(params_bad_other_group) X(params_spd_undecided)                      \
   X(ep_default) X(ep_valid) X(ep_extreme_valid) X(ep_lock) X(tick_gimbal_step)                  \
   X(tick_mekf_step) X(tick_valid_bits) X(tick_bad_sample) X(tick_full_scale_edge)               \
-  X(tick_outage) X(tick_frozen) X(tick_acc_lie) X(tick_state_wild) X(tick_inrange_outlier) X(tick_bad_setpoint)                                   \
+  X(tick_outage) X(tick_blackout) X(tick_frozen) X(tick_acc_lie) X(tick_state_wild) X(tick_inrange_outlier) X(tick_bad_setpoint)                                   \
   X(tick_bad_params_controller) X(tick_bad_params_estimator) X(tick_state_fault)                \
   X(tick_compare) X(init_bad_params)
 
@@ -1076,6 +1076,13 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
       w->outage[i] = 1 + (int)rnd_below(400);
     }
   }
+  if (rnd_chance(0.001)) {
+    ++case_count[tick_blackout];
+    /* every sensor gone for long enough that the estimate is re-initialised when they return
+     * (DEGRADED, then RESUMED) */
+    const int n = 200 + (int)rnd_below(300);
+    for (i = 0; i < FZ_N_SENSORS; ++i) w->outage[i] = n;
+  }
   for (i = 0; i < FZ_N_SENSORS; ++i) {
     real *x = at(&in, FZ_SENSORS[i].offset);
     if (w->frozen[i] > 0) {
@@ -1262,14 +1269,32 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
           gimbal_ctrl_input c2in;
           gimbal_ctrl_output c2;
           int same_state, same_torque;
+          uint32_t expect;
           ++case_count[tick_compare];
           (void)gimbal_mekf_step(&s2, &p, &in, &o2);
           set_ctrl_input(&c2in, &o2, &sp);
           (void)gimbal_ctrl_step(&p, &c2in, &c2);
-          same_state = !memcmp(s, &s2, sizeof s2);
-          same_torque = !memcmp(&out, &c2, offsetof(gimbal_ctrl_output, status));
+          /* the state but tau_hold, which only gimbal_step keeps: the last trusted
+           * feedforward, held while DEGRADED (then the torque is it, saturated, no feedback) */
+          same_state = !memcmp(s, &s2, offsetof(gimbal_state, tau_hold)) &&
+                       !memcmp(&s->tau_hold[3], &s2.tau_hold[3],
+                               sizeof s2 - offsetof(gimbal_state, tau_hold[3]));
+          expect = o2.status | c2.status;
+          if (out.status & GIMBAL_MEKF_DEGRADED) {
+            expect = o2.status | (c2.status & GIMBAL_STATUS_SINGULAR);
+            same_torque = 1;
+            for (j = 0; j < 3; ++j) {
+              const real h = before.tau_hold[j], m = p.tau_max[j];
+              if (R_ABS(h) > m) expect |= GIMBAL_STATUS_SATURATED;    /* tau_max lowered */
+              same_torque &= out.tau_fb[j] == 0 && out.tau_ff[j] == h &&
+                             out.tau[j] == (h > m ? m : h < -m ? -m : h) && s->tau_hold[j] == h;
+            }
+          } else {
+            same_torque = !memcmp(&out, &c2, offsetof(gimbal_ctrl_output, status));
+            for (j = 0; j < 3; ++j) same_torque &= R_ABS(s->tau_hold[j]) <= p.tau_max[j];
+          }
           ++cmp_n;
-          if ((!ordinary || fault) && (out.status != (o2.status | c2.status) || !same_torque)) {
+          if ((!ordinary || fault) && (out.status != expect || !same_torque)) {
             /* a wild estimate (or one from a faulty state): gimbal_ctrl_step refuses a non-finite or non-unit one
              * (INPUT_NONFINITE, NONUNIT) that gimbal_step uses; or the fused kernel overflows
              * where the two calls do not (TAU_NONFINITE in one); the estimator's part agrees */
@@ -1279,8 +1304,9 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
                   "gimbal_step's estimator part != gimbal_mekf_step (bit for bit)");
           } else {
             CHECK(step_is_estimator_then_controller,
-                  out.status == (o2.status | c2.status) && same_state && same_torque,
-                  "gimbal_step != gimbal_mekf_step then gimbal_ctrl_step on its outputs (bit for bit)");
+                  out.status == expect && same_state && same_torque,
+                  "gimbal_step != gimbal_mekf_step then gimbal_ctrl_step on its outputs (bit for bit)"
+                  " (DEGRADED: the held feedforward)");
           }
           DETAIL("gimbal_step status 0x%lx, parts 0x%lx + 0x%lx; same state %d, same torques %d",
                  (unsigned long)out.status, (unsigned long)o2.status, (unsigned long)c2.status,

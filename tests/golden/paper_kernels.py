@@ -70,9 +70,9 @@ def mekf_cases(model, rng):
             flags[rng.integers(len(flags))] = 0
         cases.append(dict(state=state.copy(), sensors=s, flags=flags))
         state = np.array(f["mekf_tick"](state, pack(s), flags, est)[0]).ravel()
-        for name in ("mekf_cov", "mekf_gyro", "mekf_acc", "mekf_joseph_a"):
-            if k % 4 == ("mekf_cov", "mekf_gyro", "mekf_acc", "mekf_joseph_a").index(name):
-                state = np.array(f[name](state, est)).ravel()
+        window = (("mekf_cov_a", "mekf_cov_b"), ("mekf_gyro",), ("mekf_acc",), ("mekf_joseph_a",))
+        for name in window[k % 4]:
+            state = np.array(f[name](state, est)).ravel()
     return cases
 
 
@@ -123,8 +123,8 @@ def record(params=None) -> dict:
         _store_state(rec, f"out/mekf/{k}/mekf_tick", np.array(x1).ravel())
         for n, v in abi.MEKF_OUTPUT.split(np.array(out).ravel()).items():
             rec[f"out/mekf/{k}/mekf_tick/out/{n}"] = v
-        for name in ("mekf_cov", "mekf_gyro", "mekf_acc", "mekf_joseph_a", "mekf_joseph_b",
-                     "mekf_joseph_c"):
+        for name in ("mekf_cov_a", "mekf_cov_b", "mekf_gyro", "mekf_acc", "mekf_joseph_a",
+                     "mekf_joseph_b", "mekf_joseph_c"):
             _store_state(rec, f"out/mekf/{k}/{name}", np.array(f[name](c["state"], est)).ravel())
         rec[f"out/mekf/{k}/mekf_attitude"] = np.array(f["mekf_attitude"](c["state"])).ravel()
         _store_state(rec, f"out/mekf/{k}/mekf_init",
