@@ -390,9 +390,10 @@ del R
 # gimbal_state's integrity check (docs/mekf.md): every real entry, a slice of them per tick
 # (the slice of the window phase), their magnitudes summed against STATE_BOUND; a NaN, an inf
 # or an entry beyond the bound re-initialises (REINIT). No entry of a working estimator comes
-# near it (counters stop at 1e6, covariances, rates and sums are far smaller).
+# near it: counters stop at 1e6, and the largest, an innovation covariance with the largest
+# inflation and full scale gimbal_params allows short of the extremes, stays below 1e15.
 STATE_CHECKED = STATE.n_reals()
-STATE_BOUND = 1.0e7
+STATE_BOUND = 1.0e20
 
 STRUCTS = (PARAMS, CTRL_INPUT, CTRL_OUTPUT, SENSORS, SETPOINT, MEKF_OUTPUT, STATE)
 

@@ -16254,7 +16254,7 @@ static uint32_t sanitize(const gimbal_params *p, const gimbal_sensors *in,
 
 /* The integrity check (docs/mekf.md): 1 if the magnitudes of this tick's slice of the state
  * (the window phase's tenth; all of it for a phase that is not an integer 0 .. 9.0f)
- * sum to at most 1.0e+07f. A NaN or an inf fails the comparison, and so does any entry
+ * sum to at most 1.0e+20f. A NaN or an inf fails the comparison, and so does any entry
  * beyond the bound; each entry is checked once per window. */
 static int state_sane(const gimbal_state *s) {
   const gimbal_real *x = s->r0;
@@ -16271,7 +16271,7 @@ static int state_sane(const gimbal_state *s) {
     acc2 += fabsf(x[i + 1]);
   }
   if (i < hi) acc += fabsf(x[i]);
-  return acc + acc2 <= 1.0e+07f;
+  return acc + acc2 <= 1.0e+20f;
 }
 
 uint32_t gimbal_state_init(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *first) {
