@@ -42,7 +42,8 @@ from .model import GimbalModel, solve_spd3
 from .params import Params
 
 __all__ = ["N_ERR", "N_P", "N_STATE", "N_EST", "N_SENSORS", "N_FLAGS", "WINDOW", "SCHEDULE",
-           "state_check_slice", "state_sane", "DIAG_NAMES", "decode_diag", "estimator_vector", "wrap_pi", "mekf_functions", "unpack_P", "MekfReference"]
+           "CHECK_CHUNK", "state_check_slice", "state_sane", "DIAG_NAMES", "decode_diag",
+           "estimator_vector", "wrap_pi", "mekf_functions", "unpack_P", "MekfReference"]
 
 N_ERR, N_P = abi.N_ERR, abi.N_P
 N_STATE = abi.STATE.n_reals()
@@ -64,16 +65,18 @@ TRACK_ZETA = 0.8      # damping of the angular-acceleration tracking loop
 JOSEPH_PARTS = ("mekf_joseph_a", "mekf_joseph_b", "mekf_joseph_c")   # P's packed entries in thirds
 
 
+CHECK_CHUNK = -(-abi.STATE_CHECKED // WINDOW)    # state entries the integrity check sums per tick
+
+
 def state_check_slice(phase: float) -> slice:
     """The entries of gimbal_state's real vector that the integrity check sums on a tick that
     ends at window phase ``phase``: one of WINDOW slices, so that each entry is checked once per
     window at a tenth of the cost; all of them when the phase is not an integer of 0 ..
     WINDOW - 1 (a corrupted phase)."""
     n = abi.STATE_CHECKED
-    chunk = -(-n // WINDOW)
     if not (0 <= phase <= WINDOW - 1 and phase == int(phase)):
         return slice(0, n)
-    return slice(chunk * int(phase), min(chunk * (int(phase) + 1), n))
+    return slice(CHECK_CHUNK * int(phase), min(CHECK_CHUNK * (int(phase) + 1), n))
 
 
 def state_sane(state: np.ndarray) -> bool:
@@ -253,7 +256,7 @@ FROZEN_TICKS = 10         # an IMU sensor whose 3 axes repeat bit for bit this m
 PARITY_CHI2 = 100.0       # per-tick consistency test: |e|^2 > this times 3 sigma^2 (10 sigma)
 PARITY_REL = 0.02         # and more than this fraction of |omega0| + |omega3| (scale factors)
 PARITY_RELEASE = 20       # consistent ticks that release a blamed sensor
-ENC_TOL = 2e-3            # rad: an encoder sample this far off its gyro prediction is rejected,
+ENC_TOL = 2e-3            # rad: an encoder sample this far off its gyro prediction is rejected
 ENC_GROWTH_GYRO = 0.05    # rad/s: the tolerance growing with the time dead-reckoned on the gyros
 ENC_GROWTH_HELD = 1.0     # rad/s: ... or on the held joint rate (no gyro prediction)
 DR_DET_MIN = 0.2          # |det J3w| below which the gyros give no joint-rate prediction
@@ -292,6 +295,8 @@ def _diag(base, **entries) -> ca.SX:
 
 def decode_diag(code: float) -> tuple[str, ...]:
     """The names of the diagnoses set in a gimbal_state.diag value."""
+    if not 0 <= code < 2 ** len(DIAG_NAMES):        # as the C: none from a corrupted value
+        return ()
     c = int(code)
     return tuple(n for i, n in enumerate(DIAG_NAMES) if (c >> i) & 1)
 
@@ -311,10 +316,10 @@ def _frozen(I: _Inputs, raw: dict):
 
 
 def _fdi(I: _Inputs) -> dict:
-    """The sample's faults, from the redundancy of eq. (9): omega3 = R_3^0 omega0 + J3w dq.
+    """The sample's faults, from the redundancy of eq. (9): omega3 = R_3^0 omega0 + J3w dq
+    (docs/mekf.md, fault detection).
 
-    * frozen: an IMU sensor whose three axes repeat bit for bit for FROZEN_TICKS samples (noise
-      makes that practically impossible for a live sensor) is excluded while it repeats;
+    * frozen IMU sensors (:func:`_frozen`) are excluded while they repeat;
     * the consistency monitor: the per-tick parity residual
       e = mean(omega3 - R_3^0 omega0) - J3w dq_inc / Ts - (b3 - R_3^0 b0) over the tick, from the
       samples as read (previous tick's R_3^0 and J3w: the difference is second order). Its noise
@@ -322,12 +327,9 @@ def _fdi(I: _Inputs) -> dict:
       PARITY_CHI2 3 sigma^2 (plus PARITY_REL of the rates, for scale-factor errors), the sensor
       whose sample changed most since the last consistent tick is blamed (a knock, a spike, a
       railed or a dropped reading is a jump of the faulty sensor; a healthy pair follows the
-      true motion, which keeps the residual small) and excluded until PARITY_RELEASE
-      consistent ticks;
-    * the encoder step test: each encoder axis is predicted from the last one by the gyros'
-      joint rate J3w^-1 (omega3 - R_3^0 omega0) (the filtered rate without them), and a sample
-      more than ENC_TOL (growing while dead-reckoned) off the prediction is rejected and the
-      prediction used: a glitch, a reading stuck at 0, a frozen encoder while the joint moves.
+      true motion, which keeps the residual small), all three when more than one jumped, and
+      excluded until PARITY_RELEASE consistent ticks;
+    * the encoders against their prediction (:func:`_encoder_test`).
     Returns the effective use flags and the encoder's per-axis verdict."""
     st, sn, e, Ts = I.st, I.sn, I.e, I.Ts
     raw = {n: I.use(n) for n in abi.ALL_SENSORS}

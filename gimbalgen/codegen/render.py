@@ -28,7 +28,7 @@ import jinja2
 import numpy as np
 
 from .. import __version__, abi
-from ..mekf import WINDOW
+from ..mekf import CHECK_CHUNK, WINDOW
 from .printer import DOUBLE, FLOAT, Precision, literal, print_body
 from .spec import GenSpec, Kernel
 
@@ -221,7 +221,7 @@ def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
                reject_bit0=reject_bit0, **_diag_ctx(prec),
                n_sens=abi.SENSORS.n_reals(), n_flags=len(abi.VALID_FLAGS),
                use={n: i for i, n in enumerate(abi.ALL_SENSORS)},
-               n_check=abi.STATE_CHECKED, check_chunk=-(-abi.STATE_CHECKED // WINDOW),
+               n_check=abi.STATE_CHECKED, check_chunk=CHECK_CHUNK,
                window_last=literal(float(WINDOW - 1), prec),
                state_bound=literal(abi.STATE_BOUND, prec),
                one=literal(1.0, prec), params_name=spec.params_name, fields=fields,

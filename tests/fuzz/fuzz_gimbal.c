@@ -1009,8 +1009,12 @@ static int check_state_after(const gimbal_state *s, const gimbal_params *p, cons
       gimbal_state fresh;
       prefill(&fresh, 0x3C, sizeof fresh);
       (void)gimbal_state_init(&fresh, p, in);
-      ok = state_all_finite(s, FZ_N_REALS_STATE) && memcmp(&fresh, s, sizeof fresh) != 0;
-      if (!ok && fault <= FZ_WINDOW) pending = 1, ok = 1;
+      /* exactly a fresh state without the flag: an unflagged re-initialisation; else still
+       * non-finite within the window: caught later (the check covers a slice per tick) */
+      if (memcmp(&fresh, s, sizeof fresh) != 0) {
+        ok = state_all_finite(s, FZ_N_REALS_STATE);
+        if (!ok && fault <= FZ_WINDOW) pending = 1, ok = 1;
+      }
     }
     CHECK(reinit_after_injected_fault, ok,
           "a non-finite state (fault injected) without REINIT within FZ_WINDOW ticks");
