@@ -67,9 +67,12 @@ class Field:
 # "scale" (positive), "scale0" (or zero) and "extent" (either sign) bound a value whose square,
 # divided by Ts twice, enters the estimator (noise densities, sigmas, full scales, lever arms):
 # within those bounds no such term leaves the precision's normal range. "quaternion": a unit
-# quaternion (w x y z) within ROTATION_TOL; "sign": each entry +1 or -1; "angle": within +-Q_RANGE.
+# quaternion (w x y z) within ROTATION_TOL; "sign": each entry +1 or -1; "angle": within +-Q_RANGE;
+# "earth": within +-EARTH_RATE; "warmup": a tick to WARMUP_MAX.
 CHECKS = ("", "positive", "nonnegative", "unit", "spd", "bandwidth", "scale", "scale0", "extent",
-          "quaternion", "sign", "angle")
+          "quaternion", "sign", "angle", "earth", "warmup")
+EARTH_RATE = 7.2921159e-5        # rad/s, the Earth's rotation (sidereal)
+WARMUP_MAX = 60.0                # s, the longest power-up average
 
 
 def check_bounds(check: str, real: str, Ts: float) -> tuple[float, float]:
@@ -83,7 +86,8 @@ def check_bounds(check: str, real: str, Ts: float) -> tuple[float, float]:
               "unit": (0.0, 1.0), "spd": (-big, big), "bandwidth": (tiny, 0.1 / Ts),
               "scale": (s_lo, s_hi), "scale0": (0.0, s_hi), "extent": (-s_hi, s_hi),
               "quaternion": (-1.0 - ROTATION_TOL, 1.0 + ROTATION_TOL), "sign": (-1.0, 1.0),
-              "angle": (-Q_RANGE, Q_RANGE)}[check]
+              "angle": (-Q_RANGE, Q_RANGE), "earth": (-EARTH_RATE, EARTH_RATE),
+              "warmup": (Ts, WARMUP_MAX)}[check]
     cast = np.float32 if real == "float" else np.float64
     return tuple(float(cast(v)) for v in bounds)
 
@@ -260,6 +264,10 @@ PARAMS = Struct("gimbal_params", "Runtime parameters: re-tune for another camera
       check="scale", check_flag="ESTIMATOR"),
     R("encoder_resolution", 1, "rad", "encoder step", group="estimator",
       check="scale", check_flag="ESTIMATOR"),
+    R("earth_rate_up", 1, "rad/s", "vertical part of the Earth's rotation at the site, "
+      "Omega_E sin(latitude)", group="estimator", check="earth", check_flag="ESTIMATOR"),
+    R("warmup_time", 1, "s", "power-up: accelerometers and IMU0's gyro averaged this long before "
+      "READY", group="estimator", check="warmup", check_flag="ESTIMATOR"),
 ))
 
 CTRL_INPUT = Struct("gimbal_ctrl_input", "Inputs of one controller step (gimbal_ctrl_step).", (
@@ -362,6 +370,11 @@ STATE = Struct("gimbal_state", "Everything that persists between ticks (caller-o
     R("a3_ok", 3, "m/s^2", "IMU3 accelerometer sample at the last consistent tick, frame 3"),
     R("degraded", 1, "", "1 when this tick's estimate is extrapolated, not measured (DEGRADED)"),
     R("deg_run", 1, "ticks", "consecutive degraded ticks (up to RESUME_TICKS)"),
+    R("ready", 1, "", "0 while the power-up averages run (NOT_READY), 1 after"),
+    R("warm_n", 1, "", "power-up: samples averaged"),
+    R("warm_acc", 3, "m/s^2", "power-up: sum of IMU0's specific force, frame 0"),
+    R("warm_w", 3, "rad/s", "power-up: sum of IMU0's rate, frame 0"),
+    R("warm_w2", 1, "rad^2/s^2", "power-up: sum of |IMU0's rate|^2 (the still test)"),
     R("tau_hold", 3, "N m", "feedforward of the last tick that was not degraded (gimbal_step)"),
     R("gate_run", 1, "windows", "consecutive accelerometer-block windows rejected by the gate"),
     R("motion", 1, "m^2", "operator-motion part of the position bound's variance"),
@@ -452,7 +465,10 @@ MEKF_FLAGS = (
          "holds the last trusted feedforward, no feedback"),
     Flag("GIMBAL_MEKF_RESUMED", 26, "the sensors back after RESUME_TICKS degraded ticks: "
          "re-initialised (the heading kept)"),
-))
+)) + (
+    Flag("GIMBAL_MEKF_NOT_READY", 27, "power-up: the accelerometers and IMU0's gyro are still being "
+         "averaged (warmup_time of valid samples): no estimate, no torque"),
+)
 # gimbal_params_check(): what is out of range (the groups of PARAMS' check_flag)
 PARAMS_FLAGS = (
     Flag("GIMBAL_PARAMS_NONFINITE", 0, "a field is NaN or inf (its group's flag is set too)"),

@@ -96,7 +96,8 @@ def estimator_vector(params: Params) -> np.ndarray:
                 imu3_mounting=kin.rotmat_to_quat(s.imu3_rotation),
                 encoder_zero=params.encoders.zero, encoder_direction=params.encoders.direction,
                 gyro_range=np.deg2rad(s.gyro_range), accel_range=s.accel_range,
-                encoder_resolution=2 * np.pi / 2 ** s.encoder_bits)
+                encoder_resolution=2 * np.pi / 2 ** s.encoder_bits,
+                earth_rate_up=abi.EARTH_RATE * np.sin(np.deg2rad(s.latitude)))
     for f in abi.PARAMS.real_fields("estimator"):
         if f.name not in vals:
             vals[f.name] = getattr(e, f.name)
@@ -438,8 +439,12 @@ def _base_rate(I: _Inputs, j: dict) -> dict:
     # eq. (9) solved for omega0, with this tick's encoder increment rather than the filtered
     # rate (which lags a moving joint by dq_filter_tau: integrated, an attitude error)
     w_from3 = j["R03"] @ (sn["omega3"] - b3 - j["J"] @ j["dq_inc"] * (1 / Ts))
-    w0 = ca.if_else(ug0 > 0, sn["omega0"] - b0,
-                    ca.if_else(ug3 * ue > 0, w_from3, st["omega0"]))
+    # the Earth's rotation about the vertical, in frame 0 (R^T e_z: the third row of R(r0)), is
+    # no motion of the handle against the local level; its horizontal part, which depends on
+    # the unknown heading, stays in the biases
+    eps = e["earth_rate_up"] * kin.quat_rotmat(st["r0"])[2, :].T
+    w0 = ca.if_else(ug0 > 0, sn["omega0"] - b0 - eps,
+                    ca.if_else(ug3 * ue > 0, w_from3 - eps, st["omega0"]))
     wn = 2 * np.pi * e["domega_bandwidth"]
     k1, k2 = 2 * TRACK_ZETA * wn * Ts, (wn * Ts) ** 2
     trk_pred = st["trk_w"] + Ts * st["trk_dw"]
@@ -593,7 +598,7 @@ def _tick(I: _Inputs) -> ca.Function:
                q_prev=j["q"], dq=j["dq"], m_prev=pr["m"], trk_w=br["trk_w"], trk_dw=br["trk_dw"],
                R30_prev=_rotmat_rows(j["R30"]), J_prev=_rotmat_rows(j["J"]),
                prev_ok=ug0 * ug3 * ue, own_gyro=pr["own"],
-               omega0=ca.if_else(ug0 > 0, sn["omega0"] - st["b0"], w0), omega3_prev=sd["w3"],
+               omega0=w0, omega3_prev=sd["w3"],
                vo3_prev=sd["vo3"], **fd["state"], **sd["state"],
                degraded=degraded, deg_run=deg_run,
                diag=_diag(0, **fd["diag"], **sd["diag"], degraded=degraded, resumed=resumed),
@@ -794,14 +799,51 @@ def _reinit(I: _Inputs) -> ca.Function:
                        ["state", "sensors", "flags", "est"], ["state_next"])
 
 
+WARM_STILL = 3.0          # power-up: still when the rate samples spread within 3 gyro-noise sigmas
+
+
+def _warm(I: _Inputs) -> ca.Function:
+    """mekf_warm: a power-up tick. IMU0's specific force and rate are summed over the samples
+    where both are valid; after warmup_time of them the state is initialised (READY) from the
+    mean specific force (tilt, eq. 6 with psi = 0) and, when the handle was still, the mean rate
+    as IMU0's gyro bias: b0 = mean(omega0) - R^T (0, 0, earth_rate_up), its variance that of the
+    mean. Still: the samples' spread |omega0 - mean|^2 averages at most WARM_STILL^2 times the
+    gyro noise's 3 sg2 (a tremor or a turn is far more); otherwise b0 = 0 with init_bias_sigma."""
+    st, sn, e, Ts = I.st, I.sn, I.e, I.Ts
+    ok = I.use("acc0") * I.use("omega0")
+    n = st["warm_n"] + ok
+    sums = dict(warm_n=n, warm_acc=st["warm_acc"] + ok * sn["acc0"],
+                warm_w=st["warm_w"] + ok * sn["omega0"],
+                warm_w2=st["warm_w2"] + ok * ca.dot(sn["omega0"], sn["omega0"]))
+    nn = ca.fmax(n, 1)
+    mean_w = sums["warm_w"] / nn
+    sg2 = e["gyro_noise"] ** 2 / Ts
+    still = sums["warm_w2"] / nn - ca.dot(mean_w, mean_w) <= WARM_STILL ** 2 * 3 * sg2
+    ready = _init_state(I, 0, acc=sums["warm_acc"] / nn,
+                        bias=(still, mean_w, sg2 / nn + e["gyro_bias_rw"] ** 2 * nn * Ts))
+    warming = _pack_state(dict(st, **sums, ready=ca.DM(0), diag=ca.DM(0)))
+    return ca.Function("mekf_warm", [I.xs, I.sens, I.flags, I.est],
+                       [ca.if_else(n * Ts >= e["warmup_time"], ready, warming)],
+                       ["state", "sensors", "flags", "est"], ["state_next"])
+
+
+def _start(I: _Inputs, warm: ca.Function) -> ca.Function:
+    """mekf_start: gimbal_state_init's state, a power-up from nothing with this first sample."""
+    return ca.Function("mekf_start", [I.sens, I.flags, I.est],
+                       [warm(ca.DM.zeros(N_STATE), I.sens, I.flags, I.est)],
+                       ["sensors", "flags", "est"], ["state"])
+
+
 def _init(I: _Inputs) -> ca.Function:
     """mekf_init: :func:`_init_state` with the heading 0."""
     return ca.Function("mekf_init", [I.sens, I.flags, I.est], [_init_state(I, 0)],
                        ["sensors", "flags", "est"], ["state"])
 
 
-def _init_state(I: _Inputs, psi) -> ca.SX:
-    """The initial state: tilt from the accelerometer(s), heading psi, biases zero.
+def _init_state(I: _Inputs, psi, acc=None, bias=None) -> ca.SX:
+    """The initial state: tilt from the accelerometer(s) (``acc``: a specific force in frame 0
+    instead, the power-up's mean), heading psi, biases zero (``bias``: (still, mean rate,
+    variance) of the power-up, :func:`_warm`).
 
     Eq. (6) with psi = 0: f/|f| = [-sin(theta) cos(phi), sin(phi), cos(theta) cos(phi)]. IMU0
     first: the handle is held still at power-up, while the gimbal (and IMU3 on it) may still be
@@ -812,6 +854,8 @@ def _init_state(I: _Inputs, psi) -> ca.SX:
     R03_0 = kin.quat_rotmat(I.model.chain.r03(q0))
     fi = ca.if_else(ua0 > 0, sn["acc0"],
                     ca.if_else(ua3 * ue > 0, R03_0 @ sn["acc3"], ca.vertcat(-g, 0, 0)))
+    if acc is not None:
+        fi = acc
     fnrm = fi / ca.norm_2(fi)
     phi0 = ca.asin(ca.fmin(ca.fmax(fnrm[1], -1), 1))
     theta0 = ca.atan2(-fnrm[0], fnrm[2])
@@ -822,19 +866,28 @@ def _init_state(I: _Inputs, psi) -> ca.SX:
     P0[0:3, 0:3] = ca.diag(ca.vertcat(s_t ** 2, s_t ** 2, yaw_sigma ** 2))   # inertial frame
     for i in range(3, 9):
         P0[i, i] = s_b ** 2
+    b00 = ca.DM.zeros(3)
+    if bias is not None:
+        still, mean_w, var = bias
+        b00 = still * (mean_w - e["earth_rate_up"] * kin.quat_rotmat(r00)[2, :].T)
+        for i in range(3, 6):
+            P0[i, i] = ca.if_else(still, var, s_b ** 2)
     for i in range(9, 12):                  # held still at power-up
         P0[i, i] = s_a ** 2                 # velocity [m/s]
         P0[i + 3, i + 3] = (s_a * 0.1) ** 2  # position [m]
     zero = {f.name: ca.SX.zeros(f.length) for f in abi.STATE.real_fields()}
     # the first rate sample, so that the first propagation (trapezoid) starts from it
     w00 = ca.if_else(ug0 > 0, sn["omega0"], ca.DM.zeros(3))
+    eps0 = e["earth_rate_up"] * kin.quat_rotmat(r00)[2, :].T
     vo3 = _origin3_velocity(I, q0, ca.DM.zeros(3), w00)
     # the monitor starts from this sample; an encoder without one accepts its first sample
     fdi = dict(last=ca.vertcat(*[ca.sum1(sn[n]) for n in _IMU_SENSORS]), q_raw_prev=sn["q"],
                w0_ok=sn["omega0"], w3_ok=sn["omega3"], a0_ok=sn["acc0"], a3_ok=sn["acc3"],
                q_held=ca.if_else(ue > 0, 0, HELD_MAX) * ca.DM.ones(3))
-    x0 = _pack_state(dict(zero, r0=r00, P=_pack(P0), q_prev=q0, own_gyro=1, omega0=w00,
-                          trk_w=w00, vo3_prev=zero["vo3_prev"] if vo3 is None else vo3, **fdi))
+    x0 = _pack_state(dict(zero, r0=r00, P=_pack(P0), q_prev=q0, own_gyro=1, b0=b00,
+                          omega0=ca.if_else(ug0 > 0, w00 - b00 - eps0, w00), trk_w=w00,
+                          vo3_prev=zero["vo3_prev"] if vo3 is None else vo3, ready=ca.DM(1),
+                          **fdi))
     return x0
 
 
@@ -845,12 +898,14 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     S = ca.SX.sym
     I = _Inputs(model, S("state", N_STATE), S("sensors", N_SENSORS), S("flags", N_FLAGS),
                 S("est", N_EST))
+    warm = _warm(I)
     return {"mekf_calibrate": _calibrate(I), "mekf_tick": _tick(I), **_cov(I),
             "mekf_gyro": _gyro_block(I),
             "mekf_acc": _acc_block(I),
             "mekf_attitude": ca.Function("mekf_attitude", [I.xs], [_attitude(I.st)], ["state"],
                                          ["r0"]),
-            **_joseph_parts(I), "mekf_init": _init(I), "mekf_reinit": _reinit(I)}
+            **_joseph_parts(I), "mekf_init": _init(I), "mekf_reinit": _reinit(I),
+            "mekf_warm": warm, "mekf_start": _start(I, warm)}
 
 
 class MekfReference:
@@ -861,6 +916,12 @@ class MekfReference:
         self.est = estimator_vector(model.params) if est is None else est
         self._phase = abi.STATE.slice("phase")
         self._diag = abi.STATE.offset("diag")
+        self._ready = abi.STATE.offset("ready")
+        self._warm = slice(abi.STATE.offset("warm_n"), abi.STATE.offset("warm_w2") + 1)
+        o = dict.fromkeys((f.name for f in abi.MEKF_OUTPUT.real_fields()), 0.0)
+        o["r0"] = o["r3"] = [1.0, 0.0, 0.0, 0.0]
+        self._no_estimate = np.concatenate([np.ravel(np.broadcast_to(
+            o[f.name], (f.length,))) for f in abi.MEKF_OUTPUT.real_fields()])
         self.last_diag = ()
 
     def calibrate(self, sensors) -> np.ndarray:
@@ -868,7 +929,12 @@ class MekfReference:
         return np.array(self.f["mekf_calibrate"](sensors, self.est)).ravel()
 
     def init(self, sensors, flags) -> np.ndarray:
-        """The state from a raw first sample."""
+        """gimbal_state_init's state from a raw first sample: a power-up (NOT_READY until
+        warmup_time of valid samples, :func:`_warm`)."""
+        return np.array(self.f["mekf_start"](self.calibrate(sensors), flags, self.est)).ravel()
+
+    def init_ready(self, sensors, flags) -> np.ndarray:
+        """The state initialised from this one raw sample at once (READY)."""
         return np.array(self.f["mekf_init"](self.calibrate(sensors), flags, self.est)).ravel()
 
     def step(self, state, sensors, flags):
@@ -876,6 +942,15 @@ class MekfReference:
         non-finite, or that the divergence watchdog condemns, is re-initialised from the sample
         as the C does (the diagnoses of the tick are then in ``self.last_diag``)."""
         cal = self.calibrate(sensors)
+        if not state[self._ready] == 1:                     # the power-up: no estimate yet
+            self.last_diag = ()
+            if state[self._ready] != 0:                      # corrupted: at once
+                return np.array(self.f["mekf_reinit"](state, cal, flags, self.est)).ravel(),                     self._no_estimate
+            if not np.all(np.isfinite(state[self._warm])):
+                return self.init(sensors, flags), self._no_estimate
+            self.last_diag = ()
+            return np.array(self.f["mekf_warm"](state, cal, flags, self.est)).ravel(), \
+                self._no_estimate
         state, out = self.f["mekf_tick"](state, cal, flags, self.est)
         state = np.array(state).ravel()
         k = SCHEDULE.get(int(round(state[self._phase][0])))
@@ -883,7 +958,7 @@ class MekfReference:
             state = np.array(self.f[k](state, self.est)).ravel()
         self.last_diag = decode_diag(state[self._diag])
         if not state_sane(state):
-            state = np.array(self.f["mekf_init"](cal, flags, self.est)).ravel()
+            state = np.array(self.f["mekf_reinit"](state, cal, flags, self.est)).ravel()
         elif {"diverged", "resumed"} & set(self.last_diag):
             state = np.array(self.f["mekf_reinit"](state, cal, flags, self.est)).ravel()
         return state, np.array(out).ravel()

@@ -127,6 +127,9 @@ class Sensors:
     # runtime fields of gimbal_params (per-unit calibration)
     imu0_rotation: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(3))  # frame 0
     imu3_rotation: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(3))  # frame 3
+    # deg, the site's latitude: the Earth's rotation in the simulated gyros and its vertical part
+    # in the estimator (gimbal_params.earth_rate_up); 0 where not given
+    latitude: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -187,6 +190,7 @@ class Estimator:
     init_tilt_sigma: float     # rad
     init_bias_sigma: float     # rad/s
     init_velocity_sigma: float  # m/s
+    warmup_time: float = 0.1   # s, power-up: accelerometers and gyro averaged before READY
 
 
 @dataclass(frozen=True)
@@ -306,6 +310,7 @@ RANGES: dict[str, Range] = {
                                  lo_open=True),
     "sensors.encoder_bits": Range(1, 32, "bits/rev", "the finest absolute encoders have ~30",
                                   integer=True),
+    "sensors.latitude": Range(-90.0, 90.0, "deg", "a latitude"),
     "sensors.seed": Range(0, 2 ** 63, "", "a signed 64-bit integer, as other readers store it",
                           hi_open=True, integer=True),
     # [estimator]: the lower bounds of the noise densities and sigmas lie far below any real
@@ -326,6 +331,7 @@ RANGES: dict[str, Range] = {
     "estimator.init_tilt_sigma": Range(1e-6, math.pi, "rad", "a tilt is at most pi"),
     "estimator.init_bias_sigma": Range(1e-9, 10.0, "rad/s", "up to 570 deg/s"),
     "estimator.init_velocity_sigma": Range(1e-6, 100.0, "m/s", "up to 360 km/h"),
+    "estimator.warmup_time": Range(1e-3, 60.0, "s", "at least a tick, at most a minute"),
 }
 # A principal moment below this is no body that carries a camera (a 0.1 g, 8 mm cube has 1e-9),
 # and keeps the mass matrix far from singular in float.
@@ -574,14 +580,18 @@ SENSOR_KEYS = ("imu0_position", "imu3_position", "gyro_arw", "gyro_bias_instabil
                "gyro_turn_on_bias", "accel_vrw", "accel_bias_instability", "accel_turn_on_bias",
                "gyro_range", "accel_range", "encoder_bits", "seed")
 ESTIMATOR_KEYS = tuple(f.name for f in dataclasses.fields(Estimator))
+ESTIMATOR_OPTIONAL = ("warmup_time",)
+ESTIMATOR_REQUIRED = tuple(k for k in ESTIMATOR_KEYS if k not in ESTIMATOR_OPTIONAL)
 
 
 SENSOR_OPTIONAL = ("imu0_rotation", "imu3_rotation")
 
 
 def _sensors(v, key="sensors"):
-    _table(v, key, SENSOR_KEYS, SENSOR_OPTIONAL)
+    _table(v, key, SENSOR_KEYS, SENSOR_OPTIONAL + ("latitude",))
     out = {k: _rotation(v[k], f"{key}.{k}") for k in SENSOR_OPTIONAL if k in v}
+    if "latitude" in v:
+        out["latitude"] = _scalar(v["latitude"], f"{key}.latitude")
     for k in SENSOR_KEYS:
         if k.endswith("_position"):
             out[k] = _vector(v[k], f"{key}.{k}")
@@ -595,9 +605,11 @@ def _sensors(v, key="sensors"):
 
 
 def _estimator(v, key="estimator"):
-    _table(v, key, ESTIMATOR_KEYS)
+    _table(v, key, ESTIMATOR_REQUIRED, ESTIMATOR_OPTIONAL)
     out = {}
     for k in ESTIMATOR_KEYS:
+        if k not in v:
+            continue
         sign = "nonnegative" if k in ("accel_inflation", "rate_inflation") else "positive"
         out[k] = _scalar(v[k], f"{key}.{k}", sign)
     return Estimator(**out)

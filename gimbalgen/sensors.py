@@ -8,7 +8,9 @@ real sensors add. Per 1 kHz sample (Ts):
 * accelerometers: white noise of the velocity random walk VRW, sigma = VRW / sqrt(Ts); a turn-on
   bias uniform in +-accel_turn_on_bias, and a random walk of the bias instability the same way;
 * both clipped at full scale;
-* encoders: quantised to 2 pi / 2^bits.
+* encoders: quantised to 2 pi / 2^bits;
+* the Earth's rotation in both gyros: Omega_E (cos lat, 0, sin lat) in the inertial frame
+  (x north, z up; the latitude of ``[sensors]``), in each IMU's frame through the true attitude.
 The specific forces include the lever arms exactly: f = R^T (ddp - g_I) plus the acceleration
 of each IMU's position relative to frame 0's origin (IMU3's through the joints' offsets and
 ddq). The truth is in the frames' coordinates; the samples are what the sensors report: each IMU
@@ -31,6 +33,7 @@ from .params import Params
 from .scenario import Scenario
 
 __all__ = ["TRUTH_FIELDS", "N_TRUTH", "truth_expressions", "split_truth", "in_sensor_axes",
+           "earth_rate",
            "SensorSim",
            "open_loop_truth", "sample_many"]
 
@@ -118,15 +121,32 @@ class SensorSim:
         return abi.SENSORS.pack(dict(omega0=w0, acc0=a0, omega3=w3, acc3=a3, q=q))
 
 
+def earth_rate(latitude_deg: float) -> np.ndarray:
+    """The Earth's rotation in the inertial frame (x north, z up) [rad/s]."""
+    lat = np.deg2rad(latitude_deg)
+    return abi.EARTH_RATE * np.array([np.cos(lat), 0.0, np.sin(lat)])
+
+
+def _rotate_back(r, x):
+    """R(r)^T x for unit quaternions r (rows or one) and a vector x."""
+    r = np.asarray(r, float)
+    w, v = r[..., :1], r[..., 1:]
+    c = np.cross(v, x)
+    return x - 2 * w * c + 2 * np.cross(v, c)
+
+
 def in_sensor_axes(params: Params, truth: dict) -> dict:
-    """The truth (rows or one sample) as the sensors see it before noise: each IMU's rate and
-    specific force in its own axes, the encoders' readings direction q + zero, wrapped into
-    [-pi, pi) as a single-turn absolute encoder reports them."""
+    """The truth (rows or one sample) as the sensors see it before noise: each IMU's rate, the
+    Earth's rotation included, and specific force in its own axes, the encoders' readings
+    direction q + zero, wrapped into [-pi, pi) as a single-turn absolute encoder reports them."""
     s, enc = params.sensors, params.encoders
     R0, R3 = np.asarray(s.imu0_rotation), np.asarray(s.imu3_rotation)
     reading = enc.direction * truth["q"] + enc.zero
-    return dict(truth, omega0=truth["omega0"] @ R0, f0=truth["f0"] @ R0,   # R^T v, row-wise
-                omega3=truth["omega3"] @ R3, f3=truth["f3"] @ R3,
+    we = earth_rate(s.latitude)
+    w0 = truth["omega0"] + _rotate_back(truth["r0"], we)
+    w3 = truth["omega3"] + _rotate_back(truth["r3"], we)
+    return dict(truth, omega0=w0 @ R0, f0=truth["f0"] @ R0,   # R^T v, row-wise
+                omega3=w3 @ R3, f3=truth["f3"] @ R3,
                 q=reading - 2 * np.pi * np.floor((reading + np.pi) / (2 * np.pi)))
 
 

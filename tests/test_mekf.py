@@ -79,6 +79,7 @@ def _random_state(ref, rng):
     x[sl("frozen")], x[sl("gate_run")] = rng.integers(0, 10, 4), rng.integers(0, 20)
     x[sl("raw_ok")] = rng.integers(0, 2)
     x[sl("tau_hold")] = rng.normal(0, 0.5, 3)
+    x[sl("ready")] = 1                         # past the power-up
     x[sl("q_raw_prev")] = q + rng.normal(0, 1e-3, 3)
     x[sl("w0_ok")], x[sl("w3_ok")] = rng.normal(0, 0.5, 3), rng.normal(0, 0.5, 3)
     q_meas = q + rng.normal(0, 1e-3, 3)

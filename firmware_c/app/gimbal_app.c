@@ -35,6 +35,10 @@ uint32_t gimbal_app_tick(gimbal_app *app, const gimbal_hal *hal) {
     return app->out.status;
   }
   status |= (uint32_t)gimbal_step(&app->state, &app->params, s, &app->setpoint, &app->out);
+  /* gimbal_step gives no torque until READY; past warmup_time and the grace, say why */
+  if ((status & GIMBAL_MEKF_NOT_READY) &&
+      (gimbal_real)app->ticks > app->params.warmup_time * (gimbal_real)1000 + (gimbal_real)GIMBAL_APP_READY_GRACE)
+    status |= GIMBAL_APP_READY_TIMEOUT;
   hal->write_torques(hal->ctx, app->out.tau);
   app->out.status = status;
   return status;

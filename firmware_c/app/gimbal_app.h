@@ -14,9 +14,14 @@
 #endif
 
 /* The tick's own flags, above the generated GIMBAL_* bits. */
+#define GIMBAL_APP_READY_TIMEOUT (1u << 28) /* not READY GIMBAL_APP_READY_GRACE ticks after
+                                            * warmup_time: the sensors do not deliver */
 #define GIMBAL_APP_SENSOR_FAULT (1u << 29) /* a HAL read failed: that sensor marked invalid */
 #define GIMBAL_APP_SETPOINT_FAULT (1u << 30) /* no set-point: torques zeroed */
 #define GIMBAL_APP_STARTED      (1u << 31) /* this tick initialised the estimator */
+
+/* Ticks beyond warmup_time that the power-up may take (invalid samples are not averaged). */
+#define GIMBAL_APP_READY_GRACE 2000u
 
 typedef struct {
   gimbal_params params;      /* runtime parameters (gimbal_params_default at init) */

@@ -219,6 +219,8 @@ def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
                sensor_range=_wrap("  ", [f"range[{i}] = {x['range']};"
                                          for i, x in enumerate(sensors)], " ", "", "  "),
                reject_bit0=reject_bit0, **_diag_ctx(prec),
+               n_warm=abi.STATE.offset("warm_w2") + 1 - abi.STATE.offset("warm_n"),
+               n_out=abi.MEKF_OUTPUT.n_reals(),
                n_sens=abi.SENSORS.n_reals(), n_flags=len(abi.VALID_FLAGS),
                use={n: i for i, n in enumerate(abi.ALL_SENSORS)},
                n_check=abi.STATE_CHECKED, check_chunk=CHECK_CHUNK,

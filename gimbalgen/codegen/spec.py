@@ -171,12 +171,18 @@ def _mekf_kernels(model: GimbalModel) -> list[Kernel]:
                       "The sanitised raw sample calibrated in place: IMU mountings, encoder zero "
                       "and direction (docs/mekf.md).", flat, False,
                       f"gimbal_real sens[{N_SENSORS}], const gimbal_params *p", in_place=True),
-         _kernel_from("gimbal_mekf_init_kernel", f["mekf_init"], [sens, flags, est], [st],
-                      "MEKF initialisation from the first sample (docs/mekf.md).", flat, False,
+         _kernel_from("gimbal_mekf_start_kernel", f["mekf_start"], [sens, flags, est], [st],
+                      "Power-up from nothing with the first sample (gimbal_state_init; "
+                      "docs/mekf.md).", flat, False,
                       f"gimbal_state *s, {samples}, const gimbal_params *p"),
+         _kernel_from("gimbal_mekf_warm_kernel", f["mekf_warm"], [st_in, sens, flags, est], [st],
+                      "A power-up tick: the averages, and READY after warmup_time (docs/mekf.md).",
+                      flat, False, f"gimbal_state *s, {samples}, const gimbal_params *p",
+                      in_place=True),
          _kernel_from("gimbal_mekf_reinit_kernel", f["mekf_reinit"], [st_in, sens, flags, est],
-                      [st], "The watchdog's re-initialisation: as the initialisation, the heading "
-                      "kept from the current estimate (docs/mekf.md).", flat, False,
+                      [st], "Re-initialisation from this sample at once (REINIT, DIVERGED, RESUMED): "
+                      "tilt from the accelerometers, the heading kept from the estimate where "
+                      "finite (docs/mekf.md).", flat, False,
                       f"gimbal_state *s, {samples}, const gimbal_params *p", in_place=True),
          _kernel_from("gimbal_mekf_tick_kernel", f["mekf_tick"], [st_in, sens, flags, est],
                       [st, out], "MEKF tick: propagation and accumulation (docs/mekf.md).",

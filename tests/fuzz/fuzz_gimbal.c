@@ -129,6 +129,7 @@ static double rnd_normal(void) {
   X(reinit_after_injected_fault) X(reinit_is_fresh_init) X(no_reinit_when_ordinary)             \
   X(estimate_finite) X(estimate_unit) X(init_returns_estimator_flags)                           \
   X(init_bad_state_untouched) X(init_state_finite) X(step_is_estimator_then_controller)         \
+  X(no_estimate_until_ready) X(no_torque_until_ready)                                           \
   X(model_kernels_finite)
 
 #define CASE_LIST(X)                                                                             \
@@ -551,7 +552,8 @@ static int choose_params(gimbal_params *p) {
 #define REJECT_ALL                                                                          \
   (GIMBAL_MEKF_REJECT_OMEGA0 | GIMBAL_MEKF_REJECT_ACC0 | GIMBAL_MEKF_REJECT_OMEGA3 |        \
    GIMBAL_MEKF_REJECT_ACC3 | GIMBAL_MEKF_REJECT_Q)
-#define MEKF_ALL (REJECT_ALL | GIMBAL_MEKF_COASTING | GIMBAL_MEKF_REINIT | FZ_DIAG_MASK)
+#define MEKF_ALL (REJECT_ALL | GIMBAL_MEKF_COASTING | GIMBAL_MEKF_REINIT | FZ_DIAG_MASK | \
+                  GIMBAL_MEKF_NOT_READY)
 
 static int zero_torque(const gimbal_ctrl_output *o) {
   return zero_n(o->tau, 3) && zero_n(o->tau_ff, 3) && zero_n(o->tau_fb, 3);
@@ -1020,11 +1022,11 @@ static int check_state_after(const gimbal_state *s, const gimbal_params *p, cons
           "a non-finite state (fault injected) without REINIT within FZ_WINDOW ticks");
   }
   if (reinit) {
-    gimbal_state ref;
-    prefill(&ref, 0x3C, sizeof ref);
-    (void)gimbal_state_init(&ref, p, in);
-    CHECK(reinit_is_fresh_init, !memcmp(&ref, s, sizeof ref),
-          "the state after REINIT != gimbal_state_init from the same sample");
+    /* from the sample at once (the heading kept where finite), or, from a power-up whose sums
+     * went non-finite, a power-up again: a finite state at the window's start either way */
+    CHECK(reinit_is_fresh_init, state_all_finite(s, FZ_N_REALS_STATE) && s->phase == 0 &&
+                                    (s->ready == 1 || (status & GIMBAL_MEKF_NOT_READY)),
+          "the state after REINIT is not a fresh, finite estimate or power-up");
     if (!fault) {
       CHECK(no_reinit_when_ordinary, !ordinary, "REINIT from in-range samples and ordinary parameters");
       note(reinit_without_fault);
@@ -1221,8 +1223,12 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
                  !finite_n((const real *)(const void *)&o, (int)(offsetof(gimbal_mekf_output, status) / sizeof(real)))) {
         note(estimate_nonfinite);
       }
-      /* an encoder off its gyro prediction is dead-reckoned (FAULT_Q), as is a rejected one */
-      if (accepted[idx_q] && !(o.status & GIMBAL_MEKF_FAULT_Q))
+      /* an encoder off its gyro prediction is dead-reckoned (FAULT_Q), as is a rejected one;
+       * during the power-up there is no estimate (zeros, identity attitudes) */
+      if (o.status & GIMBAL_MEKF_NOT_READY)
+        CHECK(no_estimate_until_ready, o.r0[0] == 1 && o.r3[0] == 1 && zero_n(o.q, 3) && zero_n(o.dq, 3),
+              "NOT_READY with an estimate");
+      else if (accepted[idx_q] && !(o.status & GIMBAL_MEKF_FAULT_Q))
         CHECK(q_used_is_sample_or_held, o.q[0] == q_used[0] && o.q[1] == q_used[1] && o.q[2] == q_used[2],
               "out->q is not the calibrated encoder sample, accepted without FAULT_Q");
       DETAIL("out->q %a %a %a, expected (%s) %a %a %a", (double)o.q[0], (double)o.q[1],
@@ -1261,6 +1267,10 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
         CHECK(bad_setpoint_zero_torque, zero_torque(&out) &&
                                             !(out.status & ~(MEKF_ALL | GIMBAL_STATUS_BAD_SETPOINT)),
               "BAD_SETPOINT with a torque != 0 or a torque flag");
+      } else if (out.status & GIMBAL_MEKF_NOT_READY) {
+        CHECK(no_torque_until_ready, zero_torque(&out) &&
+                                         !(out.status & ~(MEKF_ALL | GIMBAL_STATUS_BAD_SETPOINT)),
+              "NOT_READY with a torque != 0 or a torque flag");
       } else {
         /* the joint angles the controller used: the sample, or its prediction (the state keeps
          * them; a re-initialisation took the sample's) */
@@ -1383,6 +1393,9 @@ static unsigned long episode(unsigned long e, unsigned long budget) {
     vary_params(&p, 1);
     ordinary = 0;
   }
+  /* mostly a short power-up, so that the episode has ticks after READY (the default's second
+   * would be the whole episode) */
+  if (rnd_chance(0.85)) p.warmup_time = (real)rnd_range(0.001, 0.05);
   world_init(&w);
   w.tainted = !ordinary;
   if (w.lock) ++case_count[ep_lock];
