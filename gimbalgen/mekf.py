@@ -821,7 +821,9 @@ def _warm(I: _Inputs) -> ca.Function:
     still = sums["warm_w2"] / nn - ca.dot(mean_w, mean_w) <= WARM_STILL ** 2 * 3 * sg2
     ready = _init_state(I, 0, acc=sums["warm_acc"] / nn,
                         bias=(still, mean_w, sg2 / nn + e["gyro_bias_rw"] ** 2 * nn * Ts))
-    warming = _pack_state(dict(st, **sums, ready=ca.DM(0), diag=ca.DM(0)))
+    # no estimate yet: the identity attitude, so that gimbal_state_attitude is defined
+    warming = _pack_state(dict(st, **sums, ready=ca.DM(0), diag=ca.DM(0), r0=ca.DM([1, 0, 0, 0]),
+                               rot_c=ca.DM(0), rot_v=ca.DM.zeros(3)))
     return ca.Function("mekf_warm", [I.xs, I.sens, I.flags, I.est],
                        [ca.if_else(n * Ts >= e["warmup_time"], ready, warming)],
                        ["state", "sensors", "flags", "est"], ["state_next"])

@@ -62,3 +62,17 @@ def require_tool(name: str) -> str:
             pytest.fail(f"{name} is not installed (CI must install it: see .ci/run)")
         pytest.skip(f"{name} not installed")
     return path
+
+
+def power_up(lib, ffi, st, p, sens, sample=None, max_ticks=100_000) -> int:
+    """gimbal_state_init, then gimbal_mekf_step on ``sens`` (``sample()`` refills it before each
+    tick) until the power-up's averages are done (READY); returns the ticks it took."""
+    assert lib.gimbal_state_init(st, p, sens) == 0
+    out = ffi.new("gimbal_mekf_output*")
+    for k in range(max_ticks):
+        if st.ready == 1:
+            return k
+        if sample is not None:
+            sample()
+        lib.gimbal_mekf_step(st, p, sens, out)
+    raise AssertionError("not READY")

@@ -21,7 +21,7 @@ from gimbalgen.sil import run_closed_loop_mekf, run_mekf_offline
 from gimbalgen.studies.estimators import offline_monte_carlo, simulate_estimators
 from gimbalgen.studies.metrics import (attitude_error_inertial, estimator_errors, jitter_rms,
                                        summarise_camera)
-from tests.conftest import random_quat
+from tests.conftest import power_up, random_quat
 
 valid_mask, IMU0_ONLY = abi.valid_mask, abi.IMU0_ONLY
 
@@ -193,7 +193,7 @@ def test_bad_samples_are_rejected_and_the_state_stays_finite(params, rng):
         sens.q[0:3] = [0.0, 0.0, 0.0]
         sens.valid = lib.GIMBAL_VALID_ALL
     still()
-    lib.gimbal_state_init(st, p, sens)
+    power_up(lib, ffi, st, p, sens, still)
     cases = [("omega0", float("nan"), lib.GIMBAL_MEKF_REJECT_OMEGA0),
              ("acc0", float("inf"), lib.GIMBAL_MEKF_REJECT_ACC0),
              ("omega3", 100.0, lib.GIMBAL_MEKF_REJECT_OMEGA3),        # beyond full scale
@@ -234,7 +234,7 @@ def test_full_scale_rejects_non_finite_samples(params, real):
     lib.gimbal_params_default(p)
     sens.acc0[0:3] = sens.acc3[0:3] = [-9.81, 0.0, 0.0]
     sens.valid = lib.GIMBAL_VALID_ALL
-    assert lib.gimbal_state_init(st, p, sens) == 0
+    power_up(lib, ffi, st, p, sens)
     for bad in (float("inf"), -float("inf"), float("nan"), 1.01 * p.gyro_range):
         sens.omega0[1] = bad
         assert lib.gimbal_mekf_step(st, p, sens, out) == lib.GIMBAL_MEKF_REJECT_OMEGA0
@@ -501,7 +501,7 @@ def test_one_tick_encoder_glitch_is_rejected(params, real, rng):
         sens.q[0:3] = [0.0, 0.5 if t == 19 else 0.0, 0.0]
         sens.valid = lib.GIMBAL_VALID_ALL
     sample(0)
-    lib.gimbal_state_init(st, p, sens)
+    power_up(lib, ffi, st, p, sens, lambda: sample(0))
     status, tau = [], []
     for t in range(2000):
         sample(t)

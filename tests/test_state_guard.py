@@ -7,6 +7,7 @@ import pytest
 
 from gimbalgen import abi, kinematics as kin
 from gimbalgen.codegen.cffi_build import load_generated, reals
+from tests.conftest import power_up
 
 R0_TRUE = kin.numeric(kin.r_I0_euler(0.0, np.pi / 2, 0.0))     # the paper's nominal handle
 TICKS_BEFORE, TICKS_AFTER = 300, 1000
@@ -42,7 +43,7 @@ def _run(ffi, lib, field, entry, rng, g):
         sens.q[0:3] = [0.0, 0.0, 0.0]
         sens.valid = lib.GIMBAL_VALID_ALL
     sample()
-    assert lib.gimbal_state_init(st, p, sens) == 0
+    power_up(lib, ffi, st, p, sens, sample)
     state = reals(ffi, st, "gimbal_state")
     k = None if field is None else abi.STATE.offset(field) + entry
     for t in range(TICKS_BEFORE + TICKS_AFTER):
