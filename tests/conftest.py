@@ -76,3 +76,14 @@ def power_up(lib, ffi, st, p, sens, sample=None, max_ticks=100_000) -> int:
             sample()
         lib.gimbal_mekf_step(st, p, sens, out)
     raise AssertionError("not READY")
+
+
+def after_power_up(status, params) -> np.ndarray:
+    """The status words of a run from gimbal_state_init on, checked for the power-up: NOT_READY
+    on exactly the first warmup_time of ticks (every sample valid), never after; returns the
+    words after it."""
+    from gimbalgen import abi
+    nr = (np.asarray(status) & abi.flag("GIMBAL_MEKF_NOT_READY")) != 0
+    n = int(round(params.estimator.warmup_time / params.controller.Ts))
+    assert nr[:n].all() and not nr[n:].any(), (n, np.flatnonzero(nr)[-3:])
+    return np.asarray(status)[n:]

@@ -21,7 +21,7 @@ from gimbalgen.sil import run_closed_loop_mekf, run_mekf_offline
 from gimbalgen.studies.estimators import offline_monte_carlo, simulate_estimators
 from gimbalgen.studies.metrics import (attitude_error_inertial, estimator_errors, jitter_rms,
                                        summarise_camera)
-from tests.conftest import power_up, random_quat
+from tests.conftest import after_power_up, power_up, random_quat
 
 valid_mask, IMU0_ONLY = abi.valid_mask, abi.IMU0_ONLY
 
@@ -324,7 +324,8 @@ def test_ten_minutes_in_float(model, params, tmp_path):
         rf, Pf = res["float"]
         rd, _ = res["double"]
         assert np.abs(np.linalg.norm(rf, axis=1) - 1).max() < 1e-6
-        for packed in Pf:
+        ready = int(round(params.estimator.warmup_time / params.controller.Ts)) + 1
+        for packed in Pf[ready // every + 1:]:            # after the power-up
             assert np.linalg.eigvalsh(unpack_P(packed))[0] > 0
         # angle of rd* (x) rf, robustly (atan2 of the vector part, not arccos of the dot product)
         w = np.einsum("ij,ij->i", rd, rf)
@@ -372,7 +373,7 @@ def test_both_imus_over_power_ups(model, paper_mekf):
     assert 3 * drift["mekf"] < drift["mekf_imu0_only"], drift
 
 
-def test_camera_with_everything_real(paper_mekf):
+def test_camera_with_everything_real(paper_mekf, model):
     """The camera targets with the tuned 10 Hz loop and the handle-rotation feedforward
     (the defaults): alpha and beta within 0.3 deg, jitter above 1 Hz <= 0.02 deg RMS on every
     angle; finite drift, no flag but the (expected) first-tick one."""
@@ -381,7 +382,8 @@ def test_camera_with_everything_real(paper_mekf):
     assert cam["max_abs_error_deg"]["beta"] <= 0.3
     assert max(cam["jitter_rms_deg"].values()) <= 0.02, cam["jitter_rms_deg"]
     assert np.isfinite(cam["gamma_drift_deg_per_min"])
-    assert np.all(paper_mekf["series"]["run"].status & ~np.uint32(1) == 0)
+    assert np.all(after_power_up(paper_mekf["series"]["run"].status, model.params)
+                  & ~np.uint32(1) == 0)                                 # SATURATED at most
 
 
 def test_camera_targets_over_power_ups(model):

@@ -10,6 +10,7 @@ from gimbalgen.params import default_params_path
 from gimbalgen.scenario import get_scenario
 from gimbalgen.sil import run_closed_loop_mekf
 from gimbalgen.studies.metrics import estimator_errors, summarise_camera
+from tests.conftest import after_power_up
 
 OTHERS = sorted(p.stem for p in default_params_path().parent.glob("*.toml")
                 if p.name != default_params_path().name)
@@ -30,4 +31,4 @@ def test_camera_targets_with_everything_real(name):
         assert cam["max_abs_error_deg"]["beta"] <= 0.3, (where, cam["max_abs_error_deg"])
         assert max(cam["jitter_rms_deg"].values()) <= 0.02, (where, cam["jitter_rms_deg"])
         assert est["horizontal_rms_deg"] <= 0.1, (where, est)
-        assert np.all(run.status & ~np.uint32(1) == 0), where      # SATURATED at most
+        assert np.all(after_power_up(run.status, params) & ~np.uint32(1) == 0), where
