@@ -42,7 +42,8 @@ from .model import GimbalModel, solve_spd3
 from .params import Params
 
 __all__ = ["N_ERR", "N_P", "N_STATE", "N_EST", "N_SENSORS", "N_FLAGS", "WINDOW", "SCHEDULE",
-           "CHECK_CHUNK", "state_check_slice", "state_sane", "DIAG_NAMES", "decode_diag",
+           "CHECK_CHUNK", "state_check_slice", "state_sane", "tick_sane", "DIAG_NAMES",
+           "decode_diag",
            "estimator_vector", "wrap_pi", "mekf_functions", "unpack_P", "MekfReference"]
 
 N_ERR, N_P = abi.N_ERR, abi.N_P
@@ -84,6 +85,19 @@ def state_sane(state: np.ndarray) -> bool:
     abi.STATE_BOUND (False for NaN and inf)."""
     x = state[state_check_slice(float(state[abi.STATE.offset("phase")]))]
     return bool(np.sum(np.abs(x)) <= abi.STATE_BOUND)
+
+
+def tick_sane(state: np.ndarray) -> bool:
+    """The C's tick_guard, before a tick: what the tick would launder before state_sane's slice
+    comes round. r0 a unit quaternion within UNIT_TOL (a fold renormalises a wild one into a
+    wrong attitude), the rotation since the fold (rot_c, rot_v) below 1 per entry, the phase an
+    integer 0 .. WINDOW - 1 (a huge one wraps to 0)."""
+    r0 = state[abi.STATE.slice("r0")]
+    rot = state[abi.STATE.offset("rot_c"):abi.STATE.offset("rot_v") + 3]
+    ph = float(state[abi.STATE.offset("phase")])
+    n2 = float(r0 @ r0)
+    return bool((1 - abi.UNIT_TOL) ** 2 < n2 < (1 + abi.UNIT_TOL) ** 2 and np.all(np.abs(rot) <= 1)
+                and 0 <= ph <= WINDOW - 1 and ph == int(ph))
 
 
 def estimator_vector(params: Params) -> np.ndarray:
@@ -876,6 +890,8 @@ class MekfReference:
         non-finite, or that the divergence watchdog condemns, is re-initialised from the sample
         as the C does (the diagnoses of the tick are then in ``self.last_diag``)."""
         cal = self.calibrate(sensors)
+        if not tick_sane(state):
+            state = np.array(self.f["mekf_init"](cal, flags, self.est)).ravel()
         state, out = self.f["mekf_tick"](state, cal, flags, self.est)
         state = np.array(state).ravel()
         k = SCHEDULE.get(int(round(state[self._phase][0])))

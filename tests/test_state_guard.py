@@ -1,7 +1,7 @@
-"""Every field of gimbal_state guarded against non-finite values: a NaN written into any field, in
-turn, on a still handle (generated C, both precisions): no non-finite torque ever, the fault
-either flagged (GIMBAL_MEKF_REINIT) within two update windows (20 ms) or without effect on the
-estimate, and the estimate's tilt back within 0.5 deg within 1 s."""
+"""Every field of gimbal_state guarded against non-finite and wild values: a NaN, +1e30 or -1e30
+written into any field, in turn, on a still handle (generated C, both precisions): no non-finite
+torque ever, the fault either flagged (GIMBAL_MEKF_REINIT) within two update windows (20 ms) or
+without effect on the estimate, and the estimate's tilt back within 0.5 deg within 1 s."""
 import numpy as np
 import pytest
 
@@ -24,7 +24,7 @@ def _tilt_deg(r_est):
     return float(np.degrees(np.arccos(np.clip(up[0] @ up[1], -1, 1))))
 
 
-def _run(ffi, lib, field, entry, rng, g):
+def _run(ffi, lib, field, entry, rng, g, value=np.nan):
     p, st = ffi.new("gimbal_params*"), ffi.new("gimbal_state*")
     sens, sp, out = ffi.new("gimbal_sensors*"), ffi.new("gimbal_setpoint*"), \
         ffi.new("gimbal_ctrl_output*")
@@ -47,7 +47,7 @@ def _run(ffi, lib, field, entry, rng, g):
     k = None if field is None else abi.STATE.offset(field) + entry
     for t in range(TICKS_BEFORE + TICKS_AFTER):
         if t == TICKS_BEFORE and field is not None:
-            state[k] = np.nan
+            state[k] = value
         sample()
         lib.gimbal_step(st, p, sens, sp, out)
         assert np.all(np.isfinite(list(out.tau))), (field, t)
@@ -57,7 +57,8 @@ def _run(ffi, lib, field, entry, rng, g):
     return np.array(flags, np.uint32), np.array(list(a)), state.copy()
 
 
-def test_a_nan_in_any_state_field_is_survived(c, params):
+@pytest.mark.parametrize("value", [np.nan, 1e30, -1e30], ids=["nan", "+1e30", "-1e30"])
+def test_a_corrupted_state_field_is_survived(c, params, value):
     """Each field in turn: REINIT within two windows, or (a field rewritten before anything
     reads it, or read through a gate that a NaN closes: one update skipped) an estimate within
     0.05 deg of the run without the fault."""
@@ -68,7 +69,7 @@ def test_a_nan_in_any_state_field_is_survived(c, params):
     for f in abi.STATE.real_fields():
         entry = f.length // 2
         flags, r0, state = _run(ffi, lib, f.name, entry, np.random.default_rng(seed),
-                                params.gravity)
+                                params.gravity, value)
         after = flags[TICKS_BEFORE:]
         reinit = np.flatnonzero(after & lib.GIMBAL_MEKF_REINIT)
         if len(reinit):

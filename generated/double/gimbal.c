@@ -16313,6 +16313,22 @@ static uint32_t mekf_schedule(gimbal_state *s, const gimbal_params *p,
   return status;
 }
 
+/* Before a tick, what the tick would launder before the slice holding it is checked: the
+ * attitude (a fold renormalises a wild r0 into a wrong one) and the window phase (a huge one
+ * wraps to 0). r0 a unit quaternion, the rotation since the fold below a radian per entry, the
+ * phase an integer 0 .. 9.0; else re-initialised first (REINIT). */
+static uint32_t tick_guard(gimbal_state *s, const gimbal_params *p,
+                           const gimbal_real sens[15], const gimbal_real flags[5]) {
+  const gimbal_real ph = s->phase;
+  if (near_unit(s->r0) && fabs(s->rot_c) <= 1.0 && fabs(s->rot_v[0]) <= 1.0 &&
+      fabs(s->rot_v[1]) <= 1.0 && fabs(s->rot_v[2]) <= 1.0 &&
+      ph >= 0.0 && ph <= 9.0 && ph == (gimbal_real)(int)ph) {
+    return 0u;
+  }
+  gimbal_mekf_init_kernel(s, sens, flags, p);
+  return GIMBAL_MEKF_REINIT;
+}
+
 /* Neither IMU0's gyro nor IMU3's through the encoders: the last rate is held. */
 static uint32_t coasting(const gimbal_real flags[5]) {
   return (flags[0] == 0.0 && (flags[2] == 0.0 || flags[4] == 0.0))
@@ -16328,7 +16344,7 @@ int gimbal_mekf_step(gimbal_state *s, const gimbal_params *p, const gimbal_senso
     return (int)out->status;
   }
   status = sanitize(p, in, sens, flags);
-  status |= coasting(flags);
+  status |= coasting(flags) | tick_guard(s, p, sens, flags);
   gimbal_mekf_tick_kernel(s, sens, flags, p, out);
   status |= mekf_schedule(s, p, sens, flags);
   out->status = status;
@@ -16344,7 +16360,7 @@ int gimbal_step(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *i
     return no_torque(out, GIMBAL_STATUS_BAD_PARAMS);   /* the state untouched */
   }
   status = sanitize(p, in, sens, flags);
-  status |= coasting(flags);
+  status |= coasting(flags) | tick_guard(s, p, sens, flags);
   if (!all_finite(sp->r3d, 4) || !all_finite(sp->omega3d, 3) || !near_unit(sp->r3d)) {
     /* the estimator still runs; the motors get nothing */
     gimbal_mekf_tick_kernel(s, sens, flags, p, &est);

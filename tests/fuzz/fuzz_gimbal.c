@@ -995,7 +995,7 @@ static int idx_omega0 = -1, idx_omega3 = -1, idx_q = -1;
 static int nonfinite_run; /* ticks in a row that ended with a non-finite state, no REINIT */
 
 static int check_state_after(const gimbal_state *s, const gimbal_params *p, const gimbal_sensors *in,
-                             uint32_t status, int fault, int ordinary) {
+                             uint32_t status, int fault, int ordinary, const gimbal_state *ticked) {
   const int reinit = (status & GIMBAL_MEKF_REINIT) != 0u;
   int pending = 0;
   real r0[4];
@@ -1023,8 +1023,10 @@ static int check_state_after(const gimbal_state *s, const gimbal_params *p, cons
     gimbal_state ref;
     prefill(&ref, 0x3C, sizeof ref);
     (void)gimbal_state_init(&ref, p, in);
-    CHECK(reinit_is_fresh_init, !memcmp(&ref, s, sizeof ref),
-          "the state after REINIT != gimbal_state_init from the same sample");
+    /* re-initialised after the tick (the state check), or before it (the tick guard: an attitude
+     * or phase the tick would launder), and then ticked: `ticked` is the fresh state ticked */
+    CHECK(reinit_is_fresh_init, !memcmp(&ref, s, sizeof ref) || !memcmp(ticked, s, sizeof ref),
+          "the state after REINIT != gimbal_state_init from the same sample (then ticked)");
     if (!fault) {
       CHECK(no_reinit_when_ordinary, !ordinary, "REINIT from in-range samples and ordinary parameters");
       note(reinit_without_fault);
@@ -1060,7 +1062,7 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
   gimbal_params p = *base, p0;
   gimbal_sensors in, in0;
   gimbal_setpoint sp, sp0;
-  gimbal_state before;
+  gimbal_state before, ticked;
   uint32_t rej = 0, status;
   int accepted[FZ_N_SENSORS], i, j, coast, broken, fault = 0, use_mekf, bnd = 0, bad_sp, usp;
   int plausible = !w->tainted; /* ordinary parameters so far and now, a good set-point */
@@ -1228,7 +1230,13 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
       DETAIL("out->q %a %a %a, expected (%s) %a %a %a", (double)o.q[0], (double)o.q[1],
              (double)o.q[2], accepted[idx_q] ? "the sample" : "held", (double)q_used[0],
              (double)q_used[1], (double)q_used[2]);
-      w->fault_pending = check_state_after(s, &p, &in, o.status, fault, ordinary) ? fault : 0;
+      if (o.status & GIMBAL_MEKF_REINIT) {
+        gimbal_mekf_output o3;
+        prefill(&ticked, 0x3C, sizeof ticked);
+        (void)gimbal_state_init(&ticked, &p, &in);
+        (void)gimbal_mekf_step(&ticked, &p, &in, &o3);
+      }
+      w->fault_pending = check_state_after(s, &p, &in, o.status, fault, ordinary, &ticked) ? fault : 0;
     }
   } else {
     gimbal_ctrl_output out;
@@ -1317,7 +1325,13 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
                  same_state, same_torque);
         }
       }
-      w->fault_pending = check_state_after(s, &p, &in, out.status, fault, ordinary) ? fault : 0;
+      if (out.status & GIMBAL_MEKF_REINIT) {
+        gimbal_ctrl_output c3;
+        prefill(&ticked, 0x3C, sizeof ticked);
+        (void)gimbal_state_init(&ticked, &p, &in);
+        (void)gimbal_step(&ticked, &p, &in, &sp, &c3);
+      }
+      w->fault_pending = check_state_after(s, &p, &in, out.status, fault, ordinary, &ticked) ? fault : 0;
     }
   }
   if (verbose)
