@@ -21,7 +21,7 @@ __all__ = ["ABI_VERSION", "UNIT_TOL", "Q_RANGE", "Field", "Struct", "Flag", "STR
            "N_ERR", "N_P", "ROTATION_TOL", "STATE_CHECKED", "STATE_BOUND", "DIAG_FLAGS"]
 
 # Bumped whenever the C API or the layout of a struct changes (firmware_c checks it).
-ABI_VERSION = 9
+ABI_VERSION = 10
 
 # Quaternion inputs whose squared norm is outside (1 -+ UNIT_TOL)^2 are rejected.
 UNIT_TOL = 1e-2
@@ -375,6 +375,8 @@ STATE = Struct("gimbal_state", "Everything that persists between ticks (caller-o
     R("warm_acc", 3, "m/s^2", "power-up: sum of IMU0's specific force, frame 0"),
     R("warm_w", 3, "rad/s", "power-up: sum of IMU0's rate, frame 0"),
     R("warm_w2", 1, "rad^2/s^2", "power-up: sum of |IMU0's rate|^2 (the still test)"),
+    R("up0", 3, "", "the vertical in frame 0, R(r0)^T e_z, at the last fold (the Earth's rotation's "
+      "vertical part, earth_rate_up up0, is taken out of IMU0's rate)"),
     R("tau_hold", 3, "N m", "feedforward of the last tick that was not degraded (gimbal_step)"),
     R("gate_run", 1, "windows", "consecutive accelerometer-block windows rejected by the gate"),
     R("motion", 1, "m^2", "operator-motion part of the position bound's variance"),

@@ -42,7 +42,8 @@ from .model import GimbalModel, solve_spd3
 from .params import Params
 
 __all__ = ["N_ERR", "N_P", "N_STATE", "N_EST", "N_SENSORS", "N_FLAGS", "WINDOW", "SCHEDULE",
-           "CHECK_CHUNK", "state_check_slice", "state_sane", "DIAG_NAMES", "decode_diag",
+           "CHECK_CHUNK", "state_check_slice", "state_sane", "tick_sane", "DIAG_NAMES",
+           "decode_diag",
            "estimator_vector", "wrap_pi", "mekf_functions", "unpack_P", "MekfReference"]
 
 N_ERR, N_P = abi.N_ERR, abi.N_P
@@ -79,11 +80,63 @@ def state_check_slice(phase: float) -> slice:
     return slice(CHECK_CHUNK * int(phase), min(CHECK_CHUNK * (int(phase) + 1), n))
 
 
+def integer_fields() -> dict[str, tuple[int, int]]:
+    """The fields of gimbal_state that hold integers (counters, codes, 0/1 flags) and their
+    ranges, all from 0. They are stored as gimbal_real because the kernels are one real vector;
+    the integrity check holds each entry to an integer within its range. The window phase and
+    ``ready`` are tested on every tick before anything reads them (tick_guard, the power-up)."""
+    return {"prev_ok": (0, 1), "q_held": (0, int(HELD_MAX)),
+            "fault": (0, 4), "calm": (0, PARITY_RELEASE), "frozen": (0, FROZEN_TICKS),
+            "q_sync": (0, ENC_SYNC), "raw_ok": (0, 1), "acc_fault": (0, 2),
+            "acc_calm": (0, PARITY_RELEASE), "degraded": (0, 1), "deg_run": (0, RESUME_TICKS),
+            "warm_n": (0, 0), "gate_run": (0, DIVERGE_WINDOWS),
+            "diag": (0, 2 ** len(abi.DIAG_FLAGS) - 1), "gn": (0, WINDOW), "fn": (0, WINDOW),
+            "gn_w": (0, WINDOW), "fn_w": (0, WINDOW)}
+
+
+def integer_entries() -> tuple[tuple[int, int, int], ...]:
+    """(index in the state's real vector, lo, hi) of every integer entry, grouped by the window
+    phase that checks it: entry i of the index order on phase i mod WINDOW, so that the checks
+    spread evenly over the window (the fields cluster in the state)."""
+    out = []
+    for name, (lo, hi) in integer_fields().items():
+        k = abi.STATE.offset(name)
+        out += [(k + j, lo, hi) for j in range(abi.STATE.field(name).length)]
+    out.sort()
+    return tuple(e for ph in range(WINDOW) for e in out[ph::WINDOW])
+
+
+def integer_groups() -> list[int]:
+    """The first row of each phase's group in :func:`integer_entries` (WINDOW + 1 bounds)."""
+    n = len(integer_entries())
+    return [sum(len(range(ph, n, WINDOW)) for ph in range(p)) for p in range(WINDOW + 1)]
+
+
 def state_sane(state: np.ndarray) -> bool:
     """The integrity check of the C (state_sane): the slice's magnitudes sum to at most
-    abi.STATE_BOUND (False for NaN and inf)."""
-    x = state[state_check_slice(float(state[abi.STATE.offset("phase")]))]
-    return bool(np.sum(np.abs(x)) <= abi.STATE_BOUND)
+    abi.STATE_BOUND (False for NaN and inf), and each integer entry of the phase's group
+    (:func:`integer_entries`; all of them for a corrupted phase) is an integer within its
+    range."""
+    ph = float(state[abi.STATE.offset("phase")])
+    x = state[state_check_slice(ph)]
+    ents, first = integer_entries(), integer_groups()
+    if 0 <= ph <= WINDOW - 1 and ph == int(ph):
+        ents = ents[first[int(ph)]:first[int(ph) + 1]]
+    return bool(np.sum(np.abs(x)) <= abi.STATE_BOUND
+                and all(lo <= state[k] <= hi and state[k] == int(state[k]) for k, lo, hi in ents))
+
+
+def tick_sane(state: np.ndarray) -> bool:
+    """The C's tick_guard, before a tick: what the tick would launder before state_sane's slice
+    comes round. r0 a unit quaternion within UNIT_TOL (a fold renormalises a wild one into a
+    wrong attitude), the rotation since the fold (rot_c, rot_v) below 1 per entry, the phase an
+    integer 0 .. WINDOW - 1 (a huge one wraps to 0)."""
+    r0 = state[abi.STATE.slice("r0")]
+    rot = state[abi.STATE.offset("rot_c"):abi.STATE.offset("rot_v") + 3]
+    ph = float(state[abi.STATE.offset("phase")])
+    n2 = float(r0 @ r0)
+    return bool((1 - abi.UNIT_TOL) ** 2 < n2 < (1 + abi.UNIT_TOL) ** 2 and np.all(np.abs(rot) <= 1)
+                and 0 <= ph <= WINDOW - 1 and ph == int(ph))
 
 
 def estimator_vector(params: Params) -> np.ndarray:
@@ -442,7 +495,7 @@ def _base_rate(I: _Inputs, j: dict) -> dict:
     # the Earth's rotation about the vertical, in frame 0 (R^T e_z: the third row of R(r0)), is
     # no motion of the handle against the local level; its horizontal part, which depends on
     # the unknown heading, stays in the biases
-    eps = e["earth_rate_up"] * kin.quat_rotmat(st["r0"])[2, :].T
+    eps = e["earth_rate_up"] * st["up0"]
     w0 = ca.if_else(ug0 > 0, sn["omega0"] - b0 - eps,
                     ca.if_else(ug3 * ue > 0, w_from3 - eps, st["omega0"]))
     wn = 2 * np.pi * e["domega_bandwidth"]
@@ -669,7 +722,9 @@ def _cov(I: _Inputs) -> dict[str, ca.Function]:
 
     head = new_P(w["P"], blocks)[:COV_SPLIT]
     filled = ca.vertcat(head, blocks, scratch[COV_SPLIT + blocks.numel():])
-    a = dict(_fold(st, w["r0c"]), **dict(zip(_SCRATCH, ca.vertsplit(filled, np.cumsum(
+    # the vertical in frame 0 for the next window's ticks (its change over a window is far
+    # below what the Earth's rotation's 5e-5 rad/s would make of it)
+    a = dict(_fold(st, w["r0c"]), up0=R0c[2, :].T, **dict(zip(_SCRATCH, ca.vertsplit(filled, np.cumsum(
         [0] + sizes).tolist()))))
     b_blocks = scratch[COV_SPLIT:COV_SPLIT + blocks.numel()]
     b = dict(st, P=ca.vertcat(scratch[:COV_SPLIT], new_P(unpack_P(st["P"]), b_blocks)[COV_SPLIT:]))
@@ -787,65 +842,118 @@ def _joseph_parts(I: _Inputs) -> dict[str, ca.Function]:
 
 
 def _reinit(I: _Inputs) -> ca.Function:
-    """mekf_reinit: the watchdog's re-initialisation (DIVERGED). As mekf_init, but the heading
-    is kept from the current estimate (eq. 6's psi = atan2(-R_01, R_11) of r_I^0): no sensor
-    observes it, so the estimate's is the best there is, and resetting it to 0 would turn the
-    camera by the handle's heading. A non-finite estimate gives psi = 0."""
+    """mekf_reinit: the re-initialisation from this sample (a failed integrity check, DIVERGED,
+    RESUMED). As mekf_init, but the heading is kept from the current estimate (eq. 6's
+    psi = atan2(-R_01, R_11) of r_I^0): no sensor observes it, so the estimate's is the best
+    there is, and resetting it to 0 would turn the camera by the handle's heading. A non-finite
+    estimate gives psi = 0; a sample without a tilt, a power-up (NOT_READY)."""
     R = kin.quat_rotmat(_attitude(I.st))
     psi = ca.atan2(-R[0, 1], R[1, 1])
     psi = ca.if_else(psi - psi == 0, psi, 0)
     return ca.Function("mekf_reinit", [I.xs, I.sens, I.flags, I.est],
-                       [_init_state(I, psi)],
+                       [ca.if_else(_has_tilt(I), _init_state(I, psi), _start(I))],
                        ["state", "sensors", "flags", "est"], ["state_next"])
 
 
-WARM_STILL = 3.0          # power-up: still when the rate samples spread within 3 gyro-noise sigmas
+WARM_STILL = 3.0     # power-up: still when the rate samples spread within 3 gyro-noise sigmas
+WARM_G_TOL = 0.25    # power-up: a mean specific force off g by more than this fraction restarts
+WARM_FIELDS = ("warm_n", "warm_acc", "warm_w", "warm_w2")   # the power-up's sums
 
 
 def _warm(I: _Inputs) -> ca.Function:
     """mekf_warm: a power-up tick. IMU0's specific force and rate are summed over the samples
-    where both are valid; after warmup_time of them the state is initialised (READY) from the
-    mean specific force (tilt, eq. 6 with psi = 0) and, when the handle was still, the mean rate
-    as IMU0's gyro bias: b0 = mean(omega0) - R^T (0, 0, earth_rate_up), its variance that of the
-    mean. Still: the samples' spread |omega0 - mean|^2 averages at most WARM_STILL^2 times the
-    gyro noise's 3 sg2 (a tremor or a turn is far more); otherwise b0 = 0 with init_bias_sigma."""
+    where both are valid, and the joint-rate differentiator runs (the gimbal, unpowered, may be
+    swinging when READY comes, and a rate of 0 then would read as gyro biases). ``done``: 1 once
+    warmup_time of samples are summed (then mekf_ready)."""
     st, sn, e, Ts = I.st, I.sn, I.e, I.Ts
     ok = I.use("acc0") * I.use("omega0")
     n = st["warm_n"] + ok
     sums = dict(warm_n=n, warm_acc=st["warm_acc"] + ok * sn["acc0"],
                 warm_w=st["warm_w"] + ok * sn["omega0"],
                 warm_w2=st["warm_w2"] + ok * ca.dot(sn["omega0"], sn["omega0"]))
-    nn = ca.fmax(n, 1)
-    mean_w = sums["warm_w"] / nn
-    sg2 = e["gyro_noise"] ** 2 / Ts
-    still = sums["warm_w2"] / nn - ca.dot(mean_w, mean_w) <= WARM_STILL ** 2 * 3 * sg2
-    ready = _init_state(I, 0, acc=sums["warm_acc"] / nn,
-                        bias=(still, mean_w, sg2 / nn + e["gyro_bias_rw"] ** 2 * nn * Ts))
-    # no estimate yet: the identity attitude, so that gimbal_state_attitude is defined
-    warming = _pack_state(dict(st, **sums, ready=ca.DM(0), diag=ca.DM(0), r0=ca.DM([1, 0, 0, 0]),
-                               rot_c=ca.DM(0), rot_v=ca.DM.zeros(3)))
+    ue = I.use("q")
+    dq = ca.if_else(ue * st["raw_ok"] > 0, st["dq"] + Ts / (e["dq_filter_tau"] + Ts)
+                    * (wrap_pi(sn["q"] - st["q_prev"]) / Ts - st["dq"]), st["dq"])
+    dq = ca.if_else(ca.sum1(dq - dq) == 0, dq, 0)       # a corrupted one starts from 0
+    # the rest of the state is rebuilt from zeros: nothing else is carried through a power-up
+    zero = {f.name: ca.DM.zeros(f.length) for f in abi.STATE.real_fields()}
+    x = _pack_state(dict(zero, **sums, **_blank(I), dq=dq))
     return ca.Function("mekf_warm", [I.xs, I.sens, I.flags, I.est],
-                       [ca.if_else(n * Ts >= e["warmup_time"], ready, warming)],
+                       [x, n * Ts >= e["warmup_time"]],
+                       ["state", "sensors", "flags", "est"], ["state_next", "done"])
+
+
+def _blank(I: _Inputs) -> dict:
+    """The fields of a power-up state that are not its sums and rate: no estimate yet (the
+    identity attitude, so that gimbal_state_attitude is defined), this sample's encoders as the
+    differentiator's last."""
+    ue = I.use("q")
+    q_prev = I.st["q_prev"]
+    q_prev = ca.if_else(ca.sum1(q_prev - q_prev) == 0, q_prev, 0)
+    return dict(ready=ca.DM(0), diag=ca.DM(0), r0=ca.DM([1, 0, 0, 0]), rot_c=ca.DM(0),
+                rot_v=ca.DM.zeros(3), phase=ca.DM(0), raw_ok=ue,
+                q_prev=ca.if_else(ue > 0, I.sn["q"], q_prev))
+
+
+def _ready(I: _Inputs) -> ca.Function:
+    """mekf_ready: the end of the power-up (READY). The state is initialised from the mean
+    specific force (tilt, eq. 6 with psi = 0) and, when the handle was still, the mean rate as
+    IMU0's gyro bias: b0 = mean(omega0) - R^T (0, 0, earth_rate_up). Its covariance stays
+    init_bias_sigma^2, as IMU3's: shrunk to the mean's, it would make the gyro block correct
+    IMU3's bias alone, and each such correction would turn the averaged rate. Still: the
+    samples' spread |omega0 - mean|^2 averages at most WARM_STILL^2 times the gyro noise's
+    3 sg2 (a tremor or a turn is far more); otherwise b0 = 0.
+    A mean specific force off g by more than WARM_G_TOL (the handle shaken, an accelerometer
+    lying) is no tilt: the averages start again (NOT_READY)."""
+    st, e, Ts = I.st, I.e, I.Ts
+    n = ca.fmax(st["warm_n"], 1)
+    mean_w, mean_f = st["warm_w"] / n, st["warm_acc"] / n
+    sg2 = e["gyro_noise"] ** 2 / Ts
+    still = st["warm_w2"] / n - ca.dot(mean_w, mean_w) <= WARM_STILL ** 2 * 3 * sg2
+    ready = _init_state(I, 0, acc=mean_f, dq=st["dq"], bias=(still, mean_w))
+    g = I.model.params.gravity
+    level = ca.fabs(ca.norm_2(mean_f) - g) <= WARM_G_TOL * g
+    again = _pack_state(dict(st, **{k: ca.DM.zeros(abi.STATE.field(k).length)
+                                    for k in WARM_FIELDS}, ready=ca.DM(0)))
+    return ca.Function("mekf_ready", [I.xs, I.sens, I.flags, I.est],
+                       [ca.if_else(level, ready, again)],
                        ["state", "sensors", "flags", "est"], ["state_next"])
 
 
-def _start(I: _Inputs, warm: ca.Function) -> ca.Function:
-    """mekf_start: gimbal_state_init's state, a power-up from nothing with this first sample."""
-    return ca.Function("mekf_start", [I.sens, I.flags, I.est],
-                       [warm(ca.DM.zeros(N_STATE), I.sens, I.flags, I.est)],
-                       ["sensors", "flags", "est"], ["state"])
+def warm_sane(state: np.ndarray, warmup_ticks: float) -> bool:
+    """The C's check before a power-up tick: the sums finite and the count an integer 0 ..
+    warmup_ticks + 1 (warmup_time / Ts; a corrupted count would end the power-up never, or at
+    once)."""
+    w = state[abi.STATE.offset("warm_n"):abi.STATE.offset("warm_w2") + 1]
+    n = float(w[0])
+    return bool(np.all(np.isfinite(w)) and 0 <= n <= warmup_ticks + 1 and n == int(n))
+
+
+def _start(I: _Inputs) -> ca.SX:
+    """gimbal_state_init's state: a power-up from nothing (the sample is summed by the ticks)."""
+    zero = ca.DM.zeros(N_STATE)
+    st = abi.STATE.split(zero)
+    return _pack_state(dict(st, **_blank(_Inputs(I.model, zero, I.sens, I.flags, I.est))))
+
+
+def _has_tilt(I: _Inputs):
+    """1 where this sample gives a tilt: IMU0's accelerometer, or IMU3's through the encoders."""
+    return ca.fmax(I.use("acc0"), I.use("acc3") * I.use("q"))
 
 
 def _init(I: _Inputs) -> ca.Function:
-    """mekf_init: :func:`_init_state` with the heading 0."""
-    return ca.Function("mekf_init", [I.sens, I.flags, I.est], [_init_state(I, 0)],
+    """mekf_init: :func:`_init_state` with the heading 0 (the tick guard's re-initialisation);
+    from a sample without a tilt, a power-up instead (NOT_READY)."""
+    return ca.Function("mekf_init", [I.sens, I.flags, I.est],
+                       [ca.if_else(_has_tilt(I), _init_state(I, 0), _start(I))],
                        ["sensors", "flags", "est"], ["state"])
 
 
-def _init_state(I: _Inputs, psi, acc=None, bias=None) -> ca.SX:
+def _init_state(I: _Inputs, psi, acc=None, bias=None, dq=None) -> ca.SX:
     """The initial state: tilt from the accelerometer(s) (``acc``: a specific force in frame 0
-    instead, the power-up's mean), heading psi, biases zero (``bias``: (still, mean rate,
-    variance) of the power-up, :func:`_warm`).
+    instead, the power-up's mean), heading psi, biases zero (``bias``: (still, mean rate) of
+    the power-up, :func:`_ready`), joint rates zero (``dq``: the power-up's
+    differentiator, where finite).
 
     Eq. (6) with psi = 0: f/|f| = [-sin(theta) cos(phi), sin(phi), cos(theta) cos(phi)]. IMU0
     first: the handle is held still at power-up, while the gimbal (and IMU3 on it) may still be
@@ -870,25 +978,30 @@ def _init_state(I: _Inputs, psi, acc=None, bias=None) -> ca.SX:
         P0[i, i] = s_b ** 2
     b00 = ca.DM.zeros(3)
     if bias is not None:
-        still, mean_w, var = bias
+        still, mean_w = bias
         b00 = still * (mean_w - e["earth_rate_up"] * kin.quat_rotmat(r00)[2, :].T)
-        for i in range(3, 6):
-            P0[i, i] = ca.if_else(still, var, s_b ** 2)
     for i in range(9, 12):                  # held still at power-up
         P0[i, i] = s_a ** 2                 # velocity [m/s]
         P0[i + 3, i + 3] = (s_a * 0.1) ** 2  # position [m]
     zero = {f.name: ca.SX.zeros(f.length) for f in abi.STATE.real_fields()}
     # the first rate sample, so that the first propagation (trapezoid) starts from it
     w00 = ca.if_else(ug0 > 0, sn["omega0"], ca.DM.zeros(3))
-    eps0 = e["earth_rate_up"] * kin.quat_rotmat(r00)[2, :].T
-    vo3 = _origin3_velocity(I, q0, ca.DM.zeros(3), w00)
+    up0 = kin.quat_rotmat(r00)[2, :].T
+    eps0 = e["earth_rate_up"] * up0
+    dq0 = ca.DM.zeros(3) if dq is None else ca.if_else(ue * (dq - dq == 0) > 0, dq, 0)
+    vo3 = _origin3_velocity(I, q0, dq0, w00)
+    # IMU3's rate too (the lever-arm term of the first tick): the gimbal may be swinging
+    J0 = I.model.J3w_rt(q0, ca.DM.zeros(10), ca.DM.zeros(9))
     # the monitor starts from this sample; an encoder without one accepts its first sample
     fdi = dict(last=ca.vertcat(*[ca.sum1(sn[n]) for n in _IMU_SENSORS]), q_raw_prev=sn["q"],
                w0_ok=sn["omega0"], w3_ok=sn["omega3"], a0_ok=sn["acc0"], a3_ok=sn["acc3"],
                q_held=ca.if_else(ue > 0, 0, HELD_MAX) * ca.DM.ones(3))
-    x0 = _pack_state(dict(zero, r0=r00, P=_pack(P0), q_prev=q0, own_gyro=1, b0=b00,
+    x0 = _pack_state(dict(zero, r0=r00, P=_pack(P0), q_prev=q0, dq=dq0, own_gyro=1, b0=b00,
                           omega0=ca.if_else(ug0 > 0, w00 - b00 - eps0, w00), trk_w=w00,
                           vo3_prev=zero["vo3_prev"] if vo3 is None else vo3, ready=ca.DM(1),
+                          up0=up0,
+                          omega3_prev=ca.if_else(I.use("omega3") > 0, sn["omega3"],
+                                                 R03_0.T @ w00 + J0 @ dq0),
                           **fdi))
     return x0
 
@@ -900,14 +1013,15 @@ def mekf_functions(model: GimbalModel) -> dict[str, ca.Function]:
     S = ca.SX.sym
     I = _Inputs(model, S("state", N_STATE), S("sensors", N_SENSORS), S("flags", N_FLAGS),
                 S("est", N_EST))
-    warm = _warm(I)
     return {"mekf_calibrate": _calibrate(I), "mekf_tick": _tick(I), **_cov(I),
             "mekf_gyro": _gyro_block(I),
             "mekf_acc": _acc_block(I),
             "mekf_attitude": ca.Function("mekf_attitude", [I.xs], [_attitude(I.st)], ["state"],
                                          ["r0"]),
             **_joseph_parts(I), "mekf_init": _init(I), "mekf_reinit": _reinit(I),
-            "mekf_warm": warm, "mekf_start": _start(I, warm)}
+            "mekf_warm": _warm(I), "mekf_ready": _ready(I),
+            "mekf_start": ca.Function("mekf_start", [I.sens, I.flags, I.est], [_start(I)],
+                                      ["sensors", "flags", "est"], ["state"])}
 
 
 class MekfReference:
@@ -919,7 +1033,8 @@ class MekfReference:
         self._phase = abi.STATE.slice("phase")
         self._diag = abi.STATE.offset("diag")
         self._ready = abi.STATE.offset("ready")
-        self._warm = slice(abi.STATE.offset("warm_n"), abi.STATE.offset("warm_w2") + 1)
+        self._warmup = abi.PARAMS.offset("warmup_time") - abi.PARAMS.group_offset("estimator")
+        self.Ts = model.params.controller.Ts
         o = dict.fromkeys((f.name for f in abi.MEKF_OUTPUT.real_fields()), 0.0)
         o["r0"] = o["r3"] = [1.0, 0.0, 0.0, 0.0]
         self._no_estimate = np.concatenate([np.ravel(np.broadcast_to(
@@ -940,19 +1055,28 @@ class MekfReference:
         return np.array(self.f["mekf_init"](self.calibrate(sensors), flags, self.est)).ravel()
 
     def step(self, state, sensors, flags):
-        """One tick on a raw sample: (state', gimbal_mekf_output's reals). A state that went
-        non-finite, or that the divergence watchdog condemns, is re-initialised from the sample
-        as the C does (the diagnoses of the tick are then in ``self.last_diag``)."""
+        """One tick on a raw sample: (state', gimbal_mekf_output's reals), as the C runs it. A
+        power-up tick while not READY (no estimate); before a tick, the tick guard; after it, a
+        state that failed the integrity check, or that the watchdog condemns, re-initialised
+        from the sample (the diagnoses of the tick are then in ``self.last_diag``)."""
         cal = self.calibrate(sensors)
-        if not state[self._ready] == 1:                     # the power-up: no estimate yet
-            self.last_diag = ()
-            if state[self._ready] != 0:                      # corrupted: at once
-                return np.array(self.f["mekf_reinit"](state, cal, flags, self.est)).ravel(),                     self._no_estimate
-            if not np.all(np.isfinite(state[self._warm])):
-                return self.init(sensors, flags), self._no_estimate
-            self.last_diag = ()
-            return np.array(self.f["mekf_warm"](state, cal, flags, self.est)).ravel(), \
-                self._no_estimate
+        self.last_diag = ()
+        ready = state[self._ready]
+        if not ready == 1:                                   # the power-up: no estimate yet
+            if ready != 0:                                   # corrupted: at once
+                state = np.array(self.f["mekf_reinit"](state, cal, flags, self.est)).ravel()
+            elif not warm_sane(state, self.est[self._warmup] / self.Ts):
+                state = np.array(self.f["mekf_start"](cal, flags, self.est)).ravel()
+            else:
+                state, done = self.f["mekf_warm"](state, cal, flags, self.est)
+                state = np.array(state).ravel()
+                if float(done) != 0:
+                    state = np.array(self.f["mekf_ready"](state, cal, flags, self.est)).ravel()
+            return state, self._no_estimate
+        if not tick_sane(state):
+            state = np.array(self.f["mekf_init"](cal, flags, self.est)).ravel()
+            if not state[self._ready] == 1:
+                return state, self._no_estimate
         state, out = self.f["mekf_tick"](state, cal, flags, self.est)
         state = np.array(state).ravel()
         k = SCHEDULE.get(int(round(state[self._phase][0])))
@@ -963,4 +1087,6 @@ class MekfReference:
             state = np.array(self.f["mekf_reinit"](state, cal, flags, self.est)).ravel()
         elif {"diverged", "resumed"} & set(self.last_diag):
             state = np.array(self.f["mekf_reinit"](state, cal, flags, self.est)).ravel()
+        if not state[self._ready] == 1:          # re-initialised from a sample without a tilt
+            return state, self._no_estimate
         return state, np.array(out).ravel()

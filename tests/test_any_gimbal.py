@@ -296,7 +296,8 @@ def test_mekf_calibration_undoes_the_mounting_and_the_encoders():
         q = q + np.array([0.001, -0.002, 0.004])       # q3 crosses pi: the readings wrap
         truth = dict(omega0=rng.normal(size=3) * 0.1,
                      f0=np.array([0, 0, 9.81]) + rng.normal(size=3) * 0.1,
-                     omega3=rng.normal(size=3) * 0.1, f3=rng.normal(size=3), q=q)
+                     omega3=rng.normal(size=3) * 0.1, f3=rng.normal(size=3), q=q,
+                     r0=np.array([1.0, 0, 0, 0]), r3=np.array([1.0, 0, 0, 0]))
         outs = {}
         for name, (pp, ref) in cases.items():
             raw = in_sensor_axes(pp, truth)

@@ -1,6 +1,7 @@
 """The sensor-fault campaign (gimbalgen.studies.faults) in the closed loop: the paper shot with
 everything real -- simulated sensors, the generated C estimator and controller, the full plant
--- and one fault from 3 s into the motion. Seeded (sensor seed 1).
+-- and one fault from 3 s into the motion, or at the power-up (the first samples, 2 s before
+the motion). Seeded (sensor seed 1).
 
 For every fault: the torque stays finite, the fault is flagged within 20 ms, and no torque stays
 at tau_max longer than the fault plus 100 ms. Where some sensor still measures the motion, the
@@ -16,7 +17,7 @@ from gimbalgen.studies import faults as F
 
 BLACKOUTS = ("all_zero_100ms", "nan_100ms", "nan_1s")
 DOUBLE = ("encoder_jump", "gyro_railed_100ms", "accel_railed_100ms", "all_zero_100ms",
-          "imu0_absent_1s")
+          "imu0_absent_1s", "power_up_invalid")
 CASES = [(f, "float") for f in F.FAULTS] + [(f, "double") for f in F.FAULTS if f.name in DOUBLE]
 
 

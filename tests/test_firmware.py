@@ -28,6 +28,8 @@ typedef struct {
 #define GIMBAL_APP_SENSOR_FAULT ...
 #define GIMBAL_APP_SETPOINT_FAULT ...
 #define GIMBAL_APP_STARTED ...
+#define GIMBAL_APP_READY_TIMEOUT ...
+#define GIMBAL_APP_READY_GRACE ...
 void gimbal_app_init(gimbal_app *app);
 unsigned hal_host_tick(void *app, hal_host_state *s);
 """
@@ -91,13 +93,18 @@ def test_tick_runs_estimator_and_controller_on_hal_data(host, model, rng):
     sp.omega3d[0:3] = list(s.omega3d)
     lib.gimbal_step(state, p, sens, sp, out)
     assert list(s.tau) == list(out.tau)
-    for k in range(25):
+    warm = round(p.warmup_time * 1000)
+    for k in range(warm + 25):
         s.q[0] += 1e-4
         st = lib.hal_host_tick(app, s)
         sens.q[0] = s.q[0]
         lib.gimbal_step(state, p, sens, sp, out)
         assert list(s.tau) == list(out.tau), k
         assert not st & (lib.GIMBAL_APP_STARTED | lib.GIMBAL_APP_SENSOR_FAULT)
+        # the power-up: no torque until READY (warmup_time of samples, the first included)
+        assert bool(st & lib.GIMBAL_MEKF_NOT_READY) == (k < warm - 1), k
+        if st & lib.GIMBAL_MEKF_NOT_READY:
+            assert list(s.tau) == [0.0, 0.0, 0.0]
     assert any(abs(x) > 1e-3 for x in s.tau)
 
 
@@ -115,6 +122,31 @@ def test_sensor_fault_is_survived(host, model, rng):
     s.fail, s.fail_setpoint = 0, 1
     st = lib.hal_host_tick(app, s)
     assert st & lib.GIMBAL_APP_SETPOINT_FAULT and list(s.tau) == [0.0, 0.0, 0.0]
+
+
+def test_power_up_without_sensors_times_out(host, model, rng):
+    """Every sensor read failing from the first tick: no torque, NOT_READY, and after
+    warmup_time plus GIMBAL_APP_READY_GRACE ticks the app says READY_TIMEOUT; the sensors back,
+    the flag stays until READY, warmup_time later."""
+    ffi, lib = host
+    app = ffi.new("gimbal_app*")
+    lib.gimbal_app_init(app)
+    s = ffi.new("hal_host_state*")
+    _fill(s, model, rng)
+    s.fail = 1
+    warm = round(app.params.warmup_time * lib.GIMBAL_TICK_HZ)
+    limit = warm + lib.GIMBAL_APP_READY_GRACE
+    for k in range(limit + 5):
+        st = lib.hal_host_tick(app, s)
+        assert st & lib.GIMBAL_MEKF_NOT_READY and list(s.tau) == [0.0, 0.0, 0.0]
+        assert bool(st & lib.GIMBAL_APP_READY_TIMEOUT) == (k >= limit), k
+    s.fail = 0
+    for k in range(warm):
+        st = lib.hal_host_tick(app, s)
+        assert st & lib.GIMBAL_MEKF_NOT_READY and st & lib.GIMBAL_APP_READY_TIMEOUT, k
+    st = lib.hal_host_tick(app, s)
+    assert not st & (lib.GIMBAL_MEKF_NOT_READY | lib.GIMBAL_APP_READY_TIMEOUT)
+    assert any(abs(x) > 1e-3 for x in s.tau)
 
 
 def test_abi_mismatch_is_a_compile_error(tmp_path):

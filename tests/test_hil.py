@@ -4,7 +4,7 @@ Skipped without qemu-system-arm or arm-none-eabi-gcc, failed instead under CI=tr
 import numpy as np
 import pytest
 
-from gimbalgen import abi
+from gimbalgen import abi, load_params
 from tests import hil
 from tests.conftest import require_tool
 
@@ -40,7 +40,11 @@ def test_emulated_m4_matches_the_host_float_build(replay):
     assert cmp_["status_equal"], cmp_
     assert np.all(np.isfinite(m4.tau)) and np.all(np.isfinite(host.tau))
     assert cmp_["max_dtau"] <= hil.TOL_TAU, cmp_
-    assert cmp_["bit_identical_ticks"] > 1000     # same code, same inputs: only libm differs
+    # same code, same inputs: only libm differs, so the ticks are bit-identical up to the first
+    # libm ulp that matters: the power-up's (no libm on its path) and well beyond it (the
+    # camera caught after the power-up's fall takes the friction's tanh far from 0 at once)
+    warm = round(load_params().estimator.warmup_time / load_params().controller.Ts)
+    assert cmp_["first_divergent_tick"] > warm + 10 and cmp_["bit_identical_ticks"] > 2 * warm
 
 
 def test_bad_samples_are_flagged_and_survived(replay):
@@ -71,7 +75,8 @@ def test_replay_reproduces_the_recorded_closed_loop(replay):
     c, _, host = replay
     k = c.first_bad
     assert np.abs(host.tau[:k] - c.tau[:k]).max() <= 1e-6
-    assert np.array_equal(host.status[:k] & 0xFFFF, c.status[:k])
+    lib_bits = 0x0FFFFFFF                    # the generated flags; 28-31 are the app's own
+    assert np.array_equal(host.status[:k] & lib_bits, c.status[:k])
 
 
 def test_instructions_per_tick(replay):

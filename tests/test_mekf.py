@@ -61,12 +61,12 @@ def _random_state(ref, rng):
     x[sl("J_prev")] = rng.normal(0, 0.5, 9)
     x[sl("omega0")], x[sl("omega3_prev")] = rng.normal(0, 0.5, 3), rng.normal(0, 0.5, 3)
     x[sl("prev_ok")], x[sl("own_gyro")] = 1, 1
-    x[sl("phase")] = rng.integers(0, 10)
-    n = rng.integers(1, 11)
+    x[sl("phase")] = ph = rng.integers(0, 10)
+    n = rng.integers(1, max(ph, 1) + 1)       # samples so far in this window
     x[sl("gz")], x[sl("gR")], x[sl("gn")] = rng.normal(0, 1e-2, 3) * n, R30.ravel() * n, n
     x[sl("fa")], x[sl("fn")], x[sl("fw")] = rng.normal(0, 1, 3) + [-9.81 * n, 0, 0], n, n * 0.3
     for k in ("gz", "gR", "gn", "fa", "fn", "fw"):
-        x[sl(k + "_w")] = x[sl(k)] * 1.01
+        x[sl(k + "_w")] = x[sl(k)] * (1 if k in ("gn", "fn") else 1.01)   # counts: integers
     # a pending Joseph update (phases 3, 4, 6, 7): a gain with its U and S
     Hs = rng.normal(size=(3, 15))
     U = P @ Hs.T
@@ -358,8 +358,9 @@ def test_estimator_accuracy_in_the_paper_scenario(paper_mekf):
 def test_both_imus_over_power_ups(model, paper_mekf):
     """Over 8 power-ups (turn-on biases and noise per seed) on the paper motion: the accuracy
     targets hold on every seed, and the second IMU pays where it must: the drift about the
-    vertical is several times smaller (IMU3 through the encoders observes IMU0's vertical bias
-    once the joints move).
+    vertical is at most half (IMU3 through the encoders observes IMU0's vertical bias once the
+    joints move; IMU0 alone has only the still-handle calibration of the 0.1 s power-up, whose
+    mean is 0.016 deg/s uncertain), and below 1 deg/min on average.
 
     Not asserted, because not reached on every power-up: a lower horizontal RMS than IMU0 only.
     Both IMUs are ahead on average (asserted on closed loops in
@@ -370,7 +371,7 @@ def test_both_imus_over_power_ups(model, paper_mekf):
     assert max(r["horizontal_rms_deg"] for r in mc["mekf"]) <= 0.1
     assert max(r["horizontal_max_deg"] for r in mc["mekf"]) <= 0.3
     drift = {n: np.mean([abs(r["vertical_drift_deg_per_min"]) for r in v]) for n, v in mc.items()}
-    assert 3 * drift["mekf"] < drift["mekf_imu0_only"], drift
+    assert 2 * drift["mekf"] < drift["mekf_imu0_only"] and drift["mekf"] < 1.0, drift
 
 
 def test_camera_with_everything_real(paper_mekf, model):
@@ -419,14 +420,23 @@ def test_the_published_law_misses_the_jitter_target(model, paper_mekf):
 
 def test_both_gyros_halve_the_attitude_noise(model, params):
     """Handle and joints still, the gyros' white noise alone, the accelerometers switched off
-    (valid bits clear), so that the attitude error is the propagation's: with both gyros averaged
-    (IMU3's through the encoders) its spread after t is N_g sqrt(t / 2) per axis, with IMU0's
-    alone N_g sqrt(t). 12 seeded power-ups of 20 s. (With the accelerometers on, the position
-    bound corrects the tilt, and through the noise of the horizontal specific force it also
-    nudges the yaw on a still handle.)"""
+    (valid bits clear) after the power-up, so that the attitude error is the propagation's: with
+    both gyros averaged (IMU3's through the encoders) its spread after t is N_g sqrt(t / 2) per
+    axis, with IMU0's alone N_g sqrt(t). 12 seeded power-ups of 20 s, each on a trembling
+    handle (IMU0's rate 0.05 rad/s RMS): no still-handle bias calibration, so that both gyros'
+    biases start alike and their corrections cancel in the average. (With the accelerometers
+    on, the position bound corrects the tilt, and through the noise of the horizontal specific
+    force it also nudges the yaw on a still handle.)"""
     n, g = 20_000, params.gravity
     q = np.array([0.3, -0.2, 0.5])
     R03 = np.array(kin.numeric(kin.quat_rotmat(kin.PAPER.r03(q))))
+    mod = load_generated(params, "double")
+    ffi, lib = mod.ffi, mod.lib
+    p, st = ffi.new("gimbal_params*"), ffi.new("gimbal_state*")
+    sens, out = ffi.new("gimbal_sensors*"), ffi.new("gimbal_mekf_output*")
+    lib.gimbal_params_default(p)
+    p.earth_rate_up = 0.0                        # these gyros do not see the Earth turn
+    zc, r0 = reals(ffi, sens, "gimbal_sensors"), ffi.new("gimbal_real[4]")
     err = {"both": [], "imu0": []}
     for sd in range(12):
         sim = SensorSim(params, 100 + sd)
@@ -435,10 +445,23 @@ def test_both_gyros_halve_the_attitude_noise(model, params):
                        np.tile(q, (n, 1))])
         for name, v in (("both", valid_mask(("omega0", "omega3", "q"))),
                         ("imu0", valid_mask(("omega0", "q")))):
-            r0 = run_mekf_offline(model, z, v)       # without accelerometers: tilt not set
-            err[name].append(attitude_error_inertial(r0[:1], r0[-1:])[0])   # the rotation since
+            zc[:] = z[0]
+            sens.valid = lib.GIMBAL_VALID_ALL
+            tremor = np.random.default_rng(sd)
+
+            def trembling():
+                sens.omega0[0:3] = list(tremor.normal(0, 0.05, 3))
+            ticks = power_up(lib, ffi, st, p, sens, trembling)
+            assert list(st.b0) == [0.0, 0.0, 0.0]             # not still: no calibration
+            sens.valid = v
+            lib.gimbal_state_attitude(st, r0)
+            start = np.array(list(r0))
+            for zz in z[ticks:]:
+                zc[:] = zz
+                lib.gimbal_mekf_step(st, p, sens, out)
+            err[name].append(attitude_error_inertial(start[None], np.array(list(out.r0))[None])[0])
     rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in err.items()}   # per axis
-    rw = params.estimator.gyro_noise * np.sqrt(n * params.controller.Ts)
+    rw = params.estimator.gyro_noise * np.sqrt((n - 100) * params.controller.Ts)
     assert 0.75 < rms["imu0"] / rw < 1.25, (rms, rw)
     assert 0.75 < rms["both"] / (rw / np.sqrt(2)) < 1.25, (rms, rw)
 

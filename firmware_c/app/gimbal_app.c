@@ -4,12 +4,23 @@ void gimbal_app_init(gimbal_app *app) {
   gimbal_params_default(&app->params);
   app->started = 0;
   app->ticks = 0;
+  app->not_ready = 0;
 }
 
 static void zero_torque(gimbal_app *app, const gimbal_hal *hal) {
   int i;
   for (i = 0; i < 3; ++i) app->out.tau[i] = app->out.tau_ff[i] = app->out.tau_fb[i] = 0;
   hal->write_torques(hal->ctx, app->out.tau);
+}
+
+/* No torque until READY; NOT_READY longer than warmup_time and the grace (a power-up, or one
+ * after a re-initialisation from a sample without a tilt): say why. */
+static uint32_t ready_watch(gimbal_app *app, uint32_t status) {
+  app->not_ready = (status & GIMBAL_MEKF_NOT_READY) ? app->not_ready + 1u : 0u;
+  if ((gimbal_real)app->not_ready >
+      app->params.warmup_time * (gimbal_real)GIMBAL_TICK_HZ + (gimbal_real)GIMBAL_APP_READY_GRACE)
+    status |= GIMBAL_APP_READY_TIMEOUT;
+  return status;
 }
 
 uint32_t gimbal_app_tick(gimbal_app *app, const gimbal_hal *hal) {
@@ -31,14 +42,11 @@ uint32_t gimbal_app_tick(gimbal_app *app, const gimbal_hal *hal) {
     gimbal_mekf_output est;
     status |= (uint32_t)gimbal_mekf_step(&app->state, &app->params, s, &est);
     zero_torque(app, hal);
-    app->out.status = status | GIMBAL_APP_SETPOINT_FAULT;
+    app->out.status = ready_watch(app, status) | GIMBAL_APP_SETPOINT_FAULT;
     return app->out.status;
   }
   status |= (uint32_t)gimbal_step(&app->state, &app->params, s, &app->setpoint, &app->out);
-  /* gimbal_step gives no torque until READY; past warmup_time and the grace, say why */
-  if ((status & GIMBAL_MEKF_NOT_READY) &&
-      (gimbal_real)app->ticks > app->params.warmup_time * (gimbal_real)1000 + (gimbal_real)GIMBAL_APP_READY_GRACE)
-    status |= GIMBAL_APP_READY_TIMEOUT;
+  status = ready_watch(app, status);
   hal->write_torques(hal->ctx, app->out.tau);
   app->out.status = status;
   return status;

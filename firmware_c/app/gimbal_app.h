@@ -8,19 +8,20 @@
 #include "gimbal_hal.h"
 
 /* This firmware was written against this API of the generated code. */
-#define GIMBAL_APP_EXPECTS_ABI 9
+#define GIMBAL_APP_EXPECTS_ABI 10
 #if GIMBALGEN_ABI_VERSION != GIMBAL_APP_EXPECTS_ABI
 #error "generated/ comes from another gimbalgen ABI version: regenerate or update firmware_c"
 #endif
 
 /* The tick's own flags, above the generated GIMBAL_* bits. */
-#define GIMBAL_APP_READY_TIMEOUT (1u << 28) /* not READY GIMBAL_APP_READY_GRACE ticks after
-                                            * warmup_time: the sensors do not deliver */
+#define GIMBAL_APP_READY_TIMEOUT (1u << 28) /* NOT_READY for warmup_time and GIMBAL_APP_READY_GRACE
+                                            * ticks more: the sensors do not deliver a tilt */
 #define GIMBAL_APP_SENSOR_FAULT (1u << 29) /* a HAL read failed: that sensor marked invalid */
 #define GIMBAL_APP_SETPOINT_FAULT (1u << 30) /* no set-point: torques zeroed */
 #define GIMBAL_APP_STARTED      (1u << 31) /* this tick initialised the estimator */
 
-/* Ticks beyond warmup_time that the power-up may take (invalid samples are not averaged). */
+/* Ticks beyond warmup_time that the power-up may take: invalid samples are not averaged, and a
+ * shaken handle or a lying accelerometer (a mean specific force off g) starts it again. */
 #define GIMBAL_APP_READY_GRACE 2000u
 
 typedef struct {
@@ -28,6 +29,7 @@ typedef struct {
   gimbal_state state;        /* estimator state (MEKF, joint-rate differentiator) */
   uint32_t started;
   uint32_t ticks;            /* ticks run */
+  uint32_t not_ready;        /* consecutive ticks NOT_READY (GIMBAL_APP_READY_TIMEOUT) */
   gimbal_sensors sensors;    /* last samples (for telemetry) */
   gimbal_setpoint setpoint;
   gimbal_ctrl_output out;    /* last controller output */

@@ -8,8 +8,10 @@
 #include <stdint.h>
 
 /* Bumped whenever this API or a struct layout changes; firmware checks it. */
-#define GIMBALGEN_ABI_VERSION 9
+#define GIMBALGEN_ABI_VERSION 10
 #define GIMBALGEN_REAL_IS_DOUBLE 1
+/* The tick the model, estimator and controller were generated for: call gimbal_step at this rate. */
+#define GIMBAL_TICK_HZ 1000u
 
 #ifdef __cplusplus
 extern "C" {
@@ -192,6 +194,7 @@ typedef struct {
   gimbal_real warm_acc[3];    /* power-up: sum of IMU0's specific force, frame 0 [m/s^2] */
   gimbal_real warm_w[3];      /* power-up: sum of IMU0's rate, frame 0 [rad/s] */
   gimbal_real warm_w2;        /* power-up: sum of |IMU0's rate|^2 (the still test) [rad^2/s^2] */
+  gimbal_real up0[3];         /* the vertical in frame 0, R(r0)^T e_z, at the last fold (the Earth's rotation's vertical part, earth_rate_up up0, is taken out of IMU0's rate) */
   gimbal_real tau_hold[3];    /* feedforward of the last tick that was not degraded (gimbal_step) [N m] */
   gimbal_real gate_run;       /* consecutive accelerometer-block windows rejected by the gate [windows] */
   gimbal_real motion;         /* operator-motion part of the position bound's variance [m^2] */

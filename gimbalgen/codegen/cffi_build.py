@@ -34,6 +34,7 @@ def cdef_text(spec: GenSpec, real: str) -> str:
     """Everything gimbal.h declares for this spec, as a cffi cdef."""
     est = spec.has_estimator
     parts = [f"typedef {real} gimbal_real;", "#define GIMBALGEN_ABI_VERSION ...",
+             "#define GIMBAL_TICK_HZ ...",
              "#define GIMBAL_STATUS_OK ..."]
     parts += [_struct(s) for s in abi.STRUCTS if est or not s.estimator]
     parts += [f"#define {f.name} ..." for g in abi.FLAG_GROUPS if est or not g.estimator

@@ -28,7 +28,7 @@ import jinja2
 import numpy as np
 
 from .. import __version__, abi
-from ..mekf import CHECK_CHUNK, WINDOW
+from ..mekf import CHECK_CHUNK, WINDOW, integer_entries, integer_groups
 from .printer import DOUBLE, FLOAT, Precision, literal, print_body
 from .spec import GenSpec, Kernel
 
@@ -191,6 +191,15 @@ def _inputs_finite() -> str:
     return _wrap("  return ", checks, " && ", ";", "         ")
 
 
+def _integer_ctx(prec: Precision) -> dict:
+    """The integer entries of gimbal_state for state_sane: rows ``{index, hi},`` grouped by
+    the window phase that checks them, and the first row of each phase's group."""
+    assert all(lo == 0 for _, lo, _ in integer_entries())
+    rows = [f"{{{k}u, {literal(float(hi), prec)}}}" for k, _, hi in integer_entries()]
+    return dict(int_rows=_wrap("  ", rows, ", ", "", "  "), n_int=len(rows),
+                int_first=", ".join(f"{v}u" for v in integer_groups()))
+
+
 def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
     """File name -> text for one precision."""
     prec = PRECISIONS[real]
@@ -221,9 +230,12 @@ def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
                reject_bit0=reject_bit0, **_diag_ctx(prec),
                n_warm=abi.STATE.offset("warm_w2") + 1 - abi.STATE.offset("warm_n"),
                n_out=abi.MEKF_OUTPUT.n_reals(),
+               rate=literal(1.0 / spec.params.controller.Ts, prec),
+               tick_hz=round(1.0 / spec.params.controller.Ts),
                n_sens=abi.SENSORS.n_reals(), n_flags=len(abi.VALID_FLAGS),
                use={n: i for i, n in enumerate(abi.ALL_SENSORS)},
-               n_check=abi.STATE_CHECKED, check_chunk=CHECK_CHUNK,
+               n_check=abi.STATE_CHECKED, check_chunk=CHECK_CHUNK, **_integer_ctx(prec),
+               window=WINDOW,
                window_last=literal(float(WINDOW - 1), prec),
                state_bound=literal(abi.STATE_BOUND, prec),
                one=literal(1.0, prec), params_name=spec.params_name, fields=fields,

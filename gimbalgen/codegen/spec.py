@@ -172,13 +172,22 @@ def _mekf_kernels(model: GimbalModel) -> list[Kernel]:
                       "and direction (docs/mekf.md).", flat, False,
                       f"gimbal_real sens[{N_SENSORS}], const gimbal_params *p", in_place=True),
          _kernel_from("gimbal_mekf_start_kernel", f["mekf_start"], [sens, flags, est], [st],
-                      "Power-up from nothing with the first sample (gimbal_state_init; "
-                      "docs/mekf.md).", flat, False,
+                      "A power-up from nothing (gimbal_state_init; docs/mekf.md).", flat, False,
                       f"gimbal_state *s, {samples}, const gimbal_params *p"),
-         _kernel_from("gimbal_mekf_warm_kernel", f["mekf_warm"], [st_in, sens, flags, est], [st],
-                      "A power-up tick: the averages, and READY after warmup_time (docs/mekf.md).",
-                      flat, False, f"gimbal_state *s, {samples}, const gimbal_params *p",
+         _kernel_from("gimbal_mekf_init_kernel", f["mekf_init"], [sens, flags, est], [st],
+                      "The tick guard's re-initialisation from this sample, the heading 0; a "
+                      "power-up if the sample has no tilt (docs/mekf.md).", flat, False,
+                      f"gimbal_state *s, {samples}, const gimbal_params *p"),
+         _kernel_from("gimbal_mekf_warm_kernel", f["mekf_warm"], [st_in, sens, flags, est],
+                      [st, Arg("done", 1, refs=["done[0]"])],
+                      "A power-up tick: the averages; done[0] = 1 after warmup_time "
+                      "(docs/mekf.md).", flat, False,
+                      f"gimbal_state *s, {samples}, const gimbal_params *p, gimbal_real done[1]",
                       in_place=True),
+         _kernel_from("gimbal_mekf_ready_kernel", f["mekf_ready"], [st_in, sens, flags, est],
+                      [st], "The power-up's end: READY from the averages, or the averages again "
+                      "(docs/mekf.md).", flat, False,
+                      f"gimbal_state *s, {samples}, const gimbal_params *p", in_place=True),
          _kernel_from("gimbal_mekf_reinit_kernel", f["mekf_reinit"], [st_in, sens, flags, est],
                       [st], "Re-initialisation from this sample at once (REINIT, DIVERGED, RESUMED): "
                       "tilt from the accelerometers, the heading kept from the estimate where "

@@ -41,6 +41,7 @@ class CallResult:
     instructions: int
     stack_bytes: int
     per_function: dict
+    value: int = 0           # r0 on return
 
 
 class M4Emulator:
@@ -102,7 +103,8 @@ class M4Emulator:
         uc.emu_start(self.symbols[name] | 1, RETURN_ADDR)
         words = np.frombuffer(self.read(base, STACK_SIZE), dtype="<u4")
         used = STACK_SIZE - 4 * int(np.argmax(words != PAINT))
-        return CallResult(sum(self._count.values()), used, dict(self._count))
+        return CallResult(sum(self._count.values()), used, dict(self._count),
+                          uc.reg_read(UC_ARM_REG_R0))
 
 
 def _ctrl_inputs(n: int, seed: int = 3):
@@ -182,7 +184,9 @@ def bench_step(elf: Path, n_ticks: int = 100) -> dict:
     params = load_params()
     model = GimbalModel(params)
     t = 3.0 + np.arange(n_ticks) * params.controller.Ts
-    sens = sample_many(SensorSim(params), open_loop_truth(model, get_scenario("paper"), t))
+    sc = get_scenario("paper")
+    sens = sample_many(SensorSim(params), open_loop_truth(model, sc, t))
+    still = sample_many(SensorSim(params), open_loop_truth(model, sc, np.array([-0.5])))[0]
     emu = M4Emulator(elf)
     P, S, I, SP, O = SCRATCH, SCRATCH + 0x400, SCRATCH + 0x1000, SCRATCH + 0x1400, SCRATCH + 0x1800
     emu.call("gimbal_params_default", P)
@@ -197,9 +201,18 @@ def bench_step(elf: Path, n_ticks: int = 100) -> dict:
         rec["valid"] = abi.valid_mask(abi.ALL_SENSORS)
         return rec.tobytes()
     res = {}
+    not_ready = abi.flag("GIMBAL_MEKF_NOT_READY")
     for fn, args in (("gimbal_mekf_step", (S, P, I, O)), ("gimbal_step", (S, P, I, SP, O))):
-        emu.write(I, sample(sens[0]))
+        emu.write(I, sample(still))
         init = emu.call("gimbal_state_init", S, P, I)
+        # the power-up on a sample of the handle held still, measured apart
+        warm = []
+        while not warm or warm[-1].value & not_ready:
+            warm.append(emu.call(fn, *args))
+        res[fn + " power-up"] = {
+            "instructions": {"mean": float(np.mean([r.instructions for r in warm])),
+                             "max": max(r.instructions for r in warm)},
+            "stack_bytes_max": max(r.stack_bytes for r in warm), "n_ticks": len(warm)}
         counts, stacks, per = [], [], collections.Counter()
         for z in sens:
             emu.write(I, sample(z))

@@ -28,6 +28,8 @@ SLICES = {n: abi.SENSORS.slice(n) for n in abi.ALL_SENSORS}
 FLAG_CLASSES = tuple(f for f in abi.MEKF_FLAGS if f.name != "GIMBAL_STATUS_BAD_SETPOINT")
 FLAG_MASK = sum(f.mask for f in FLAG_CLASSES)
 T0 = 3.0                  # s into the shot's motion: the fault starts
+T_STILL = 2.0             # s of still handle before the motion (run_closed_loop_mekf's t_still)
+POWER_UP = -T_STILL       # the onset of a power-up fault: the first sample
 RECOVER_DEG = 0.5         # the camera back within this
 SETTLE_S = 5.0            # ... within this long after the fault's end
 
@@ -39,6 +41,7 @@ class Fault:
     duration: float                   # s
     sensor: str                       # the sensor the fault hits (for the table)
     apply: object                     # (z, valid, params, z0) -> (z, valid); z0: the sample at onset
+    t0: float = T0                    # s, the onset (POWER_UP: the first sample)
 
 
 def _set(name, value, axes=slice(None)):
@@ -100,6 +103,10 @@ FAULTS = (
     Fault("imu0_absent_1s", "IMU0 gone for 1 s", 1.0, "imu0", _absent("omega0", "acc0")),
     Fault("nan_100ms", "every sample NaN for 100 ms", 0.100, "all", _all(np.nan)),
     Fault("nan_1s", "every sample NaN for 1 s", 1.0, "all", _all(np.nan)),
+    Fault("power_up_invalid", "power-up: the first sample's reads fail (every valid bit clear)",
+          0.001, "all", _absent(*abi.ALL_SENSORS), POWER_UP),
+    Fault("power_up_zero_10ms", "power-up: every sensor reads 0.0, valid, for the first 10 ms",
+          0.010, "all", _all(0.0), POWER_UP),
 )
 
 
@@ -119,9 +126,11 @@ class FaultResult:
 
 
 def run_fault(model: GimbalModel, fault: Fault, real: str = "float", seed: int = 1,
-              t0: float = T0) -> FaultResult:
-    """The paper shot (everything real) with ``fault`` from ``t0`` s into the motion."""
+              t0: float | None = None) -> FaultResult:
+    """The paper shot (everything real) with ``fault`` from ``t0`` s into the motion (default:
+    the fault's own onset)."""
     params = model.params
+    t0 = fault.t0 if t0 is None else t0
     sc = get_scenario("paper", params.scenario)
     z0 = {}
 
@@ -131,7 +140,7 @@ def run_fault(model: GimbalModel, fault: Fault, real: str = "float", seed: int =
                 z0["z"] = z.copy()
             return fault.apply(z, valid, params, z0["z"])
         return z, valid
-    r = run_closed_loop_mekf(model, sc, real, seed=seed, inject=inject)
+    r = run_closed_loop_mekf(model, sc, real, t_still=T_STILL, seed=seed, inject=inject)
     err = np.rad2deg(np.abs(r.err_abg)).max(axis=1)
     t_end = t0 + fault.duration
     on = np.flatnonzero(r.t >= t0 - 1e-9)[0]
@@ -144,6 +153,7 @@ def run_fault(model: GimbalModel, fault: Fault, real: str = "float", seed: int =
     recover = 0.0 if bad.size == 0 else float(r.t[bad[-1]] + 1e-3 - t_end)
     if bad.size and bad[-1] == len(r.t) - 1:
         recover = float("inf")
+    before = (r.t >= t0 - 1) & (r.t < t0)         # none for a power-up fault
     tau_max = np.asarray(params.tau_max, float)
     sat = np.any(np.abs(r.tau) >= tau_max * (1 - 1e-6), axis=1) & (r.t >= t0)
     longest, run = 0, 0
@@ -153,7 +163,7 @@ def run_fault(model: GimbalModel, fault: Fault, real: str = "float", seed: int =
     return FaultResult(fault.name, real, seed,
                        float(hit[0]) if hit.size else float("nan"), flags,
                        float(err[on:].max()),
-                       float(err[(r.t >= t0 - 1) & (r.t < t0)].max()), recover,
+                       float(err[before].max()) if before.any() else float("nan"), recover,
                        float(err[r.t >= r.t[-1] - 1].max()), longest * 1e-3,
                        bool(np.all(np.isfinite(r.tau))))
 
@@ -210,7 +220,8 @@ def report(results, alarms: dict | None = None) -> str:
     if lines:
         lines.append("")
     lines += [f"Paper shot, everything real, sensor seed {sorted({r.seed for r in results})}; each "
-             f"fault from {T0:g} s into the motion. Flagged: the first tick with an estimator "
+             f"fault from {T0:g} s into the motion (a power-up fault at the first sample, "
+             f"{T_STILL:g} s before it). Flagged: the first tick with an estimator "
              "flag after the onset; recovered: after the fault's end, until the camera error "
              f"(largest of alpha, beta, gamma) stays below {RECOVER_DEG} deg (inf: not by the "
              "shot's end); the last column the longest run of some |tau| at tau_max.", ""]

@@ -495,6 +495,12 @@ static void vary_params(gimbal_params *p, int extreme) {
         case FZ_CHECK_SIGN:
         case FZ_CHECK_ANGLE:
           break;
+        case FZ_CHECK_EARTH:             /* any latitude; the poles' rate as the ends */
+          v = extreme && rnd_chance(0.3) ? (real)(rnd_sign() * f->hi) : (real)rnd_range(f->lo, f->hi);
+          break;
+        case FZ_CHECK_WARMUP:            /* a tick up to a second: the episode runs beyond it */
+          v = extreme && rnd_chance(0.3) ? (real)f->lo : (real)rnd_range(f->lo, 1.0);
+          break;
         default:
           v = extreme ? adv_finite() : (real)(x[j] + rnd_range(-0.02, 0.02));
           if (!isfinite(v)) v = (real)0;
@@ -812,6 +818,7 @@ typedef struct {
   double sp_off[4];     /* the set-point: the camera's attitude turned by this (a degree or two) */
   double q2_target;
   int lock, shake, outage[FZ_N_SENSORS], fault_pending;
+  int blackout;             /* ticks left of a blackout (no state faults meanwhile) */
   int frozen[FZ_N_SENSORS];             /* ticks a sensor still repeats frz_val (a frozen bus) */
   real frz_val[FZ_N_SENSORS][3];
   int acc_lie;                          /* ticks both accelerometers still read lie[] too much */
@@ -1011,9 +1018,10 @@ static int check_state_after(const gimbal_state *s, const gimbal_params *p, cons
       gimbal_state fresh;
       prefill(&fresh, 0x3C, sizeof fresh);
       (void)gimbal_state_init(&fresh, p, in);
-      /* exactly a fresh state without the flag: an unflagged re-initialisation; else still
+      /* exactly a fresh state without the flag: an unflagged re-initialisation (but a power-up
+       * tick rebuilds the state from its sums, nothing summed yet: a fresh one); else still
        * non-finite within the window: caught later (the check covers a slice per tick) */
-      if (memcmp(&fresh, s, sizeof fresh) != 0) {
+      if (memcmp(&fresh, s, sizeof fresh) != 0 || (status & GIMBAL_MEKF_NOT_READY)) {
         ok = state_all_finite(s, FZ_N_REALS_STATE);
         if (!ok && fault <= FZ_WINDOW) pending = 1, ok = 1;
       }
@@ -1023,8 +1031,9 @@ static int check_state_after(const gimbal_state *s, const gimbal_params *p, cons
   }
   if (reinit) {
     /* from the sample at once (the heading kept where finite), or, from a power-up whose sums
-     * went non-finite, a power-up again: a finite state at the window's start either way */
-    CHECK(reinit_is_fresh_init, state_all_finite(s, FZ_N_REALS_STATE) && s->phase == 0 &&
+     * went non-finite, a power-up again: a finite state at the window's start either way (phase
+     * 1 when the tick guard re-initialised before the tick ran) */
+    CHECK(reinit_is_fresh_init, state_all_finite(s, FZ_N_REALS_STATE) && s->phase <= 1 &&
                                     (s->ready == 1 || (status & GIMBAL_MEKF_NOT_READY)),
           "the state after REINIT is not a fresh, finite estimate or power-up");
     if (!fault) {
@@ -1088,7 +1097,9 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
      * (DEGRADED, then RESUMED) */
     const int n = 200 + (int)rnd_below(300);
     for (i = 0; i < FZ_N_SENSORS; ++i) w->outage[i] = n;
+    w->blackout = n + 1;
   }
+  if (w->blackout > 0) --w->blackout;
   for (i = 0; i < FZ_N_SENSORS; ++i) {
     real *x = at(&in, FZ_SENSORS[i].offset);
     if (w->frozen[i] > 0) {
@@ -1147,16 +1158,19 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
     if (hit & 2) ++case_count[tick_bad_params_estimator];
   }
   if (w->fault_pending) fault = w->fault_pending + 1;    /* ticks since the injection */
-  if (rnd_chance(0.003)) {
+  /* not in a blackout: a fault there re-initialises from a sample without a tilt, a power-up,
+   * and the blackout's end would never say RESUMED */
+  if (w->blackout == 0 && rnd_chance(0.003)) {
     ++case_count[tick_state_fault];
     const unsigned idx = rnd_below(FZ_STATE_CHECKED);
     state_reals(s)[idx] = rnd_chance(0.7) ? (real)NAN : adv_nonfinite();
     if (verbose) printf("%s: fault injected: state real %u := %g\n", where, idx, (double)state_reals(s)[idx]);
     fault = 1;
   }
-  if (rnd_chance(0.002)) {
+  if (s->ready == 1 && rnd_chance(0.003)) {
     /* a finite but wrong estimate (the handle 50 m away): the accelerometer block gates it
-     * window after window until the watchdog re-initialises (DIVERGED) */
+     * window after window until the watchdog re-initialises (DIVERGED); not in a power-up,
+     * which rebuilds the state from its sums */
     ++case_count[tick_state_wild];
     for (i = 0; i < 3; ++i) s->pos[i] = (real)(50.0 * rnd_sign());
     plausible = 0;
@@ -1395,7 +1409,7 @@ static unsigned long episode(unsigned long e, unsigned long budget) {
   }
   /* mostly a short power-up, so that the episode has ticks after READY (the default's second
    * would be the whole episode) */
-  if (rnd_chance(0.85)) p.warmup_time = (real)rnd_range(0.001, 0.05);
+  if (rnd_chance(0.85)) p.warmup_time = (real)rnd_range(0.002, 0.05);
   world_init(&w);
   w.tainted = !ordinary;
   if (w.lock) ++case_count[ep_lock];
