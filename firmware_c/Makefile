@@ -10,7 +10,7 @@ INC     := -Iapp -I$(GEN)
 
 ARM     ?= arm-none-eabi-
 M4CPU   := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
-M4FLAGS := $(M4CPU) $(STRICT) -O2 -ffunction-sections -fdata-sections -fstack-usage -Im4 $(INC)
+M4FLAGS := $(M4CPU) $(STRICT) -O3 -ffunction-sections -fdata-sections -fstack-usage -Im4 $(INC)
 M4SRC   := $(GEN)/gimbal.c app/gimbal_app.c m4/startup.c m4/board_stub.c m4/main.c
 M4OBJ   := $(patsubst %.c,$(BUILD)/m4/%.o,$(notdir $(M4SRC)))
 ELF     := $(BUILD)/m4/gimbal_fw.elf
