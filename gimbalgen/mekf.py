@@ -841,6 +841,12 @@ def _joseph_parts(I: _Inputs) -> dict[str, ca.Function]:
             for name, lo, hi in zip(JOSEPH_PARTS, cuts, cuts[1:])}
 
 
+def _finite_or_zero(x):
+    """x where its magnitudes sum to at most abi.STATE_BOUND (the integrity check's bound: NaN
+    and inf fail it), else zeros. (Not ``x - x == 0``: CasADi folds x - x to 0.)"""
+    return ca.if_else(ca.sum1(ca.fabs(x)) <= abi.STATE_BOUND, x, ca.DM.zeros(x.shape[0]))
+
+
 def _reinit(I: _Inputs) -> ca.Function:
     """mekf_reinit: the re-initialisation from this sample (a failed integrity check, DIVERGED,
     RESUMED). As mekf_init, but the heading is kept from the current estimate (eq. 6's
@@ -849,7 +855,7 @@ def _reinit(I: _Inputs) -> ca.Function:
     estimate gives psi = 0; a sample without a tilt, a power-up (NOT_READY)."""
     R = kin.quat_rotmat(_attitude(I.st))
     psi = ca.atan2(-R[0, 1], R[1, 1])
-    psi = ca.if_else(psi - psi == 0, psi, 0)
+    psi = _finite_or_zero(psi)
     return ca.Function("mekf_reinit", [I.xs, I.sens, I.flags, I.est],
                        [ca.if_else(_has_tilt(I), _init_state(I, psi), _start(I))],
                        ["state", "sensors", "flags", "est"], ["state_next"])
@@ -874,7 +880,7 @@ def _warm(I: _Inputs) -> ca.Function:
     ue = I.use("q")
     dq = ca.if_else(ue * st["raw_ok"] > 0, st["dq"] + Ts / (e["dq_filter_tau"] + Ts)
                     * (wrap_pi(sn["q"] - st["q_prev"]) / Ts - st["dq"]), st["dq"])
-    dq = ca.if_else(ca.sum1(dq - dq) == 0, dq, 0)       # a corrupted one starts from 0
+    dq = _finite_or_zero(dq)                           # a corrupted one starts from 0
     # the rest of the state is rebuilt from zeros: nothing else is carried through a power-up
     zero = {f.name: ca.DM.zeros(f.length) for f in abi.STATE.real_fields()}
     x = _pack_state(dict(zero, **sums, **_blank(I), dq=dq))
@@ -889,7 +895,7 @@ def _blank(I: _Inputs) -> dict:
     differentiator's last."""
     ue = I.use("q")
     q_prev = I.st["q_prev"]
-    q_prev = ca.if_else(ca.sum1(q_prev - q_prev) == 0, q_prev, 0)
+    q_prev = _finite_or_zero(q_prev)
     return dict(ready=ca.DM(0), diag=ca.DM(0), r0=ca.DM([1, 0, 0, 0]), rot_c=ca.DM(0),
                 rot_v=ca.DM.zeros(3), phase=ca.DM(0), raw_ok=ue,
                 q_prev=ca.if_else(ue > 0, I.sn["q"], q_prev))
@@ -988,7 +994,7 @@ def _init_state(I: _Inputs, psi, acc=None, bias=None, dq=None) -> ca.SX:
     w00 = ca.if_else(ug0 > 0, sn["omega0"], ca.DM.zeros(3))
     up0 = kin.quat_rotmat(r00)[2, :].T
     eps0 = e["earth_rate_up"] * up0
-    dq0 = ca.DM.zeros(3) if dq is None else ca.if_else(ue * (dq - dq == 0) > 0, dq, 0)
+    dq0 = ca.DM.zeros(3) if dq is None else ue * _finite_or_zero(dq)
     vo3 = _origin3_velocity(I, q0, dq0, w00)
     # IMU3's rate too (the lever-arm term of the first tick): the gimbal may be swinging
     J0 = I.model.J3w_rt(q0, ca.DM.zeros(10), ca.DM.zeros(9))
