@@ -958,6 +958,18 @@ static int state_all_finite(const gimbal_state *s, size_t n) {
   return finite_n((const real *)(const void *)s, (int)n);
 }
 
+/* A state just re-initialised (READY) from a sample: the window's first phase and P the
+ * initial diagonal one (a propagated P has off-diagonal terms). */
+static int looks_reinitialised(const gimbal_state *s) {
+  int i, j, k = 0, n = 0;
+  while (n * (n + 1) / 2 < (int)(sizeof s->P / sizeof s->P[0])) ++n;
+  if (s->ready != 1 || s->phase != 0) return 0;
+  for (i = 0; i < n; ++i)
+    for (j = i; j < n; ++j, ++k)
+      if (j != i && s->P[k] != 0) return 0;
+  return 1;
+}
+
 /* The first non-finite field of a struct (for the failure messages). */
 static const char *first_nonfinite(const fz_field *fields, int n, const void *x) {
   int i;
@@ -1018,10 +1030,12 @@ static int check_state_after(const gimbal_state *s, const gimbal_params *p, cons
       gimbal_state fresh;
       prefill(&fresh, 0x3C, sizeof fresh);
       (void)gimbal_state_init(&fresh, p, in);
-      /* exactly a fresh state without the flag: an unflagged re-initialisation (but a power-up
-       * tick rebuilds the state from its sums, nothing summed yet: a fresh one); else still
-       * non-finite within the window: caught later (the check covers a slice per tick) */
-      if (memcmp(&fresh, s, sizeof fresh) != 0 || (status & GIMBAL_MEKF_NOT_READY)) {
+      /* exactly a fresh state, or one re-initialised from the sample, without the flag: an
+       * unflagged re-initialisation (but a power-up tick rebuilds the state from its sums,
+       * nothing summed yet: a fresh one); else still non-finite within the window: caught
+       * later (the check covers a slice per tick) */
+      if ((memcmp(&fresh, s, sizeof fresh) != 0 || (status & GIMBAL_MEKF_NOT_READY)) &&
+          !looks_reinitialised(s)) {
         ok = state_all_finite(s, FZ_N_REALS_STATE);
         if (!ok && fault <= FZ_WINDOW) pending = 1, ok = 1;
       }

@@ -70,7 +70,7 @@ MUTANTS = {
     "rot_ff_up_to_2": (r"ok &= p->rot_ff <= 1\.0f?;", "ok &= p->rot_ff <= 2;", "params_check_rules"),
 }
 TEST_MUTANTS = ("saturated_never_set", "coasting_needs_both", "domega0_not_checked")
-MUTANT_CALLS, MUTANT_TICKS = 20_000, 3_000
+MUTANT_CALLS, MUTANT_TICKS = 20_000, 10_000   # ticks: the power-ups take a share
 
 
 def abi_header() -> str:
