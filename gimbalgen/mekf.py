@@ -862,6 +862,7 @@ def _reinit(I: _Inputs) -> ca.Function:
 
 
 WARM_STILL = 3.0     # power-up: still when the rate samples spread within 3 gyro-noise sigmas
+WARM_STILL_MIN = 20  # ... over at least this many samples (one sample has no spread)
 WARM_G_TOL = 0.25    # power-up: a mean specific force off g by more than this fraction restarts
 WARM_FIELDS = ("warm_n", "warm_acc", "warm_w", "warm_w2")   # the power-up's sums
 
@@ -908,14 +909,16 @@ def _ready(I: _Inputs) -> ca.Function:
     init_bias_sigma^2, as IMU3's: shrunk to the mean's, it would make the gyro block correct
     IMU3's bias alone, and each such correction would turn the averaged rate. Still: the
     samples' spread |omega0 - mean|^2 averages at most WARM_STILL^2 times the gyro noise's
-    3 sg2 (a tremor or a turn is far more); otherwise b0 = 0.
+    3 sg2 (a tremor or a turn is far more), over at least WARM_STILL_MIN samples; otherwise
+    b0 = 0.
     A mean specific force off g by more than WARM_G_TOL (the handle shaken, an accelerometer
     lying) is no tilt: the averages start again (NOT_READY)."""
     st, e, Ts = I.st, I.e, I.Ts
     n = ca.fmax(st["warm_n"], 1)
     mean_w, mean_f = st["warm_w"] / n, st["warm_acc"] / n
     sg2 = e["gyro_noise"] ** 2 / Ts
-    still = st["warm_w2"] / n - ca.dot(mean_w, mean_w) <= WARM_STILL ** 2 * 3 * sg2
+    still = (st["warm_w2"] / n - ca.dot(mean_w, mean_w) <= WARM_STILL ** 2 * 3 * sg2) \
+        * (st["warm_n"] >= WARM_STILL_MIN)
     ready = _init_state(I, 0, acc=mean_f, dq=st["dq"], bias=(still, mean_w))
     g = I.model.params.gravity
     level = ca.fabs(ca.norm_2(mean_f) - g) <= WARM_G_TOL * g

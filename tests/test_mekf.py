@@ -537,3 +537,36 @@ def test_one_tick_encoder_glitch_is_rejected(params, real, rng):
     assert not any(s & lib.GIMBAL_MEKF_FAULT_Q for s in status[21 + PARITY_RELEASE + 1:])
     assert np.abs(list(st.b0)).max() < 0.01 and np.abs(list(st.b3)).max() < 0.01
     assert np.all(np.abs(np.array(tau)).max(axis=0) < np.array(list(p.tau_max)))
+
+
+@pytest.mark.parametrize("real", ["float", "double"])
+def test_power_up_calibrates_the_gyro_bias_on_a_still_handle(params, real):
+    """A still handle (a constant rate: the bias) through the 0.1 s power-up: b0 is that rate
+    less the Earth's vertical part; a trembling one, or a power-up of fewer than WARM_STILL_MIN
+    samples (no spread to judge), leaves b0 = 0. READY after exactly warmup_time / Ts ticks."""
+    mod = load_generated(params, real)
+    ffi, lib = mod.ffi, mod.lib
+    p, st, sens = ffi.new("gimbal_params*"), ffi.new("gimbal_state*"), ffi.new("gimbal_sensors*")
+    lib.gimbal_params_default(p)
+    bias = np.array([2e-3, -3e-3, 1e-3])
+    rng = np.random.default_rng(7)
+
+    def still():
+        sens.omega0[0:3] = list(bias)
+    sens.acc0[0:3] = sens.acc3[0:3] = [-params.gravity, 0.0, 0.0]
+    sens.q[0:3] = [0.0, 0.0, 0.0]
+    sens.valid = lib.GIMBAL_VALID_ALL
+    still()
+    assert power_up(lib, ffi, st, p, sens, still) == round(p.warmup_time / params.controller.Ts)
+    up0 = np.array(list(st.up0))                    # frame 0's vertical: +x0 up here
+    np.testing.assert_allclose(up0, [-1, 0, 0], atol=1e-6)
+    want = bias - p.earth_rate_up * up0
+    np.testing.assert_allclose(list(st.b0), want, atol=1e-6 if real == "float" else 1e-12)
+
+    def trembling():
+        sens.omega0[0:3] = list(bias + rng.normal(0, 0.05, 3))
+    power_up(lib, ffi, st, p, sens, trembling)
+    assert list(st.b0) == [0.0, 0.0, 0.0]
+    p.warmup_time = 0.005                            # 5 samples: too few to call it still
+    power_up(lib, ffi, st, p, sens, still)
+    assert list(st.b0) == [0.0, 0.0, 0.0]
