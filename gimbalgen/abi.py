@@ -14,20 +14,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ABI_VERSION", "UNIT_TOL", "Q_RANGE", "Field", "Struct", "Flag", "STRUCTS", "struct",
+__all__ = ["ABI_VERSION", "UNIT_TOL", "Q_RANGE", "SATURATION", "Field", "Struct", "Flag", "STRUCTS", "struct",
            "PARAMS", "CTRL_INPUT", "CTRL_OUTPUT", "SENSORS", "SETPOINT", "MEKF_OUTPUT", "STATE",
            "STATUS_FLAGS", "VALID_FLAGS", "MEKF_FLAGS", "PARAMS_FLAGS", "CHECKS", "check_bounds", "FLAG_GROUPS", "FlagGroup", "flag", "valid_mask",
            "SENSOR_RANGE", "IMU0_ONLY", "ALL_SENSORS", "C_TYPES", "Function", "FUNCTIONS",
            "N_ERR", "N_P", "ROTATION_TOL", "STATE_CHECKED", "STATE_BOUND", "DIAG_FLAGS"]
 
 # Bumped whenever the C API or the layout of a struct changes (firmware_c checks it).
-ABI_VERSION = 10
+ABI_VERSION = 11
 
 # Quaternion inputs whose squared norm is outside (1 -+ UNIT_TOL)^2 are rejected.
 UNIT_TOL = 1e-2
 # Encoder samples beyond this magnitude are rejected [rad] (a wrapped or garbage reading); the
 # encoder zero of gimbal_params must lie within it too.
 Q_RANGE = 100.0
+# An IMU sample is used only below this fraction of its full scale: a clipped reading is a bound,
+# not a measurement (a gyro railed by a fast turn reads the full scale while the true rate is
+# larger, and trusted, it turns the estimate).
+SATURATION = 0.999
 # gimbal_params' IMU mountings: unit quaternions with | |r|^2 - 1 | within this (a float-rounded one
 # passes; the rotation matrix of a longer one would scale every rate and specific force).
 ROTATION_TOL = 1e-4
@@ -68,11 +72,12 @@ class Field:
 # divided by Ts twice, enters the estimator (noise densities, sigmas, full scales, lever arms):
 # within those bounds no such term leaves the precision's normal range. "quaternion": a unit
 # quaternion (w x y z) within ROTATION_TOL; "sign": each entry +1 or -1; "angle": within +-Q_RANGE;
-# "earth": within +-EARTH_RATE; "warmup": a tick to WARMUP_MAX.
+# "earth": within +-EARTH_RATE; "warmup": a tick to WARMUP_MAX; "slew": positive, at most SLEW_MAX.
 CHECKS = ("", "positive", "nonnegative", "unit", "spd", "bandwidth", "scale", "scale0", "extent",
-          "quaternion", "sign", "angle", "earth", "warmup")
+          "quaternion", "sign", "angle", "earth", "warmup", "slew")
 EARTH_RATE = 7.2921159e-5        # rad/s, the Earth's rotation (sidereal)
 WARMUP_MAX = 60.0                # s, the longest power-up average
+SLEW_MAX = 1e6                   # rad/s: a slew rate this high leaves eq. (22) linear
 
 
 def check_bounds(check: str, real: str, Ts: float) -> tuple[float, float]:
@@ -87,7 +92,7 @@ def check_bounds(check: str, real: str, Ts: float) -> tuple[float, float]:
               "scale": (s_lo, s_hi), "scale0": (0.0, s_hi), "extent": (-s_hi, s_hi),
               "quaternion": (-1.0 - ROTATION_TOL, 1.0 + ROTATION_TOL), "sign": (-1.0, 1.0),
               "angle": (-Q_RANGE, Q_RANGE), "earth": (-EARTH_RATE, EARTH_RATE),
-              "warmup": (Ts, WARMUP_MAX)}[check]
+              "warmup": (Ts, WARMUP_MAX), "slew": (tiny, SLEW_MAX)}[check]
     cast = np.float32 if real == "float" else np.float64
     return tuple(float(cast(v)) for v in bounds)
 
@@ -214,6 +219,9 @@ PARAMS = Struct("gimbal_params", "Runtime parameters: re-tune for another camera
     R("rot_ff", 1, "-", "weight of the handle-rotation feedforward, 0: eq. (21) as published",
       group="controller",
       check="unit", check_flag="ROT_FF"),
+    R("slew_rate", 1, "rad/s", "joint rate at which a large attitude error is taken back: "
+      "the feedback's joint-space error clipped to slew_rate lambda1 / lambda0 (1e6: eq. (22) "
+      "as published)", group="controller", check="slew", check_flag="GAINS"),
     R("imu0_position", 3, "m", "IMU0 position, frame 0, from its origin", group="estimator",
       check="extent", check_flag="ESTIMATOR"),
     R("imu3_position", 3, "m", "IMU3 position, frame 3, from its origin", group="estimator",
@@ -363,6 +371,8 @@ STATE = Struct("gimbal_state", "Everything that persists between ticks (caller-o
     R("q_raw_prev", 3, "rad", "last calibrated encoder sample as read (the monitor's increment)"),
     R("q_sync", 3, "ticks", "per encoder off its prediction: increments in a row that moved "
       "and matched the gyros (ENC_SYNC re-synchronise it)"),
+    R("q_start", 3, "", "per encoder: 1 after an initialisation without a joint rate, until an "
+      "increment between two accepted samples has started the differentiator"),
     R("raw_ok", 1, "", "1 when last tick's gyros and encoders were all usable by the monitor"),
     R("acc_fault", 1, "", "the accelerometer the monitor blames: 0 none, 1 IMU0's, 2 IMU3's"),
     R("acc_calm", 1, "ticks", "consecutive consistent ticks since that blame"),
@@ -370,6 +380,8 @@ STATE = Struct("gimbal_state", "Everything that persists between ticks (caller-o
     R("a3_ok", 3, "m/s^2", "IMU3 accelerometer sample at the last consistent tick, frame 3"),
     R("degraded", 1, "", "1 when this tick's estimate is extrapolated, not measured (DEGRADED)"),
     R("deg_run", 1, "ticks", "consecutive degraded ticks (up to RESUME_TICKS)"),
+    R("deg_var", 2, "rad^2, m^2/s^2", "tilt and velocity variance the degraded ticks since the "
+      "last fold add to the next window's process noise"),
     R("ready", 1, "", "0 while the power-up averages run (NOT_READY), 1 after"),
     R("warm_n", 1, "", "power-up: samples averaged"),
     R("warm_acc", 3, "m/s^2", "power-up: sum of IMU0's specific force, frame 0"),

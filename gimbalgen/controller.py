@@ -36,20 +36,25 @@ __all__ = ["CTRL_INPUTS", "PROPOSED", "controller_terms", "controller_function",
 CTRL_INPUTS = tuple(f.name for f in abi.CTRL_INPUT.real_fields())
 # the controller's part of gimbal_params: the runtime vector ``rt`` of the graphs
 N_RUNTIME = abi.PARAMS.n_reals("controller")
+PUBLISHED_SLEW = 1e6   # rad/s: a slew rate whose clip never acts (eq. 22 as published)
 PROPOSED = (1.0, 1.0, 0.0, 0.0)      # (w_ff, w_fb, w_conv, lambda1_conv) of eqs. (21)+(22)
 
 
 def runtime_vector(params: Params, gains: Gains | None = None,
-                   rotational_ff: float | None = None) -> np.ndarray:
+                   rotational_ff: float | None = None, slew_rate: float | None = None
+                   ) -> np.ndarray:
     """The runtime parameter vector of the controller: camera, friction, Lambda0, Lambda1, tau_max,
-    the weight of the handle-rotation feedforward (default: the parameter file's)."""
+    the weight of the handle-rotation feedforward and the slew rate (default: the parameter
+    file's)."""
     g = gains or params.gains
     w = params.controller.rotational_feedforward if rotational_ff is None else rotational_ff
+    slew = params.controller.slew_rate if slew_rate is None else slew_rate
     cam, fr = params.camera, params.friction
     return abi.PARAMS.pack(dict(
         camera_mass=cam.mass, camera_com=cam.com, camera_inertia=inertia_to_vector(cam.inertia),
         friction_viscous=fr.viscous, friction_coulomb=fr.coulomb, friction_shape=fr.tanh_shape,
-        lambda0=g.Lambda0, lambda1=g.Lambda1, tau_max=params.tau_max, rot_ff=w), "controller")
+        lambda0=g.Lambda0, lambda1=g.Lambda1, tau_max=params.tau_max, rot_ff=w,
+        slew_rate=slew), "controller")
 
 
 def controller_terms(model: GimbalModel, u: dict, rt, weights=None, rotational: bool = True
@@ -65,6 +70,7 @@ def controller_terms(model: GimbalModel, u: dict, rt, weights=None, rotational: 
     cam = ca.vertcat(p["camera_mass"], p["camera_com"], p["camera_inertia"])
     fric = ca.vertcat(p["friction_viscous"], p["friction_coulomb"], p["friction_shape"])
     lam0, lam1, tau_max, w_rot = p["lambda0"], p["lambda1"], p["tau_max"], p["rot_ff"]
+    slew = p["slew_rate"]
     w_ff, w_fb, w_conv, lam1c = weights if weights is not None else PROPOSED
     g_I = ca.vertcat(0, 0, -model.params.gravity)
 
@@ -99,7 +105,12 @@ def controller_terms(model: GimbalModel, u: dict, rt, weights=None, rotational: 
     de_q = Jp @ (ca.dot(r0, r0) * omega3 - sgn * kin.quat_mul(delta, kin.quat_vec(omega3d))[1:])
     e_r = r3 - sgn * r3d                                            # eq. (25), for the logs
     D = model.D_rt(q, cam, fric)
-    tau_fb_prop = D @ (-lam1 * de_q - lam0 * e_q)
+    # a large error (a re-acquisition after a lost estimate, a set-point step) is fed back as
+    # at most what the damping balances at the slew rate, Lambda0 e_q clipped per joint to
+    # slew Lambda1 (e_q to slew Lambda1 / Lambda0): the camera slews back at about that joint
+    # rate instead of being thrown at full torque (eq. 22 unchanged below it)
+    p_max = slew * lam1
+    tau_fb_prop = D @ (-lam1 * de_q - ca.fmin(ca.fmax(lam0 * e_q, -p_max), p_max))
     # Conventional law of section 4 (eq. 1 form), only built when asked for.
     if not (isinstance(w_conv, float) and w_conv == 0.0):
         tau_fb_conv = lam1c * (Jp @ (omega3d - omega3))

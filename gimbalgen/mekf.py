@@ -87,7 +87,7 @@ def integer_fields() -> dict[str, tuple[int, int]]:
     ``ready`` are tested on every tick before anything reads them (tick_guard, the power-up)."""
     return {"prev_ok": (0, 1), "q_held": (0, int(HELD_MAX)),
             "fault": (0, 4), "calm": (0, PARITY_RELEASE), "frozen": (0, FROZEN_TICKS),
-            "q_sync": (0, ENC_SYNC), "raw_ok": (0, 1), "acc_fault": (0, 2),
+            "q_sync": (0, ENC_SYNC), "q_start": (0, 1), "raw_ok": (0, 1), "acc_fault": (0, 2),
             "acc_calm": (0, PARITY_RELEASE), "degraded": (0, 1), "deg_run": (0, RESUME_TICKS),
             "warm_n": (0, 0), "gate_run": (0, DIVERGE_WINDOWS),
             "diag": (0, 2 ** len(abi.DIAG_FLAGS) - 1), "gn": (0, WINDOW), "fn": (0, WINDOW),
@@ -321,6 +321,12 @@ CHI2_GATE_GYRO = 40.0     # chi-square (3 dof) gates of the two measurement bloc
 CHI2_GATE_ACC = 40.0
 DIVERGE_WINDOWS = 20      # accelerometer windows gated in a row that re-initialise
 RESUME_TICKS = 200        # degraded this long: the estimate is re-initialised when sensors return
+BIAS_KEEP = 5.0           # a re-initialisation keeps gyro biases within this many init_bias_sigma
+DEG_ACCEL = 10.0          # rad/s^2: the handle's angular acceleration the held rate misses while
+                          # degraded (the tilt's sigma grows as DEG_ACCEL t^2 / 2) ...
+DEG_LIN_ACCEL = 2.0       # m/s^2: ... and its acceleration (the velocity's as DEG_LIN_ACCEL t)
+REINIT_TILT_SIGMA = 0.3   # rad: a re-initialisation's tilt from one sample of a moving handle
+REINIT_VELOCITY_SIGMA = 1.0   # m/s: ... and its velocity, unknown
 ACC_TOL = 15.0            # m/s^2: the two accelerometers disagree (lever arms taken out; the
                           # offset gimbals reach 4.2 fault-free, the origin motion from dq)
 _IMU_SENSORS = ("omega0", "acc0", "omega3", "acc3")
@@ -448,7 +454,10 @@ def _encoder_test(I: _Inputs, usable, vouched, Jp, R30p, m_now, dq_raw) -> dict:
     while dead-reckoned) is accepted. One off it is accepted again, re-synchronised, once
     ENC_SYNC of its increments in a row moved and matched the gyros' joint rate within
     ENC_SYNC_RATE: the encoder is absolute, the prediction drifts. A reading stuck or frozen
-    does not move, and a jump does not match, so neither re-synchronises."""
+    does not move, and a jump does not match, so neither re-synchronises.
+    After an initialisation that had no joint rate (q_start 1) there is nothing to predict
+    with: usable samples are accepted as they are until the differentiator has started from an
+    increment between two of them (:func:`_joints`)."""
     st, sn, Ts = I.st, I.sn, I.Ts
     gyro_dr = vouched * (ca.fabs(ca.dot(Jp[:, 0], ca.cross(Jp[:, 1], Jp[:, 2]))) > DR_DET_MIN)
     Jp_safe = ca.if_else(gyro_dr > 0, Jp, ca.DM.eye(3))
@@ -460,24 +469,29 @@ def _encoder_test(I: _Inputs, usable, vouched, Jp, R30p, m_now, dq_raw) -> dict:
     match = gyro_dr * (dq_raw != 0) * (ca.fabs(dq_raw - dq_gyro) <= ENC_SYNC_RATE)
     miss = (1 - gyro_dr * (ca.fabs(dq_raw - dq_gyro) <= ENC_SYNC_RATE)) * (dq_raw != 0)
     sync = usable * (1 - near) * (1 - miss) * ca.fmin(st["q_sync"] + match, ENC_SYNC)
-    return dict(ax_ok=usable * ca.fmax(near, sync >= ENC_SYNC), q_pred=q_pred, dq_pred=dq_pred,
-                sync=sync)
+    return dict(ax_ok=usable * ca.fmax(ca.fmax(near, sync >= ENC_SYNC), st["q_start"]),
+                q_pred=q_pred, dq_pred=dq_pred, sync=sync)
 
 
 def _joints(I: _Inputs, fd: dict) -> dict:
     """Encoders (per axis: the sample, or its prediction when rejected or off it; see
     :func:`_fdi`), the joint-rate differentiator, R_3^0 and J3w at q. The differentiator runs
-    on an axis accepted on this tick and the last; otherwise the predicted rate stands in."""
+    on an axis accepted on this tick and the last; otherwise the predicted rate stands in. After
+    an initialisation without a rate (q_start 1), the first such increment is the rate itself
+    (the filter's gain 1): from 0, the filter would lag a moving joint, and the encoder test
+    would reject it."""
     st, sn, e, Ts = I.st, I.sn, I.e, I.Ts
     ok = fd["ax_ok"]
     q = ca.if_else(ok > 0, sn["q"], fd["q_pred"])
     dq_inc = wrap_pi(q - st["q_prev"])          # across the wrap at +-pi
     alpha = Ts / (e["dq_filter_tau"] + Ts)
     run = ok * (st["q_held"] == 0)
-    dq = ca.if_else(run > 0, st["dq"] + alpha * (dq_inc / Ts - st["dq"]), fd["dq_pred"])
+    gain = ca.fmax(alpha, st["q_start"])
+    dq = ca.if_else(run > 0, st["dq"] + gain * (dq_inc / Ts - st["dq"]), fd["dq_pred"])
     R03 = kin.quat_rotmat(I.model.chain.r03(q))
     J = I.model.J3w_rt(q, ca.DM.zeros(10), ca.DM.zeros(9))
-    return dict(q=q, dq_inc=dq_inc, dq=dq, R03=R03, R30=R03.T, J=J)
+    return dict(q=q, dq_inc=dq_inc, dq=dq, R03=R03, R30=R03.T, J=J,
+                q_start=st["q_start"] * (1 - run))
 
 
 def _base_rate(I: _Inputs, j: dict) -> dict:
@@ -647,13 +661,20 @@ def _tick(I: _Inputs) -> ca.Function:
     # back from a long extrapolation: the estimate is not worth keeping (RESUMED re-initialises)
     resumed = (1 - degraded) * (st["deg_run"] >= RESUME_TICKS)
     deg_run = degraded * ca.fmin(st["deg_run"] + 1, RESUME_TICKS)
+    # the held rate misses the handle's angular acceleration, and the strapdown its motion:
+    # after n degraded ticks the tilt's sigma is DEG_ACCEL (n Ts)^2 / 2 and the velocity's
+    # DEG_LIN_ACCEL n Ts; this tick's share of those variances
+    # (4 n^3 and 2 n: the increments of n^4 and n^2 to leading order)
+    n2 = deg_run * deg_run
+    deg_var = st["deg_var"] + degraded * ca.vertcat(
+        (DEG_ACCEL * I.Ts ** 2 / 2) ** 2 * 4 * n2 * deg_run, (DEG_LIN_ACCEL * I.Ts) ** 2 * 2 * deg_run)
     new = dict(st, rot_c=pr["rot_c"], rot_v=pr["rot_v"], pos=sd["pos"], vel=sd["vel"],
-               q_prev=j["q"], dq=j["dq"], m_prev=pr["m"], trk_w=br["trk_w"], trk_dw=br["trk_dw"],
+               q_prev=j["q"], dq=j["dq"], q_start=j["q_start"], m_prev=pr["m"], trk_w=br["trk_w"], trk_dw=br["trk_dw"],
                R30_prev=_rotmat_rows(j["R30"]), J_prev=_rotmat_rows(j["J"]),
                prev_ok=ug0 * ug3 * ue, own_gyro=pr["own"],
                omega0=w0, omega3_prev=sd["w3"],
                vo3_prev=sd["vo3"], **fd["state"], **sd["state"],
-               degraded=degraded, deg_run=deg_run,
+               degraded=degraded, deg_run=deg_run, deg_var=deg_var,
                diag=_diag(0, **fd["diag"], **sd["diag"], degraded=degraded, resumed=resumed),
                **_window_sums(I, pr, sd, w0))
     w3_out = ca.if_else(ug3 > 0, sd["w3"], j["R30"] @ w0 + j["J"] @ j["dq"])
@@ -702,7 +723,7 @@ def _cov(I: _Inputs) -> dict[str, ca.Function]:
     fbar = st["fa_w"] / ca.fmax(st["fn_w"], 1)                        # window mean, frame 0
     qg = e["gyro_noise"] ** 2 * Tw * (own ** 2 + (1 - own) ** 2)      # weighted mean of gyros
     blocks = ca.vertcat(_rotmat_rows(-own * Tw * R0c), _rotmat_rows((own - 1) * Tw * R0c @ R03s),
-                        Tw * (R0c @ fbar), qg)
+                        Tw * (R0c @ fbar), qg, st["deg_var"])
     scratch = ca.vertcat(*[st[k] for k in _SCRATCH])
     sizes = [abi.STATE.field(k).length for k in _SCRATCH]
 
@@ -717,14 +738,17 @@ def _cov(I: _Inputs) -> dict[str, ca.Function]:
         Phi = ca.SX.eye(N_ERR) + F
         qb = e["gyro_bias_rw"] ** 2 * Tw
         qv = (e["accel_noise"] ** 2 + e["accel_model_noise"] ** 2) * Tw
-        Q = ca.diag(ca.vertcat(b[21], b[21], b[21], qb, qb, qb, qb, qb, qb, qv, qv, qv, 0, 0, 0))
+        # the degraded ticks' extrapolation on the tilt only: a large heading variance would let
+        # the accelerometer block's noise turn the heading, which nothing here observes
+        qt, qw = b[21] + b[22], qv + b[23]
+        Q = ca.diag(ca.vertcat(qt, qt, b[21], qb, qb, qb, qb, qb, qb, qw, qw, qw, 0, 0, 0))
         return _pack(Phi @ P @ Phi.T + Q)
 
     head = new_P(w["P"], blocks)[:COV_SPLIT]
     filled = ca.vertcat(head, blocks, scratch[COV_SPLIT + blocks.numel():])
     # the vertical in frame 0 for the next window's ticks (its change over a window is far
     # below what the Earth's rotation's 5e-5 rad/s would make of it)
-    a = dict(_fold(st, w["r0c"]), up0=R0c[2, :].T, **dict(zip(_SCRATCH, ca.vertsplit(filled, np.cumsum(
+    a = dict(_fold(st, w["r0c"]), up0=R0c[2, :].T, deg_var=ca.DM.zeros(2), **dict(zip(_SCRATCH, ca.vertsplit(filled, np.cumsum(
         [0] + sizes).tolist()))))
     b_blocks = scratch[COV_SPLIT:COV_SPLIT + blocks.numel()]
     b = dict(st, P=ca.vertcat(scratch[:COV_SPLIT], new_P(unpack_P(st["P"]), b_blocks)[COV_SPLIT:]))
@@ -852,12 +876,18 @@ def _reinit(I: _Inputs) -> ca.Function:
     RESUMED). As mekf_init, but the heading is kept from the current estimate (eq. 6's
     psi = atan2(-R_01, R_11) of r_I^0): no sensor observes it, so the estimate's is the best
     there is, and resetting it to 0 would turn the camera by the handle's heading. A non-finite
-    estimate gives psi = 0; a sample without a tilt, a power-up (NOT_READY)."""
+    estimate gives psi = 0; a sample without a tilt, a power-up (NOT_READY).
+    The gyro biases are kept where each axis is within BIAS_KEEP init_bias_sigma (a sensor's
+    bias outlives a blackout; the consistency monitor takes them out of its residual, and
+    learning them again takes minutes); a corrupted one starts from 0."""
     R = kin.quat_rotmat(_attitude(I.st))
     psi = ca.atan2(-R[0, 1], R[1, 1])
     psi = _finite_or_zero(psi)
+    lim = BIAS_KEEP * I.e["init_bias_sigma"]
+    keep = [ca.if_else(ca.fabs(I.st[b]) <= lim, I.st[b], ca.DM.zeros(3)) for b in ("b0", "b3")]
     return ca.Function("mekf_reinit", [I.xs, I.sens, I.flags, I.est],
-                       [ca.if_else(_has_tilt(I), _init_state(I, psi), _start(I))],
+                       [ca.if_else(_has_tilt(I), _init_state(I, psi, keep=keep, moving=True),
+                                   _start(I))],
                        ["state", "sensors", "flags", "est"], ["state_next"])
 
 
@@ -958,11 +988,13 @@ def _init(I: _Inputs) -> ca.Function:
                        ["sensors", "flags", "est"], ["state"])
 
 
-def _init_state(I: _Inputs, psi, acc=None, bias=None, dq=None) -> ca.SX:
+def _init_state(I: _Inputs, psi, acc=None, bias=None, dq=None, keep=None,
+                moving: bool = False) -> ca.SX:
     """The initial state: tilt from the accelerometer(s) (``acc``: a specific force in frame 0
     instead, the power-up's mean), heading psi, biases zero (``bias``: (still, mean rate) of
-    the power-up, :func:`_ready`), joint rates zero (``dq``: the power-up's
-    differentiator, where finite).
+    the power-up, :func:`_ready`; ``keep``: (b0, b3) carried over), joint rates zero (``dq``:
+    the power-up's differentiator, where finite; without it the encoders start the rate,
+    q_start).
 
     Eq. (6) with psi = 0: f/|f| = [-sin(theta) cos(phi), sin(phi), cos(theta) cos(phi)]. IMU0
     first: the handle is held still at power-up, while the gimbal (and IMU3 on it) may still be
@@ -980,15 +1012,19 @@ def _init_state(I: _Inputs, psi, acc=None, bias=None, dq=None) -> ca.SX:
     theta0 = ca.atan2(-fnrm[0], fnrm[2])
     r00 = kin.r_I0_euler(phi0, theta0, psi)
     s_t, s_b, s_a = e["init_tilt_sigma"], e["init_bias_sigma"], e["init_velocity_sigma"]
+    if moving:
+        s_t, s_a = ca.fmax(s_t, REINIT_TILT_SIGMA), ca.fmax(s_a, REINIT_VELOCITY_SIGMA)
     yaw_sigma = 1e-3                                                   # yaw is defined as 0
     P0 = ca.SX.zeros(N_ERR, N_ERR)
     P0[0:3, 0:3] = ca.diag(ca.vertcat(s_t ** 2, s_t ** 2, yaw_sigma ** 2))   # inertial frame
     for i in range(3, 9):
         P0[i, i] = s_b ** 2
-    b00 = ca.DM.zeros(3)
+    b00, b30 = ca.DM.zeros(3), ca.DM.zeros(3)
     if bias is not None:
         still, mean_w = bias
         b00 = still * (mean_w - e["earth_rate_up"] * kin.quat_rotmat(r00)[2, :].T)
+    if keep is not None:
+        b00, b30 = keep
     for i in range(9, 12):                  # held still at power-up
         P0[i, i] = s_a ** 2                 # velocity [m/s]
         P0[i + 3, i + 3] = (s_a * 0.1) ** 2  # position [m]
@@ -1004,8 +1040,9 @@ def _init_state(I: _Inputs, psi, acc=None, bias=None, dq=None) -> ca.SX:
     # the monitor starts from this sample; an encoder without one accepts its first sample
     fdi = dict(last=ca.vertcat(*[ca.sum1(sn[n]) for n in _IMU_SENSORS]), q_raw_prev=sn["q"],
                w0_ok=sn["omega0"], w3_ok=sn["omega3"], a0_ok=sn["acc0"], a3_ok=sn["acc3"],
-               q_held=ca.if_else(ue > 0, 0, HELD_MAX) * ca.DM.ones(3))
-    x0 = _pack_state(dict(zero, r0=r00, P=_pack(P0), q_prev=q0, dq=dq0, own_gyro=1, b0=b00,
+               q_held=ca.if_else(ue > 0, 0, HELD_MAX) * ca.DM.ones(3),
+               q_start=(1 - ue * (dq is not None)) * ca.DM.ones(3))
+    x0 = _pack_state(dict(zero, r0=r00, P=_pack(P0), q_prev=q0, dq=dq0, own_gyro=1, b0=b00, b3=b30,
                           omega0=ca.if_else(ug0 > 0, w00 - b00 - eps0, w00), trk_w=w00,
                           vo3_prev=zero["vo3_prev"] if vo3 is None else vo3, ready=ca.DM(1),
                           up0=up0,

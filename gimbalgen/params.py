@@ -101,6 +101,8 @@ class Controller:
     tuned: Gains | None = None
     # weight of the handle-rotation feedforward (0: eq. 21 as published; docs/controller.md)
     rotational_feedforward: float = 0.0
+    # rad/s: the joint rate at which a large attitude error is taken back (docs/controller.md)
+    slew_rate: float = 2.0
 
     @property
     def literal(self) -> Gains:
@@ -282,6 +284,8 @@ RANGES: dict[str, Range] = {
     "controller.tuned.Lambda1": Range(0.0, 1e9, "1/s", _GAIN, lo_open=True),
     "controller.Ts": Range(1e-6, 1.0, "s", "control rates from 1 Hz to 1 MHz"),
     "controller.rotational_feedforward": Range(0.0, 1.0, "", "a weight"),
+    "controller.slew_rate": Range(0.0, 1e6, "rad/s", "a joint rate (1e6: the linear law of eq. "
+                                  "22 at any error)", lo_open=True),
     "actuators.tau_max": Range(1e-6, 1e3, "N m", "1 uN m, a micro gimbal, to 1 kN m"),
     "sensors.imu?_position": Range(-2.0, 2.0, "m", "an IMU within 2 m of its frame's origin"),
     "sensors.imu?_rotation": Range(-1.000001, 1.000001, "", "a rotation matrix's entries, "
@@ -657,6 +661,7 @@ def _code_values(p: Params) -> list[tuple[str | None, tuple]]:
         vec("controller.tuned.Lambda1", p.controller.tuned.Lambda1)
     own(*Ts[:2])
     own("controller.rotational_feedforward", p.controller.rotational_feedforward)
+    own("controller.slew_rate", p.controller.slew_rate)
     out += [("1 / Ts", (("controller.Ts", Ts[1], 1 / Ts[1]),)),
             ("Ts ** 2 / 12", (Ts, Ts, (None, 1 / 12, 1 / 12))), ("gravity * Ts", (g, Ts))]
     vec("actuators.tau_max", p.tau_max)
@@ -773,11 +778,13 @@ def params_from_dict(d: dict, source: str = "<memory>", reals=("float", "double"
         bodies = _table(d["bodies"], "bodies", ("p1", "p2", "p3"))
         fr = _table(d["friction"], "friction", ("viscous", "coulomb", "tanh_shape"))
         ctl = _table(d["controller"], "controller", ("Lambda0", "Lambda1", "Ts"),
-                     ("tuned", "rotational_feedforward"))
+                     ("tuned", "rotational_feedforward", "slew_rate"))
         w_rot = _number(ctl.get("rotational_feedforward", 0.0), "controller.rotational_feedforward")
         if not 0.0 <= w_rot <= 1.0:
             raise ParamError("controller.rotational_feedforward",
                              f"must be a weight in [0, 1], got {w_rot!r}")
+        slew = _scalar(ctl.get("slew_rate", Controller.slew_rate), "controller.slew_rate",
+                       "positive")
         act = _table(d["actuators"], "actuators", ("tau_max",))
         g = Gains(_vector(ctl["Lambda0"], "controller.Lambda0", positive=True),
                   _vector(ctl["Lambda1"], "controller.Lambda1", positive=True))
@@ -799,7 +806,8 @@ def params_from_dict(d: dict, source: str = "<memory>", reals=("float", "double"
                               _vector(fr["tanh_shape"], "friction.tanh_shape", positive=True)),
             controller=Controller(
                 g.Lambda0, g.Lambda1, Ts,
-                _gains(ctl["tuned"], "controller.tuned") if "tuned" in ctl else None, w_rot),
+                _gains(ctl["tuned"], "controller.tuned") if "tuned" in ctl else None, w_rot,
+                slew),
             tau_max=_vector(act["tau_max"], "actuators.tau_max", positive=True),
             source=source,
             sensors=_sensors(d["sensors"]) if "sensors" in d else None,

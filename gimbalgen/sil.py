@@ -130,6 +130,7 @@ class EstRun:
     sensors: np.ndarray      # the sensor stream, (n, 15)
     turn_on: dict
     truth: np.ndarray        # the exact sensor quantities (rows of sensors.TRUTH_FIELDS)
+    r3d: np.ndarray          # the set-point r_{I,d}^3 per sample
 
 
 def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "float",
@@ -166,7 +167,7 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
     T, E, R0t, R0e, TAU, STA, SEN = (np.empty(n), np.empty((n, 3)), np.empty((n, 4)),
                                      np.empty((n, 4)), np.empty((n, 3)),
                                      np.empty(n, np.uint32), np.empty((n, N_SAMPLE)))
-    TR = np.empty((n, N_TRUTH))
+    TR, R3D = np.empty((n, N_TRUTH)), np.empty((n, 4))
     for k in range(n):
         t = t0 + k * Ts
         TR[k] = tr
@@ -182,8 +183,9 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
         tau = np.array(list(out.tau))
         lib.gimbal_state_attitude(st, r0_est)
         T[k], E[k], R0t[k], R0e[k], TAU[k], SEN[k] = t, err, truth["r0"], list(r0_est), tau, z
+        R3D[k] = x[6:10]
         x, tr, w3d, err = (np.array(v).ravel() for v in step(x, t, tau))
-    return EstRun(T, E, R0t, R0e, TAU, STA, SEN, sim.turn_on, TR)
+    return EstRun(T, E, R0t, R0e, TAU, STA, SEN, sim.turn_on, TR, R3D)
 
 
 

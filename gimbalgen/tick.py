@@ -12,7 +12,17 @@ from .controller import N_RUNTIME, controller_function
 from .mekf import N_EST, N_FLAGS, N_SENSORS, N_STATE
 from .model import GimbalModel
 
-__all__ = ["gimbal_step_function"]
+__all__ = ["gimbal_step_function", "DEG_HOLD_TICKS", "DEG_FADE_TICKS", "degraded_fade"]
+
+DEG_HOLD_TICKS = 50     # degraded ticks in a row on the held feedforward, ...
+DEG_FADE_TICKS = 100    # ... then faded to zero over this many (docs/controller.md)
+
+
+def degraded_fade(deg_run):
+    """The held feedforward's weight on the deg_run-th degraded tick in a row: 1 for
+    DEG_HOLD_TICKS, then down linearly to 0 over DEG_FADE_TICKS. The feedforward of the last
+    measured state stops fitting as the handle moves on: held for long, it spins the camera."""
+    return ca.fmin(ca.fmax((DEG_HOLD_TICKS + DEG_FADE_TICKS - deg_run) / DEG_FADE_TICKS, 0), 1)
 
 
 def gimbal_step_function(model: GimbalModel, mekf: dict) -> ca.Function:
@@ -26,18 +36,20 @@ def gimbal_step_function(model: GimbalModel, mekf: dict) -> ca.Function:
     r3d, w3d = S("r3d", 4), S("omega3d", 3)
     x1, out = mekf["mekf_tick"](xs, sens, flags, est)
     o = abi.MEKF_OUTPUT.split(out)
-    tau, tau_ff, tau_fb, sing = ctrl(o["q"], o["dq"], o["r0"], o["acc0"], o["omega3"], r3d, w3d,
-                                     o["omega0"], o["domega0"], rt)
-    # degraded (the estimate extrapolated): the last trusted feedforward (kept saturated) and
-    # no feedback on an estimate that is not measured
+    _, tau_ff, tau_fb, sing = ctrl(o["q"], o["dq"], o["r0"], o["acc0"], o["omega3"], r3d, w3d,
+                                   o["omega0"], o["domega0"], rt)
+    # degraded (the estimate extrapolated): the last trusted feedforward (kept saturated),
+    # faded out, and no feedback on an estimate that is not measured. One saturation serves
+    # both (the controller's own, tau_ff + tau_fb saturated, is this one when not degraded)
     s1 = abi.STATE.split(x1)
     deg, hold = s1["degraded"], s1["tau_hold"]
     tau_max = abi.PARAMS.split(rt, "controller")["tau_max"]
-    tau = ca.if_else(deg > 0, ca.fmin(ca.fmax(hold, -tau_max), tau_max), tau)
-    tau_fb = ca.if_else(deg > 0, ca.DM.zeros(3), tau_fb)
+    held = degraded_fade(s1["deg_run"]) * hold
+    tau = ca.fmin(ca.fmax(ca.if_else(deg > 0, held, tau_ff + tau_fb), -tau_max), tau_max)
     # kept saturated: within the limits, finite (fmin, fmax take a NaN's other operand)
     hold = ca.if_else(deg > 0, hold, ca.fmin(ca.fmax(tau_ff, -tau_max), tau_max))
-    tau_ff = ca.if_else(deg > 0, s1["tau_hold"], tau_ff)
+    tau_fb = ca.if_else(deg > 0, ca.DM.zeros(3), tau_fb)
+    tau_ff = ca.if_else(deg > 0, held, tau_ff)
     x1 = ca.vertcat(x1[:abi.STATE.offset("tau_hold")], hold,
                     x1[abi.STATE.offset("tau_hold") + 3:])
     return ca.Function("gimbal_step", [xs, sens, flags, rt, est, r3d, w3d],

@@ -228,8 +228,8 @@ def test_lock_angles_zero_the_determinant(gimbal):
 
 def test_torque_bounded_and_continuous_through_gimbal_lock(gimbal):
     """Sweeping q2 through the gimbal's own singular configuration (det J3w = 0) with everything
-    else fixed: the torque stays finite, within tau_max, changes in steps that shrink with the
-    sweep, and SINGULAR is raised exactly where |det J3w| < cos 80 deg."""
+    else fixed: the torque stays finite, within tau_max, changes in steps that halve with the
+    sweep's (continuous: no jump), and SINGULAR is raised exactly where |det J3w| < cos 80 deg."""
     p, m = gimbal
     ctrl = controller_function(m)
     rt = runtime_vector(p)
@@ -240,17 +240,21 @@ def test_torque_bounded_and_continuous_through_gimbal_lock(gimbal):
     acc0 = n(kin.quat_rotmat(r0)).T @ [0, 0, p.gravity]
     q1, q3 = p.scenario.joints[0], p.scenario.joints[2]
     r3d = n(kin.quat_mul(n(m.fc([q1, q2s, q3], r0)), kin.quat_abg(0.01, -0.01, 0.02)))
-    taus, flags = [], []
-    for a in np.linspace(q2s - 0.3, q2s + 0.3, 1201):
-        q = np.array([q1, a, q3])
-        w3 = n(m.chain.omega3_I3(q, dq, w0))
-        out = ctrl(q, dq, r0, acc0, w3, r3d, np.zeros(3), w0, dw0, rt)
-        taus.append(n(out[0]))
-        flags.append((float(out[3]) != 0, float(m.det_J3w(q)) ** 2 < SINGULAR_COS2))
-    taus = np.array(taus)
-    assert np.all(np.isfinite(taus)) and np.all(np.abs(taus) <= p.tau_max + 1e-12)
-    steps = np.abs(np.diff(taus, axis=0)).max(axis=0)
-    assert np.all(steps < 0.02 * p.tau_max), steps
+    steps = []
+    for n_sweep in (1201, 2401):
+        taus, flags = [], []
+        for a in np.linspace(q2s - 0.3, q2s + 0.3, n_sweep):
+            q = np.array([q1, a, q3])
+            w3 = n(m.chain.omega3_I3(q, dq, w0))
+            out = ctrl(q, dq, r0, acc0, w3, r3d, np.zeros(3), w0, dw0, rt)
+            taus.append(n(out[0]))
+            flags.append((float(out[3]) != 0, float(m.det_J3w(q)) ** 2 < SINGULAR_COS2))
+        taus = np.array(taus)
+        assert np.all(np.isfinite(taus)) and np.all(np.abs(taus) <= p.tau_max + 1e-12)
+        steps.append(np.abs(np.diff(taus, axis=0)).max(axis=0))
+    # a jump would stay as the sweep's step halves; a steep but continuous torque halves too
+    assert np.all(steps[1] <= 0.55 * steps[0] + 1e-9 * p.tau_max), steps
+    assert np.all(steps[0] < 0.05 * p.tau_max), steps
     assert all(a == b for a, b in flags)
     assert any(a for a, _ in flags) and not all(a for a, _ in flags)
 

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from gimbalgen import kinematics as kin
-from gimbalgen.controller import controller_function, runtime_vector
+from gimbalgen.controller import PUBLISHED_SLEW, controller_function, runtime_vector
 from tests.conftest import random_quat
 
 
@@ -23,8 +23,8 @@ def rt(params):
 
 @pytest.fixture(scope="module")
 def rt_paper(params):
-    """The published law: no handle-rotation feedforward."""
-    return runtime_vector(params, rotational_ff=0.0)
+    """The published law: no handle-rotation feedforward, no slew limit."""
+    return runtime_vector(params, rotational_ff=0.0, slew_rate=PUBLISHED_SLEW)
 
 
 def test_stationary_base_feedforward_is_gravity_plus_friction(ctrl, rt, rt_paper, model, params,
@@ -206,8 +206,36 @@ def test_control_law_equals_the_literal_equations(ctrl, rt, rt_paper, model, par
         w_rot = params.controller.rotational_feedforward
         np.testing.assert_allclose(n(full[1]) - n(out[1]),
                                    w_rot * n(model.tau_rot(q, dq, w0, dw0)), atol=1e-13)
-        np.testing.assert_allclose(n(full[2]), n(out[2]), atol=0)
         np.testing.assert_allclose(n(out[2]), tau_fb, atol=1e-10 * max(1, np.abs(tau_fb).max()))
+        # the slew limit: e_q clipped per joint to slew_rate Lambda1 / Lambda0 (docs/controller.md)
+        e_max = params.controller.slew_rate * lam1 / lam0
+        tau_fb_slew = n(model.D(q)) @ (-lam1 * de_q - lam0 * np.clip(e_q, -e_max, e_max))
+        np.testing.assert_allclose(n(full[2]), tau_fb_slew,
+                                   atol=1e-10 * max(1, np.abs(tau_fb_slew).max()))
+
+
+def test_slew_limit_leaves_small_errors_alone_and_bounds_large_ones(ctrl, rt, rt_paper, model,
+                                                                    params, rng):
+    """Below the clip the law is eq. (22) itself; a camera 90 deg off its set-point gets a
+    feedback no larger than the damping of the slew rate balances (the joint-space error at the
+    clip), while the published law's grows with the error."""
+    lam0, lam1 = params.gains.Lambda0, params.gains.Lambda1
+    e_max = params.controller.slew_rate * lam1 / lam0
+    q, dq, r0, acc0, w3, _, w3d, w0, dw0 = _inputs(model, params, rng)
+    r3 = n(model.fc(q, r0))
+    small = n(kin.quat_mul(r3, kin.quat_abg(*(0.2 * e_max))))
+    np.testing.assert_allclose(n(ctrl(q, dq, r0, acc0, w3, small, w3d, w0, dw0, rt)[2]),
+                               n(ctrl(q, dq, r0, acc0, w3, small, w3d, w0, dw0, rt_paper)[2]),
+                               atol=1e-9)
+    far = n(kin.quat_mul(r3, kin.quat_abg(np.pi / 2, 0.0, 0.0)))
+    w3_zero = np.zeros(3)
+    D = n(model.D(q))
+    fb = np.linalg.solve(D, n(ctrl(q, dq, r0, acc0, w3_zero, far, np.zeros(3), w0, dw0, rt)[2]))
+    fb_paper = np.linalg.solve(D, n(ctrl(q, dq, r0, acc0, w3_zero, far, np.zeros(3), w0, dw0,
+                                         rt_paper)[2]))
+    # de_q = 0 at rest on a still set-point: the feedback is -Lambda0 e_q, clipped
+    assert np.all(np.abs(fb) <= lam0 * e_max * (1 + 1e-9)), (fb, lam0 * e_max)
+    assert np.abs(fb_paper).max() > 10 * np.abs(fb).max()
 
 
 def test_torque_bounded_and_continuous_through_the_singularity(ctrl, rt, model, params, rng):

@@ -1,13 +1,18 @@
-"""The sensor-fault campaign (gimbalgen.studies.faults) in the closed loop: the paper shot with
-everything real -- simulated sensors, the generated C estimator and controller, the full plant
--- and one fault from 3 s into the motion, or at the power-up (the first samples, 2 s before
-the motion). Seeded (sensor seed 1).
+"""The sensor-fault campaign (gimbalgen.studies.faults) in the closed loop, float: the paper
+shot with everything real -- simulated sensors, the generated C estimator and controller, the
+full plant -- and one fault from 3 s into the motion, or at the power-up (the first samples, 2 s
+before the motion), the motion going on until 60 s after the fault's end. Seeded (sensor seed
+1). The faults that take sensors away (outages, blackouts, power-ups) are in
+test_faults_outages.py, the double-precision cases in test_faults_double.py (a file per xdist
+worker).
 
-For every fault: the torque stays finite, the fault is flagged within 20 ms, and no torque stays
-at tau_max longer than the fault plus 100 ms. Where some sensor still measures the motion, the
-camera is back within 0.5 deg within 5 s of the fault's end. Where every sensor is gone at once
-(all reading 0, NaN bursts), the heading turned during the blackout is lost for good (no sensor
-observes heading): those are held to the rest only, and docs/results.md reports their figures.
+For every fault: the torque stays finite, the fault is flagged within 20 ms, no torque stays at
+tau_max longer than the fault plus 100 ms, the camera's tilt (horizon and pitch) is back within
+0.5 deg within 5 s of the fault's end and below 0.3 deg 60 s after it. Where some sensor still
+measures the motion, the whole camera error is back within 0.5 deg within 5 s, and 60 s after
+the fault it is within 0.05 deg of a fault-free run's (the heading drifts without a fault too:
+docs/results.md). Where every sensor is gone at once (all reading 0, NaN bursts), the heading
+turned during the blackout is lost for good, since no sensor observes heading.
 """
 import pytest
 
@@ -16,9 +21,7 @@ from gimbalgen.model import GimbalModel
 from gimbalgen.studies import faults as F
 
 BLACKOUTS = ("all_zero_100ms", "nan_100ms", "nan_1s")
-DOUBLE = ("encoder_jump", "gyro_railed_100ms", "accel_railed_100ms", "all_zero_100ms",
-          "imu0_absent_1s", "power_up_invalid")
-CASES = [(f, "float") for f in F.FAULTS] + [(f, "double") for f in F.FAULTS if f.name in DOUBLE]
+LATE_MARGIN = 0.05      # deg: a fault's lasting trace in the error, against the fault-free run
 
 
 @pytest.fixture(scope="module")
@@ -26,12 +29,34 @@ def model():
     return GimbalModel(load_params())
 
 
-@pytest.mark.parametrize("fault,real", CASES, ids=[f"{f.name}-{r}" for f, r in CASES])
-def test_fault_is_flagged_and_survived(model, fault, real):
-    r = F.run_fault(model, fault, real, seed=1)
+@pytest.fixture(scope="module")
+def fault_free(model):
+    """The fault-free run, as long as the longest faulted one."""
+    return F.run_shot(model, F.NO_FAULT, "float", 1, until=F.baseline_until())
+
+
+def check(r, fault):
     assert r.tau_finite
     assert r.flag_ms <= 20, r
     assert r.saturated_s <= fault.duration + 0.1, r
+    assert r.tilt_recover_s <= F.SETTLE_S, r
     if fault.name not in BLACKOUTS:
         assert r.recover_s <= F.SETTLE_S, r
         assert r.end_deg < F.RECOVER_DEG, r
+
+
+LYING = [f for f in F.FAULTS if f.sensor not in ("all", "imu0", "imu3")]     # sensors that lie
+
+
+def check_late(model, fault_free, fault):
+    r = F.run_fault(model, fault, "float", seed=1, late=True)
+    check(r, fault)
+    assert r.late_tilt_deg < F.LATE_DEG, r
+    if fault.name not in BLACKOUTS:
+        base = F.late_figures(fault_free, fault.t0 + fault.duration)[0]
+        assert r.late_deg <= base + LATE_MARGIN, (r, base)
+
+
+@pytest.mark.parametrize("fault", LYING, ids=[f.name for f in LYING])
+def test_fault_is_flagged_and_survived(model, fault_free, fault):
+    check_late(model, fault_free, fault)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from gimbalgen import abi
+from gimbalgen.tick import DEG_FADE_TICKS, DEG_HOLD_TICKS
 from gimbalgen import kinematics as kin
 from gimbalgen.codegen import build_spec
 from gimbalgen.codegen.cffi_build import cdef_text, load_generated, reals
@@ -79,6 +80,8 @@ def _random_state(ref, rng):
     x[sl("frozen")], x[sl("gate_run")] = rng.integers(0, 10, 4), rng.integers(0, 20)
     x[sl("raw_ok")] = rng.integers(0, 2)
     x[sl("tau_hold")] = rng.normal(0, 0.5, 3)
+    x[sl("deg_run")] = rng.choice([0, 0, 30, 80, 130, 200])     # the hold, the fade, zero
+    x[sl("deg_var")] = rng.uniform(0, 1e-4, 2)
     x[sl("ready")] = 1                         # past the power-up
     x[sl("q_raw_prev")] = q + rng.normal(0, 1e-3, 3)
     x[sl("w0_ok")], x[sl("w3_ok")] = rng.normal(0, 0.5, 3), rng.normal(0, 0.5, 3)
@@ -167,8 +170,10 @@ def test_gimbal_step_matches_reference(c, model, ref, params, rng):
         o = abi.MEKF_OUTPUT.split(o)
         tau = kin.numeric(ctrl(o["q"], o["dq"], o["r0"], o["acc0"], o["omega3"], r3d, w3d,
                                o["omega0"], o["domega0"], rt)[0])
-        if xr[abi.STATE.offset("degraded")]:      # the held feedforward, no feedback
-            tau = np.clip(x[abi.STATE.slice("tau_hold")], -params.tau_max, params.tau_max)
+        if xr[abi.STATE.offset("degraded")]:      # the held feedforward, faded; no feedback
+            n = xr[abi.STATE.offset("deg_run")]
+            fade = np.clip((DEG_HOLD_TICKS + DEG_FADE_TICKS - n) / DEG_FADE_TICKS, 0, 1)
+            tau = np.clip(fade * x[abi.STATE.slice("tau_hold")], -params.tau_max, params.tau_max)
         got.append(list(out.tau))
         want.append(tau)
     got, want = np.array(got), np.array(want)
@@ -224,9 +229,9 @@ def test_bad_samples_are_rejected_and_the_state_stays_finite(params, rng):
 
 @pytest.mark.parametrize("real", ["float", "double"])
 def test_full_scale_rejects_non_finite_samples(params, real):
-    """One comparison against the full scale rejects NaN, inf and beyond-range samples, because
-    the full scale itself is finite: a non-finite one is refused by gimbal_params_check before
-    any sample is looked at."""
+    """One comparison against abi.SATURATION of the full scale rejects NaN, inf, beyond-range and
+    clipped samples, because the full scale itself is finite: a non-finite one is refused by
+    gimbal_params_check before any sample is looked at."""
     mod = load_generated(params, real)
     ffi, lib = mod.ffi, mod.lib
     p, st = ffi.new("gimbal_params*"), ffi.new("gimbal_state*")
@@ -235,10 +240,13 @@ def test_full_scale_rejects_non_finite_samples(params, real):
     sens.acc0[0:3] = sens.acc3[0:3] = [-9.81, 0.0, 0.0]
     sens.valid = lib.GIMBAL_VALID_ALL
     power_up(lib, ffi, st, p, sens)
-    for bad in (float("inf"), -float("inf"), float("nan"), 1.01 * p.gyro_range):
+    dtype = np.float32 if real == "float" else np.float64
+    limit = dtype(abi.SATURATION) * dtype(p.gyro_range)     # as the C computes it
+    for bad in (float("inf"), -float("inf"), float("nan"), 1.01 * p.gyro_range, p.gyro_range,
+                -p.gyro_range, limit):                      # clipped: a bound, not a rate
         sens.omega0[1] = bad
         assert lib.gimbal_mekf_step(st, p, sens, out) == lib.GIMBAL_MEKF_REJECT_OMEGA0
-    sens.omega0[1] = 0.99 * p.gyro_range
+    sens.omega0[1] = np.nextafter(limit, dtype(0))
     assert lib.gimbal_mekf_step(st, p, sens, out) == 0
     for scale in (float("inf"), float("nan")):
         p.gyro_range = scale

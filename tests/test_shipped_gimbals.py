@@ -16,6 +16,7 @@ from gimbalgen.controller import controller_function
 from gimbalgen.mekf import MekfReference
 from gimbalgen.params import default_params_path
 from gimbalgen.studies.accuracy import ctrl_case, params_vector
+from gimbalgen.tick import DEG_FADE_TICKS, DEG_HOLD_TICKS
 from tests.conftest import random_quat, require_tool
 from tests.test_codegen import FLOAT_TAU_ABS_Nm, STRICT, TOL
 from tests.test_mekf import _random_state, diag_status
@@ -187,9 +188,11 @@ def test_mekf_and_whole_step_match_reference(c, gimbal):
                                   reals(ffi, out, "gimbal_mekf_output").astype(float))
         res = ctrl(o["q"], o["dq"], o["r0"], o["acc0"], o["omega3"], r3d, np.zeros(3),
                    o["omega0"], o["domega0"], rt)
-        if xr[abi.STATE.offset("degraded")]:      # the held feedforward, no feedback
-            hold = x[abi.STATE.slice("tau_hold")]
-            want_t.append([np.clip(hold, -params.tau_max, params.tau_max), hold])
+        if xr[abi.STATE.offset("degraded")]:      # the held feedforward, faded; no feedback
+            n = xr[abi.STATE.offset("deg_run")]
+            fade = np.clip((DEG_HOLD_TICKS + DEG_FADE_TICKS - n) / DEG_FADE_TICKS, 0, 1)
+            held = fade * x[abi.STATE.slice("tau_hold")]
+            want_t.append([np.clip(held, -params.tau_max, params.tau_max), held])
         else:
             want_t.append([kin.numeric(res[0]), kin.numeric(res[1]) + kin.numeric(res[2])])
         got_t.append([list(cout.tau), np.add(list(cout.tau_ff), list(cout.tau_fb))])

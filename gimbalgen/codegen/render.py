@@ -103,13 +103,15 @@ def _flag_groups() -> dict[str, dict]:
 
 
 def _sensor_ctx(prec: Precision) -> tuple[list[dict], int]:
-    """The sanitised sensors in gimbal_sensors' order, each with its full-scale expression, and
+    """The sanitised sensors in gimbal_sensors' order, each with the expression of the magnitude
+    it must stay below (abi.SATURATION of an IMU's full scale, abi.Q_RANGE for the encoders), and
     the bit of the first REJECT flag (they follow the sensors' order)."""
     names = abi.ALL_SENSORS
     bits = [abi.flag(f"GIMBAL_MEKF_REJECT_{n.upper()}").bit_length() - 1 for n in names]
     if bits != list(range(bits[0], bits[0] + len(names))):
         raise ValueError("the GIMBAL_MEKF_REJECT_* bits must follow gimbal_sensors' order")
-    sensors = [dict(name=n, range=(f"p->{abi.SENSOR_RANGE[n]}" if abi.SENSOR_RANGE[n]
+    sat = literal(abi.SATURATION, prec)
+    sensors = [dict(name=n, range=(f"{sat} * p->{abi.SENSOR_RANGE[n]}" if abi.SENSOR_RANGE[n]
                                    else literal(abi.Q_RANGE, prec))) for n in names]
     return sensors, bits[0]
 

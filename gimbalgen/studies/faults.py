@@ -9,6 +9,9 @@ acc0, omega3, acc3, q) and the valid bits, applied from ``t0`` for ``duration`` 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures as cf
+import dataclasses
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +35,8 @@ T_STILL = 2.0             # s of still handle before the motion (run_closed_loop
 POWER_UP = -T_STILL       # the onset of a power-up fault: the first sample
 RECOVER_DEG = 0.5         # the camera back within this
 SETTLE_S = 5.0            # ... within this long after the fault's end
+LATE_S = 60.0             # and the error this long after the fault's end (a longer run)
+LATE_DEG = 0.3            # ... below this
 
 
 @dataclass(frozen=True)
@@ -110,6 +115,22 @@ FAULTS = (
 )
 
 
+def tilt_and_heading(r3: np.ndarray, r3d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The camera's error r_I^3 (x) r_{I,d}^3* (inertial frame) split into its tilt, the angle
+    between where it takes the vertical and the vertical (the horizon and the pitch), and its
+    heading, the twist about the vertical [deg, per row]. Nothing on the gimbal observes the
+    heading: a blackout turns it for good, while the tilt comes back from the accelerometers."""
+    w1, v1 = r3[:, 0], r3[:, 1:]
+    w2, v2 = r3d[:, 0], -r3d[:, 1:]
+    w = w1 * w2 - np.einsum("ij,ij->i", v1, v2)
+    v = w1[:, None] * v2 + w2[:, None] * v1 + np.cross(v1, v2)
+    # R(qe) e_z's z component: 1 - 2 (x^2 + y^2)
+    cz = np.clip(1 - 2 * (v[:, 0] ** 2 + v[:, 1] ** 2), -1, 1)
+    tilt = np.degrees(np.arccos(cz))
+    heading = np.degrees(2 * np.arctan2(v[:, 2], w))
+    return tilt, (heading + 180) % 360 - 180
+
+
 @dataclass(frozen=True)
 class FaultResult:
     fault: str
@@ -123,15 +144,43 @@ class FaultResult:
     end_deg: float              # largest camera error over the run's last second
     saturated_s: float          # longest run of some |tau| at tau_max after the onset
     tau_finite: bool
+    tilt_recover_s: float       # as recover_s for the camera's tilt (tilt_and_heading)
+    end_tilt_deg: float         # largest camera tilt error over the shot's last second
+    end_heading_deg: float      # largest |heading error| over the shot's last second
+    # with ``late``: over the second that ends LATE_S after the fault's end (else nan)
+    late_deg: float = float("nan")          # the largest camera error
+    late_tilt_deg: float = float("nan")     # the largest tilt error
+    late_heading_deg: float = float("nan")  # the largest |heading error|
+    late_base_deg: float = float("nan")     # the fault-free run's largest error then
 
 
-def run_fault(model: GimbalModel, fault: Fault, real: str = "float", seed: int = 1,
-              t0: float | None = None) -> FaultResult:
-    """The paper shot (everything real) with ``fault`` from ``t0`` s into the motion (default:
-    the fault's own onset)."""
+NO_FAULT = Fault("none", "no fault", 0.0, "-", lambda z, valid, p, z0: (z, valid))
+
+
+def _late_window(r, t_end: float):
+    return (r.t >= t_end + LATE_S - 1) & (r.t < t_end + LATE_S)
+
+
+def late_figures(r, t_end: float) -> tuple[float, float, float]:
+    """(error, tilt, |heading|) [deg], each the largest over the second that ends LATE_S after
+    t_end, of a run long enough."""
+    w = _late_window(r, t_end)
+    if not w.any():
+        raise ValueError(f"the run ends at {r.t[-1]:.1f} s, before {t_end + LATE_S:.1f} s")
+    tilt, heading = tilt_and_heading(r.truth[w, -4:], r.r3d[w])
+    return (float(np.rad2deg(np.abs(r.err_abg[w])).max()), float(tilt.max()),
+            float(np.abs(heading).max()))
+
+
+def run_shot(model: GimbalModel, fault: Fault, real: str = "float", seed: int = 1,
+             t0: float | None = None, until: float | None = None):
+    """The closed loop of :func:`run_fault` (EstRun); ``until``: the motion runs this long [s]
+    (the paper shot's handle motion goes on, the camera held after the shot's moves)."""
     params = model.params
     t0 = fault.t0 if t0 is None else t0
     sc = get_scenario("paper", params.scenario)
+    if until is not None:
+        sc = dataclasses.replace(sc, duration=max(until, sc.duration))
     z0 = {}
 
     def inject(t, z, valid):
@@ -140,19 +189,39 @@ def run_fault(model: GimbalModel, fault: Fault, real: str = "float", seed: int =
                 z0["z"] = z.copy()
             return fault.apply(z, valid, params, z0["z"])
         return z, valid
-    r = run_closed_loop_mekf(model, sc, real, t_still=T_STILL, seed=seed, inject=inject)
-    err = np.rad2deg(np.abs(r.err_abg)).max(axis=1)
+    return run_closed_loop_mekf(model, sc, real, t_still=T_STILL, seed=seed, inject=inject)
+
+
+def run_fault(model: GimbalModel, fault: Fault, real: str = "float", seed: int = 1,
+              t0: float | None = None, late: bool = False) -> FaultResult:
+    """The paper shot (everything real) with ``fault`` from ``t0`` s into the motion (default:
+    the fault's own onset). ``late``: the motion goes on until LATE_S after the fault's end, for
+    the late figures (:func:`campaign` adds the fault-free run's beside them: the heading
+    drifts fault-free too)."""
+    params = model.params
+    t0 = fault.t0 if t0 is None else t0
+    shot_end = get_scenario("paper", params.scenario).duration
     t_end = t0 + fault.duration
+    full = run_shot(model, fault, real, seed, t0, t_end + LATE_S if late else None)
+    late_fig = (float("nan"),) * 4
+    if late:
+        late_fig = (*late_figures(full, t_end), float("nan"))
+    r = _Cut(full, full.t < shot_end - 1e-9)      # the shot's figures on the shot alone
+    err = np.rad2deg(np.abs(r.err_abg)).max(axis=1)
+    tilt, heading = tilt_and_heading(r.truth[:, -4:], r.r3d)
     on = np.flatnonzero(r.t >= t0 - 1e-9)[0]
     hit = np.flatnonzero((r.status[on:] & FLAG_MASK) != 0)
     window = (r.t >= t0 - 1e-9) & (r.t < t_end + 0.1)
     seen = int(np.bitwise_or.reduce(r.status[window]))
     flags = tuple(f.name.removeprefix("GIMBAL_") for f in FLAG_CLASSES if seen & f.mask)
     after = r.t >= t_end
-    bad = np.flatnonzero(after & (err >= RECOVER_DEG))
-    recover = 0.0 if bad.size == 0 else float(r.t[bad[-1]] + 1e-3 - t_end)
-    if bad.size and bad[-1] == len(r.t) - 1:
-        recover = float("inf")
+
+    def recovered(e):
+        bad = np.flatnonzero(after & (e >= RECOVER_DEG))
+        if bad.size and bad[-1] == len(r.t) - 1:
+            return float("inf")
+        return 0.0 if bad.size == 0 else float(r.t[bad[-1]] + 1e-3 - t_end)
+    last = r.t >= r.t[-1] - 1
     before = (r.t >= t0 - 1) & (r.t < t0)         # none for a power-up fault
     tau_max = np.asarray(params.tau_max, float)
     sat = np.any(np.abs(r.tau) >= tau_max * (1 - 1e-6), axis=1) & (r.t >= t0)
@@ -163,9 +232,18 @@ def run_fault(model: GimbalModel, fault: Fault, real: str = "float", seed: int =
     return FaultResult(fault.name, real, seed,
                        float(hit[0]) if hit.size else float("nan"), flags,
                        float(err[on:].max()),
-                       float(err[before].max()) if before.any() else float("nan"), recover,
-                       float(err[r.t >= r.t[-1] - 1].max()), longest * 1e-3,
-                       bool(np.all(np.isfinite(r.tau))))
+                       float(err[before].max()) if before.any() else float("nan"),
+                       recovered(err), float(err[last].max()), longest * 1e-3,
+                       bool(np.all(np.isfinite(r.tau))), recovered(tilt),
+                       float(tilt[last].max()), float(np.abs(heading[last]).max()), *late_fig)
+
+
+class _Cut:
+    """The rows of an EstRun where ``keep``."""
+
+    def __init__(self, r, keep):
+        for k in ("t", "err_abg", "tau", "status", "truth", "r3d"):
+            setattr(self, k, getattr(r, k)[keep])
 
 
 def false_alarms(model: GimbalModel, seeds=range(1, 9), seconds: float = 75.0,
@@ -187,15 +265,98 @@ def false_alarms(model: GimbalModel, seeds=range(1, 9), seconds: float = 75.0,
     return dict(counts=counts, minutes=len(t) * len(list(seeds)) * params.controller.Ts / 60)
 
 
-def campaign(model: GimbalModel, reals=("float", "double"), seeds=(1,), faults=FAULTS):
-    return [run_fault(model, f, real, seed) for f in faults for real in reals for seed in seeds]
+LATE_REALS = ("float",)   # the precisions whose runs go on for the late figures
+
+
+_MODELS: dict = {}          # parameter file -> its model, per process
+
+
+def _model(path: str) -> GimbalModel:
+    if path not in _MODELS:
+        _MODELS[path] = GimbalModel(load_params(path))
+    return _MODELS[path]
+
+
+def baseline_until(faults=FAULTS) -> float:
+    """How long the fault-free run beside the late figures goes on [s of motion]."""
+    return max(f.t0 + f.duration for f in faults) + LATE_S
+
+
+def _baseline_job(job):
+    """The fault-free run's late error for each fault's end: {t_end: deg}."""
+    path, real, seed, t_ends = job
+    r = run_shot(_model(path), NO_FAULT, real, seed, until=max(t_ends) + LATE_S)
+    return {t: late_figures(r, t)[0] for t in t_ends}
+
+
+def _fault_job(job):
+    path, name, real, seed = job
+    fault = {f.name: f for f in FAULTS}[name]
+    return run_fault(_model(path), fault, real, seed, late=real in LATE_REALS)
+
+
+def campaign(model: GimbalModel, reals=("float", "double"), seeds=(1,), faults=FAULTS,
+             workers: int | None = None):
+    """Every fault (of FAULTS) in every precision and seed; the LATE_REALS runs go on for the
+    late figures, beside a fault-free run as long. The runs are independent: ``workers``
+    processes (default: one per CPU; 1: in this process, on ``model``)."""
+    path = str(model.params.source)
+    t_ends = tuple(sorted({f.t0 + f.duration for f in faults}))
+    bjobs = [(path, real, seed, t_ends) for real in reals if real in LATE_REALS
+             for seed in seeds]
+    jobs = [(path, f.name, real, seed) for f in faults for real in reals for seed in seeds]
+    n = workers or os.cpu_count() or 1
+    if n == 1:
+        _MODELS[path] = model
+        bases, res = list(map(_baseline_job, bjobs)), list(map(_fault_job, jobs))
+    else:
+        with cf.ProcessPoolExecutor(n) as ex:      # the long fault-free runs first
+            fb = [ex.submit(_baseline_job, j) for j in bjobs]
+            fr = [ex.submit(_fault_job, j) for j in jobs]
+            bases, res = [f.result() for f in fb], [f.result() for f in fr]
+    base = {(j[1], j[2]): b for j, b in zip(bjobs, bases)}
+    by_name = {f.name: f for f in faults}
+    return [dataclasses.replace(r, late_base_deg=base[(r.real, r.seed)][
+                by_name[r.fault].t0 + by_name[r.fault].duration])
+            if (r.real, r.seed) in base else r for r in res]
+
+
+CALIBRATIONS = (None, T_STILL - 0.1)   # warmup_time: the file's, and most of the still start
+
+
+def _calibration_job(job):
+    path, warmup, seed = job
+    params = load_params(path)
+    if warmup is not None:
+        params = dataclasses.replace(params, estimator=dataclasses.replace(
+            params.estimator, warmup_time=warmup))
+    r = run_shot(GimbalModel(params), NO_FAULT, "float", seed, until=T0 + LATE_S)
+    return (params.estimator.warmup_time, *late_figures(r, T0))
+
+
+def calibration_drift(model: GimbalModel, seed: int = 1, warmups=CALIBRATIONS,
+                      workers: int | None = None) -> list[tuple]:
+    """Fault-free, float: the camera's error, tilt and |heading| [deg] over the second that ends
+    LATE_S after T0, for each power-up length (warmup_time; None: the file's). The heading
+    drifts at what is left of the gyro biases once the still power-up has calibrated them."""
+    jobs = [(str(model.params.source), w, seed) for w in warmups]
+    with cf.ProcessPoolExecutor(workers or os.cpu_count() or 1) as ex:
+        return list(ex.map(_calibration_job, jobs))
+
+
+def _worst(rs, field: str) -> str:
+    v = [getattr(r, field) for r in rs if not np.isnan(getattr(r, field))]
+    return f"{max(v):.3f}" if v else "-"
 
 
 def table(results) -> list[str]:
     """The campaign as a markdown table (worst over the seeds per fault and precision)."""
     lines = ["| fault | real | flagged after [ms] | flags | peak error [deg] | recovered "
-             f"below {RECOVER_DEG} deg after [s] | error, last second [deg] | longest at tau_max [s] |",
-             "|---|---|---|---|---|---|---|---|"]
+             f"below {RECOVER_DEG} deg after [s] | error, last second [deg] | tilt below "
+             f"{RECOVER_DEG} deg after [s] | tilt, last second [deg] | heading, last second [deg] "
+             f"| longest at tau_max [s] | error {LATE_S:g} s after [deg] | fault-free then [deg] "
+             f"| tilt {LATE_S:g} s after [deg] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     groups = {}
     for r in results:
         groups.setdefault((r.fault, r.real), []).append(r)
@@ -205,12 +366,18 @@ def table(results) -> list[str]:
         lines.append(f"| {name} | {real} | {'never' if np.isnan(flag) else f'{flag:.0f}'} | "
                      f"{', '.join(flags)} | {max(r.peak_deg for r in rs):.2f} | "
                      f"{max(r.recover_s for r in rs):.2f} | {max(r.end_deg for r in rs):.3f} | "
-                     f"{max(r.saturated_s for r in rs):.3f} |")
+                     f"{max(r.tilt_recover_s for r in rs):.2f} | "
+                     f"{max(r.end_tilt_deg for r in rs):.3f} | "
+                     f"{max(r.end_heading_deg for r in rs):.3f} | "
+                     f"{max(r.saturated_s for r in rs):.3f} | "
+                     f"{_worst(rs, 'late_deg')} | {_worst(rs, 'late_base_deg')} | "
+                     f"{_worst(rs, 'late_tilt_deg')} |")
     return lines
 
 
-def report(results, alarms: dict | None = None) -> str:
-    """The campaign's section for docs/results.md; ``alarms``: gimbal name -> false_alarms()."""
+def report(results, alarms: dict | None = None, drift: list | None = None) -> str:
+    """The campaign's section for docs/results.md; ``alarms``: gimbal name -> false_alarms();
+    ``drift``: calibration_drift()."""
     lines = []
     for name, a in (alarms or {}).items():
         seen = {k.removeprefix("GIMBAL_MEKF_"): v for k, v in a["counts"].items() if v}
@@ -224,9 +391,21 @@ def report(results, alarms: dict | None = None) -> str:
              f"{T_STILL:g} s before it). Flagged: the first tick with an estimator "
              "flag after the onset; recovered: after the fault's end, until the camera error "
              f"(largest of alpha, beta, gamma) stays below {RECOVER_DEG} deg (inf: not by the "
-             "shot's end); the last column the longest run of some |tau| at tau_max.", ""]
+             "shot's end); tilt and heading: the camera's error split into the tilt of its "
+             "vertical (horizon and pitch) and the turn about the vertical, which no sensor "
+             "on the gimbal observes; the longest run of some |tau| at tau_max; then, in "
+             f"{'/'.join(LATE_REALS)}, the motion going on until {LATE_S:g} s after the fault's "
+             "end: the largest error over that second, the same of a fault-free run (the "
+             "heading drifts without a fault too), and the tilt.", ""]
     lines += table(results)
     lines += ["", "Faults: " + "; ".join(f"`{f.name}`: {f.doc}" for f in FAULTS) + "."]
+    if drift:
+        lines += ["", f"Fault-free, float, seed 1, {LATE_S:g} s after {T0:g} s into the motion, "
+                  "by the length of the still power-up (warmup_time: the gyro biases' "
+                  "calibration; zero torque meanwhile):", "",
+                  "| warmup_time [s] | error [deg] | tilt [deg] | heading [deg] |",
+                  "|---|---|---|---|"]
+        lines += [f"| {w:g} | {e:.3f} | {t:.3f} | {h:.3f} |" for w, e, t, h in drift]
     return "\n".join(lines) + "\n"
 
 
@@ -242,9 +421,10 @@ def main(argv=None) -> int:
         alarms[name] = false_alarms(GimbalModel(load_params(default_params_path().with_name(
             f"{name}.toml"))))
     res = campaign(model, seeds=tuple(range(1, a.seeds + 1)))
+    drift = calibration_drift(model)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(report(res, alarms))
+    out.write_text(report(res, alarms, drift))
     print(out.read_text())
     return 0
 

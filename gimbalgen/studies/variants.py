@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import functools
 
-from ..controller import PROPOSED, runtime_vector
+from ..controller import PROPOSED, PUBLISHED_SLEW, runtime_vector
 from ..params import Params
 from ..sim import VariantSpec
 
@@ -27,7 +27,8 @@ def paper_variants(params: Params) -> dict[str, VariantSpec]:
     lit = params.controller.literal
     lam1_conv = 20.0 * float(lit.Lambda1[0])        # "approximately 20 times" Lambda1, N m s/rad
     wrong = params.with_camera(mass=1.1 * params.camera.mass, com=1.1 * params.camera.com)
-    paper = functools.partial(runtime_vector, rotational_ff=0.0)     # the published law
+    paper = functools.partial(runtime_vector, rotational_ff=0.0,       # the published law
+                              slew_rate=PUBLISHED_SLEW)
     v = [VariantSpec("proposed", PROPOSED, paper(params),
                      "eqs. (21)+(22), tuned gains [controller.tuned]"),
          VariantSpec("proposed_literal_gains", PROPOSED, paper(params, lit),

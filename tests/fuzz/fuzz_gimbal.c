@@ -26,7 +26,8 @@
  *    torques 0, and never for plausible inputs with ordinary parameters; SINGULAR iff
  *    |cos q2| < cos 80 deg (not judged within a rounding band of the threshold); no other flag;
  *  - gimbal_step / gimbal_mekf_step: REJECT_* == the samples whose valid bit is clear or whose
- *    magnitude is not <= the full scale (gyro_range, accel_range; Q_RANGE for the encoders);
+ *    magnitude is not below FZ_SATURATION of the full scale (gyro_range, accel_range; below
+ *    Q_RANGE for the encoders);
  *    COASTING == no IMU0 gyro and (no IMU3 gyro or no encoders); BAD_SETPOINT == the set-point
  *    non-finite or non-unit, with torques 0 and no torque flag; the encoder angles used == the
  *    sample when it is accepted and not flagged FAULT_Q (off its gyro prediction); no flag but
@@ -476,6 +477,7 @@ static void vary_params(gimbal_params *p, int extreme) {
           break;
         case FZ_CHECK_POSITIVE:
         case FZ_CHECK_SCALE:
+        case FZ_CHECK_SLEW:
           if (extreme) {                 /* anywhere in the rule's range, its ends included */
             switch (rnd_below(3)) {
               case 0: v = (real)f->lo; break;
@@ -920,15 +922,21 @@ static void world_sample(world *w, gimbal_sensors *in) {
   in->valid = GIMBAL_VALID_ALL;
 }
 
-/* A sample value that is rejected, or sits at the full scale. Returns 1 if the value is within
- * the full scale (an outlier that the estimator accepts), 2 if that is an encoder sample. */
+/* The magnitude a sample must stay below to be used: FZ_SATURATION of an IMU's full scale (in
+ * the precision's arithmetic, as the generated C computes it), FZ_Q_RANGE for the encoders. */
+static real sample_limit(const fz_sensor *f, const gimbal_params *p) {
+  return f->range >= 0 ? (real)FZ_SATURATION * *cat(p, (size_t)f->range) : (real)FZ_Q_RANGE;
+}
+
+/* A sample value that is rejected, or sits at the limit. Returns 1 if the value is below the
+ * limit (an outlier that the estimator accepts), 2 if that is an encoder sample. */
 static int bad_sample(gimbal_sensors *in, const gimbal_params *p, int edge) {
   const fz_sensor *f = &FZ_SENSORS[rnd_below(FZ_N_SENSORS)];
   real *x = at(in, f->offset) + rnd_below(3);
-  const real range = f->range >= 0 ? *cat(p, (size_t)f->range) : (real)FZ_Q_RANGE;
+  const real range = sample_limit(f, p);
   const real sign = (real)rnd_sign();
   if (edge) {
-    *x = rnd_chance(0.5) ? sign * range : sign * R_NEXT(range, R_MAX);
+    *x = rnd_chance(0.5) ? sign * range : sign * R_NEXT(range, 0);
   } else {
     switch (rnd_below(3)) {
       case 0: *x = adv_nonfinite(); break;
@@ -938,8 +946,8 @@ static int bad_sample(gimbal_sensors *in, const gimbal_params *p, int edge) {
   }
   if (verbose)
     printf("%s: sample %s[%d] := %a (%g)%s\n", where, f->name, (int)(x - cat(in, f->offset)),
-           (double)*x, (double)*x, R_ABS(*x) <= range ? ", in range" : "");
-  return R_ABS(*x) <= range ? (f->range < 0 ? 2 : 1) : 0;
+           (double)*x, (double)*x, R_ABS(*x) < range ? ", below the limit" : "");
+  return R_ABS(*x) < range ? (f->range < 0 ? 2 : 1) : 0;
 }
 
 /* An accepted encoder outlier (up to Q_RANGE = 100 rad: a jump of up to 100 rad in 1 ms) can
@@ -1198,10 +1206,10 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
   for (i = 0; i < FZ_N_SENSORS; ++i) {
     const fz_sensor *f = &FZ_SENSORS[i];
     const real *x = cat(&in, f->offset);
-    const real range = f->range >= 0 ? *cat(&p, (size_t)f->range) : (real)FZ_Q_RANGE;
+    const real range = sample_limit(f, &p);
     accepted[i] = (in.valid & f->valid) != 0u;
     for (j = 0; j < 3; ++j) {
-      if (!(R_ABS(x[j]) <= range)) accepted[i] = 0;
+      if (!(R_ABS(x[j]) < range)) accepted[i] = 0;
     }
     if (!accepted[i]) rej |= f->reject;
   }
@@ -1323,13 +1331,19 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
                                sizeof s2 - offsetof(gimbal_state, tau_hold[3]));
           expect = o2.status | c2.status;
           if (out.status & GIMBAL_MEKF_DEGRADED) {
+            /* the weight of the held feedforward on the deg_run-th degraded tick in a row */
+            const double w = fmin(fmax((FZ_DEG_HOLD + FZ_DEG_FADE - (double)s->deg_run) /
+                                       FZ_DEG_FADE, 0.0), 1.0);
             expect = o2.status | (c2.status & GIMBAL_STATUS_SINGULAR);
             same_torque = 1;
             for (j = 0; j < 3; ++j) {
               const real h = before.tau_hold[j], m = p.tau_max[j];
-              if (R_ABS(h) > m) expect |= GIMBAL_STATUS_SATURATED;    /* tau_max lowered */
-              same_torque &= out.tau_fb[j] == 0 && out.tau_ff[j] == h &&
-                             out.tau[j] == (h > m ? m : h < -m ? -m : h) && s->tau_hold[j] == h;
+              const double wh = w * h, sat = wh > m ? m : wh < -m ? -m : wh;
+              /* tau_max lowered since: the faded hold beyond it */
+              if (R_ABS(out.tau_ff[j]) > m) expect |= GIMBAL_STATUS_SATURATED;
+              same_torque &= out.tau_fb[j] == 0 && fabs(out.tau_ff[j] - wh) <= 4 * R_EPS * fabs(wh) &&
+                             out.tau[j] == (out.tau_ff[j] > m ? m : out.tau_ff[j] < -m ? -m : out.tau_ff[j]) &&
+                             fabs(out.tau[j] - sat) <= 4 * R_EPS * fabs(sat) && s->tau_hold[j] == h;
             }
           } else {
             same_torque = !memcmp(&out, &c2, offsetof(gimbal_ctrl_output, status));

@@ -33,6 +33,7 @@ if str(ROOT) not in sys.path:           # run as a script from the checkout
 
 from gimbalgen import abi, load_params  # noqa: E402
 from gimbalgen.mekf import WINDOW  # noqa: E402
+from gimbalgen.tick import DEG_FADE_TICKS, DEG_HOLD_TICKS  # noqa: E402
 
 HARNESS = Path(__file__).resolve().parent / "fuzz_gimbal.c"
 GENERATED = ROOT / "generated"
@@ -85,6 +86,11 @@ def abi_header() -> str:
            "enum { FZ_GROUP_CONTROLLER = 0, FZ_GROUP_ESTIMATOR = 1 };", "",
            f"#define FZ_UNIT_TOL {abi.UNIT_TOL!r}",
            f"#define FZ_Q_RANGE {abi.Q_RANGE!r}",
+           f"#define FZ_SATURATION {abi.SATURATION!r}",
+           "/* the degraded torque: the held feedforward for FZ_DEG_HOLD ticks, then faded to 0",
+           " * over FZ_DEG_FADE (gimbalgen/tick.py) */",
+           f"#define FZ_DEG_HOLD {DEG_HOLD_TICKS}",
+           f"#define FZ_DEG_FADE {DEG_FADE_TICKS}",
            f"#define FZ_ROTATION_TOL {abi.ROTATION_TOL!r}",
            f"#define FZ_BANDWIDTH_MAX {0.1 / Ts!r} /* 0.1 / Ts, Ts = {Ts!r} s */",
            "/* gimbal_state: the reals that the REINIT check covers, a slice per tick: each",
