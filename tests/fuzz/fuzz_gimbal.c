@@ -1024,7 +1024,7 @@ static int idx_omega0 = -1, idx_omega3 = -1, idx_q = -1;
 static int nonfinite_run; /* ticks in a row that ended with a non-finite state, no REINIT */
 
 static int check_state_after(const gimbal_state *s, const gimbal_params *p, const gimbal_sensors *in,
-                             uint32_t status, int fault, int ordinary) {
+                             uint32_t status, int fault, int ordinary, int warming) {
   const int reinit = (status & GIMBAL_MEKF_REINIT) != 0u;
   int pending = 0;
   real r0[4];
@@ -1042,14 +1042,17 @@ static int check_state_after(const gimbal_state *s, const gimbal_params *p, cons
        * unflagged re-initialisation (but a power-up tick rebuilds the state from its sums,
        * nothing summed yet: a fresh one); else still non-finite within the window: caught
        * later (the check covers a slice per tick) */
+      /* warming: a power-up tick (ready 0 before it), which rebuilds the state from its sums,
+       * and on its last tick initialises the estimate from them (READY): no re-initialisation */
       if ((memcmp(&fresh, s, sizeof fresh) != 0 || (status & GIMBAL_MEKF_NOT_READY)) &&
-          !looks_reinitialised(s)) {
+          (warming || !looks_reinitialised(s))) {
         ok = state_all_finite(s, FZ_N_REALS_STATE);
         if (!ok && fault <= FZ_WINDOW) pending = 1, ok = 1;
       }
     }
     CHECK(reinit_after_injected_fault, ok,
           "a non-finite state (fault injected) without REINIT within FZ_WINDOW ticks");
+    fail_detail("first non-finite state field", first_nonfinite(FZ_FIELDS_STATE, FZ_N_FIELDS_STATE, s));
   }
   if (reinit) {
     /* from the sample at once (the heading kept where finite), or, from a power-up whose sums
@@ -1270,7 +1273,7 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
       DETAIL("out->q %a %a %a, expected (%s) %a %a %a", (double)o.q[0], (double)o.q[1],
              (double)o.q[2], accepted[idx_q] ? "the sample" : "held", (double)q_used[0],
              (double)q_used[1], (double)q_used[2]);
-      w->fault_pending = check_state_after(s, &p, &in, o.status, fault, ordinary) ? fault : 0;
+      w->fault_pending = check_state_after(s, &p, &in, o.status, fault, ordinary, before.ready == 0) ? fault : 0;
     }
   } else {
     gimbal_ctrl_output out;
@@ -1369,7 +1372,7 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
                  same_state, same_torque);
         }
       }
-      w->fault_pending = check_state_after(s, &p, &in, out.status, fault, ordinary) ? fault : 0;
+      w->fault_pending = check_state_after(s, &p, &in, out.status, fault, ordinary, before.ready == 0) ? fault : 0;
     }
   }
   if (verbose)

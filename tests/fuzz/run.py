@@ -60,7 +60,7 @@ MUTANTS = {
     "unit_tolerance_doubled": (r"n2 < 1\.0201", "n2 < 1.0401", "nonunit_status"),
     "saturated_never_set": (r"status \|= GIMBAL_STATUS_SATURATED;", "status |= 0u;",
                             "saturated_iff_sum_exceeds"),
-    "full_scale_exclusive": (r"\) <= range\[i\]\)\) ok = 0;", ") < range[i])) ok = 0;",
+    "saturation_inclusive": (r"\) < range\[i\]\)\) ok = 0;", ") <= range[i])) ok = 0;",
                              "reject_bits"),
     "coasting_needs_both": (r"\|\| (flags\[\d\] == 0\.0f?)\)", r"&& \1)", "coasting"),
     "reinit_not_flagged": (r"status \|= GIMBAL_MEKF_REINIT;", "status |= 0u;",
