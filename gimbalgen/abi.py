@@ -452,7 +452,7 @@ MEKF_FLAGS = (
     Flag("GIMBAL_MEKF_REJECT_OMEGA3", 10, "IMU3 gyro sample rejected"),
     Flag("GIMBAL_MEKF_REJECT_ACC3", 11, "IMU3 accelerometer sample rejected"),
     Flag("GIMBAL_MEKF_REJECT_Q", 12, "encoder sample rejected: last angles held"),
-    Flag("GIMBAL_MEKF_COASTING", 13, "no gyro for propagation: last rate held"),
+    Flag("GIMBAL_MEKF_COASTING", 13, "no gyro for propagation: the last rate held, decaying"),
     Flag("GIMBAL_MEKF_REINIT", 14, "the state went non-finite or beyond STATE_BOUND: "
          "re-initialised"),
     Flag("GIMBAL_STATUS_BAD_SETPOINT", 15, "set-point non-finite or non-unit: tau = 0"),

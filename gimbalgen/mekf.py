@@ -325,6 +325,9 @@ BIAS_KEEP = 5.0           # a re-initialisation keeps gyro biases within this ma
 DEG_ACCEL = 10.0          # rad/s^2: the handle's angular acceleration the held rate misses while
                           # degraded (the tilt's sigma grows as DEG_ACCEL t^2 / 2) ...
 DEG_LIN_ACCEL = 2.0       # m/s^2: ... and its acceleration (the velocity's as DEG_LIN_ACCEL t)
+HOLD_TAU = 0.15           # s: with no gyro the held rate decays with this time constant (a hand's
+                          # rate is correlated over a fraction of its motion's period; held, a
+                          # rate integrated over a long outage would turn the estimate by radians)
 REINIT_TILT_SIGMA = 0.3   # rad: a re-initialisation's tilt from one sample of a moving handle
 REINIT_VELOCITY_SIGMA = 1.0   # m/s: ... and its velocity, unknown
 ACC_TOL = 15.0            # m/s^2: the two accelerometers disagree (lever arms taken out; the
@@ -496,7 +499,7 @@ def _joints(I: _Inputs, fd: dict) -> dict:
 
 def _base_rate(I: _Inputs, j: dict) -> dict:
     """The bias-corrected base rate (IMU0's gyro; fallback IMU3's through the encoders, eq. 9;
-    else the last one) and the type-2 tracking loop on the raw rate that gives the handle's
+    else the last one, decaying with HOLD_TAU) and the type-2 tracking loop on the raw rate that gives the handle's
     angular acceleration to the rotational feedforward: its rate output follows a linearly
     growing rate without lag, so the slope errs only at second order in f / domega_bandwidth.
     (w0 + b0: the bias steps of the updates are no acceleration.)"""
@@ -511,7 +514,8 @@ def _base_rate(I: _Inputs, j: dict) -> dict:
     # the unknown heading, stays in the biases
     eps = e["earth_rate_up"] * st["up0"]
     w0 = ca.if_else(ug0 > 0, sn["omega0"] - b0 - eps,
-                    ca.if_else(ug3 * ue > 0, w_from3 - eps, st["omega0"]))
+                    ca.if_else(ug3 * ue > 0, w_from3 - eps,
+                               float(np.exp(-Ts / HOLD_TAU)) * st["omega0"]))
     wn = 2 * np.pi * e["domega_bandwidth"]
     k1, k2 = 2 * TRACK_ZETA * wn * Ts, (wn * Ts) ** 2
     trk_pred = st["trk_w"] + Ts * st["trk_dw"]

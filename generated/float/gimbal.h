@@ -225,7 +225,7 @@ typedef struct {
 #define GIMBAL_MEKF_REJECT_OMEGA3  (1u << 10) /* IMU3 gyro sample rejected */
 #define GIMBAL_MEKF_REJECT_ACC3    (1u << 11) /* IMU3 accelerometer sample rejected */
 #define GIMBAL_MEKF_REJECT_Q       (1u << 12) /* encoder sample rejected: last angles held */
-#define GIMBAL_MEKF_COASTING       (1u << 13) /* no gyro for propagation: last rate held */
+#define GIMBAL_MEKF_COASTING       (1u << 13) /* no gyro for propagation: the last rate held, decaying */
 #define GIMBAL_MEKF_REINIT         (1u << 14) /* the state went non-finite or beyond STATE_BOUND: re-initialised */
 #define GIMBAL_STATUS_BAD_SETPOINT (1u << 15) /* set-point non-finite or non-unit: tau = 0 */
 #define GIMBAL_MEKF_FAULT_OMEGA0   (1u << 16) /* the gyro consistency monitor blames IMU0's gyro: excluded until consistent again */
