@@ -16,10 +16,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from . import __version__
+from . import __version__, ident
 from .codegen import build_spec, compare_trees, write_tree
 from .codegen.render import PRECISIONS, foreign_files
-from .model import GimbalModel
+from .model import CAMERA_PARAMETERS, GimbalModel
 from .params import ParamError, load_params
 from .scenario import SCENARIOS, get_scenario
 from .studies import accuracy, bench, paper, report
@@ -27,6 +27,7 @@ from .studies.variants import paper_variants
 
 MAX_SEEDS = 1000            # --seeds, --offline-seeds: each seed is a closed loop of ~0.5 s
 MAX_DRAWS = 1000            # --draws: each draw is 1,000 random states
+MAX_STATES = 100000         # identify --states: each is one regressor evaluation
 MAX_BANDWIDTH_HZ = 200.0    # --bandwidth; also at most 0.1 / Ts of the parameter file
 REALS = tuple(PRECISIONS)   # generate's precisions, each a folder of --out
 MEKF_ONLY = ("seeds", "offline_seeds", "bandwidth", "rotational_ff")    # simulate's, dest names
@@ -74,6 +75,15 @@ def _cmd_generate(a) -> int:
 def _cmd_accuracy(a) -> int:
     res = accuracy.accuracy(a.loaded, a.draws, a.real)
     print("\n".join(accuracy.format_accuracy(res, a.draws, a.real)))
+    return 0
+
+
+def _cmd_identify(a) -> int:
+    model = GimbalModel(a.loaded)
+    print(f"{a.loaded.source}: the camera's inertial parameters pi = "
+          f"[{', '.join(CAMERA_PARAMETERS)}] (kg, kg m, kg m^2; about frame 3's origin)")
+    for kind in ident.EXCITATIONS:
+        print("\n".join(ident.explain(model, kind, a.states, a.seed)))
     return 0
 
 
@@ -232,6 +242,12 @@ def _check_bench(a, ap) -> None:
     _need(ap, "--out", _file_problem(Path(a.out)))
 
 
+def _check_identify(a, ap) -> None:
+    if not a.explain:
+        ap.error("argument --explain: identify needs it (the only action so far)")
+    _load(a)
+
+
 def _check_accuracy(a, ap) -> None:
     _load(a)
 
@@ -312,6 +328,16 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"1 <= N <= {MAX_DRAWS}")
     c.add_argument("--real", choices=("float", "double"), default="float")
     c.set_defaults(func=_cmd_accuracy, check_args=_check_accuracy, parser=c)
+    i = sub.add_parser("identify", help="which of the camera's inertial parameters the joint "
+                                        "torques determine")
+    i.add_argument("--params", **par)
+    i.add_argument("--explain", action="store_true",
+                   help="print the base parameters (the identifiable combinations) of the "
+                        "camera, the handle still and moving")
+    i.add_argument("--states", type=_int_in(10, MAX_STATES), default=200, metavar="N",
+                   help=f"random states of the excitation, 10 <= N <= {MAX_STATES}")
+    i.add_argument("--seed", type=_int_in(0, 2 ** 32 - 1), default=1)
+    i.set_defaults(func=_cmd_identify, check_args=_check_identify, parser=i)
     r = sub.add_parser("results", help="write docs/results.md from simulate and bench outputs")
     r.add_argument("--run", action="append", default=[], metavar="TITLE=DIR", type=_title_dir,
                    help="a section from DIR/summary.json (repeatable, in order)")

@@ -33,9 +33,13 @@ from . import kinematics as kin
 from .params import Params
 
 __all__ = ["GimbalModel", "FUNCTIONS", "camera_vector", "friction_vector", "N_CAMERA",
-           "N_FRICTION", "inertia_from_vector", "inertia_to_vector", "solve_spd3"]
+           "N_FRICTION", "inertia_from_vector", "inertia_to_vector", "solve_spd3",
+           "camera_parameters", "camera_from_parameters", "CAMERA_PARAMETERS"]
 
 N_CAMERA = 10     # mass, com[3], inertia[6] (xx yy zz xy xz yz)
+# the camera's ten inertial parameters pi, in the order of Pinocchio's dynamic parameters: mass
+# [kg], first moments m c [kg m] and inertia about frame 3's origin [kg m^2], frame-3 axes
+CAMERA_PARAMETERS = ("m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz")
 N_FRICTION = 9    # viscous[3], coulomb[3], tanh_shape[3]
 
 
@@ -53,6 +57,35 @@ def inertia_from_vector(v):
 def camera_vector(params: Params) -> np.ndarray:
     c = params.camera
     return np.concatenate([[c.mass], c.com, inertia_to_vector(c.inertia)])
+
+
+def _steiner(m, c):
+    """m (|c|^2 1 - c c^T): the inertia of a point mass m at c about the origin."""
+    return m * (ca.dot(c, c) * ca.DM.eye(3) - c @ c.T)
+
+
+def camera_parameters(params: Params) -> np.ndarray:
+    """pi (CAMERA_PARAMETERS) of the camera in ``params``: the joint torques are linear in it
+    (:meth:`GimbalModel.camera_regressor`)."""
+    c = params.camera
+    com = ca.DM(c.com)
+    I_O = ca.DM(c.inertia) + _steiner(c.mass, com)
+    return np.concatenate([[c.mass], c.mass * np.asarray(c.com, float),
+                           np.array(I_O)[[0, 0, 1, 0, 1, 2], [0, 1, 1, 2, 2, 2]]])
+
+
+def camera_from_parameters(pi):
+    """The camera vector (:func:`camera_vector`: mass, COG, inertia about the COG) of pi; pi[0]
+    (the mass) must not be 0. A CasADi expression of one, or numbers (then a numpy array)."""
+    numeric = not isinstance(pi, (ca.SX, ca.MX))
+    if numeric:
+        pi = ca.DM(np.asarray(pi, float).ravel())
+    m, c = pi[0], pi[1:4] / pi[0]
+    I_O = ca.vertcat(ca.horzcat(pi[4], pi[5], pi[7]), ca.horzcat(pi[5], pi[6], pi[8]),
+                     ca.horzcat(pi[7], pi[8], pi[9]))
+    J = I_O - _steiner(m, c)
+    cam = ca.vertcat(m, c, J[0, 0], J[1, 1], J[2, 2], J[0, 1], J[0, 2], J[1, 2])
+    return np.array(cam).ravel() if numeric else cam
 
 
 def friction_vector(params: Params) -> np.ndarray:
@@ -176,6 +209,42 @@ class GimbalModel:
     def __dir__(self):
         return [*super().__dir__(), *self.__dict__.get("functions", {})]
 
+    def _regressor(self) -> dict:
+        """camera_regressor_qb and camera_rest_qb (built on first use): tau_a of eq. (16) is
+        affine in the camera's parameters pi (its kinetic energy is 1/2 m |v|^2 + m c . (v x w)
+        + 1/2 w^T I_O w, its potential m g z), tau_a = Y pi + tau_rest. Y is the Jacobian of the
+        model's own tau_a with the camera written through pi, at any pi (here m = 1, c = 0,
+        I_O = 1), and tau_rest (the links and the friction) what is left there."""
+        if "camera_regressor_qb" not in self.functions:
+            s = self.sym
+            names = ("q", "dq", "ddq", "r0", "omega0", "domega0", "dp", "ddp")
+            ins = [s[n] for n in names]
+            pi = ca.SX.sym("pi", N_CAMERA)
+            tau = self.inverse_dynamics_qb_rt(*ins, camera_from_parameters(pi), s["friction"])
+            ref = ca.DM([1, 0, 0, 0, 1, 0, 1, 0, 0, 1])
+            Y = ca.substitute(ca.jacobian(tau, pi), pi, ref)
+            rest = ca.substitute(tau, pi, ref) - Y @ ref
+            fv = friction_vector(self.params)
+            for name, out in (("camera_regressor_qb", Y), ("camera_rest_qb", rest)):
+                rt = ca.Function(name + "_rt", ins + [s["friction"]], [out],
+                                 list(names) + ["friction"], [name])
+                self.functions[name + "_rt"] = rt
+                self.functions[name] = ca.Function(name, ins, [rt(*ins, fv)], list(names),
+                                                   [name])
+        return self.functions
+
+    def camera_regressor(self, q, dq, ddq, r0, dr0, ddr0, dp, ddp) -> np.ndarray:
+        """Y (3 x 10): tau_a = Y pi + tau_rest, pi the camera's parameters (CAMERA_PARAMETERS,
+        :func:`camera_parameters`); arguments as :meth:`inverse_dynamics`."""
+        f = self._regressor()["camera_regressor_qb"]
+        return kin.numeric(f(q, dq, ddq, r0, *_base_rates(r0, dr0, ddr0), dp, ddp))
+
+    def camera_rest(self, q, dq, ddq, r0, dr0, ddr0, dp, ddp) -> np.ndarray:
+        """tau_rest (3): the torques of the links and the friction, no camera; arguments as
+        :meth:`inverse_dynamics`."""
+        f = self._regressor()["camera_rest_qb"]
+        return kin.numeric(f(q, dq, ddq, r0, *_base_rates(r0, dr0, ddr0), dp, ddp))
+
     def inverse_dynamics(self, q, dq, ddq, r0, dr0, ddr0, dp, ddp) -> np.ndarray:
         """tau_a of eq. (16), every term, friction included, for a base motion given by the
         quaternion r_I^0 with its first and second time derivatives and the position derivatives
@@ -183,6 +252,11 @@ class GimbalModel:
         omega0 = kin.omega_from_quat_rate(r0, dr0)
         domega0 = kin.domega_from_quat_rate(r0, dr0, ddr0)
         return kin.numeric(self.inverse_dynamics_qb(q, dq, ddq, r0, omega0, domega0, dp, ddp))
+
+
+def _base_rates(r0, dr0, ddr0):
+    """omega_0^{I0} and its rate (frame 0) from the quaternion and its derivatives."""
+    return kin.omega_from_quat_rate(r0, dr0), kin.domega_from_quat_rate(r0, dr0, ddr0)
 
 
 def _check_depends(expr, name, allowed):

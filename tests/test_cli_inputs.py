@@ -62,6 +62,11 @@ CASES = [  # (flag named in the error, argv; {tmp} is the test's folder)
     ("--run", ["results", "--out", "{tmp}/r.md", "--run", "T={tmp}/adir"]),   # no summary.json
     ("--bench", ["results", "--out", "{tmp}/r.md", "--bench", "{tmp}/missing.json"]),
     ("--out", ["results", "--out", "{tmp}/adir"]),
+    ("--explain", ["identify"]),
+    ("--states", ["identify", "--explain", "--states", "9"]),
+    ("--states", ["identify", "--explain", "--states", "many"]),
+    ("--seed", ["identify", "--explain", "--seed", "-1"]),
+    ("--params", ["identify", "--explain", "--params", "{tmp}/bad.toml"]),
 ]
 # what each may not create: the out paths above that do not exist beforehand
 FRESH = ("o", "b.json", "g", "r.md")
@@ -141,7 +146,7 @@ def test_good_arguments_pass_the_checks(folder, no_work):
                          "--offline-seeds", "1000"],
                  ["simulate", "--out", "{tmp}/adir", "--variant", "proposed"],
                  ["bench", "--out", "{tmp}/afile"], ["accuracy", "--draws", "1"],
-                 ["generate", "--out", "{tmp}/g"]):
+                 ["generate", "--out", "{tmp}/g"], ["identify", "--explain", "--states", "10"]):
         with pytest.raises(AssertionError, match="the work started"):
             cli.main(_argv(argv, folder))
 
