@@ -103,7 +103,7 @@ FAULTS = (
     Fault("accel_railed_100ms", "IMU0's accelerometer at 0.99 of full scale on one axis",
           0.100, "acc0", _set("acc0", FS_ACC, 0)),
     Fault("all_zero_100ms", "every sensor reads 0.0 for 100 ms", 0.100, "all", _all(0.0)),
-    Fault("imu3_absent_5s", "IMU3 gone (its valid bits clear) for 5 s", 5.0, "imu3",
+    Fault("imu3_absent_10s", "IMU3 gone (its valid bits clear) for 10 s", 10.0, "imu3",
           _absent("omega3", "acc3")),
     Fault("imu0_absent_1s", "IMU0 gone for 1 s", 1.0, "imu0", _absent("omega0", "acc0")),
     Fault("nan_100ms", "every sample NaN for 100 ms", 0.100, "all", _all(np.nan)),
@@ -200,9 +200,10 @@ def run_fault(model: GimbalModel, fault: Fault, real: str = "float", seed: int =
     drifts fault-free too)."""
     params = model.params
     t0 = fault.t0 if t0 is None else t0
-    shot_end = get_scenario("paper", params.scenario).duration
     t_end = t0 + fault.duration
-    full = run_shot(model, fault, real, seed, t0, t_end + LATE_S if late else None)
+    # the shot, or as long as the fault and the settling after it need
+    shot_end = max(get_scenario("paper", params.scenario).duration, t_end + SETTLE_S + 1)
+    full = run_shot(model, fault, real, seed, t0, t_end + LATE_S if late else shot_end)
     late_fig = (float("nan"),) * 4
     if late:
         late_fig = (*late_figures(full, t_end), float("nan"))
@@ -388,7 +389,8 @@ def report(results, alarms: dict | None = None, drift: list | None = None) -> st
         lines.append("")
     lines += [f"Paper shot, everything real, sensor seed {sorted({r.seed for r in results})}; each "
              f"fault from {T0:g} s into the motion (a power-up fault at the first sample, "
-             f"{T_STILL:g} s before it). Flagged: the first tick with an estimator "
+             f"{T_STILL:g} s before it); the shot is the scenario's, or longer, to "
+             f"{SETTLE_S + 1:g} s after a fault's end. Flagged: the first tick with an estimator "
              "flag after the onset; recovered: after the fault's end, until the camera error "
              f"(largest of alpha, beta, gamma) stays below {RECOVER_DEG} deg (inf: not by the "
              "shot's end); tilt and heading: the camera's error split into the tilt of its "
