@@ -68,8 +68,7 @@ def excitation(n: int, seed: int, kind: str = "still") -> tuple[np.ndarray, ...]
         w, dw = rng.normal(size=(n, 3)) * 3, rng.normal(size=(n, 3)) * 20
         for k in range(n):
             dr0[k] = kin.numeric(kin.quat_rate(r0[k], w[k]))
-            ddr0[k] = kin.numeric(0.5 * kin.quat_mul(dr0[k], kin.quat_vec(w[k]))
-                                  + 0.5 * kin.quat_mul(r0[k], kin.quat_vec(dw[k])))
+            ddr0[k] = kin.numeric(kin.quat_accel(r0[k], dr0[k], w[k], dw[k]))
         dp, ddp = rng.normal(size=(n, 3)), rng.normal(size=(n, 3)) * 5
     return q, dq, ddq, r0, dr0, ddr0, dp, ddp
 

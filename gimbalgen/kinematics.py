@@ -226,6 +226,11 @@ def quat_rate(r, omega_body):
     return 0.5 * quat_mul(r, quat_vec(omega_body))
 
 
+def quat_accel(r, dr, omega_body, domega_body):
+    """Time derivative of eq. (10): ddr/dt2 = 1/2 dr (x) [0, omega] + 1/2 r (x) [0, domega]."""
+    return 0.5 * quat_mul(dr, quat_vec(omega_body)) + 0.5 * quat_mul(r, quat_vec(domega_body))
+
+
 def omega_from_quat_rate(r, dr):
     """Inverse of eq. (10) for a unit quaternion: omega = 2 vec(r* (x) dr)."""
     return 2 * quat_mul(quat_conj(r), dr)[1:]

@@ -249,9 +249,8 @@ class GimbalModel:
         """tau_a of eq. (16), every term, friction included, for a base motion given by the
         quaternion r_I^0 with its first and second time derivatives and the position derivatives
         dp, ddp of p_I^{I0} (inertial) [m/s, m/s^2]."""
-        omega0 = kin.omega_from_quat_rate(r0, dr0)
-        domega0 = kin.domega_from_quat_rate(r0, dr0, ddr0)
-        return kin.numeric(self.inverse_dynamics_qb(q, dq, ddq, r0, omega0, domega0, dp, ddp))
+        return kin.numeric(self.inverse_dynamics_qb(q, dq, ddq, r0, *_base_rates(r0, dr0, ddr0),
+                                                    dp, ddp))
 
 
 def _base_rates(r0, dr0, ddr0):

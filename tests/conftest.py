@@ -29,8 +29,7 @@ def random_quat(rng):
 def quat_derivatives(r0, w, dw):
     """dr0, ddr0 of the base attitude r0 turning at the body rate w with its rate dw."""
     dr0 = kin.numeric(kin.quat_rate(r0, w))
-    ddr0 = kin.numeric(0.5 * kin.quat_mul(dr0, kin.quat_vec(w))
-                       + 0.5 * kin.quat_mul(r0, kin.quat_vec(dw)))
+    ddr0 = kin.numeric(kin.quat_accel(r0, dr0, w, dw))
     return dr0, ddr0
 
 

@@ -66,8 +66,7 @@ def test_regressor_reproduces_the_inverse_dynamics(gimbal):
         Y = model.camera_regressor(q, dq, ddq, r0, dr0, ddr0, dp, ddp)
         assert Y.shape == (3, 10)
         tau = Y @ camera_parameters(pc) + model.camera_rest(q, dq, ddq, r0, dr0, ddr0, dp, ddp)
-        w0 = kin.omega_from_quat_rate(r0, dr0)
-        dw0 = kin.domega_from_quat_rate(r0, dr0, ddr0)
+        w0, dw0 = kin.omega_from_quat_rate(r0, dr0), kin.domega_from_quat_rate(r0, dr0, ddr0)
         own = kin.numeric(model.inverse_dynamics_qb_rt(q, dq, ddq, r0, w0, dw0, dp, ddp,
                                                        camera_vector(pc), fv))
         ref = ne.inverse_dynamics_rne(ref_dict(pc), q, dq, ddq, r0, dr0, ddr0, dp, ddp)
