@@ -16,7 +16,7 @@ import numpy as np
 
 __all__ = ["ABI_VERSION", "UNIT_TOL", "Q_RANGE", "SATURATION", "Field", "Struct", "Flag", "STRUCTS", "struct",
            "PARAMS", "CTRL_INPUT", "CTRL_OUTPUT", "SENSORS", "SETPOINT", "MEKF_OUTPUT", "STATE",
-           "STATUS_FLAGS", "VALID_FLAGS", "MEKF_FLAGS", "PARAMS_FLAGS", "CHECKS", "check_bounds", "FLAG_GROUPS", "FlagGroup", "flag", "valid_mask",
+           "STATUS_FLAGS", "VALID_FLAGS", "IDENT_FLAGS", "MEKF_FLAGS", "PARAMS_FLAGS", "CHECKS", "check_bounds", "FLAG_GROUPS", "FlagGroup", "flag", "valid_mask",
            "SENSOR_RANGE", "IMU0_ONLY", "ALL_SENSORS", "C_TYPES", "Function", "FUNCTIONS",
            "N_ERR", "N_P", "ROTATION_TOL", "STATE_CHECKED", "STATE_BOUND", "DIAG_FLAGS"]
 
@@ -497,6 +497,28 @@ PARAMS_FLAGS = (
     Flag("GIMBAL_PARAMS_CALIBRATION", 7, "an IMU mounting not a unit quaternion, an encoder direction "
          f"not +1 or -1, or an encoder zero beyond +-{Q_RANGE:g} rad"),
 )
+# The camera identification routine (gimbalgen.ident_tick, docs/identification.md); its C entry
+# points are not generated yet, so the group is not in the header's FLAG_GROUPS
+IDENT_FLAGS = (
+    Flag("GIMBAL_IDENT_DONE", 0, "the excitation is over: call gimbal_ident_finish"),
+    Flag("GIMBAL_IDENT_MOVED", 1, "the handle moved (IMU0's rate or tilt off its settle mean): "
+         "aborted, tau = 0"),
+    Flag("GIMBAL_IDENT_SENSOR", 2, "no usable encoder or IMU0 sample for a while: aborted, "
+         "tau = 0"),
+    Flag("GIMBAL_IDENT_TRACKING", 3, "a joint far off its excitation (blocked, or a motor too "
+         "weak): aborted, tau = 0"),
+    Flag("GIMBAL_IDENT_SATURATED", 4, "the torque reached tau_max during the record (the fit "
+         "still runs on the torques commanded)"),
+    Flag("GIMBAL_IDENT_UNCERTAIN", 5, "gimbal_ident_finish: a parameter's standard deviation "
+         "beyond its bound, or too few samples: nothing written"),
+    Flag("GIMBAL_IDENT_NOT_PHYSICAL", 6, "gimbal_ident_finish: the camera found has a mass <= 0 "
+         "or an inertia that is not positive definite: nothing written"),
+    Flag("GIMBAL_IDENT_WRITTEN", 7, "gimbal_ident_finish: the camera written into gimbal_params"),
+    Flag("GIMBAL_IDENT_BAD_PARAMS", 8, "gimbal_params_check() found a parameter out of range: "
+         "nothing done, tau = 0"),
+)
+
+
 @dataclass(frozen=True)
 class FlagGroup:
     key: str
@@ -513,7 +535,7 @@ FLAG_GROUPS = (
     FlagGroup("mekf", "Estimator status flags (gimbal_mekf_output.status; or'ed into "
               "gimbal_ctrl_output.status by gimbal_step)", MEKF_FLAGS, True),
 )
-_ALL_FLAGS = {f.name: f for g in FLAG_GROUPS for f in g.flags}
+_ALL_FLAGS = {f.name: f for g in FLAG_GROUPS for f in g.flags} | {f.name: f for f in IDENT_FLAGS}
 
 
 def flag(name: str) -> int:

@@ -196,6 +196,18 @@ class Estimator:
 
 
 @dataclass(frozen=True)
+class Identification:
+    """[identification]: the excitation of the camera identification (gimbalgen.ident_tick): every
+    joint within center +- amplitude."""
+    center: np.ndarray         # rad, the excitation's centre per joint
+    amplitude: np.ndarray      # rad, its half-width per joint
+    record_time: float = 20.0  # s, recorded (the routine takes ident_tick.total_time of it)
+
+
+IDENT_AMPLITUDE = math.radians(30.0)   # rad, the default half-width
+
+
+@dataclass(frozen=True)
 class Params:
     gravity: float           # m/s^2
     p1: Body
@@ -211,6 +223,13 @@ class Params:
     kinematics: Kinematics = dataclasses.field(default_factory=paper_kinematics)
     encoders: Encoders = dataclasses.field(default_factory=identity_encoders)
     scenario: Shot = dataclasses.field(default_factory=paper_shot)
+    ident: Identification | None = None
+
+    @property
+    def identification(self) -> Identification:
+        """The file's [identification], or its defaults: about the shot's start joints, +-30 deg."""
+        return self.ident or Identification(np.asarray(self.scenario.joints, float),
+                                            np.full(3, IDENT_AMPLITUDE))
 
     @property
     def bodies(self) -> tuple[Body, Body, Body]:
@@ -298,6 +317,11 @@ RANGES: dict[str, Range] = {
                                 integer=True),
     "scenario.handle_attitude": Range(-360.0, 360.0, "deg", "Euler angles of eq. (6)"),
     "scenario.joints": Range(-math.pi, math.pi, "rad", "a turn"),
+    "identification.center": Range(-180.0, 180.0, "deg", "a turn either way"),
+    "identification.amplitude": Range(0.0, 180.0, "deg", "up to a whole turn's sweep",
+                                      lo_open=True),
+    "identification.record_time": Range(5.0, 24.0, "s", "long enough for the slowest harmonic, "
+                                        "short enough for the routine's 30 s"),
     "scenario.*_axis": Range(-1.000001, 1.000001, "", "a unit vector's entries (normalised "
                              "within 1e-6)"),
     # Simulation only, in datasheet units; from strategic-grade IMUs to the noisiest MEMS.
@@ -580,6 +604,17 @@ def _shot(v, key="scenario") -> Shot:
     return Shot(att, joints, **axes)
 
 
+def _identification(v, shot: Shot, key="identification") -> Identification:
+    _table(v, key, (), ("center", "amplitude", "record_time"))
+    centre = (np.radians(_vector(v["center"], f"{key}.center")) if "center" in v
+              else np.asarray(shot.joints, float))
+    amp = (np.radians(_vector(v["amplitude"], f"{key}.amplitude")) if "amplitude" in v
+           else np.full(3, IDENT_AMPLITUDE))
+    rec = (_scalar(v["record_time"], f"{key}.record_time") if "record_time" in v
+           else Identification.record_time)
+    return Identification(centre, amp, rec)
+
+
 SENSOR_KEYS = ("imu0_position", "imu3_position", "gyro_arw", "gyro_bias_instability",
                "gyro_turn_on_bias", "accel_vrw", "accel_bias_instability", "accel_turn_on_bias",
                "gyro_range", "accel_range", "encoder_bits", "seed")
@@ -774,7 +809,7 @@ def params_from_dict(d: dict, source: str = "<memory>", reals=("float", "double"
     each of ``reals`` (the precisions the C will be generated in)."""
     try:
         _table(d, "", ("gravity", "bodies", "camera", "friction", "controller", "actuators"),
-               ("sensors", "estimator", "kinematics", "encoders", "scenario"))
+               ("sensors", "estimator", "kinematics", "encoders", "scenario", "identification"))
         bodies = _table(d["bodies"], "bodies", ("p1", "p2", "p3"))
         fr = _table(d["friction"], "friction", ("viscous", "coulomb", "tanh_shape"))
         ctl = _table(d["controller"], "controller", ("Lambda0", "Lambda1", "Ts"),
@@ -815,6 +850,8 @@ def params_from_dict(d: dict, source: str = "<memory>", reals=("float", "double"
             kinematics=_kinematics(d.get("kinematics", {})),
             encoders=_encoders(d.get("encoders", {})),
             scenario=_shot(d.get("scenario", {})))
+        if "identification" in d:
+            params = params.replace(ident=_identification(d["identification"], params.scenario))
         check_representable(params, reals)
         return params
     except ParamError as e:

@@ -20,7 +20,9 @@ import numpy as np
 from . import abi
 from . import kinematics as kin
 from .codegen.cffi_build import load_generated, reals, view
+from .ident_tick import total_time
 from .jit import compile_function
+from .mekf import estimator_vector, mekf_functions
 from .model import GimbalModel
 from .scenario import Scenario, get_scenario
 from .sensors import N_TRUTH, SensorSim, split_truth, truth_expressions
@@ -28,7 +30,8 @@ from .sim import N_X, LOG_FIELDS, SimResult, VariantSpec, initial_state, loop_pi
     shot_basis_of, \
     split_log, wrap_angle
 
-__all__ = ["run_closed_loop_c", "EstRun", "run_closed_loop_mekf", "run_mekf_offline"]
+__all__ = ["run_closed_loop_c", "EstRun", "run_closed_loop_mekf", "run_mekf_offline",
+           "IdentRun", "run_identification"]
 
 N_SAMPLE = abi.SENSORS.n_reals()      # one tick's sensor samples (gimbal_sensors' reals)
 
@@ -211,3 +214,58 @@ def run_mekf_offline(model: GimbalModel, sensors: np.ndarray, valid: int, real: 
     res = {name: v.T for name, v in abi.MEKF_OUTPUT.split(rows.T).items()}
     res["status"] = status
     return res if outputs else res["r0"]
+
+
+@dataclass
+class IdentRun:
+    """A camera identification on the full plant (:func:`run_identification`)."""
+    t: np.ndarray            # s
+    q: np.ndarray            # rad, true joint angles
+    tau: np.ndarray          # N m, commanded
+    status: np.ndarray       # GIMBAL_IDENT_* per tick
+    rt: np.ndarray           # gimbal_params' controller part after gimbal_ident_finish
+    beta: np.ndarray         # the base parameters found
+    std: np.ndarray          # their standard deviations
+    finish: int              # gimbal_ident_finish's flags
+
+
+def run_identification(plant: GimbalModel, routine, rt: np.ndarray, scenario: str = "still",
+                       seed: int | None = None, n_sub: int = 5, inject=None,
+                       duration: float | None = None) -> IdentRun:
+    """The identification routine on the plant of ``plant`` (its camera the true one) with
+    simulated sensors. ``routine``: start(sens, rt), step(sens, ok, rt) -> (tau, status),
+    finish(rt) -> (rt', beta, std, status) on calibrated samples (an
+    :class:`gimbalgen.ident_tick.IdentReference`); ``rt`` gimbal_params' controller part (the
+    camera it starts from). ``inject(t, z) -> (z, ok)``: what the sensors deliver instead (raw);
+    ``duration``: s, stop there (default: until DONE or an abort)."""
+    params = plant.params
+    Ts = params.controller.Ts
+    step, truth_fn = _compiled_real(plant, scenario, n_sub)
+    sc = get_scenario(scenario, params.scenario)
+    sim = SensorSim(params, seed)
+    cal = mekf_functions(plant)["mekf_calibrate"]
+    est = estimator_vector(params)
+    x = initial_state(plant, sc)
+    tr = np.array(truth_fn(x, 0.0, np.zeros(3))[0]).ravel()
+    T = duration if duration is not None else total_time(params.identification.record_time)
+    n = int(round(T / Ts)) + 1
+    t, q, tau_log, sta = np.arange(n) * Ts, np.empty((n, 3)), np.empty((n, 3)), np.empty(n, int)
+    stop = abi.flag("GIMBAL_IDENT_DONE") | abi.flag("GIMBAL_IDENT_MOVED") | \
+        abi.flag("GIMBAL_IDENT_SENSOR") | abi.flag("GIMBAL_IDENT_TRACKING")
+    last = n
+    for k in range(n):
+        z = sim.sample(split_truth(tr))
+        ok = True
+        if inject is not None:
+            z, ok = inject(k * Ts, z.copy())
+        zc = np.array(cal(z, est)).ravel()
+        if k == 0:
+            routine.start(zc, rt)
+        tau, sta[k] = routine.step(zc, ok and bool(np.all(np.isfinite(zc))), rt)
+        q[k], tau_log[k] = x[:3], tau
+        x, tr = (np.array(v).ravel() for v in step(x, k * Ts, tau)[:2])
+        if duration is None and sta[k] & stop:
+            last = k + 1
+            break
+    rt_new, beta, std, fin = routine.finish(rt)
+    return IdentRun(t[:last], q[:last], tau_log[:last], sta[:last], rt_new, beta, std, fin)

@@ -1,0 +1,481 @@
+"""The firmware's camera identification routine, one graph per kernel (docs/identification.md).
+
+With the handle still (on a table, or held steadily), the routine
+
+1. holds the joints where they are for SETTLE_S and averages IMU0: its gyro bias and the
+   direction of gravity in frame 0 (the base attitude's tilt, eq. 6 with psi = 0);
+2. blends into a multisine excitation of every joint about ``[identification].center`` within
+   ``+- amplitude`` (BLEND_S), runs it for ``record_time`` and blends back to the start;
+3. fits the camera's base parameters beta (:mod:`gimbalgen.ident`) to the torques it commands,
+   tau - tau_rest = Y_b beta, by recursive least squares in square-root form: each sample's three
+   rows are rotated into an upper-triangular R and its right-hand side z by Givens rotations
+   (no normal equations, whose condition number is the square of R's);
+4. on :func:`ident_finish_function`: beta = R^-1 z, the residual's variance s^2 = rss / (rows -
+   n_b), the standard deviation of each parameter s |row of R^-1|, and the camera that has these
+   base parameters (the dependent ones, and the mass where it is not identifiable, kept from
+   gimbal_params).
+
+The torque follows the excitation by a computed-torque law with the parameter file's camera:
+D(q_ref) (ddq_ref + Kp e + Kd de) + g(q_ref) + tau_f(dq_ref), Kp = w^2, Kd = 2 w at w = 2 pi
+PD_HZ. q, dq, ddq for the regressor are the encoders through a second-order state-variable filter
+(FILTER_HZ, Butterworth), and the commanded torque goes through the same filter, so both sides
+of the fit carry the same delay.
+
+Each kernel is one graph; the C (templates/c/gimbal.c.j2) and :class:`IdentReference` run them in
+the same schedule: ``track`` every tick, then ``rows`` on even ticks of the record and ``qr`` on
+odd ones (the sample of the even tick rotated in), so that no tick pays for both.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from . import abi
+from . import kinematics as kin
+from .controller import N_RUNTIME
+from .ident import BaseParameters, base_parameters, stacked_regressor
+from .model import N_CAMERA, GimbalModel, camera_from_parameters
+
+__all__ = ["SETTLE_S", "BLEND_S", "FILTER_HZ", "PD_HZ", "MOVE_RATE", "MOVE_TILT", "MOVE_TICKS",
+           "BAD_TICKS", "HARMONICS", "routine_base", "IdentLayout", "ident_functions",
+           "IdentReference", "total_time"]
+
+SETTLE_S = 1.0          # s, joints held, IMU0 averaged (gyro bias, gravity's direction)
+BLEND_S = 2.0           # s, into the excitation and back out
+FILTER_HZ = 20.0        # Hz, state-variable filter of the encoders and the torque
+PD_HZ = 4.0             # Hz, the tracking loop's bandwidth (critically damped)
+MOVE_RATE = 0.035       # rad/s (2 deg/s): IMU0's rate beyond its settle mean is the handle moving
+MOVE_TILT = 0.035       # rad (2 deg): the gravity's direction off its settle mean, likewise
+MOVE_TICKS = 20         # ticks in a row above either before the routine aborts
+BAD_TICKS = 50          # ticks in a row without a usable encoder or IMU0 sample: aborted
+TRACK_TOL = 0.2         # rad, a joint this far off its reference: aborted (blocked, or too weak)
+# harmonics of 1 / record_time per joint: distinct, so that the columns of Y decorrelate
+HARMONICS = ((4, 10, 22), (6, 14, 26), (8, 18, 30))
+# refusal: a base parameter whose standard deviation exceeds this is not written
+MAX_STD_COM = 3e-4      # m: first moments, as a COG of the file's mass
+MAX_STD_MASS = 0.05     # of the file's mass
+MAX_STD_INERTIA = 0.03  # of the mean diagonal entry of the file's I_O
+
+
+def total_time(record_time: float) -> float:
+    """s, the routine from start to DONE."""
+    return SETTLE_S + 2 * BLEND_S + record_time
+
+
+def routine_base(model: GimbalModel, n: int = 400, seed: int = 1) -> BaseParameters:
+    """The base parameters the routine identifies: the regressor's at random states within the
+    excitation's joint range, the handle still at its nominal attitude ([scenario])."""
+    p = model.params
+    c, a = p.identification.center, p.identification.amplitude
+    rng = np.random.default_rng(seed)
+    q = c + rng.uniform(-1, 1, (n, 3)) * a
+    dq, ddq = rng.uniform(-1, 1, (n, 3)), rng.uniform(-5, 5, (n, 3))
+    r0 = np.tile(kin.numeric(kin.r_I0_euler(*p.scenario.handle_attitude)), (n, 1))
+    z4, z3 = np.zeros((n, 4)), np.zeros((n, 3))
+    return base_parameters(stacked_regressor(model, (q, dq, ddq, r0, z4, z4, z3, z3)))
+
+
+@dataclass(frozen=True)
+class IdentLayout:
+    """gimbal_ident_state's real vector: name -> size, in order (abi.IDENT_STATE is made from it)."""
+    nb: int
+
+    @property
+    def fields(self) -> tuple[tuple[str, int], ...]:
+        nb = self.nb
+        return (("k", 1), ("q_start", 3), ("qf", 6), ("tf", 6), ("tau_prev", 3),
+                ("acc_sum", 3), ("w_sum", 3), ("acc_lp", 3), ("smp", 12), ("R", nb * (nb + 1) // 2),
+                ("z", nb), ("rss", 1), ("rows", 1), ("row_buf", 3 * (nb + 1)),
+                ("move_run", 1), ("bad_run", 1), ("diag", 1))
+
+    @property
+    def size(self) -> int:
+        return sum(n for _, n in self.fields)
+
+    def split(self, v) -> dict:
+        out, k = {}, 0
+        for name, n in self.fields:
+            out[name] = v[k:k + n]
+            k += n
+        return out
+
+    def join(self, d: dict):
+        return ca.vertcat(*[d[name] for name, _ in self.fields])
+
+
+def _svf(Ts: float, hz: float):
+    """The state-variable filter y'' = w^2 (u - y) - 2 zeta w y', zeta = 1/sqrt(2), discretised
+    exactly for u held over a tick: x+ = A x + B u, x = (y, y'); y'' from x and u."""
+    w, z = 2 * np.pi * hz, 1 / np.sqrt(2)
+    Ac = np.array([[0.0, 1.0], [-w * w, -2 * z * w]])
+    Bc = np.array([0.0, w * w])
+    # expm of the augmented matrix gives A and B at once
+    M = np.zeros((3, 3))
+    M[:2, :2], M[:2, 2] = Ac * Ts, Bc * Ts
+    E = _expm(M)
+    return E[:2, :2], E[:2, 2]
+
+
+def _expm(M: np.ndarray) -> np.ndarray:
+    """Matrix exponential by scaling and squaring of a Taylor series (small, well-scaled M)."""
+    s = max(0, int(np.ceil(np.log2(max(np.abs(M).sum(axis=1).max(), 1e-300)))) + 1)
+    A = M / 2 ** s
+    E, T = np.eye(len(M)), np.eye(len(M))
+    for k in range(1, 20):
+        T = T @ A / k
+        E = E + T
+    for _ in range(s):
+        E = E @ E
+    return E
+
+
+def _smooth(x):
+    """Quintic smoothstep on [0, 1] (zero first and second derivatives at both ends)."""
+    x = ca.fmin(ca.fmax(x, 0), 1)
+    return x ** 3 * (10 - 15 * x + 6 * x * x)
+
+
+def _multisine():
+    """Unit-peak multisine per joint, as (weights, phases) over HARMONICS, and its peak."""
+    rng = np.random.default_rng(7)
+    phases = rng.uniform(0, 2 * np.pi, (3, len(HARMONICS[0])))
+    u = np.linspace(0, 1, 20001)
+    peak = np.array([np.abs(sum(np.sin(2 * np.pi * h * u + ph)
+                                for h, ph in zip(HARMONICS[j], phases[j]))).max()
+                     for j in range(3)])
+    return phases, peak
+
+
+def _reference(model: GimbalModel, t, q_start):
+    """q_ref(t) and its first two derivatives (CasADi's), for a start at q_start."""
+    p = model.params.identification
+    T = p.record_time
+    phases, peak = _multisine()
+    t1 = SETTLE_S + BLEND_S                 # the record starts
+    t2 = t1 + T                             # ... and ends
+    # the excitation about the centre, the centre reached along the shortest way round
+    centre = q_start + ca.atan2(ca.sin(ca.DM(p.center) - q_start),
+                                ca.cos(ca.DM(p.center) - q_start))
+    u = (t - t1) / T
+    exc = ca.vertcat(*[sum(ca.sin(2 * np.pi * h * u + ph)
+                           for h, ph in zip(HARMONICS[j], phases[j])) / peak[j]
+                       * p.amplitude[j] for j in range(3)])
+    w = _smooth((t - SETTLE_S) / BLEND_S) - _smooth((t - t2) / BLEND_S)
+    q_ref = q_start + w * (centre + exc - q_start)
+    dq_ref = ca.jacobian(q_ref, t)
+    ddq_ref = ca.jacobian(dq_ref, t)
+    return q_ref, dq_ref, ddq_ref, t1, t2
+
+
+def _tilt(f):
+    """r_I^0 with psi = 0 from a specific force in frame 0 (eq. 6, as mekf's initialisation)."""
+    fn = f / ca.norm_2(f)
+    phi = ca.asin(ca.fmin(ca.fmax(fn[1], -1), 1))
+    theta = ca.atan2(-fn[0], fn[2])
+    return kin.r_I0_euler(phi, theta, 0)
+
+
+def _camera_pi(rt):
+    """pi (10) of gimbal_params' camera fields: m, m c, I_O about frame 3's origin."""
+    cam = abi.PARAMS.split(rt, "controller")
+    m, c = cam["camera_mass"], cam["camera_com"]
+    Jv = cam["camera_inertia"]        # xx yy zz xy xz yz
+    J = ca.vertcat(ca.horzcat(Jv[0], Jv[3], Jv[4]), ca.horzcat(Jv[3], Jv[1], Jv[5]),
+                   ca.horzcat(Jv[4], Jv[5], Jv[2]))
+    I_O = J + m * (ca.dot(c, c) * ca.DM.eye(3) - c @ c.T)
+    return ca.vertcat(m, m * c, I_O[0, 0], I_O[0, 1], I_O[1, 1], I_O[0, 2], I_O[1, 2], I_O[2, 2])
+
+
+def _packed(nb: int):
+    """Index of R[i, j] (i <= j) in the packed upper triangle, row by row."""
+    return lambda i, j: i * nb - i * (i - 1) // 2 + (j - i)
+
+
+@dataclass
+class _Symbols:
+    """What every kernel's graph is built from: the inputs' symbols and their fields."""
+    model: GimbalModel
+    base: BaseParameters
+    L: IdentLayout
+    xs: ca.SX
+    sens: ca.SX
+    ok: ca.SX
+    rt: ca.SX
+
+    def __post_init__(self):
+        p = self.model.params
+        self.Ts = p.controller.Ts
+        self.b, self.d = list(self.base.independent), list(self.base.dependent)
+        self.nb = len(self.b)
+        self.st = self.L.split(self.xs)
+        self.sn = abi.SENSORS.split(self.sens)
+        self.ctl = abi.PARAMS.split(self.rt, "controller")
+        rt = self.rt
+        self.cam_v = rt[abi.PARAMS.offset("camera_mass"):abi.PARAMS.offset("camera_mass")
+                        + N_CAMERA]
+        self.fric = rt[abi.PARAMS.offset("friction_viscous"):
+                       abi.PARAMS.offset("friction_shape") + 3]
+        self.n_settle = round(SETTLE_S / self.Ts)
+        self.flag = {f.name: f.mask for f in abi.IDENT_FLAGS}
+
+
+def ident_functions(model: GimbalModel, base: BaseParameters | None = None):
+    """(graphs by name, the state's layout, the base parameters): the routine's graphs (module
+    docstring) are
+
+    * ``ident_start(sens, rt) -> state``: a fresh state (q_start from the encoders);
+    * ``ident_track(state, sens, ok, rt) -> (state', tau, status)``: every tick; ``sens`` the
+      calibrated sample (gimbal_sensors' reals), ``ok`` 1 when the encoders and IMU0 are usable;
+    * ``ident_rows(state, rt) -> state'``: the regressor rows of the filtered sample into row_buf;
+    * ``ident_qr(state) -> state'``: row_buf rotated into (R, z, rss);
+    * ``ident_finish(state, rt) -> (rt', beta, std, status)``: the fit, the camera written into
+      the controller part of gimbal_params where every std is within its bound.
+    """
+    base = base or routine_base(model)
+    L = IdentLayout(base.rank)
+    S = ca.SX.sym
+    c = _Symbols(model, base, L, S("state", L.size), S("sens", abi.SENSORS.n_reals()), S("ok"),
+                 S("rt", N_RUNTIME))
+    fn = {f.name(): f for f in (_start(c), _track(c), _rows(c), _qr(c), _finish(c))}
+    return fn, L, base
+
+
+def _start(c: _Symbols) -> ca.Function:
+    """A fresh state: q_start from the encoders, the filters there at rest."""
+    L, sens, rt, sn = c.L, c.sens, c.rt, c.sn
+    q0 = ca.atan2(ca.sin(sn["q"]), ca.cos(sn["q"]))
+    new = {name: ca.DM.zeros(n) for name, n in L.fields}
+    new["q_start"] = q0
+    new["qf"] = ca.vertcat(q0, ca.DM.zeros(3))
+    return ca.Function("ident_start", [sens, rt], [L.join(new)],
+                        ["sens", "rt"], ["state"])
+
+
+def _track(c: _Symbols) -> ca.Function:
+    """Every tick: reference, computed torque, the filters, IMU0's monitor, the diagnoses."""
+    model, L, Ts, xs = c.model, c.L, c.Ts, c.xs
+    sens, ok, rt, st, sn = c.sens, c.ok, c.rt, c.st, c.sn
+    ctl, cam_v, fric, n_settle, flag = c.ctl, c.cam_v, c.fric, c.n_settle, c.flag
+    p, S = c.model.params, ca.SX.sym
+    flag = {f.name: f.mask for f in abi.IDENT_FLAGS}
+    k = st["k"]
+    t = k * Ts
+    tt = S("t")
+    q_ref, dq_ref, ddq_ref, t1, t2 = (ca.substitute(v, tt, t) if isinstance(v, ca.SX) else v
+                                      for v in _reference(model, tt, st["q_start"]))
+    # the encoders: the angle nearest the filter's (no wrap jump); the filter's own when missing
+    qf, dqf = st["qf"][0:3], st["qf"][3:6]
+    q_in = ca.if_else(ok > 0, qf + ca.atan2(ca.sin(sn["q"] - qf), ca.cos(sn["q"] - qf)), qf)
+    # IMU0: the settle means, then the handle's motion against them
+    n_settle = round(SETTLE_S / Ts)
+    settling = t < SETTLE_S
+    acc0, w0 = sn["acc0"], sn["omega0"]
+    use = ca.logic_and(settling, ok > 0)
+    acc_sum = st["acc_sum"] + ca.if_else(use, acc0, ca.DM.zeros(3))
+    w_sum = st["w_sum"] + ca.if_else(use, w0, ca.DM.zeros(3))
+    acc_lp = ca.if_else(ok > 0, st["acc_lp"] + (acc0 - st["acc_lp"]) * (Ts / 0.05), st["acc_lp"])
+    acc_ref, w_bias = st["acc_sum"] / n_settle, st["w_sum"] / n_settle
+    cosang = ca.dot(acc_lp, acc_ref) / ca.fmax(ca.norm_2(acc_lp) * ca.norm_2(acc_ref), 1e-9)
+    moving = ca.logic_or(ca.norm_2(w0 - w_bias) > MOVE_RATE, cosang < np.cos(MOVE_TILT))
+    moving = ca.logic_and(ca.logic_and(ca.logic_not(settling), ok > 0), moving)
+    move_run = ca.if_else(moving, st["move_run"] + 1, 0)
+    bad_run = ca.if_else(ok > 0, 0, st["bad_run"] + 1)
+    # the tilt of the base: the settle mean once there is one, the low-passed sample before
+    r0 = _tilt(ca.if_else(settling, acc_lp, acc_ref))
+    # computed torque with gimbal_params' camera (the parameter file's until identified)
+    wc = 2 * np.pi * PD_HZ
+    e, de = q_ref - q_in, dq_ref - dqf
+    D = model.D_rt(q_ref, cam_v, fric)
+    tau = (D @ (ddq_ref + wc * wc * e + 2 * wc * de) + model.g_rt(q_ref, r0, cam_v, fric)
+           + model.tau_f_rt(dq_ref, cam_v, fric))
+    tau_max = ctl["tau_max"]
+    sat = ca.mmax(ca.fabs(tau) - tau_max) >= 0
+    tau = ca.fmin(ca.fmax(tau, -tau_max), tau_max)
+    recording = ca.logic_and(t >= t1, t < t2)
+    done_t = total_time(p.identification.record_time)
+    diag = st["diag"]
+    diag = _add(diag, move_run >= MOVE_TICKS, flag["GIMBAL_IDENT_MOVED"])
+    diag = _add(diag, bad_run >= BAD_TICKS, flag["GIMBAL_IDENT_SENSOR"])
+    diag = _add(diag, ca.logic_and(ok > 0, ca.mmax(ca.fabs(e)) > TRACK_TOL),
+                flag["GIMBAL_IDENT_TRACKING"])
+    diag = _add(diag, ca.logic_and(recording, sat), flag["GIMBAL_IDENT_SATURATED"])
+    diag = _add(diag, t >= done_t, flag["GIMBAL_IDENT_DONE"])
+    aborted = _aborted(diag, flag)
+    tau = ca.if_else(aborted, ca.DM.zeros(3), tau)
+    # the filters, both driven by samples at t_k: the encoders and the torque about t_k
+    # (the mean of the last command and this one)
+    A, B = _svf(Ts, FILTER_HZ)
+    A_, B_ = ca.DM(A), ca.DM(B)
+    tau_mid = 0.5 * (st["tau_prev"] + tau)
+    qn, tn = [], []
+    for j in range(3):
+        qn.append(A_ @ ca.vertcat(qf[j], dqf[j]) + B_ * q_in[j])
+        tn.append(A_ @ ca.vertcat(st["tf"][j], st["tf"][3 + j]) + B_ * tau_mid[j])
+    qf1, dqf1 = ca.vertcat(*[v[0] for v in qn]), ca.vertcat(*[v[1] for v in qn])
+    tf1 = ca.vertcat(*[v[0] for v in tn])
+    # the sample at the middle of the tick: a held input's filter has there the mean
+    # acceleration over the tick (its value at the tick's start carries the step of the held
+    # encoder angle, w^2 times the increment)
+    smp = ca.vertcat(0.5 * (qf + qf1), 0.5 * (dqf + dqf1), (dqf1 - dqf) / Ts,
+                     0.5 * (st["tf"][0:3] + tf1))
+    nxt = dict(st, k=ca.if_else(ca.logic_or(aborted, t >= done_t), k, k + 1),
+               qf=ca.vertcat(qf1, dqf1),
+               tf=ca.vertcat(tf1, *[v[1] for v in tn]), tau_prev=tau,
+               acc_sum=acc_sum, w_sum=w_sum, acc_lp=acc_lp, smp=smp,
+               move_run=ca.fmin(move_run, 1e6), bad_run=ca.fmin(bad_run, 1e6), diag=diag)
+    return ca.Function("ident_track", [xs, sens, ok, rt],
+                        [L.join(nxt), tau, diag, recording],
+                        ["state", "sens", "ok", "rt"],
+                        ["state_next", "tau", "status", "recording"])
+
+
+def _rows(c: _Symbols) -> ca.Function:
+    """The filtered sample's regressor rows [Y_b | tau - tau_rest] into row_buf."""
+    model, L, b, xs, rt = c.model, c.L, c.b, c.xs, c.rt
+    st, fric, n_settle = c.st, c.fric, c.n_settle
+    reg = model._regressor()
+    z3 = ca.DM.zeros(3)
+    sm = st["smp"]
+    qs, dqs, ddqs, taus = sm[0:3], sm[3:6], sm[6:9], sm[9:12]
+    r0s = _tilt(st["acc_sum"] / n_settle)
+    Y = reg["camera_regressor_qb_rt"](qs, dqs, ddqs, r0s, z3, z3, z3, z3, fric)
+    rest = reg["camera_rest_qb_rt"](qs, dqs, ddqs, r0s, z3, z3, z3, z3, fric)
+    rows = ca.horzcat(Y[:, b], taus - rest)
+    nxt = dict(st, row_buf=ca.vec(rows.T))
+    return ca.Function("ident_rows", [xs, rt], [L.join(nxt)], ["state", "rt"],
+                        ["state_next"])
+
+
+def _qr(c: _Symbols) -> ca.Function:
+    """row_buf's three rows rotated into (R, z) by Givens rotations; rss their residuals."""
+    L, nb, xs, st = c.L, c.nb, c.xs, c.st
+    at = _packed(nb)
+    R = [st["R"][i] for i in range(nb * (nb + 1) // 2)]
+    z = [st["z"][i] for i in range(nb)]
+    rss = st["rss"]
+    for row in range(3):
+        v = [st["row_buf"][row * (nb + 1) + j] for j in range(nb + 1)]
+        for i in range(nb):
+            a, bb = R[at(i, i)], v[i]
+            h = ca.sqrt(a * a + bb * bb)
+            hs = ca.fmax(h, 1e-30)
+            c, s = ca.if_else(h > 0, a / hs, 1), ca.if_else(h > 0, bb / hs, 0)
+            R[at(i, i)] = h
+            for j in range(i + 1, nb):
+                R[at(i, j)], v[j] = c * R[at(i, j)] + s * v[j], c * v[j] - s * R[at(i, j)]
+            z[i], v[nb] = c * z[i] + s * v[nb], c * v[nb] - s * z[i]
+        rss = rss + v[nb] * v[nb]
+    nxt = dict(st, R=ca.vertcat(*R), z=ca.vertcat(*z), rss=rss, rows=st["rows"] + 3)
+    return ca.Function("ident_qr", [xs], [L.join(nxt)], ["state"], ["state_next"])
+
+
+def _finish(c: _Symbols) -> ca.Function:
+    """beta, its standard deviations, and the camera written where within bounds."""
+    base, nb, b, d, xs = c.base, c.nb, c.b, c.d, c.xs
+    rt, st, flag = c.rt, c.st, c.flag
+    at = _packed(nb)
+    Rm = ca.SX.zeros(nb, nb)
+    for i in range(nb):
+        for j in range(i, nb):
+            Rm[i, j] = st["R"][at(i, j)]
+    Rinv = _upper_inverse(Rm)
+    beta = Rinv @ st["z"]
+    dof = ca.fmax(st["rows"] - nb, 1)
+    s2 = st["rss"] / dof
+    std = ca.sqrt(s2 * ca.sum2(Rinv * Rinv))
+    pi_file = _camera_pi(rt)
+    pi_new = ca.SX(pi_file)
+    Kd = ca.DM(base.K)
+    pb = beta - (Kd @ pi_file[d] if d else 0)
+    for row, i in enumerate(b):
+        pi_new[i] = pb[row]
+    cam_new = camera_from_parameters(pi_new)     # m, c, J (xx yy zz xy xz yz)
+    # the bounds: first moments as a COG of the file's mass, inertia of the file's I_O
+    m_file = pi_file[0]
+    scale_I = (pi_file[4] + pi_file[6] + pi_file[9]) / 3
+    bound = []
+    for i in b:
+        bound.append(MAX_STD_MASS * m_file if i == 0 else
+                     MAX_STD_COM * m_file if i <= 3 else MAX_STD_INERTIA * scale_I)
+    bound = ca.vertcat(*bound)
+    within = ca.DM(1)
+    for i in range(nb):
+        within = ca.logic_and(within, std[i] <= bound[i])
+    # a camera: mass > 0, J positive definite (leading minors)
+    Jv = cam_new[4:10]
+    J = ca.vertcat(ca.horzcat(Jv[0], Jv[3], Jv[4]), ca.horzcat(Jv[3], Jv[1], Jv[5]),
+                   ca.horzcat(Jv[4], Jv[5], Jv[2]))
+    physical = ca.logic_and(ca.logic_and(cam_new[0] > 0, J[0, 0] > 0),
+                            ca.logic_and(ca.det(J[0:2, 0:2]) > 0, ca.det(J) > 0))
+    enough = st["rows"] > 3 * nb
+    done = ca.logic_and(_has(st["diag"], flag["GIMBAL_IDENT_DONE"]),
+                        ca.logic_not(_aborted(st["diag"], flag)))
+    diag = st["diag"]
+    diag = _add(diag, ca.logic_not(ca.logic_and(within, enough)), flag["GIMBAL_IDENT_UNCERTAIN"])
+    diag = _add(diag, ca.logic_not(physical), flag["GIMBAL_IDENT_NOT_PHYSICAL"])
+    write = ca.logic_and(ca.logic_and(done, ca.logic_and(within, enough)), physical)
+    diag = _add(diag, write, flag["GIMBAL_IDENT_WRITTEN"])
+    cam_lo = abi.PARAMS.offset("camera_mass")
+    rt_new = ca.vertcat(rt[:cam_lo], ca.if_else(write, cam_new, rt[cam_lo:cam_lo + N_CAMERA]),
+                        rt[cam_lo + N_CAMERA:])
+    return ca.Function("ident_finish", [xs, rt], [rt_new, beta, std, diag],
+                        ["state", "rt"], ["rt_next", "beta", "std", "status"])
+
+
+def _has(bits, mask):
+    return ca.fmod(ca.floor(bits / mask), 2) > 0
+
+
+def _add(bits, cond, mask):
+    """bits with the flag ``mask`` set where ``cond`` (sticky: an integer-valued real)."""
+    return bits + ca.if_else(ca.logic_and(cond, ca.logic_not(_has(bits, mask))), mask, 0)
+
+
+def _aborted(bits, flag):
+    out = ca.DM(0)
+    for name in ("GIMBAL_IDENT_MOVED", "GIMBAL_IDENT_SENSOR", "GIMBAL_IDENT_TRACKING"):
+        out = ca.logic_or(out, _has(bits, flag[name]))
+    return out
+
+
+def _upper_inverse(R):
+    """R^-1 of an upper-triangular SX matrix by back substitution (a zero pivot gives inf)."""
+    n = R.shape[0]
+    X = ca.SX.zeros(n, n)
+    for j in range(n):
+        X[j, j] = 1 / R[j, j]
+        for i in range(j - 1, -1, -1):
+            acc = 0
+            for kk in range(i + 1, j + 1):
+                acc = acc + R[i, kk] * X[kk, j]
+            X[i, j] = -acc / R[i, i]
+    return X
+
+
+class IdentReference:
+    """The routine on numbers, in the C's schedule: track every tick, then rows on even ticks of
+    the record and qr on odd ones."""
+
+    def __init__(self, model: GimbalModel, base: BaseParameters | None = None):
+        self.fn, self.layout, self.base = ident_functions(model, base)
+        self.state = None
+
+    def start(self, sens, rt) -> None:
+        self.state = np.array(self.fn["ident_start"](sens, rt)).ravel()
+
+    def step(self, sens, ok: bool, rt):
+        x, tau, status, rec = self.fn["ident_track"](self.state, sens, float(ok), rt)
+        x = np.array(x).ravel()
+        k = int(self.state[0])
+        if float(rec) > 0:
+            x = np.array(self.fn["ident_rows" if k % 2 == 0 else "ident_qr"](
+                *((x, rt) if k % 2 == 0 else (x,)))).ravel()
+        self.state = x
+        return np.array(tau).ravel(), int(float(status))
+
+    def finish(self, rt):
+        rt_new, beta, std, status = self.fn["ident_finish"](self.state, rt)
+        return (np.array(rt_new).ravel(), np.array(beta).ravel(), np.array(std).ravel(),
+                int(float(status)))

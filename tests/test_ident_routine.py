@@ -1,0 +1,156 @@
+"""The camera identification routine (gimbalgen.ident_tick) on the full plant with simulated
+sensors, every shipped gimbal: a camera 20 % heavier, its COG 30 % further out and its inertia
+30 % larger than the parameter file's is found; the square-root least squares against numpy's;
+the aborts (handle moved, sensors missing, a joint blocked). Seeded."""
+import numpy as np
+import pytest
+
+from gimbalgen import GimbalModel, abi, load_params, sil
+from gimbalgen.controller import runtime_vector
+from gimbalgen.ident_tick import IdentReference, MOVE_TICKS, SETTLE_S, BAD_TICKS
+from gimbalgen.model import CAMERA_PARAMETERS, camera_parameters
+from gimbalgen.params import default_params_path
+
+SHIPPED = sorted(p.stem for p in default_params_path().parent.glob("*.toml"))
+SEED = 4
+F = {f.name: f.mask for f in abi.IDENT_FLAGS}
+
+
+def off_camera(p):
+    """The true camera: mass +20 %, COG +30 %, inertia +30 % of the file's."""
+    c = p.camera
+    return p.with_camera(c.mass * 1.2, c.com * 1.3, c.inertia * 1.3)
+
+
+def load(name):
+    return load_params(default_params_path().parent / f"{name}.toml")
+
+
+@pytest.fixture(scope="module", params=SHIPPED)
+def identified(request):
+    p = load(request.param)
+    pt = off_camera(p)
+    ref = IdentReference(GimbalModel(p))
+    run = sil.run_identification(GimbalModel(pt), ref, runtime_vector(p), seed=SEED)
+    return p, pt, ref, run
+
+
+def test_finds_the_camera(identified):
+    p, pt, ref, run = identified
+    assert run.finish & F["GIMBAL_IDENT_WRITTEN"], run.finish
+    assert not run.status[-1] & (F["GIMBAL_IDENT_MOVED"] | F["GIMBAL_IDENT_SATURATED"])
+    truth = ref.base.beta(camera_parameters(pt))
+    m = pt.camera.mass
+    for row, i in enumerate(ref.base.independent):
+        name, err = CAMERA_PARAMETERS[i], run.beta[row] - truth[row]
+        if 1 <= i <= 3:      # first moments: 2 %, or 0.3 mm of COG
+            assert abs(err) <= max(0.02 * abs(truth[row]), 3e-4 * m), (name, err)
+        else:                # the mass, the inertia about frame 3's origin: 10 %
+            assert abs(err) <= 0.10 * abs(truth[row]), (name, err, truth[row])
+        assert run.std[row] > 0
+
+
+def test_writes_the_camera(identified):
+    """gimbal_params' camera after the routine has the base parameters found; the rest of the
+    controller part is untouched."""
+    p, _, ref, run = identified
+    rt0 = runtime_vector(p)
+    cam = abi.PARAMS.split(run.rt, "controller")
+    pn = p.with_camera(float(cam["camera_mass"][0]), cam["camera_com"],
+                       _inertia(cam["camera_inertia"]))
+    np.testing.assert_allclose(ref.base.beta(camera_parameters(pn)), run.beta, rtol=1e-9,
+                               atol=1e-12)
+    k = abi.PARAMS.offset("friction_viscous")
+    np.testing.assert_array_equal(run.rt[k:], rt0[k:])
+
+
+def _inertia(v):
+    return np.array([[v[0], v[3], v[4]], [v[3], v[1], v[5]], [v[4], v[5], v[2]]])
+
+
+def test_square_root_least_squares_equals_numpy():
+    """Rows rotated in by ident_qr, solved by ident_finish: numpy's least squares and its
+    covariance s^2 (W^T W)^-1, s^2 = |r|^2 / (rows - n)."""
+    p = load("handheld_prt")
+    ref = IdentReference(GimbalModel(p))
+    L = ref.layout
+    nb = ref.base.rank
+    rng = np.random.default_rng(SEED)
+    sl = L.split(np.arange(L.size))
+    x = np.zeros(L.size)
+    Ws, ys = [], []
+    for _ in range(40):
+        rows = rng.normal(size=(3, nb + 1)) * np.r_[rng.uniform(0.01, 1, nb), 1.0]
+        x[sl["row_buf"]] = rows.ravel()
+        x = np.array(ref.fn["ident_qr"](x)).ravel()
+        Ws.append(rows[:, :nb])
+        ys.append(rows[:, nb])
+    W, y = np.vstack(Ws), np.concatenate(ys)
+    _, beta, std, _ = ref.fn["ident_finish"](x, runtime_vector(p))
+    b_np, res, *_ = np.linalg.lstsq(W, y, rcond=None)
+    np.testing.assert_allclose(np.array(beta).ravel(), b_np, rtol=1e-9)
+    s2 = float(res[0]) / (len(y) - nb)
+    np.testing.assert_allclose(np.array(std).ravel(),
+                               np.sqrt(s2 * np.diag(np.linalg.inv(W.T @ W))), rtol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def paper():
+    p = load("koenigseder2017")
+    return p, GimbalModel(p)
+
+
+def test_aborts_when_the_handle_moves(paper):
+    """The paper's shot (the operator walking) instead of a table: MOVED soon after the settle,
+    zero torque from then on, nothing written."""
+    p, m = paper
+    run = sil.run_identification(m, IdentReference(m), runtime_vector(p), scenario="paper",
+                                 seed=SEED, duration=3.0)
+    moved = np.flatnonzero(run.status & F["GIMBAL_IDENT_MOVED"])
+    assert moved.size and run.t[moved[0]] <= SETTLE_S + 0.1 + MOVE_TICKS * p.controller.Ts
+    assert np.all(run.tau[moved[0]:] == 0)
+    assert not run.finish & F["GIMBAL_IDENT_WRITTEN"]
+
+
+def test_aborts_without_sensors(paper):
+    p, m = paper
+    t_cut = 2.0
+
+    def cut(t, z):
+        return z, t < t_cut
+    run = sil.run_identification(m, IdentReference(m), runtime_vector(p), seed=SEED,
+                                 inject=cut, duration=2.5)
+    bad = np.flatnonzero(run.status & F["GIMBAL_IDENT_SENSOR"])
+    assert bad.size and abs(run.t[bad[0]] - (t_cut + (BAD_TICKS - 1) * p.controller.Ts)) < 2e-3
+    assert np.all(run.tau[bad[0]:] == 0)
+    assert not run.finish & F["GIMBAL_IDENT_WRITTEN"]
+
+
+def test_aborts_on_a_blocked_joint(paper):
+    """An encoder that stops (the joint blocked, as the routine sees it): TRACKING once the
+    excitation has left it 0.2 rad behind; tau = 0 after."""
+    p, m = paper
+    k_q = abi.SENSORS.slice("q")
+    held = {}
+
+    def block(t, z):
+        if t >= SETTLE_S:
+            held.setdefault("q", z[k_q].copy())
+            z[k_q] = held["q"]
+        return z, True
+    run = sil.run_identification(m, IdentReference(m), runtime_vector(p), seed=SEED,
+                                 inject=block, duration=8.0)
+    bad = np.flatnonzero(run.status & F["GIMBAL_IDENT_TRACKING"])
+    assert bad.size
+    assert np.all(run.tau[bad[0]:] == 0)
+    assert not run.finish & F["GIMBAL_IDENT_WRITTEN"]
+
+
+def test_refuses_too_little_data(paper):
+    """Finished right after the settle: no rows, UNCERTAIN, nothing written."""
+    p, m = paper
+    run = sil.run_identification(m, IdentReference(m), runtime_vector(p), seed=SEED,
+                                 duration=1.5)
+    assert run.finish & F["GIMBAL_IDENT_UNCERTAIN"]
+    assert not run.finish & F["GIMBAL_IDENT_WRITTEN"]
+    np.testing.assert_array_equal(run.rt, runtime_vector(p))
