@@ -16,12 +16,12 @@ import numpy as np
 
 __all__ = ["ABI_VERSION", "UNIT_TOL", "Q_RANGE", "SATURATION", "Field", "Struct", "Flag", "STRUCTS", "struct",
            "PARAMS", "CTRL_INPUT", "CTRL_OUTPUT", "SENSORS", "SETPOINT", "MEKF_OUTPUT", "STATE",
-           "STATUS_FLAGS", "VALID_FLAGS", "IDENT_FLAGS", "MEKF_FLAGS", "PARAMS_FLAGS", "CHECKS", "check_bounds", "FLAG_GROUPS", "FlagGroup", "flag", "valid_mask",
+           "STATUS_FLAGS", "VALID_FLAGS", "IDENT_FLAGS", "IDENT_STATE", "IDENT_RESULT", "N_PI", "MEKF_FLAGS", "PARAMS_FLAGS", "CHECKS", "check_bounds", "FLAG_GROUPS", "FlagGroup", "flag", "valid_mask",
            "SENSOR_RANGE", "IMU0_ONLY", "ALL_SENSORS", "C_TYPES", "Function", "FUNCTIONS",
            "N_ERR", "N_P", "ROTATION_TOL", "STATE_CHECKED", "STATE_BOUND", "DIAG_FLAGS"]
 
 # Bumped whenever the C API or the layout of a struct changes (firmware_c checks it).
-ABI_VERSION = 11
+ABI_VERSION = 12
 
 # Quaternion inputs whose squared norm is outside (1 -+ UNIT_TOL)^2 are rejected.
 UNIT_TOL = 1e-2
@@ -422,7 +422,44 @@ del R
 STATE_CHECKED = STATE.n_reals()
 STATE_BOUND = 1.0e20
 
-STRUCTS = (PARAMS, CTRL_INPUT, CTRL_OUTPUT, SENSORS, SETPOINT, MEKF_OUTPUT, STATE)
+N_PI = 10                        # the camera's inertial parameters (model.CAMERA_PARAMETERS)
+N_PI_PACKED = N_PI * (N_PI + 1) // 2
+
+R = Field
+IDENT_STATE = Struct("gimbal_ident_state", "The camera identification's state (caller-owned; "
+                     "docs/identification.md). Sized for all ten parameters; a gimbal with fewer "
+                     "base parameters (GIMBAL_IDENT_N_BASE) leaves the rest of R, z and row_buf 0.", (
+    R("k", 1, "ticks", "ticks since gimbal_ident_start (stops at DONE or an abort)"),
+    R("q_start", 3, "rad", "joint angles at the start (wrapped): where the routine begins and ends"),
+    R("qf", 6, "rad, rad/s", "encoder filter: angles, then rates"),
+    R("tf", 6, "N m, N m/s", "torque filter: torques, then their rates"),
+    R("tau_prev", 3, "N m", "last tick's torque"),
+    R("acc_sum", 3, "m/s^2", "settle: sum of IMU0's specific force, frame 0"),
+    R("w_sum", 3, "rad/s", "settle: sum of IMU0's rate, frame 0"),
+    R("acc_lp", 3, "m/s^2", "IMU0's specific force, low-passed (the handle's tilt)"),
+    R("smp", 12, "", "this tick's filtered sample at mid-tick: q, dq, ddq, tau"),
+    R("R", N_PI_PACKED, "", "square-root information matrix, upper triangle row by row"),
+    R("z", N_PI, "N m", "its right-hand side"),
+    R("rss", 1, "N^2 m^2", "sum of the squared residuals rotated out"),
+    R("rows", 1, "", "rows rotated in"),
+    R("row_buf", 3 * (N_PI + 1), "", "the last sample's three rows [Y_b | tau - tau_rest]"),
+    R("move_run", 1, "ticks", "consecutive ticks with the handle moving"),
+    R("bad_run", 1, "ticks", "consecutive ticks without a usable encoder or IMU0 sample"),
+    R("diag", 1, "", "the GIMBAL_IDENT_* flags so far, as an exact integer"),
+), estimator=True)
+
+IDENT_RESULT = Struct("gimbal_ident_result", "What gimbal_ident_finish found.", (
+    R("beta", N_PI, "kg, kg m, kg m^2", "the base parameters (GIMBAL_IDENT_N_BASE of them, the "
+      "rest 0; gimbal.h lists them)"),
+    R("std", N_PI, "kg, kg m, kg m^2", "their standard deviations"),
+    R("camera", N_PI, "kg, m, kg m^2", "the camera with these base parameters: mass, com[3], "
+      "inertia about its COG (xx yy zz xy xz yz); written into gimbal_params when WRITTEN"),
+    R("status", 1, "", "GIMBAL_IDENT_* flags", ctype="uint32"),
+), estimator=True)
+del R
+
+STRUCTS = (PARAMS, CTRL_INPUT, CTRL_OUTPUT, SENSORS, SETPOINT, MEKF_OUTPUT, STATE, IDENT_STATE,
+           IDENT_RESULT)
 
 
 def struct(name: str) -> Struct:
@@ -497,8 +534,7 @@ PARAMS_FLAGS = (
     Flag("GIMBAL_PARAMS_CALIBRATION", 7, "an IMU mounting not a unit quaternion, an encoder direction "
          f"not +1 or -1, or an encoder zero beyond +-{Q_RANGE:g} rad"),
 )
-# The camera identification routine (gimbalgen.ident_tick, docs/identification.md); its C entry
-# points are not generated yet, so the group is not in the header's FLAG_GROUPS
+# The camera identification routine (gimbalgen.ident_tick, docs/identification.md)
 IDENT_FLAGS = (
     Flag("GIMBAL_IDENT_DONE", 0, "the excitation is over: call gimbal_ident_finish"),
     Flag("GIMBAL_IDENT_MOVED", 1, "the handle moved (IMU0's rate or tilt off its settle mean): "
@@ -516,7 +552,11 @@ IDENT_FLAGS = (
     Flag("GIMBAL_IDENT_WRITTEN", 7, "gimbal_ident_finish: the camera written into gimbal_params"),
     Flag("GIMBAL_IDENT_BAD_PARAMS", 8, "gimbal_params_check() found a parameter out of range: "
          "nothing done, tau = 0"),
+    Flag("GIMBAL_IDENT_CORRUPT", 9, "the state's tick count or flags are no integers, or the "
+         "torque came out non-finite: aborted, tau = 0"),
 )
+IDENT_ABORTS = ("GIMBAL_IDENT_MOVED", "GIMBAL_IDENT_SENSOR", "GIMBAL_IDENT_TRACKING",
+                "GIMBAL_IDENT_CORRUPT")
 
 
 @dataclass(frozen=True)
@@ -534,8 +574,10 @@ FLAG_GROUPS = (
     FlagGroup("params", "What gimbal_params_check() finds out of range", PARAMS_FLAGS),
     FlagGroup("mekf", "Estimator status flags (gimbal_mekf_output.status; or'ed into "
               "gimbal_ctrl_output.status by gimbal_step)", MEKF_FLAGS, True),
+    FlagGroup("ident", "Camera identification (gimbal_ident_step's return and "
+              "gimbal_ctrl_output.status; gimbal_ident_result.status)", IDENT_FLAGS, True),
 )
-_ALL_FLAGS = {f.name: f for g in FLAG_GROUPS for f in g.flags} | {f.name: f for f in IDENT_FLAGS}
+_ALL_FLAGS = {f.name: f for g in FLAG_GROUPS for f in g.flags}
 
 
 def flag(name: str) -> int:
@@ -592,6 +634,24 @@ FUNCTIONS = (
              "const gimbal_sensors *in, const gimbal_setpoint *sp, gimbal_ctrl_output *out",
              "The whole 1 kHz tick: estimator, then the controller on its outputs. Returns "
              "out->status.", estimator=True),
+    Function("uint32_t", "gimbal_ident_start", "gimbal_ident_state *s, const gimbal_params *p, "
+             "const gimbal_sensors *first",
+             "Start the camera identification (docs/identification.md) with the handle still: "
+             "the joints held where they are. Returns GIMBAL_IDENT_BAD_PARAMS (the state not "
+             "touched) or GIMBAL_IDENT_SENSOR (no usable encoder sample: call again), else 0.",
+             estimator=True),
+    Function("uint32_t", "gimbal_ident_step", "gimbal_ident_state *s, const gimbal_params *p, "
+             "const gimbal_sensors *in, gimbal_ctrl_output *out",
+             "One 1 kHz tick of the identification, in place of gimbal_step: the excitation's "
+             "torque in out->tau (tau_ff = tau, tau_fb = 0). Returns the GIMBAL_IDENT_* flags so "
+             "far: DONE, then call gimbal_ident_finish; MOVED, SENSOR or TRACKING: aborted, tau = "
+             "0.", estimator=True),
+    Function("uint32_t", "gimbal_ident_finish", "const gimbal_ident_state *s, gimbal_params *p, "
+             "gimbal_ident_result *res",
+             "The fit: base parameters, standard deviations, the camera. Written into p's camera "
+             "fields (WRITTEN) only after DONE with every standard deviation within its bound "
+             "and a physical camera; else p is not touched. Returns res->status.",
+             estimator=True),
 )
 if len(DIAG_FLAGS) > 24:
     raise ValueError("gimbal_state.diag holds DIAG_FLAGS as an integer exact in float")

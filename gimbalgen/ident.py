@@ -17,7 +17,7 @@ from . import kinematics as kin
 from .model import CAMERA_PARAMETERS, GimbalModel
 
 __all__ = ["BaseParameters", "EXCITATIONS", "excitation", "stacked_regressor",
-           "base_parameters", "explain"]
+           "base_parameters", "explain", "describe"]
 
 RANK_TOL = 1e-9          # a pivot below this fraction of the largest (unit columns): dependent
 ZERO_TOL = 1e-12         # a column of W below this (N m per unit of pi, RMS): never seen
@@ -119,15 +119,23 @@ def explain(model: GimbalModel, kind: str = "still", n: int = 200, seed: int = 1
             "moving": "any motion of the handle"}[kind]
     lines = [f"{head}: {bp.rank} of {len(names)} base parameters (condition number "
              f"{bp.cond:.3g}, unit columns)"]
-    for row, i in enumerate(bp.independent):
-        terms = [f"{_coef(c)} {names[j]}" for c, j in zip(bp.K[row], bp.dependent) if c != 0]
-        lines.append(f"  beta{row + 1} = {names[i]}" + "".join(f" {t}" for t in terms))
+    lines += [f"  {line}" for line in describe(bp)]
     if bp.unseen:
         lines.append("  never seen by the torques: " + ", ".join(names[i] for i in bp.unseen))
     others = [names[i] for i in bp.dependent if i not in bp.unseen]
     if others:
         lines.append("  not identifiable on their own: " + ", ".join(others))
     return lines
+
+
+def describe(bp: BaseParameters) -> list[str]:
+    """The base parameters as equations, one line each: "beta1 = mcx - 0.5 Ixx"."""
+    names = CAMERA_PARAMETERS
+    out = []
+    for row, i in enumerate(bp.independent):
+        terms = [f"{_coef(c)} {names[j]}" for c, j in zip(bp.K[row], bp.dependent) if c != 0]
+        out.append(f"beta{row + 1} = {names[i]}" + "".join(f" {t}" for t in terms))
+    return out
 
 
 def _coef(c: float) -> str:

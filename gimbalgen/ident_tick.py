@@ -36,6 +36,7 @@ from . import abi
 from . import kinematics as kin
 from .controller import N_RUNTIME
 from .ident import BaseParameters, base_parameters, stacked_regressor
+from .mekf import estimator_vector, mekf_functions
 from .model import N_CAMERA, GimbalModel, camera_from_parameters
 
 __all__ = ["SETTLE_S", "BLEND_S", "FILTER_HZ", "PD_HZ", "MOVE_RATE", "MOVE_TILT", "MOVE_TICKS",
@@ -77,32 +78,18 @@ def routine_base(model: GimbalModel, n: int = 400, seed: int = 1) -> BaseParamet
     return base_parameters(stacked_regressor(model, (q, dq, ddq, r0, z4, z4, z3, z3)))
 
 
-@dataclass(frozen=True)
 class IdentLayout:
-    """gimbal_ident_state's real vector: name -> size, in order (abi.IDENT_STATE is made from it)."""
-    nb: int
+    """gimbal_ident_state's real vector (abi.IDENT_STATE) as the graphs address it."""
+    fields = tuple((f.name, f.length) for f in abi.IDENT_STATE.real_fields())
+    size = abi.IDENT_STATE.n_reals()
 
-    @property
-    def fields(self) -> tuple[tuple[str, int], ...]:
-        nb = self.nb
-        return (("k", 1), ("q_start", 3), ("qf", 6), ("tf", 6), ("tau_prev", 3),
-                ("acc_sum", 3), ("w_sum", 3), ("acc_lp", 3), ("smp", 12), ("R", nb * (nb + 1) // 2),
-                ("z", nb), ("rss", 1), ("rows", 1), ("row_buf", 3 * (nb + 1)),
-                ("move_run", 1), ("bad_run", 1), ("diag", 1))
+    @staticmethod
+    def split(v) -> dict:
+        return abi.IDENT_STATE.split(v)
 
-    @property
-    def size(self) -> int:
-        return sum(n for _, n in self.fields)
-
-    def split(self, v) -> dict:
-        out, k = {}, 0
-        for name, n in self.fields:
-            out[name] = v[k:k + n]
-            k += n
-        return out
-
-    def join(self, d: dict):
-        return ca.vertcat(*[d[name] for name, _ in self.fields])
+    @classmethod
+    def join(cls, d: dict):
+        return ca.vertcat(*[d[name] for name, _ in cls.fields])
 
 
 def _svf(Ts: float, hz: float):
@@ -234,7 +221,7 @@ def ident_functions(model: GimbalModel, base: BaseParameters | None = None):
       the controller part of gimbal_params where every std is within its bound.
     """
     base = base or routine_base(model)
-    L = IdentLayout(base.rank)
+    L = IdentLayout()
     S = ca.SX.sym
     c = _Symbols(model, base, L, S("state", L.size), S("sens", abi.SENSORS.n_reals()), S("ok"),
                  S("rt", N_RUNTIME))
@@ -292,6 +279,8 @@ def _track(c: _Symbols) -> ca.Function:
            + model.tau_f_rt(dq_ref, cam_v, fric))
     tau_max = ctl["tau_max"]
     sat = ca.mmax(ca.fabs(tau) - tau_max) >= 0
+    # a sum keeps a NaN (fmax, and so the saturation, would drop it): a corrupted state
+    finite = ca.sum1(ca.fabs(tau)) < 1e30
     tau = ca.fmin(ca.fmax(tau, -tau_max), tau_max)
     recording = ca.logic_and(t >= t1, t < t2)
     done_t = total_time(p.identification.record_time)
@@ -302,6 +291,7 @@ def _track(c: _Symbols) -> ca.Function:
                 flag["GIMBAL_IDENT_TRACKING"])
     diag = _add(diag, ca.logic_and(recording, sat), flag["GIMBAL_IDENT_SATURATED"])
     diag = _add(diag, t >= done_t, flag["GIMBAL_IDENT_DONE"])
+    diag = _add(diag, ca.logic_not(finite), flag["GIMBAL_IDENT_CORRUPT"])
     aborted = _aborted(diag, flag)
     tau = ca.if_else(aborted, ca.DM.zeros(3), tau)
     # the filters, both driven by samples at t_k: the encoders and the torque about t_k
@@ -334,8 +324,8 @@ def _track(c: _Symbols) -> ca.Function:
 def _rows(c: _Symbols) -> ca.Function:
     """The filtered sample's regressor rows [Y_b | tau - tau_rest] into row_buf."""
     model, L, b, xs, rt = c.model, c.L, c.b, c.xs, c.rt
-    st, fric, n_settle = c.st, c.fric, c.n_settle
-    reg = model._regressor()
+    st, fric, n_settle, nb = c.st, c.fric, c.n_settle, c.nb
+    reg = model.regressor_functions()
     z3 = ca.DM.zeros(3)
     sm = st["smp"]
     qs, dqs, ddqs, taus = sm[0:3], sm[3:6], sm[6:9], sm[9:12]
@@ -343,7 +333,7 @@ def _rows(c: _Symbols) -> ca.Function:
     Y = reg["camera_regressor_qb_rt"](qs, dqs, ddqs, r0s, z3, z3, z3, z3, fric)
     rest = reg["camera_rest_qb_rt"](qs, dqs, ddqs, r0s, z3, z3, z3, z3, fric)
     rows = ca.horzcat(Y[:, b], taus - rest)
-    nxt = dict(st, row_buf=ca.vec(rows.T))
+    nxt = dict(st, row_buf=ca.vertcat(ca.vec(rows.T), ca.DM.zeros(3 * (abi.N_PI - nb))))
     return ca.Function("ident_rows", [xs, rt], [L.join(nxt)], ["state", "rt"],
                         ["state_next"])
 
@@ -352,8 +342,8 @@ def _qr(c: _Symbols) -> ca.Function:
     """row_buf's three rows rotated into (R, z) by Givens rotations; rss their residuals."""
     L, nb, xs, st = c.L, c.nb, c.xs, c.st
     at = _packed(nb)
-    R = [st["R"][i] for i in range(nb * (nb + 1) // 2)]
-    z = [st["z"][i] for i in range(nb)]
+    R = [st["R"][i] for i in range(abi.N_PI_PACKED)]
+    z = [st["z"][i] for i in range(abi.N_PI)]
     rss = st["rss"]
     for row in range(3):
         v = [st["row_buf"][row * (nb + 1) + j] for j in range(nb + 1)]
@@ -381,7 +371,7 @@ def _finish(c: _Symbols) -> ca.Function:
         for j in range(i, nb):
             Rm[i, j] = st["R"][at(i, j)]
     Rinv = _upper_inverse(Rm)
-    beta = Rinv @ st["z"]
+    beta = Rinv @ st["z"][:nb]
     dof = ca.fmax(st["rows"] - nb, 1)
     s2 = st["rss"] / dof
     std = ca.sqrt(s2 * ca.sum2(Rinv * Rinv))
@@ -418,10 +408,9 @@ def _finish(c: _Symbols) -> ca.Function:
     write = ca.logic_and(ca.logic_and(done, ca.logic_and(within, enough)), physical)
     diag = _add(diag, write, flag["GIMBAL_IDENT_WRITTEN"])
     cam_lo = abi.PARAMS.offset("camera_mass")
-    rt_new = ca.vertcat(rt[:cam_lo], ca.if_else(write, cam_new, rt[cam_lo:cam_lo + N_CAMERA]),
-                        rt[cam_lo + N_CAMERA:])
-    return ca.Function("ident_finish", [xs, rt], [rt_new, beta, std, diag],
-                        ["state", "rt"], ["rt_next", "beta", "std", "status"])
+    camera = ca.if_else(write, cam_new, rt[cam_lo:cam_lo + N_CAMERA])
+    return ca.Function("ident_finish", [xs, rt], [camera, beta, std, diag],
+                        ["state", "rt"], ["camera", "beta", "std", "status"])
 
 
 def _has(bits, mask):
@@ -435,7 +424,7 @@ def _add(bits, cond, mask):
 
 def _aborted(bits, flag):
     out = ca.DM(0)
-    for name in ("GIMBAL_IDENT_MOVED", "GIMBAL_IDENT_SENSOR", "GIMBAL_IDENT_TRACKING"):
+    for name in abi.IDENT_ABORTS:
         out = ca.logic_or(out, _has(bits, flag[name]))
     return out
 
@@ -454,28 +443,63 @@ def _upper_inverse(R):
     return X
 
 
+def sanitize(z, valid: int, est) -> tuple[np.ndarray, float, dict]:
+    """The C's sanitize on numbers: a sensor whose valid bit is clear, or whose sample is not
+    finite or not below abi.SATURATION of its full scale (abi.Q_RANGE for the encoders), is
+    zeroed; then the calibration. Returns (the calibrated sample, ok): ok 1 when the encoders
+    and IMU0's gyro and accelerometer are all usable), and each sensor's use."""
+    z = np.array(z, float)
+    e = abi.PARAMS.split(np.asarray(est, float), "estimator")
+    use = {}
+    for i, name in enumerate(abi.ALL_SENSORS):
+        sl = abi.SENSORS.slice(name)
+        rng = abi.Q_RANGE if abi.SENSOR_RANGE[name] is None else \
+            abi.SATURATION * float(e[abi.SENSOR_RANGE[name]][0])
+        with np.errstate(invalid="ignore"):
+            use[name] = bool((valid >> i) & 1) and bool(np.all(np.abs(z[sl]) < rng))
+        if not use[name]:
+            z[sl] = 0.0
+    return z, float(use["q"] and use["omega0"] and use["acc0"]), use
+
+
 class IdentReference:
     """The routine on numbers, in the C's schedule: track every tick, then rows on even ticks of
-    the record and qr on odd ones."""
+    the record and qr on odd ones; raw samples with their valid bits, as gimbal_ident_step."""
 
     def __init__(self, model: GimbalModel, base: BaseParameters | None = None):
         self.fn, self.layout, self.base = ident_functions(model, base)
+        self._cal = mekf_functions(model)["mekf_calibrate"]
+        self.est = estimator_vector(model.params)
         self.state = None
 
-    def start(self, sens, rt) -> None:
-        self.state = np.array(self.fn["ident_start"](sens, rt)).ravel()
+    def _sample(self, z, valid):
+        zc, ok, use = sanitize(z, valid, self.est)
+        return np.array(self._cal(zc, self.est)).ravel(), ok, use
 
-    def step(self, sens, ok: bool, rt):
-        x, tau, status, rec = self.fn["ident_track"](self.state, sens, float(ok), rt)
+    def start(self, z, valid: int, rt) -> int:
+        """gimbal_ident_start: SENSOR (the state not touched) without a usable encoder sample."""
+        zc, _, use = self._sample(z, valid)
+        if not use["q"]:
+            return abi.flag("GIMBAL_IDENT_SENSOR")
+        self.state = np.array(self.fn["ident_start"](zc, rt)).ravel()
+        return 0
+
+    def step(self, z, valid: int, rt):
+        """(tau, status) of one tick."""
+        zc, ok, _ = self._sample(z, valid)
+        x, tau, status, rec = self.fn["ident_track"](self.state, zc, ok, rt)
         x = np.array(x).ravel()
         k = int(self.state[0])
         if float(rec) > 0:
-            x = np.array(self.fn["ident_rows" if k % 2 == 0 else "ident_qr"](
-                *((x, rt) if k % 2 == 0 else (x,)))).ravel()
+            x = np.array(self.fn["ident_rows"](x, rt) if k % 2 == 0
+                         else self.fn["ident_qr"](x)).ravel()
         self.state = x
         return np.array(tau).ravel(), int(float(status))
 
     def finish(self, rt):
-        rt_new, beta, std, status = self.fn["ident_finish"](self.state, rt)
-        return (np.array(rt_new).ravel(), np.array(beta).ravel(), np.array(std).ravel(),
-                int(float(status)))
+        """(gimbal_params' controller part after, beta, std, status)."""
+        cam, beta, std, status = self.fn["ident_finish"](self.state, rt)
+        rt = np.array(rt, float).copy()
+        k = abi.PARAMS.offset("camera_mass")
+        rt[k:k + N_CAMERA] = np.array(cam).ravel()
+        return rt, np.array(beta).ravel(), np.array(std).ravel(), int(float(status))

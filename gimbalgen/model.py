@@ -209,7 +209,7 @@ class GimbalModel:
     def __dir__(self):
         return [*super().__dir__(), *self.__dict__.get("functions", {})]
 
-    def _regressor(self) -> dict:
+    def regressor_functions(self) -> dict:
         """camera_regressor_qb and camera_rest_qb (built on first use): tau_a of eq. (16) is
         affine in the camera's parameters pi (its kinetic energy is 1/2 m |v|^2 + m c . (v x w)
         + 1/2 w^T I_O w, its potential m g z), tau_a = Y pi + tau_rest. Y is the Jacobian of the
@@ -236,13 +236,13 @@ class GimbalModel:
     def camera_regressor(self, q, dq, ddq, r0, dr0, ddr0, dp, ddp) -> np.ndarray:
         """Y (3 x 10): tau_a = Y pi + tau_rest, pi the camera's parameters (CAMERA_PARAMETERS,
         :func:`camera_parameters`); arguments as :meth:`inverse_dynamics`."""
-        f = self._regressor()["camera_regressor_qb"]
+        f = self.regressor_functions()["camera_regressor_qb"]
         return kin.numeric(f(q, dq, ddq, r0, *_base_rates(r0, dr0, ddr0), dp, ddp))
 
     def camera_rest(self, q, dq, ddq, r0, dr0, ddr0, dp, ddp) -> np.ndarray:
         """tau_rest (3): the torques of the links and the friction, no camera; arguments as
         :meth:`inverse_dynamics`."""
-        f = self._regressor()["camera_rest_qb"]
+        f = self.regressor_functions()["camera_rest_qb"]
         return kin.numeric(f(q, dq, ddq, r0, *_base_rates(r0, dr0, ddr0), dp, ddp))
 
     def inverse_dynamics(self, q, dq, ddq, r0, dr0, ddr0, dp, ddp) -> np.ndarray:

@@ -22,7 +22,6 @@ from . import kinematics as kin
 from .codegen.cffi_build import load_generated, reals, view
 from .ident_tick import total_time
 from .jit import compile_function
-from .mekf import estimator_vector, mekf_functions
 from .model import GimbalModel
 from .scenario import Scenario, get_scenario
 from .sensors import N_TRUTH, SensorSim, split_truth, truth_expressions
@@ -31,7 +30,7 @@ from .sim import N_X, LOG_FIELDS, SimResult, VariantSpec, initial_state, loop_pi
     split_log, wrap_angle
 
 __all__ = ["run_closed_loop_c", "EstRun", "run_closed_loop_mekf", "run_mekf_offline",
-           "IdentRun", "run_identification"]
+           "IdentRun", "run_identification", "IdentC"]
 
 N_SAMPLE = abi.SENSORS.n_reals()      # one tick's sensor samples (gimbal_sensors' reals)
 
@@ -233,18 +232,17 @@ def run_identification(plant: GimbalModel, routine, rt: np.ndarray, scenario: st
                        seed: int | None = None, n_sub: int = 5, inject=None,
                        duration: float | None = None) -> IdentRun:
     """The identification routine on the plant of ``plant`` (its camera the true one) with
-    simulated sensors. ``routine``: start(sens, rt), step(sens, ok, rt) -> (tau, status),
-    finish(rt) -> (rt', beta, std, status) on calibrated samples (an
-    :class:`gimbalgen.ident_tick.IdentReference`); ``rt`` gimbal_params' controller part (the
-    camera it starts from). ``inject(t, z) -> (z, ok)``: what the sensors deliver instead (raw);
-    ``duration``: s, stop there (default: until DONE or an abort)."""
+    simulated sensors. ``routine``: start(z, valid, rt), step(z, valid, rt) -> (tau, status),
+    finish(rt) -> (rt', beta, std, status) on raw samples (gimbal_sensors' reals and valid
+    bits: :class:`gimbalgen.ident_tick.IdentReference`, or :class:`IdentC`); ``rt``
+    gimbal_params' controller part (the camera it starts from). ``inject(t, z, valid) -> (z,
+    valid)``: what the sensors deliver instead; ``duration``: s, stop there (default: at DONE
+    or an abort)."""
     params = plant.params
     Ts = params.controller.Ts
     step, truth_fn = _compiled_real(plant, scenario, n_sub)
     sc = get_scenario(scenario, params.scenario)
     sim = SensorSim(params, seed)
-    cal = mekf_functions(plant)["mekf_calibrate"]
-    est = estimator_vector(params)
     x = initial_state(plant, sc)
     tr = np.array(truth_fn(x, 0.0, np.zeros(3))[0]).ravel()
     T = duration if duration is not None else total_time(params.identification.record_time)
@@ -252,16 +250,15 @@ def run_identification(plant: GimbalModel, routine, rt: np.ndarray, scenario: st
     t, q, tau_log, sta = np.arange(n) * Ts, np.empty((n, 3)), np.empty((n, 3)), np.empty(n, int)
     stop = abi.flag("GIMBAL_IDENT_DONE") | abi.flag("GIMBAL_IDENT_MOVED") | \
         abi.flag("GIMBAL_IDENT_SENSOR") | abi.flag("GIMBAL_IDENT_TRACKING")
+    valid_all = abi.valid_mask(abi.ALL_SENSORS)
     last = n
     for k in range(n):
-        z = sim.sample(split_truth(tr))
-        ok = True
+        z, valid = sim.sample(split_truth(tr)), valid_all
         if inject is not None:
-            z, ok = inject(k * Ts, z.copy())
-        zc = np.array(cal(z, est)).ravel()
+            z, valid = inject(k * Ts, z.copy(), valid)
         if k == 0:
-            routine.start(zc, rt)
-        tau, sta[k] = routine.step(zc, ok and bool(np.all(np.isfinite(zc))), rt)
+            routine.start(z, valid, rt)
+        tau, sta[k] = routine.step(z, valid, rt)
         q[k], tau_log[k] = x[:3], tau
         x, tr = (np.array(v).ravel() for v in step(x, k * Ts, tau)[:2])
         if duration is None and sta[k] & stop:
@@ -269,3 +266,42 @@ def run_identification(plant: GimbalModel, routine, rt: np.ndarray, scenario: st
             break
     rt_new, beta, std, fin = routine.finish(rt)
     return IdentRun(t[:last], q[:last], tau_log[:last], sta[:last], rt_new, beta, std, fin)
+
+
+class IdentC:
+    """The generated gimbal_ident_* through cffi, with :class:`IdentReference`'s interface."""
+
+    def __init__(self, params, real: str = "float"):
+        mod = load_generated(params, real)
+        self.ffi, self.lib = mod.ffi, mod.lib
+        self.st = self.ffi.new("gimbal_ident_state*")
+        self.res = self.ffi.new("gimbal_ident_result*")
+        self.sens = self.ffi.new("gimbal_sensors*")
+        self.out = self.ffi.new("gimbal_ctrl_output*")
+        self.p = _params(self.ffi, self.lib)
+        self._z = reals(self.ffi, self.sens, "gimbal_sensors")
+
+    def _set(self, z, valid, rt):
+        self._z[:] = z
+        self.sens.valid = valid
+        k = abi.PARAMS.group_offset("controller")
+        reals(self.ffi, self.p, "gimbal_params")[k:k + len(rt)] = rt
+
+    def start(self, z, valid, rt) -> int:
+        self._set(z, valid, rt)
+        return self.lib.gimbal_ident_start(self.st, self.p, self.sens)
+
+    def step(self, z, valid, rt):
+        self._set(z, valid, rt)
+        status = self.lib.gimbal_ident_step(self.st, self.p, self.sens, self.out)
+        return np.array(list(self.out.tau)), int(status)
+
+    def finish(self, rt):
+        k = abi.PARAMS.group_offset("controller")
+        reals(self.ffi, self.p, "gimbal_params")[k:k + len(rt)] = rt
+        status = self.lib.gimbal_ident_finish(self.st, self.p, self.res)
+        rv = reals(self.ffi, self.p, "gimbal_params")[k:k + len(rt)].astype(float)
+        r = reals(self.ffi, self.res, "gimbal_ident_result").astype(float)
+        parts = abi.IDENT_RESULT.split(r)
+        nb = self.lib.GIMBAL_IDENT_N_BASE
+        return rv, parts["beta"][:nb], parts["std"][:nb], int(status)

@@ -1,13 +1,15 @@
-"""The camera identification routine (gimbalgen.ident_tick) on the full plant with simulated
-sensors, every shipped gimbal: a camera 20 % heavier, its COG 30 % further out and its inertia
-30 % larger than the parameter file's is found; the square-root least squares against numpy's;
-the aborts (handle moved, sensors missing, a joint blocked). Seeded."""
+"""The camera identification routine on the full plant with simulated sensors, every shipped
+gimbal, the generated float C (gimbal_ident_*) in the loop: a camera 20 % heavier, its COG 30 %
+further out and its inertia 30 % larger than the parameter file's is found. The generated C
+against the Python reference (gimbalgen.ident_tick) on the same samples, both precisions; the
+square-root least squares against numpy's; the aborts (handle moved, sensors missing, a joint
+blocked, a corrupted state, bad parameters). Seeded."""
 import numpy as np
 import pytest
 
 from gimbalgen import GimbalModel, abi, load_params, sil
 from gimbalgen.controller import runtime_vector
-from gimbalgen.ident_tick import IdentReference, MOVE_TICKS, SETTLE_S, BAD_TICKS
+from gimbalgen.ident_tick import BAD_TICKS, BLEND_S, MOVE_TICKS, SETTLE_S, IdentReference
 from gimbalgen.model import CAMERA_PARAMETERS, camera_parameters
 from gimbalgen.params import default_params_path
 
@@ -31,7 +33,8 @@ def identified(request):
     p = load(request.param)
     pt = off_camera(p)
     ref = IdentReference(GimbalModel(p))
-    run = sil.run_identification(GimbalModel(pt), ref, runtime_vector(p), seed=SEED)
+    run = sil.run_identification(GimbalModel(pt), sil.IdentC(p, "float"), runtime_vector(p),
+                                 seed=SEED)
     return p, pt, ref, run
 
 
@@ -58,10 +61,11 @@ def test_writes_the_camera(identified):
     cam = abi.PARAMS.split(run.rt, "controller")
     pn = p.with_camera(float(cam["camera_mass"][0]), cam["camera_com"],
                        _inertia(cam["camera_inertia"]))
-    np.testing.assert_allclose(ref.base.beta(camera_parameters(pn)), run.beta, rtol=1e-9,
-                               atol=1e-12)
+    # the camera is written in float: its base parameters agree to float's rounding
+    np.testing.assert_allclose(ref.base.beta(camera_parameters(pn)), run.beta, rtol=1e-5,
+                               atol=1e-9)
     k = abi.PARAMS.offset("friction_viscous")
-    np.testing.assert_array_equal(run.rt[k:], rt0[k:])
+    np.testing.assert_array_equal(run.rt[k:], rt0[k:].astype(np.float32))
 
 
 def _inertia(v):
@@ -100,11 +104,15 @@ def paper():
     return p, GimbalModel(p)
 
 
-def test_aborts_when_the_handle_moves(paper):
+ROUTINES = {"reference": lambda p, m: IdentReference(m), "c_float": lambda p, m: sil.IdentC(p)}
+
+
+@pytest.mark.parametrize("routine", ROUTINES)
+def test_aborts_when_the_handle_moves(paper, routine):
     """The paper's shot (the operator walking) instead of a table: MOVED soon after the settle,
     zero torque from then on, nothing written."""
     p, m = paper
-    run = sil.run_identification(m, IdentReference(m), runtime_vector(p), scenario="paper",
+    run = sil.run_identification(m, ROUTINES[routine](p, m), runtime_vector(p), scenario="paper",
                                  seed=SEED, duration=3.0)
     moved = np.flatnonzero(run.status & F["GIMBAL_IDENT_MOVED"])
     assert moved.size and run.t[moved[0]] <= SETTLE_S + 0.1 + MOVE_TICKS * p.controller.Ts
@@ -112,13 +120,14 @@ def test_aborts_when_the_handle_moves(paper):
     assert not run.finish & F["GIMBAL_IDENT_WRITTEN"]
 
 
-def test_aborts_without_sensors(paper):
+@pytest.mark.parametrize("routine", ROUTINES)
+def test_aborts_without_sensors(paper, routine):
     p, m = paper
     t_cut = 2.0
 
-    def cut(t, z):
-        return z, t < t_cut
-    run = sil.run_identification(m, IdentReference(m), runtime_vector(p), seed=SEED,
+    def cut(t, z, valid):
+        return z, valid if t < t_cut else 0
+    run = sil.run_identification(m, ROUTINES[routine](p, m), runtime_vector(p), seed=SEED,
                                  inject=cut, duration=2.5)
     bad = np.flatnonzero(run.status & F["GIMBAL_IDENT_SENSOR"])
     assert bad.size and abs(run.t[bad[0]] - (t_cut + (BAD_TICKS - 1) * p.controller.Ts)) < 2e-3
@@ -126,19 +135,20 @@ def test_aborts_without_sensors(paper):
     assert not run.finish & F["GIMBAL_IDENT_WRITTEN"]
 
 
-def test_aborts_on_a_blocked_joint(paper):
+@pytest.mark.parametrize("routine", ROUTINES)
+def test_aborts_on_a_blocked_joint(paper, routine):
     """An encoder that stops (the joint blocked, as the routine sees it): TRACKING once the
     excitation has left it 0.2 rad behind; tau = 0 after."""
     p, m = paper
     k_q = abi.SENSORS.slice("q")
     held = {}
 
-    def block(t, z):
+    def block(t, z, valid):
         if t >= SETTLE_S:
             held.setdefault("q", z[k_q].copy())
             z[k_q] = held["q"]
-        return z, True
-    run = sil.run_identification(m, IdentReference(m), runtime_vector(p), seed=SEED,
+        return z, valid
+    run = sil.run_identification(m, ROUTINES[routine](p, m), runtime_vector(p), seed=SEED,
                                  inject=block, duration=8.0)
     bad = np.flatnonzero(run.status & F["GIMBAL_IDENT_TRACKING"])
     assert bad.size
@@ -146,11 +156,96 @@ def test_aborts_on_a_blocked_joint(paper):
     assert not run.finish & F["GIMBAL_IDENT_WRITTEN"]
 
 
-def test_refuses_too_little_data(paper):
+@pytest.mark.parametrize("routine", ROUTINES)
+def test_refuses_too_little_data(paper, routine):
     """Finished right after the settle: no rows, UNCERTAIN, nothing written."""
     p, m = paper
-    run = sil.run_identification(m, IdentReference(m), runtime_vector(p), seed=SEED,
+    run = sil.run_identification(m, ROUTINES[routine](p, m), runtime_vector(p), seed=SEED,
                                  duration=1.5)
     assert run.finish & F["GIMBAL_IDENT_UNCERTAIN"]
     assert not run.finish & F["GIMBAL_IDENT_WRITTEN"]
-    np.testing.assert_array_equal(run.rt, runtime_vector(p))
+    rt = runtime_vector(p)
+    np.testing.assert_array_equal(run.rt, rt.astype(np.float32) if routine == "c_float" else rt)
+
+
+class Recorder:
+    """A routine that passes the samples on and keeps them."""
+
+    def __init__(self, inner):
+        self.inner, self.samples = inner, []
+
+    def start(self, z, valid, rt):
+        return self.inner.start(z, valid, rt)
+
+    def step(self, z, valid, rt):
+        self.samples.append((z.copy(), valid))
+        return self.inner.step(z, valid, rt)
+
+    def finish(self, rt):
+        return self.inner.finish(rt)
+
+
+@pytest.mark.parametrize("real,tol", [("double", 1e-9), ("float", 2e-3)])
+def test_generated_c_equals_the_reference(paper, real, tol):
+    """The reference's samples of a run into the record (with one missing encoder sample and a
+    NaN) replayed into the generated C: the torques per tick, the state and the fit agree
+    (``tol`` relative to each quantity's scale: float's rounding, amplified by the torque
+    law's stiffness)."""
+    p, m = paper
+    pt = off_camera(p)
+    rt = runtime_vector(p)
+    T = SETTLE_S + BLEND_S + 1.0
+
+    def glitch(t, z, valid):
+        if abs(t - 3.5) < 1e-9:
+            valid &= ~abi.flag("GIMBAL_VALID_Q")
+        if abs(t - 3.6) < 1e-9:
+            z[0] = np.nan
+        return z, valid
+    rec = Recorder(IdentReference(m))
+    run = sil.run_identification(GimbalModel(pt), rec, rt, seed=SEED, inject=glitch, duration=T)
+    ref = rec.inner
+    c = sil.IdentC(p, real)
+    c.start(*rec.samples[0], rt)
+    taus = np.array([c.step(z, v, rt)[0] for z, v in rec.samples])
+    np.testing.assert_allclose(taus, run.tau, atol=tol * np.abs(run.tau).max())
+    x_c = sil.reals(c.ffi, c.st, "gimbal_ident_state").astype(float)
+    parts_c, parts_r = abi.IDENT_STATE.split(x_c), abi.IDENT_STATE.split(ref.state)
+    for name in ("k", "diag", "rows", "move_run", "bad_run"):
+        assert parts_c[name] == parts_r[name], name
+    for name in ("R", "z", "qf", "tf", "acc_sum"):
+        scale = np.abs(parts_r[name]).max()
+        np.testing.assert_allclose(parts_c[name], parts_r[name], atol=tol * scale, err_msg=name)
+    rt_c, beta_c, std_c, fin_c = c.finish(rt)
+    _, beta_r, std_r, fin_r = ref.finish(rt)
+    assert fin_c == fin_r
+    np.testing.assert_allclose(beta_c, beta_r, rtol=10 * tol, atol=10 * tol * np.abs(beta_r).max())
+
+
+def test_corrupted_state_and_bad_params(paper):
+    p, m = paper
+    rt = runtime_vector(p)
+    c = sil.IdentC(p, "double")
+    z = np.zeros(abi.SENSORS.n_reals())
+    z[abi.SENSORS.slice("acc0")] = [-9.81, 0, 0]
+    valid = abi.valid_mask(abi.ALL_SENSORS)
+    assert c.start(z, 0, rt) == F["GIMBAL_IDENT_SENSOR"]
+    assert c.start(z, valid, rt) == 0
+    tau, st = c.step(z, valid, rt)
+    assert st & F["GIMBAL_IDENT_CORRUPT"] == 0
+    c.st.k = float("nan")
+    tau, st = c.step(z, valid, rt)
+    assert st == F["GIMBAL_IDENT_CORRUPT"] and np.all(tau == 0)
+    c.st.k = 10.0
+    c.st.qf[0] = float("nan")
+    tau, st = c.step(z, valid, rt)
+    assert st & F["GIMBAL_IDENT_CORRUPT"] and np.all(tau == 0)
+    tau, st = c.step(z, valid, rt)             # sticky: aborted
+    assert st & F["GIMBAL_IDENT_CORRUPT"] and np.all(tau == 0)
+    bad = rt.copy()
+    bad[abi.PARAMS.offset("camera_mass")] = -1.0
+    tau, st = c.step(z, valid, bad)
+    assert st == F["GIMBAL_IDENT_BAD_PARAMS"] and np.all(tau == 0)
+    assert c.start(z, valid, bad) == F["GIMBAL_IDENT_BAD_PARAMS"]
+    _, _, _, fin = c.finish(rt)
+    assert not fin & F["GIMBAL_IDENT_WRITTEN"]

@@ -8,12 +8,16 @@
 #include "gimbal_hal.h"
 
 /* This firmware was written against this API of the generated code. */
-#define GIMBAL_APP_EXPECTS_ABI 11
+#define GIMBAL_APP_EXPECTS_ABI 12
 #if GIMBALGEN_ABI_VERSION != GIMBAL_APP_EXPECTS_ABI
 #error "generated/ comes from another gimbalgen ABI version: regenerate or update firmware_c"
 #endif
 
-/* The tick's own flags, above the generated GIMBAL_* bits. */
+/* The tick's own flags, above the generated GIMBAL_* bits (6 and 7 are free in the status word). */
+#define GIMBAL_APP_IDENTIFYING  (1u << 6)  /* the camera identification ran this tick instead of
+                                            * gimbal_step: app->ident_status says how it goes */
+#define GIMBAL_APP_IDENT_END    (1u << 7)  /* it ended this tick: app->ident_result holds the
+                                            * fit; the estimator starts again on the next tick */
 #define GIMBAL_APP_READY_TIMEOUT (1u << 28) /* NOT_READY for warmup_time and GIMBAL_APP_READY_GRACE
                                             * ticks more: the sensors do not deliver a tilt */
 #define GIMBAL_APP_SENSOR_FAULT (1u << 29) /* a HAL read failed: that sensor marked invalid */
@@ -33,9 +37,20 @@ typedef struct {
   gimbal_sensors sensors;    /* last samples (for telemetry) */
   gimbal_setpoint setpoint;
   gimbal_ctrl_output out;    /* last controller output */
+  uint32_t ident_request;    /* set by gimbal_app_request_ident, taken by the next tick */
+  uint32_t identifying;      /* 1 while the identification runs */
+  uint32_t ident_status;     /* its GIMBAL_IDENT_* flags (of the last run, after it ended) */
+  gimbal_ident_state ident;  /* its state */
+  gimbal_ident_result ident_result;   /* the last run's fit */
 } gimbal_app;
 
 void gimbal_app_init(gimbal_app *app);
+/* The operator's command (a button, a serial command): identify the camera on the gimbal
+ * (docs/identification.md). Put the handle down or hold it still first. From the next tick on,
+ * the identification drives the joints instead of gimbal_step; when it ends (GIMBAL_APP_IDENT_END:
+ * done, aborted or refused), the camera it found is in app->params if ident_result.status has
+ * GIMBAL_IDENT_WRITTEN, and the estimator starts again. */
+void gimbal_app_request_ident(gimbal_app *app);
 /* One tick: read the sensors (a failed read clears that sensor's valid bit), run gimbal_step
  * (estimator, then controller), write torques. Returns the status word. */
 uint32_t gimbal_app_tick(gimbal_app *app, const gimbal_hal *hal);

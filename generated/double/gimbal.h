@@ -8,7 +8,7 @@
 #include <stdint.h>
 
 /* Bumped whenever this API or a struct layout changes; firmware checks it. */
-#define GIMBALGEN_ABI_VERSION 11
+#define GIMBALGEN_ABI_VERSION 12
 #define GIMBALGEN_REAL_IS_DOUBLE 1
 /* The tick the model, estimator and controller were generated for: call gimbal_step at this rate. */
 #define GIMBAL_TICK_HZ 1000u
@@ -250,6 +250,80 @@ int gimbal_mekf_step(gimbal_state *s, const gimbal_params *p, const gimbal_senso
 /* The whole 1 kHz tick: estimator, then the controller on its outputs. Returns out->status. */
 int gimbal_step(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *in,
                 const gimbal_setpoint *sp, gimbal_ctrl_output *out);
+
+/* ---- Camera identification (docs/identification.md): in place of gimbal_step ------------- */
+
+/* The camera identification's state (caller-owned; docs/identification.md). Sized for all ten
+ * parameters; a gimbal with fewer base parameters (GIMBAL_IDENT_N_BASE) leaves the rest of R, z and
+ * row_buf 0. */
+typedef struct {
+  gimbal_real k;           /* ticks since gimbal_ident_start (stops at DONE or an abort) [ticks] */
+  gimbal_real q_start[3];  /* joint angles at the start (wrapped): where the routine begins and ends [rad] */
+  gimbal_real qf[6];       /* encoder filter: angles, then rates [rad, rad/s] */
+  gimbal_real tf[6];       /* torque filter: torques, then their rates [N m, N m/s] */
+  gimbal_real tau_prev[3]; /* last tick's torque [N m] */
+  gimbal_real acc_sum[3];  /* settle: sum of IMU0's specific force, frame 0 [m/s^2] */
+  gimbal_real w_sum[3];    /* settle: sum of IMU0's rate, frame 0 [rad/s] */
+  gimbal_real acc_lp[3];   /* IMU0's specific force, low-passed (the handle's tilt) [m/s^2] */
+  gimbal_real smp[12];     /* this tick's filtered sample at mid-tick: q, dq, ddq, tau */
+  gimbal_real R[55];       /* square-root information matrix, upper triangle row by row */
+  gimbal_real z[10];       /* its right-hand side [N m] */
+  gimbal_real rss;         /* sum of the squared residuals rotated out [N^2 m^2] */
+  gimbal_real rows;        /* rows rotated in */
+  gimbal_real row_buf[33]; /* the last sample's three rows [Y_b | tau - tau_rest] */
+  gimbal_real move_run;    /* consecutive ticks with the handle moving [ticks] */
+  gimbal_real bad_run;     /* consecutive ticks without a usable encoder or IMU0 sample [ticks] */
+  gimbal_real diag;        /* the GIMBAL_IDENT_* flags so far, as an exact integer */
+} gimbal_ident_state;
+
+/* The base parameters this gimbal's torques determine, gimbal_ident_result.beta[0 ..
+ * GIMBAL_IDENT_N_BASE - 1] (m kg, mc* kg m, I* kg m^2 about frame 3's origin, frame-3 axes): */
+/*   beta1 = mcx */
+/*   beta2 = mcy */
+/*   beta3 = mcz */
+/*   beta4 = Ixx */
+/*   beta5 = Ixy */
+/*   beta6 = Iyy */
+/*   beta7 = Ixz */
+/*   beta8 = Iyz */
+/*   beta9 = Izz */
+#define GIMBAL_IDENT_N_BASE 9u
+
+/* What gimbal_ident_finish found. */
+typedef struct {
+  gimbal_real beta[10];   /* the base parameters (GIMBAL_IDENT_N_BASE of them, the rest 0; gimbal.h lists them) [kg, kg m, kg m^2] */
+  gimbal_real std[10];    /* their standard deviations [kg, kg m, kg m^2] */
+  gimbal_real camera[10]; /* the camera with these base parameters: mass, com[3], inertia about its COG (xx yy zz xy xz yz); written into gimbal_params when WRITTEN [kg, m, kg m^2] */
+  uint32_t status;        /* GIMBAL_IDENT_* flags */
+} gimbal_ident_result;
+
+/* Camera identification (gimbal_ident_step's return and gimbal_ctrl_output.status; gimbal_ident_result.status). */
+#define GIMBAL_IDENT_DONE         (1u << 0) /* the excitation is over: call gimbal_ident_finish */
+#define GIMBAL_IDENT_MOVED        (1u << 1) /* the handle moved (IMU0's rate or tilt off its settle mean): aborted, tau = 0 */
+#define GIMBAL_IDENT_SENSOR       (1u << 2) /* no usable encoder or IMU0 sample for a while: aborted, tau = 0 */
+#define GIMBAL_IDENT_TRACKING     (1u << 3) /* a joint far off its excitation (blocked, or a motor too weak): aborted, tau = 0 */
+#define GIMBAL_IDENT_SATURATED    (1u << 4) /* the torque reached tau_max during the record (the fit still runs on the torques commanded) */
+#define GIMBAL_IDENT_UNCERTAIN    (1u << 5) /* gimbal_ident_finish: a parameter's standard deviation beyond its bound, or too few samples: nothing written */
+#define GIMBAL_IDENT_NOT_PHYSICAL (1u << 6) /* gimbal_ident_finish: the camera found has a mass <= 0 or an inertia that is not positive definite: nothing written */
+#define GIMBAL_IDENT_WRITTEN      (1u << 7) /* gimbal_ident_finish: the camera written into gimbal_params */
+#define GIMBAL_IDENT_BAD_PARAMS   (1u << 8) /* gimbal_params_check() found a parameter out of range: nothing done, tau = 0 */
+#define GIMBAL_IDENT_CORRUPT      (1u << 9) /* the state's tick count or flags are no integers, or the torque came out non-finite: aborted, tau = 0 */
+
+/* Start the camera identification (docs/identification.md) with the handle still: the joints held
+ * where they are. Returns GIMBAL_IDENT_BAD_PARAMS (the state not touched) or GIMBAL_IDENT_SENSOR
+ * (no usable encoder sample: call again), else 0. */
+uint32_t gimbal_ident_start(gimbal_ident_state *s, const gimbal_params *p,
+                            const gimbal_sensors *first);
+/* One 1 kHz tick of the identification, in place of gimbal_step: the excitation's torque in
+ * out->tau (tau_ff = tau, tau_fb = 0). Returns the GIMBAL_IDENT_* flags so far: DONE, then call
+ * gimbal_ident_finish; MOVED, SENSOR or TRACKING: aborted, tau = 0. */
+uint32_t gimbal_ident_step(gimbal_ident_state *s, const gimbal_params *p, const gimbal_sensors *in,
+                           gimbal_ctrl_output *out);
+/* The fit: base parameters, standard deviations, the camera. Written into p's camera fields
+ * (WRITTEN) only after DONE with every standard deviation within its bound and a physical camera;
+ * else p is not touched. Returns res->status. */
+uint32_t gimbal_ident_finish(const gimbal_ident_state *s, gimbal_params *p,
+                             gimbal_ident_result *res);
 
 /* Model kernels (matrices row-major). */
 /* Generalised mass matrix D(q), eq. (14a), row-major 3x3 [kg m^2]. */

@@ -40,7 +40,7 @@ def cdef_text(spec: GenSpec, real: str) -> str:
     parts += [f"#define {f.name} ..." for g in abi.FLAG_GROUPS if est or not g.estimator
               for f in g.flags]
     if est:
-        parts.append("#define GIMBAL_VALID_ALL ...")
+        parts += ["#define GIMBAL_VALID_ALL ...", "#define GIMBAL_IDENT_N_BASE ..."]
     parts += [f.prototype for f in abi.FUNCTIONS if est or not f.estimator]
     parts += [f"void {k.name}({k.c_signature()});" for k in spec.kernels if k.public]
     return "\n".join(parts) + "\n"

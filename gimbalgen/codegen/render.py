@@ -244,7 +244,13 @@ def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
                kernels=[_kernel_ctx(k, prec) for k in spec.kernels],
                zero=literal(0.0, prec), unit_lo=literal(unit_lo, prec),
                rotation_tol=literal(abi.ROTATION_TOL, prec),
-               unit_hi=literal(unit_hi, prec))
+               unit_hi=literal(unit_hi, prec), ident_base=spec.ident_base,
+               ident=dict(k_max=literal(1e6, prec), n_pi=abi.N_PI,
+                          cam_refs=abi.PARAMS.c_refs("p")[abi.PARAMS.offset("camera_mass"):
+                                                           abi.PARAMS.offset("camera_mass")
+                                                           + abi.N_PI],
+                          diag_end=literal(float(2 ** len(abi.IDENT_FLAGS)), prec),
+                          corrupt=literal(float(abi.flag("GIMBAL_IDENT_CORRUPT")), prec)))
     env = _env()
     return {out: env.get_template(tpl).render(banner=_banner(tpl, spec, prec), **ctx)
             for tpl, out in FILES}

@@ -15,6 +15,8 @@ import numpy as np
 
 from .. import abi
 from ..controller import controller_function, runtime_vector
+from ..ident import describe
+from ..ident_tick import ident_functions
 from ..mekf import (N_EST, N_FLAGS, N_SENSORS, N_STATE, SCHEDULE, estimator_vector,
                     mekf_functions)
 from ..model import GimbalModel
@@ -86,6 +88,7 @@ class GenSpec:
     abi_version: int = abi.ABI_VERSION
     has_estimator: bool = False
     schedule: dict = field(default_factory=dict)    # window phase -> kernel name
+    ident_base: list = field(default_factory=list)  # the routine's base parameters, as text
 
 
 def _row_major(M):
@@ -142,15 +145,62 @@ def build_spec(params: Params) -> GenSpec:
                           "feedforward's work skipped), saturated.", transform=lambda r: r,
                           public=False))
     has_est = params.estimator is not None and params.sensors is not None
+    ident_base = []
     if has_est:
         K += _mekf_kernels(model)
+        kernels, base = _ident_kernels(model)
+        K += kernels
+        ident_base = describe(base)
     src = Path(params.source)
     sha = hashlib.sha256(src.read_bytes()).hexdigest() if src.exists() else "in-memory"
     rv = np.concatenate([runtime_vector(params),
                          estimator_vector(params) if has_est else np.zeros(N_EST)])
     defaults = {n: [float(x) for x in v] for n, v in abi.PARAMS.split(rv).items()}
     return GenSpec(params, sha, src.name, K, defaults, abi.ABI_VERSION, has_est,
-                   {ph: f"gimbal_{name}_kernel" for ph, name in SCHEDULE.items()})
+                   {ph: f"gimbal_{name}_kernel" for ph, name in SCHEDULE.items()}, ident_base)
+
+
+def _ident_kernels(model: GimbalModel) -> tuple[list[Kernel], object]:
+    """The camera identification's kernels (gimbalgen.ident_tick): its state in place in a
+    gimbal_ident_state, the result in a gimbal_ident_result."""
+    f, L, base = ident_functions(model)
+    nb = base.rank
+    flat = lambda r: ca.densify(ca.vec(r))   # noqa: E731
+    st_in = Arg("state", L.size, refs=abi.IDENT_STATE.c_refs("s"))
+    st = Arg("state_next", L.size, refs=abi.IDENT_STATE.c_refs("s"))
+    sens = Arg("sens", N_SENSORS)
+    rt = Arg("rt", abi.PARAMS.n_reals("controller"),
+             params_offset=abi.PARAMS.group_offset("controller"))
+    ok = Arg("ok", 1, refs=["ok"])
+    res = abi.IDENT_RESULT.c_refs("res")
+    cam = Arg("camera", abi.N_PI, refs=res[abi.IDENT_RESULT.slice("camera")])
+    beta = Arg("beta", nb, refs=res[abi.IDENT_RESULT.slice("beta")][:nb])
+    std = Arg("std", nb, refs=res[abi.IDENT_RESULT.slice("std")][:nb])
+    one = lambda n: Arg(n, 1, refs=[f"{n}[0]"])   # noqa: E731
+    sx = f"gimbal_ident_state *s, const gimbal_real sens[{N_SENSORS}]"
+    K = [_kernel_from("gimbal_ident_start_kernel", f["ident_start"], [sens, rt], [st],
+                      "Identification: a fresh state at this sample (docs/identification.md).",
+                      flat, False, f"{sx}, const gimbal_params *p"),
+         _kernel_from("gimbal_ident_track_kernel", f["ident_track"], [st_in, sens, ok, rt],
+                      [st, Arg("tau", 3), one("status"), one("rec")],
+                      "Identification tick: excitation, computed torque, filters, the handle's "
+                      "monitor, the flags (docs/identification.md).", flat, False,
+                      f"{sx}, gimbal_real ok, const gimbal_params *p, gimbal_real tau[3], "
+                      "gimbal_real status[1], gimbal_real rec[1]", in_place=True),
+         _kernel_from("gimbal_ident_rows_kernel", f["ident_rows"], [st_in, rt], [st],
+                      "Identification: the filtered sample's regressor rows (even ticks of the "
+                      "record).", flat, False, "gimbal_ident_state *s, const gimbal_params *p",
+                      in_place=True),
+         _kernel_from("gimbal_ident_qr_kernel", f["ident_qr"], [st_in], [st],
+                      "Identification: the rows rotated into the square-root information "
+                      "(odd ticks of the record).", flat, False, "gimbal_ident_state *s",
+                      in_place=True),
+         _kernel_from("gimbal_ident_finish_kernel", f["ident_finish"], [st_in, rt],
+                      [cam, beta, std, one("status")],
+                      "Identification: the fit, its standard deviations, the camera.", flat,
+                      False, "const gimbal_ident_state *s, const gimbal_params *p, "
+                      "gimbal_ident_result *res, gimbal_real status[1]")]
+    return K, base
 
 
 def _mekf_kernels(model: GimbalModel) -> list[Kernel]:
