@@ -431,6 +431,7 @@ IDENT_STATE = Struct("gimbal_ident_state", "The camera identification's state (c
                      "base parameters (GIMBAL_IDENT_N_BASE) leaves the rest of R, z and row_buf 0.", (
     R("k", 1, "ticks", "ticks since gimbal_ident_start (stops at DONE or an abort)"),
     R("q_start", 3, "rad", "joint angles at the start (wrapped): where the routine begins and ends"),
+    R("centre", 3, "rad", "the sweep's centre, reached from q_start the shortest way round"),
     R("qf", 6, "rad, rad/s", "encoder filter: angles, then rates"),
     R("tf", 6, "N m, N m/s", "torque filter: torques, then their rates"),
     R("tau_prev", 3, "N m", "last tick's torque"),

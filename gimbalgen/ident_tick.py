@@ -40,7 +40,7 @@ from .mekf import estimator_vector, mekf_functions
 from .model import N_CAMERA, GimbalModel, camera_from_parameters
 
 __all__ = ["SETTLE_S", "BLEND_S", "FILTER_HZ", "PD_HZ", "MOVE_RATE", "MOVE_TILT", "MOVE_TICKS",
-           "BAD_TICKS", "HARMONICS", "routine_base", "IdentLayout", "ident_functions",
+           "BAD_TICKS", "HARMONICS", "routine_base", "excitation_function", "sanitize", "IdentLayout", "ident_functions",
            "IdentReference", "total_time"]
 
 SETTLE_S = 1.0          # s, joints held, IMU0 averaged (gyro bias, gravity's direction)
@@ -118,14 +118,16 @@ def _expm(M: np.ndarray) -> np.ndarray:
     return E
 
 
-def _smooth(x):
-    """Quintic smoothstep on [0, 1] (zero first and second derivatives at both ends)."""
+def _smooth(x, scale: float):
+    """Quintic smoothstep on [0, 1] (zero first and second derivatives at both ends) of x, and
+    its first two derivatives with respect to time, x = (t - t0) / scale."""
     x = ca.fmin(ca.fmax(x, 0), 1)
-    return x ** 3 * (10 - 15 * x + 6 * x * x)
+    return (x ** 3 * (10 - 15 * x + 6 * x * x), 30 * x * x * (1 - x) ** 2 / scale,
+            60 * x * (1 - x) * (1 - 2 * x) / scale ** 2)
 
 
 def _multisine():
-    """Unit-peak multisine per joint, as (weights, phases) over HARMONICS, and its peak."""
+    """Unit-peak multisine per joint: phases over HARMONICS and the peak to divide by."""
     rng = np.random.default_rng(7)
     phases = rng.uniform(0, 2 * np.pi, (3, len(HARMONICS[0])))
     u = np.linspace(0, 1, 20001)
@@ -135,33 +137,71 @@ def _multisine():
     return phases, peak
 
 
-def _reference(model: GimbalModel, t, q_start):
-    """q_ref(t) and its first two derivatives (CasADi's), for a start at q_start."""
+def wrap(a):
+    """a in [-pi, pi), without trigonometry."""
+    return a - 2 * np.pi * ca.floor(a / (2 * np.pi) + 0.5)
+
+
+def _reference(model: GimbalModel, t, q_start, centre):
+    """q_ref(t) and its first two derivatives for a start at q_start, the sweep about
+    ``centre`` (reached from q_start the shortest way round). The harmonics' sines come from
+    the fundamental's by the angle-addition recurrence (two trigonometric calls a tick, not one
+    per harmonic), their derivatives in closed form."""
     p = model.params.identification
     T = p.record_time
     phases, peak = _multisine()
     t1 = SETTLE_S + BLEND_S                 # the record starts
     t2 = t1 + T                             # ... and ends
-    # the excitation about the centre, the centre reached along the shortest way round
-    centre = q_start + ca.atan2(ca.sin(ca.DM(p.center) - q_start),
-                                ca.cos(ca.DM(p.center) - q_start))
-    u = (t - t1) / T
-    exc = ca.vertcat(*[sum(ca.sin(2 * np.pi * h * u + ph)
-                           for h, ph in zip(HARMONICS[j], phases[j])) / peak[j]
-                       * p.amplitude[j] for j in range(3)])
-    w = _smooth((t - SETTLE_S) / BLEND_S) - _smooth((t - t2) / BLEND_S)
-    q_ref = q_start + w * (centre + exc - q_start)
-    dq_ref = ca.jacobian(q_ref, t)
-    ddq_ref = ca.jacobian(dq_ref, t)
+    w1 = 2 * np.pi / T                      # rad/s, the fundamental
+    th = w1 * (t - t1)
+    c1, s1 = ca.cos(th), ca.sin(th)
+    C, Sn = {1: c1}, {1: s1}
+    for n in range(2, max(max(h) for h in HARMONICS) + 1):
+        C[n] = C[n - 1] * c1 - Sn[n - 1] * s1
+        Sn[n] = Sn[n - 1] * c1 + C[n - 1] * s1
+    exc, dexc, ddexc = [], [], []
+    for j in range(3):
+        a = p.amplitude[j] / peak[j]
+        sin_ = [Sn[h] * np.cos(ph) + C[h] * np.sin(ph) for h, ph in zip(HARMONICS[j], phases[j])]
+        cos_ = [C[h] * np.cos(ph) - Sn[h] * np.sin(ph) for h, ph in zip(HARMONICS[j], phases[j])]
+        exc.append(a * sum(sin_))
+        dexc.append(a * sum(h * w1 * c for h, c in zip(HARMONICS[j], cos_)))
+        ddexc.append(-a * sum((h * w1) ** 2 * sv for h, sv in zip(HARMONICS[j], sin_)))
+    exc, dexc, ddexc = ca.vertcat(*exc), ca.vertcat(*dexc), ca.vertcat(*ddexc)
+    a0, da0, dda0 = _smooth((t - SETTLE_S) / BLEND_S, BLEND_S)
+    b0, db0, ddb0 = _smooth((t - t2) / BLEND_S, BLEND_S)
+    w, dw, ddw = a0 - b0, da0 - db0, dda0 - ddb0
+    delta = centre + exc - q_start
+    q_ref = q_start + w * delta
+    dq_ref = dw * delta + w * dexc
+    ddq_ref = ddw * delta + 2 * dw * dexc + w * ddexc
     return q_ref, dq_ref, ddq_ref, t1, t2
 
 
+def excitation_function(model: GimbalModel) -> ca.Function:
+    """(t [s], q_start [rad]) -> (q_ref, dq_ref, ddq_ref): the routine's joint reference."""
+    t, q0 = ca.SX.sym("t"), ca.SX.sym("q_start", 3)
+    q, dq, ddq, _, _ = _reference(model, t, q0, _centre(model, q0))
+    return ca.Function("ident_reference", [t, q0], [q, dq, ddq], ["t", "q_start"],
+                       ["q_ref", "dq_ref", "ddq_ref"])
+
+
+def _centre(model: GimbalModel, q_start):
+    """The sweep's centre reached from q_start the shortest way round."""
+    return q_start + wrap(ca.DM(model.params.identification.center) - q_start)
+
+
 def _tilt(f):
-    """r_I^0 with psi = 0 from a specific force in frame 0 (eq. 6, as mekf's initialisation)."""
+    """A base attitude r_I^0 whose up direction in frame 0, R^T e_z, is that of the specific
+    force f (its heading is of no consequence to gravity): the shortest arc from f to e_z,
+    through a half turn about x first where f points down (no trigonometry)."""
     fn = f / ca.norm_2(f)
-    phi = ca.asin(ca.fmin(ca.fmax(fn[1], -1), 1))
-    theta = ca.atan2(-fn[0], fn[2])
-    return kin.r_I0_euler(phi, theta, 0)
+    up = ca.vertcat(1 + fn[2], fn[1], -fn[0], 0)
+    # f' = R_x(pi) f = (fx, -fy, -fz); arc a of f' to e_z; r = a (x) (0, 1, 0, 0)
+    a = ca.vertcat(1 - fn[2], -fn[1], -fn[0])
+    down = ca.vertcat(-a[1], a[0], 0, -a[2])
+    r = ca.if_else(fn[2] >= 0, up, down)
+    return r / ca.norm_2(r)
 
 
 def _camera_pi(rt):
@@ -232,9 +272,10 @@ def ident_functions(model: GimbalModel, base: BaseParameters | None = None):
 def _start(c: _Symbols) -> ca.Function:
     """A fresh state: q_start from the encoders, the filters there at rest."""
     L, sens, rt, sn = c.L, c.sens, c.rt, c.sn
-    q0 = ca.atan2(ca.sin(sn["q"]), ca.cos(sn["q"]))
+    q0 = wrap(sn["q"])
     new = {name: ca.DM.zeros(n) for name, n in L.fields}
     new["q_start"] = q0
+    new["centre"] = _centre(c.model, q0)
     new["qf"] = ca.vertcat(q0, ca.DM.zeros(3))
     return ca.Function("ident_start", [sens, rt], [L.join(new)],
                         ["sens", "rt"], ["state"])
@@ -245,16 +286,13 @@ def _track(c: _Symbols) -> ca.Function:
     model, L, Ts, xs = c.model, c.L, c.Ts, c.xs
     sens, ok, rt, st, sn = c.sens, c.ok, c.rt, c.st, c.sn
     ctl, cam_v, fric, n_settle, flag = c.ctl, c.cam_v, c.fric, c.n_settle, c.flag
-    p, S = c.model.params, ca.SX.sym
-    flag = {f.name: f.mask for f in abi.IDENT_FLAGS}
+    p = c.model.params
     k = st["k"]
     t = k * Ts
-    tt = S("t")
-    q_ref, dq_ref, ddq_ref, t1, t2 = (ca.substitute(v, tt, t) if isinstance(v, ca.SX) else v
-                                      for v in _reference(model, tt, st["q_start"]))
+    q_ref, dq_ref, ddq_ref, t1, t2 = _reference(model, t, st["q_start"], st["centre"])
     # the encoders: the angle nearest the filter's (no wrap jump); the filter's own when missing
     qf, dqf = st["qf"][0:3], st["qf"][3:6]
-    q_in = ca.if_else(ok > 0, qf + ca.atan2(ca.sin(sn["q"] - qf), ca.cos(sn["q"] - qf)), qf)
+    q_in = ca.if_else(ok > 0, qf + wrap(sn["q"] - qf), qf)
     # IMU0: the settle means, then the handle's motion against them
     n_settle = round(SETTLE_S / Ts)
     settling = t < SETTLE_S

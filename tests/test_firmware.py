@@ -20,7 +20,8 @@ GEN = ROOT / "generated" / "float"
 
 def _cdef():
     return cdef_text(build_spec(load_params()), "float") + """
-typedef struct { gimbal_params params; gimbal_state state; ...; } gimbal_app;
+typedef struct { gimbal_params params; gimbal_state state; uint32_t ident_status;
+                 gimbal_ident_result ident_result; ...; } gimbal_app;
 typedef struct {
   gimbal_real q[3], omega0[3], acc0[3], omega3[3], acc3[3], r3d[4], omega3d[3];
   gimbal_real tau[3]; int fail; int fail_setpoint; unsigned writes;
@@ -30,7 +31,10 @@ typedef struct {
 #define GIMBAL_APP_STARTED ...
 #define GIMBAL_APP_READY_TIMEOUT ...
 #define GIMBAL_APP_READY_GRACE ...
+#define GIMBAL_APP_IDENTIFYING ...
+#define GIMBAL_APP_IDENT_END ...
 void gimbal_app_init(gimbal_app *app);
+void gimbal_app_request_ident(gimbal_app *app);
 unsigned hal_host_tick(void *app, hal_host_state *s);
 """
 
@@ -147,6 +151,58 @@ def test_power_up_without_sensors_times_out(host, model, rng):
     st = lib.hal_host_tick(app, s)
     assert not st & (lib.GIMBAL_MEKF_NOT_READY | lib.GIMBAL_APP_READY_TIMEOUT)
     assert any(abs(x) > 1e-3 for x in s.tau)
+
+
+def test_identification_command(host, params):
+    """The operator's command on the host build, in closed loop with the full plant (the camera
+    20 % heavier, its COG 30 % further out, its inertia 30 % larger than the file's) and
+    simulated sensors: the next tick identifies instead of stabilising, its end writes the camera
+    into app->params, and the estimator starts again and stabilises with it."""
+    from gimbalgen import GimbalModel, sil
+    from gimbalgen.ident_tick import total_time
+    from gimbalgen.model import camera_parameters
+    from gimbalgen.scenario import get_scenario
+    from gimbalgen.sensors import SensorSim, split_truth
+    from gimbalgen.sim import initial_state
+    ffi, lib = host
+    c = params.camera
+    pt = params.with_camera(c.mass * 1.2, c.com * 1.3, c.inertia * 1.3)
+    plant = GimbalModel(pt)
+    step, truth_fn = sil._compiled_real(plant, "still", 5)
+    sim = SensorSim(pt, 5)
+    x = initial_state(plant, get_scenario("still", pt.scenario))
+    tr = np.array(truth_fn(x, 0.0, np.zeros(3))[0]).ravel()
+    app, s = ffi.new("gimbal_app*"), ffi.new("hal_host_state*")
+    lib.gimbal_app_init(app)
+    s.r3d[0:4], s.omega3d[0:3] = list(x[6:10]), [0.0, 0.0, 0.0]
+    Ts = params.controller.Ts
+    statuses = []
+    n = int(total_time(params.identification.record_time) / Ts) + 1000
+    for k in range(n):
+        z = abi.SENSORS.split(sim.sample(split_truth(tr)))
+        for name in abi.ALL_SENSORS:
+            getattr(s, name)[0:3] = list(z[name])
+        if k == 100:
+            lib.gimbal_app_request_ident(app)
+        statuses.append(lib.hal_host_tick(app, s))
+        x, tr = (np.array(v).ravel() for v in step(x, k * Ts, np.array(list(s.tau)))[:2])
+    st = np.array(statuses)
+    ident = np.flatnonzero(st & lib.GIMBAL_APP_IDENTIFYING)
+    end = np.flatnonzero(st & lib.GIMBAL_APP_IDENT_END)
+    assert ident[0] == 100 and len(end) == 1 and end[0] == ident[-1]
+    assert ident[-1] - ident[0] + 1 == round(total_time(params.identification.record_time) / Ts) + 1
+    assert app.ident_result.status & abi.flag("GIMBAL_IDENT_WRITTEN"), app.ident_result.status
+    truth = camera_parameters(pt)
+    found = camera_parameters(params.with_camera(
+        app.params.camera_mass, list(app.params.camera_com), np.array([
+            [app.params.camera_inertia[0], app.params.camera_inertia[3], app.params.camera_inertia[4]],
+            [app.params.camera_inertia[3], app.params.camera_inertia[1], app.params.camera_inertia[5]],
+            [app.params.camera_inertia[4], app.params.camera_inertia[5], app.params.camera_inertia[2]]])))
+    np.testing.assert_allclose(found[1:4], truth[1:4], rtol=0.02)
+    # after it: the estimator again (STARTED on the next tick), then torque on the set-point
+    assert st[end[0] + 1] & lib.GIMBAL_APP_STARTED
+    assert not st[-1] & (lib.GIMBAL_MEKF_NOT_READY | lib.GIMBAL_APP_IDENTIFYING)
+    assert any(abs(v) > 1e-3 for v in s.tau)
 
 
 def test_abi_mismatch_is_a_compile_error(tmp_path):

@@ -259,6 +259,7 @@ int gimbal_step(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *i
 typedef struct {
   gimbal_real k;           /* ticks since gimbal_ident_start (stops at DONE or an abort) [ticks] */
   gimbal_real q_start[3];  /* joint angles at the start (wrapped): where the routine begins and ends [rad] */
+  gimbal_real centre[3];   /* the sweep's centre, reached from q_start the shortest way round [rad] */
   gimbal_real qf[6];       /* encoder filter: angles, then rates [rad, rad/s] */
   gimbal_real tf[6];       /* torque filter: torques, then their rates [N m, N m/s] */
   gimbal_real tau_prev[3]; /* last tick's torque [N m] */
@@ -288,6 +289,9 @@ typedef struct {
 /*   beta8 = Iyz */
 /*   beta9 = Izz */
 #define GIMBAL_IDENT_N_BASE 9u
+/* beta[i] starts from pi[GIMBAL_IDENT_BASE_INDEX[i]], pi = m, mcx, mcy, mcz, Ixx, Ixy, Iyy, Ixz,
+ * Iyz, Izz (an initialiser for a const array) */
+#define GIMBAL_IDENT_BASE_INDEX { 1u, 2u, 3u, 4u, 5u, 6u, 7u, 8u, 9u }
 
 /* What gimbal_ident_finish found. */
 typedef struct {

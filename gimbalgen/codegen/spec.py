@@ -89,6 +89,7 @@ class GenSpec:
     has_estimator: bool = False
     schedule: dict = field(default_factory=dict)    # window phase -> kernel name
     ident_base: list = field(default_factory=list)  # the routine's base parameters, as text
+    ident_index: list = field(default_factory=list)  # which entry of pi each one starts from
 
 
 def _row_major(M):
@@ -145,19 +146,20 @@ def build_spec(params: Params) -> GenSpec:
                           "feedforward's work skipped), saturated.", transform=lambda r: r,
                           public=False))
     has_est = params.estimator is not None and params.sensors is not None
-    ident_base = []
+    ident_base, ident_index = [], []
     if has_est:
         K += _mekf_kernels(model)
         kernels, base = _ident_kernels(model)
         K += kernels
-        ident_base = describe(base)
+        ident_base, ident_index = describe(base), list(base.independent)
     src = Path(params.source)
     sha = hashlib.sha256(src.read_bytes()).hexdigest() if src.exists() else "in-memory"
     rv = np.concatenate([runtime_vector(params),
                          estimator_vector(params) if has_est else np.zeros(N_EST)])
     defaults = {n: [float(x) for x in v] for n, v in abi.PARAMS.split(rv).items()}
     return GenSpec(params, sha, src.name, K, defaults, abi.ABI_VERSION, has_est,
-                   {ph: f"gimbal_{name}_kernel" for ph, name in SCHEDULE.items()}, ident_base)
+                   {ph: f"gimbal_{name}_kernel" for ph, name in SCHEDULE.items()}, ident_base,
+                   ident_index)
 
 
 def _ident_kernels(model: GimbalModel) -> tuple[list[Kernel], object]:

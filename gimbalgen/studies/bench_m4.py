@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import abi
+from ..ident_tick import BLEND_S, SETTLE_S, excitation_function
 from ..model import GimbalModel
 from ..params import load_params
 from ..scenario import get_scenario
@@ -26,7 +27,8 @@ from ..sensors import SensorSim, open_loop_truth, sample_many
 from ..sim import loop_pieces, run_closed_loop
 from .variants import paper_variants
 
-__all__ = ["M4Emulator", "bench_ctrl_step", "bench_step", "image_sizes", "linked_bytes"]
+__all__ = ["M4Emulator", "bench_ctrl_step", "bench_step", "bench_ident", "image_sizes",
+           "linked_bytes"]
 
 FLASH, FLASH_SIZE = 0x08000000, 1 << 20
 RAM, RAM_SIZE = 0x20000000, 128 << 10
@@ -159,8 +161,9 @@ def image_sizes(elf: Path, size_tool: str = "arm-none-eabi-size") -> dict:
 
 
 def linked_bytes(map_path: Path) -> dict:
-    """Bytes the linker kept, by origin, from a GNU ld map file: the controller (gimbal.o),
-    newlib's libm, and the rest (start-up, application, board, libc)."""
+    """Bytes the linker kept, by origin, from a GNU ld map file: the controller and estimator
+    (gimbal.o), the camera identification (gimbal.o's *ident* sections), newlib's libm, and the
+    rest (start-up, application, board, libc)."""
     text = map_path.read_text()
     text = text[text.index("Linker script and memory map"):]
     pat = re.compile(r"^ (\.(?:text|rodata|data|bss)[^\s]*)\s*\n?\s+0x([0-9a-f]+)\s+0x([0-9a-f]+)"
@@ -170,7 +173,8 @@ def linked_bytes(map_path: Path) -> dict:
         if int(addr, 16) == 0:
             continue
         kind = "ram" if sec.startswith((".data", ".bss")) else "flash"
-        who = ("controller" if origin.endswith("/gimbal.o") else
+        who = ("identification" if origin.endswith("/gimbal.o") and "ident" in sec else
+               "controller" if origin.endswith("/gimbal.o") else
                "libm" if "libm.a" in origin else "other")
         out[who][kind] += int(size, 16)
         if sec.startswith(".data"):
@@ -227,3 +231,69 @@ def bench_step(elf: Path, n_ticks: int = 100) -> dict:
     res["gimbal_state_init"] = {"instructions": init.instructions,
                                 "stack_bytes_max": init.stack_bytes}
     return res
+
+
+def _stats(results) -> dict:
+    counts = [r.instructions for r in results]
+    return {"instructions": {"mean": float(np.mean(counts)), "max": int(max(counts)),
+                             "min": int(min(counts))},
+            "stack_bytes_max": int(max(r.stack_bytes for r in results)), "n_ticks": len(counts)}
+
+
+def bench_ident(elf: Path, n_ticks: int = 100, seed: int = 3) -> dict:
+    """Instructions and stack of gimbal_ident_step per tick on the emulated Cortex-M4F (float
+    build), the handle still: settle ticks (the routine's first second) and record ticks (rows
+    on even ticks, rotations on odd ones; the state's tick count set to the record's start),
+    and gimbal_ident_finish once."""
+    params = load_params()
+    model = GimbalModel(params)
+    Ts = params.controller.Ts
+    sc = get_scenario("still", params.scenario)
+    sim = SensorSim(params, seed)
+    samples = sample_many(sim, open_loop_truth(model, sc, np.arange(n_ticks) * Ts))
+    emu = M4Emulator(elf)
+    P, S, I, O, R = (SCRATCH, SCRATCH + 0x400, SCRATCH + 0x1000, SCRATCH + 0x1400,
+                     SCRATCH + 0x1800)
+    emu.call("gimbal_params_default", P)
+
+    def sample(z):
+        rec = np.zeros((), abi.SENSORS.dtype("float"))
+        for name, v in abi.SENSORS.split(z).items():
+            rec[name] = v
+        rec["valid"] = abi.valid_mask(abi.ALL_SENSORS)
+        return rec.tobytes()
+
+    ref = excitation_function(model)
+    k_q = abi.SENSORS.slice("q")
+    aborts = sum(abi.flag(n) for n in abi.IDENT_ABORTS)
+    q0 = samples[0][k_q].copy()
+
+    def ticks(k0: int, n: int):
+        # the encoders on the reference (perfect tracking): the routine's normal work
+        out = []
+        for k in range(n):
+            z = samples[k % len(samples)].copy()
+            z[k_q] = np.array(ref((k0 + k) * Ts, q0)[0]).ravel()
+            emu.write(I, sample(z))
+            out.append(emu.call("gimbal_ident_step", S, P, I, O))
+            if out[-1].value & aborts:
+                raise RuntimeError(f"bench_ident: the routine aborted (0x{out[-1].value:x})")
+        return out
+    emu.write(I, sample(samples[0]))
+    start = emu.call("gimbal_ident_start", S, P, I)
+    n_settle = round(SETTLE_S / Ts)
+    settle = ticks(0, n_settle)          # the whole settle: its means are the record's gravity
+    k0 = round((SETTLE_S + BLEND_S) / Ts)
+    emu.write(S + abi.IDENT_STATE.dtype("float").fields["k"][1], np.float32(k0).tobytes())
+    record = ticks(k0, n_ticks)
+    fin = emu.call("gimbal_ident_finish", S, P, R)
+    per = collections.Counter()
+    for r in record:
+        per.update(r.per_function)
+    return {"gimbal_ident_step settle": _stats(settle),
+            "gimbal_ident_step record": dict(_stats(record), per_function_mean={
+                k: v / len(record) for k, v in per.most_common(6)}),
+            "gimbal_ident_start": {"instructions": start.instructions,
+                                   "stack_bytes_max": start.stack_bytes},
+            "gimbal_ident_finish": {"instructions": fin.instructions,
+                                    "stack_bytes_max": fin.stack_bytes}}

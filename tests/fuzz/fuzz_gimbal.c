@@ -41,7 +41,15 @@
  *    with unit quaternions. Elsewhere what happens instead is counted as a note (the summary's
  *    "notes", with the first place): not a failure, as the contract allows it;
  *  - the return value == out->status; the inputs (const) unchanged; a repeated call gives the
- *    same bytes (no hidden state, every output written).
+ *    same bytes (no hidden state, every output written);
+ *  - then ticks/4 identification ticks in episodes (gimbal_ident_start, _step, _finish): bad
+ *    parameters refused (BAD_PARAMS exactly, tau 0, the state untouched), a start without
+ *    encoders refused (SENSOR, the state untouched); every step: the return == out->status, no
+ *    undocumented flag, the torque finite, |tau| <= tau_max, tau_ff == tau, tau_fb == 0, tau 0
+ *    once aborted (MOVED, SENSOR, TRACKING, CORRUPT, sticky); through bad samples, state faults
+ *    and a jump into the record or to its end; the fit: WRITTEN only after DONE, no abort and no
+ *    refusal, and then p's camera == res->camera and gimbal_params_check passes, else p byte for
+ *    byte unchanged; also of crafted states that the fit accepts, and of unphysical ones.
  * Every flag seen is counted; the summary is one JSON line (failures: the number of checks
  * that failed; exit status 1 then). */
 #include <float.h>
@@ -131,7 +139,9 @@ static double rnd_normal(void) {
   X(estimate_finite) X(estimate_unit) X(init_returns_estimator_flags)                           \
   X(init_bad_state_untouched) X(init_state_finite) X(step_is_estimator_then_controller)         \
   X(no_estimate_until_ready) X(no_torque_until_ready)                                           \
-  X(model_kernels_finite)
+  X(model_kernels_finite) X(ident_start_rules) X(ident_bad_params) X(ident_return_is_status)    \
+  X(ident_only_documented_flags) X(ident_torque_finite) X(ident_torque_within_tau_max)          \
+  X(ident_torque_is_ff) X(ident_abort_zero_torque) X(ident_finish_rules)
 
 #define CASE_LIST(X)                                                                             \
   X(ctrl_plausible) X(ctrl_nonfinite) X(ctrl_extreme_finite) X(ctrl_nonunit)                    \
@@ -142,7 +152,8 @@ static double rnd_normal(void) {
   X(tick_mekf_step) X(tick_valid_bits) X(tick_bad_sample) X(tick_full_scale_edge)               \
   X(tick_outage) X(tick_blackout) X(tick_frozen) X(tick_acc_lie) X(tick_state_wild) X(tick_inrange_outlier) X(tick_bad_setpoint)                                   \
   X(tick_bad_params_controller) X(tick_bad_params_estimator) X(tick_state_fault)                \
-  X(tick_compare) X(init_bad_params)
+  X(tick_compare) X(init_bad_params) X(ident_run) X(ident_bad_sample) X(ident_state_fault) \
+  X(ident_near_end) X(ident_finish_crafted) X(ident_finish_unphysical)
 
 /* What the code does that the contract allows but that is worth knowing (counted, with the
  * first place it happened; not failures): only outside "ordinary" episodes, i.e. with valid but
@@ -194,19 +205,14 @@ static void note(int id) {
     if (last_failed) fail(id, msg);     \
   } while (0)
 
-static void count_status(uint32_t status) {
+static void count_kind(uint32_t flags, int kind) {
   size_t i;
   for (i = 0; i < FZ_N_FLAGS; ++i) {
-    if (!FZ_FLAGS[i].params && (status & FZ_FLAGS[i].mask)) ++flag_count[i];
+    if (FZ_FLAGS[i].params == kind && (flags & FZ_FLAGS[i].mask)) ++flag_count[i];
   }
 }
-
-static void count_params_flags(uint32_t flags) {
-  size_t i;
-  for (i = 0; i < FZ_N_FLAGS; ++i) {
-    if (FZ_FLAGS[i].params && (flags & FZ_FLAGS[i].mask)) ++flag_count[i];
-  }
-}
+static void count_status(uint32_t status) { count_kind(status, 0); }
+static void count_params_flags(uint32_t flags) { count_kind(flags, 1); }
 
 /* ---- reals ------------------------------------------------------------------------------ */
 
@@ -1479,6 +1485,197 @@ static unsigned long episode(unsigned long e, unsigned long budget) {
   return n;
 }
 
+
+/* ---- camera identification ----------------------------------------------------------------- */
+
+#define IDENT_ABORTS \
+  (GIMBAL_IDENT_MOVED | GIMBAL_IDENT_SENSOR | GIMBAL_IDENT_TRACKING | GIMBAL_IDENT_CORRUPT)
+#define IDENT_ALL ((GIMBAL_IDENT_CORRUPT << 1) - 1u)
+
+static unsigned long ident_ticks;
+
+/* A state the fit will accept or refuse at will: DONE, many rows, a diagonal square-root
+ * information R = r 1, z = R beta with beta the base parameters of p's camera (scaled by
+ * `scale`: -1 gives a negative inertia), a small residual. */
+static void ident_craft(gimbal_ident_state *s, const gimbal_params *p, double scale) {
+  static const unsigned index[] = GIMBAL_IDENT_BASE_INDEX;
+  const unsigned nb = GIMBAL_IDENT_N_BASE;
+  const double m = (double)p->camera_mass;
+  double c[3], pi[10], J[6];
+  unsigned i;
+  for (i = 0; i < 3; ++i) c[i] = (double)p->camera_com[i];
+  for (i = 0; i < 6; ++i) J[i] = (double)p->camera_inertia[i];
+  /* I_O = J + m (|c|^2 1 - c c^T), Pinocchio's order xx xy yy xz yz zz */
+  {
+    const double cc = c[0] * c[0] + c[1] * c[1] + c[2] * c[2];
+    pi[0] = m;
+    pi[1] = m * c[0], pi[2] = m * c[1], pi[3] = m * c[2];
+    pi[4] = J[0] + m * (cc - c[0] * c[0]);
+    pi[5] = J[3] - m * c[0] * c[1];
+    pi[6] = J[1] + m * (cc - c[1] * c[1]);
+    pi[7] = J[4] - m * c[0] * c[2];
+    pi[8] = J[5] - m * c[1] * c[2];
+    pi[9] = J[2] + m * (cc - c[2] * c[2]);
+  }
+  memset(s->R, 0, sizeof s->R);
+  memset(s->z, 0, sizeof s->z);
+  for (i = 0; i < nb; ++i) {
+    const unsigned d = i * nb - i * (i - 1u) / 2u;   /* R[i][i] in the packed triangle */
+    s->R[d] = (real)1e6;
+    s->z[i] = (real)(1e6 * scale * pi[index[i]]);
+  }
+  s->rss = (real)1e-6;
+  s->rows = (real)30000;
+  s->diag = (real)GIMBAL_IDENT_DONE;
+}
+
+static void ident_finish_check(const gimbal_ident_state *s, const gimbal_params *p) {
+  gimbal_params q = *p;
+  gimbal_ident_result res;
+  uint32_t r;
+  prefill(&res, 0x5A, sizeof res);
+  r = gimbal_ident_finish(s, &q, &res);
+  count_kind(r, 2);
+  CHECK(ident_finish_rules, r == res.status, "gimbal_ident_finish's return != res->status");
+  if (r & GIMBAL_IDENT_WRITTEN) {
+    CHECK(ident_finish_rules, (r & GIMBAL_IDENT_DONE) && !(r & IDENT_ABORTS) &&
+          !(r & (GIMBAL_IDENT_UNCERTAIN | GIMBAL_IDENT_NOT_PHYSICAL)),
+          "WRITTEN without DONE, after an abort, or with a refusal");
+    CHECK(ident_finish_rules, gimbal_params_check(&q) == 0u,
+          "WRITTEN a camera gimbal_params_check refuses");
+    CHECK(ident_finish_rules, q.camera_mass == res.camera[0] && q.camera_com[0] == res.camera[1] &&
+          q.camera_inertia[5] == res.camera[9], "WRITTEN, yet p's camera is not res->camera");
+  } else {
+    CHECK(ident_finish_rules, !memcmp(&q, p, sizeof q), "not WRITTEN, yet gimbal_params changed");
+  }
+}
+
+/* One identification episode: start (sometimes first with broken parameters or without an
+ * encoder sample), ticks on the hand-held world (the handle moves: MOVED is the usual end)
+ * with bad samples, state faults and broken parameters, then the fit, sometimes of a crafted
+ * state. */
+static unsigned long ident_episode(unsigned long e, unsigned long budget) {
+  gimbal_params p;
+  gimbal_ident_state s;
+  gimbal_sensors in;
+  gimbal_ctrl_output out;
+  world w;
+  unsigned long n, t;
+  uint32_t r, seen = 0;
+  int bnd, j;
+  rnd_seed(seed, 3, e);
+  ++case_count[ident_run];
+  n = 50 + rnd_below(450);
+  if (n > budget) n = budget;
+  gimbal_params_default(&p);
+  world_init(&w);
+  world_sample(&w, &in);
+  sprintf(where, "ident episode %lu start", e);
+  unit_failed = 0;
+  prefill(&s, 0xA5, sizeof s);
+  if (rnd_chance(0.3)) p.tau_max[rnd_below(3)] = (real)rnd_range(0.001, 0.05);  /* saturating */
+  if (rnd_chance(0.25)) {
+    gimbal_params bad = p;
+    gimbal_ident_state s0 = s;
+    params_verdict v;
+    (void)break_params(&bad, (int)rnd_below(2), &bnd);
+    v = params_oracle(&bad);
+    r = gimbal_ident_start(&s, &bad, &in);
+    count_kind(r, 2);
+    if (!v.spd_undecided && !v.rotation_undecided && (v.group[0] | v.group[1]) != 0u) {
+      CHECK(ident_bad_params, r == GIMBAL_IDENT_BAD_PARAMS, "start: bad parameters not refused");
+      if (fill) CHECK(ident_bad_params, !memcmp(&s, &s0, sizeof s), "start refused, state changed");
+    }
+    prefill(&s, 0xA5, sizeof s);
+  }
+  if (rnd_chance(0.15)) {
+    gimbal_ident_state s0 = s;
+    in.valid &= ~GIMBAL_VALID_Q;
+    r = gimbal_ident_start(&s, &p, &in);
+    count_kind(r, 2);
+    CHECK(ident_start_rules, r == GIMBAL_IDENT_SENSOR, "start without encoders not refused");
+    if (fill) CHECK(ident_start_rules, !memcmp(&s, &s0, sizeof s), "start refused, state changed");
+    in.valid |= GIMBAL_VALID_Q;
+  }
+  r = gimbal_ident_start(&s, &p, &in);
+  CHECK(ident_start_rules, r == 0u, "start refused a plausible sample");
+  if (r != 0u) return n;
+  if (rnd_chance(0.2)) {
+    /* close to the end: the settle's sums as if averaged, the record's last ticks */
+    ++case_count[ident_near_end];
+    for (j = 0; j < 3; ++j) s.acc_sum[j] = (real)(1000.0 * (double)in.acc0[j]);
+    s.k = (real)(rnd_chance(0.5) ? FZ_IDENT_TICKS - rnd_below(300)
+                                 : FZ_IDENT_TICKS / 8 + rnd_below(FZ_IDENT_TICKS / 2));
+  }
+  for (t = 0; t < n; ++t) {
+    const gimbal_params *pp = &p;
+    gimbal_params bad;
+    gimbal_ident_state s0;
+    int bad_params = 0;
+    sprintf(where, "ident episode %lu tick %lu", e, t);
+    world_sample(&w, &in);
+    if (rnd_chance(0.05)) {
+      ++case_count[ident_bad_sample];
+      if (rnd_chance(0.5)) in.valid = (uint32_t)rnd_u64();
+      else at(&in, FZ_SENSORS[rnd_below(FZ_N_SENSORS)].offset)[rnd_below(3)] = adv_nonfinite();
+    }
+    if (rnd_chance(0.01)) {
+      ++case_count[ident_state_fault];
+      ((real *)(void *)&s)[rnd_below(FZ_N_REALS_IDENT_STATE)] = rnd_chance(0.5) ? adv_nonfinite()
+                                                                          : adv_finite();
+    }
+    if (rnd_chance(0.02)) {
+      params_verdict v;
+      bad = p;
+      (void)break_params(&bad, (int)rnd_below(2), &bnd);
+      v = params_oracle(&bad);
+      if (!v.spd_undecided && !v.rotation_undecided) {
+        pp = &bad;
+        bad_params = (v.group[0] | v.group[1]) != 0u;
+      }
+    }
+    s0 = s;
+    prefill(&out, 0x5A, sizeof out);
+    r = gimbal_ident_step(&s, pp, &in, &out);
+    ++ident_ticks;
+    count_kind(r, 2);
+    CHECK(ident_return_is_status, r == out.status, "return != out->status");
+    CHECK(ident_only_documented_flags, (r & ~IDENT_ALL) == 0u, "an undocumented flag");
+    CHECK(ident_torque_finite, finite_n(out.tau, 3) && finite_n(out.tau_ff, 3) &&
+          finite_n(out.tau_fb, 3), "a non-finite torque");
+    for (j = 0; j < 3; ++j) {
+      CHECK(ident_torque_within_tau_max, fabs((double)out.tau[j]) <= (double)p.tau_max[j] ||
+            bad_params, "|tau| > tau_max");
+      CHECK(ident_torque_is_ff, out.tau_ff[j] == out.tau[j] && out.tau_fb[j] == 0,
+            "tau_ff != tau or tau_fb != 0");
+    }
+    if (bad_params) {
+      CHECK(ident_bad_params, r == GIMBAL_IDENT_BAD_PARAMS && out.tau[0] == 0 &&
+            out.tau[1] == 0 && out.tau[2] == 0, "bad parameters: not BAD_PARAMS with tau = 0");
+      CHECK(ident_bad_params, !memcmp(&s, &s0, sizeof s), "bad parameters: the state changed");
+      continue;
+    }
+    if ((r | seen) & IDENT_ABORTS) {
+      CHECK(ident_abort_zero_torque, out.tau[0] == 0 && out.tau[1] == 0 && out.tau[2] == 0,
+            "aborted, yet a torque");
+      CHECK(ident_abort_zero_torque, (r & IDENT_ABORTS) != 0u, "an abort forgotten");
+    }
+    seen |= r & IDENT_ABORTS;
+  }
+  sprintf(where, "ident episode %lu finish", e);
+  ident_finish_check(&s, &p);
+  ++case_count[ident_finish_crafted];
+  ident_craft(&s, &p, 1.0);
+  ident_finish_check(&s, &p);
+  if (rnd_chance(0.5)) {
+    ++case_count[ident_finish_unphysical];
+    ident_craft(&s, &p, -1.0);
+    ident_finish_check(&s, &p);
+  }
+  if (unit_failed) ++failed_units;
+  return n;
+}
+
 static void print_counts(const char *key, const char *const *names, const unsigned long *c, size_t n,
                          int nonzero_only) {
   size_t i;
@@ -1526,12 +1723,18 @@ int main(int argc, char **argv) {
   }
   for (k = 0; k < calls; ++k) ctrl_call(ctrl_first + k);
   for (e = ep_first; done < ticks; ++e) done += episode(e, ticks - done);
+  {
+    /* the identification: a quarter of the estimator's ticks */
+    unsigned long id_done = 0, ie;
+    for (ie = 0; id_done < ticks / 4; ++ie) id_done += ident_episode(ie, ticks / 4 - id_done);
+  }
   for (i = 0; i < N_CHECKS; ++i) total += check_count[i];
   for (i = 0; i < (int)FZ_N_FLAGS; ++i) flag_names[i] = FZ_FLAGS[i].name;
   printf("{\"harness\": \"fuzz_gimbal\", \"real\": \"%s\", \"seed\": %llu, \"ctrl_calls\": %lu, "
          "\"ticks\": %lu, \"episodes\": %lu, \"failures\": %lu, \"failed_units\": %lu, "
-         "\"checks_total\": %lu, ",
-         R_NAME, (unsigned long long)seed, calls, done, e - ep_first, failures, failed_units, total);
+         "\"checks_total\": %lu, \"ident_ticks\": %lu, ",
+         R_NAME, (unsigned long long)seed, calls, done, e - ep_first, failures, failed_units, total,
+         ident_ticks);
   print_counts("checks", check_name, check_count, N_CHECKS, 0);
   printf(", ");
   print_counts("check_failures", check_name, check_fail, N_CHECKS, 1);

@@ -32,6 +32,7 @@ if str(ROOT) not in sys.path:           # run as a script from the checkout
     sys.path.insert(0, str(ROOT))
 
 from gimbalgen import abi, load_params  # noqa: E402
+from gimbalgen.ident_tick import total_time  # noqa: E402
 from gimbalgen.mekf import WINDOW  # noqa: E402
 from gimbalgen.tick import DEG_FADE_TICKS, DEG_HOLD_TICKS  # noqa: E402
 
@@ -76,7 +77,9 @@ MUTANT_CALLS, MUTANT_TICKS = 20_000, 10_000   # ticks: the power-ups take a shar
 
 def abi_header() -> str:
     """fuzz_abi.h: the tables the harness's oracle reads, from gimbalgen/abi.py."""
-    Ts = load_params().controller.Ts
+    params = load_params()
+    Ts = params.controller.Ts
+    ident_ticks = round(total_time(params.identification.record_time) / Ts)
     checks = {c: f"FZ_CHECK_{(c or 'finite').upper()}" for c in abi.CHECKS}
     out = ["/* Written by tests/fuzz/run.py from gimbalgen/abi.py: do not edit. */",
            "#ifndef FUZZ_ABI_H", "#define FUZZ_ABI_H", "#include <stddef.h>", '#include "gimbal.h"',
@@ -97,6 +100,7 @@ def abi_header() -> str:
            " * within FZ_WINDOW ticks */",
            f"#define FZ_STATE_CHECKED {abi.STATE_CHECKED}",
            f"#define FZ_WINDOW {WINDOW}",
+           f"#define FZ_IDENT_TICKS {ident_ticks} /* the identification's ticks to DONE */",
            "/* the estimator's own diagnoses (abi.DIAG_FLAGS) */",
            "#define FZ_DIAG_MASK (" + " | ".join(f.name for f in abi.DIAG_FLAGS) + ")", "",
            "/* each rule's [lo, hi] in this precision (abi.check_bounds) */",
@@ -115,7 +119,8 @@ def abi_header() -> str:
                    f'FZ_GROUP_{f.group.upper()}, FZ_BOUNDS({", ".join(repr(x) for x in b)})}},')
     out += ["};", "#define FZ_N_PARAMS (sizeof FZ_PARAMS / sizeof FZ_PARAMS[0])", "",
             "typedef struct { const char *name; size_t offset; int length; } fz_field;"]
-    for s in (abi.CTRL_INPUT, abi.SENSORS, abi.SETPOINT, abi.MEKF_OUTPUT, abi.STATE):
+    for s in (abi.CTRL_INPUT, abi.SENSORS, abi.SETPOINT, abi.MEKF_OUTPUT, abi.STATE,
+              abi.IDENT_STATE):
         tag = s.name.removeprefix("gimbal_").upper()
         out.append(f"static const fz_field FZ_FIELDS_{tag}[] = {{")
         out += [f'  {{"{f.name}", offsetof({s.name}, {f.name}), {f.length}}},'
@@ -131,11 +136,13 @@ def abi_header() -> str:
                    f'GIMBAL_MEKF_REJECT_{n.upper()}, '
                    + (f"(long)offsetof(gimbal_params, {rng})" if rng else "-1") + "},")
     out += ["};", f"#define FZ_N_SENSORS {len(abi.ALL_SENSORS)}", "",
+            "/* params: 0 a status flag, 1 gimbal_params_check's, 2 the identification's */",
             "typedef struct { const char *name; uint32_t mask; int params; } fz_flag;",
             "static const fz_flag FZ_FLAGS[] = {"]
     for g in abi.FLAG_GROUPS:
         if g.key != "valid":
-            out += [f'  {{"{f.name}", {f.name}, {int(g.key == "params")}}},' for f in g.flags]
+            kind = {"params": 1, "ident": 2}.get(g.key, 0)
+            out += [f'  {{"{f.name}", {f.name}, {kind}}},' for f in g.flags]
     out += ["};", "#define FZ_N_FLAGS (sizeof FZ_FLAGS / sizeof FZ_FLAGS[0])", "",
             "#endif", ""]
     return "\n".join(out)
