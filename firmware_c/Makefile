@@ -15,7 +15,8 @@ M4SRC   := $(GEN)/gimbal.c app/gimbal_app.c m4/startup.c m4/board_stub.c m4/main
 M4OBJ   := $(patsubst %.c,$(BUILD)/m4/%.o,$(notdir $(M4SRC)))
 ELF     := $(BUILD)/m4/gimbal_fw.elf
 # The tick calls gimbal_step; the stand-alone entry points stay in the image for `make bench`.
-KEEP    := -Wl,--undefined=gimbal_ctrl_step -Wl,--undefined=gimbal_mekf_step
+KEEP    := -Wl,--undefined=gimbal_ctrl_step -Wl,--undefined=gimbal_mekf_step \
+           -Wl,--undefined=gimbal_balance
 
 HOSTCC  ?= cc
 HOSTOBJ := $(BUILD)/host/gimbal.o $(BUILD)/host/gimbal_app.o $(BUILD)/host/hal_host.o

@@ -16,7 +16,7 @@ import numpy as np
 
 __all__ = ["ABI_VERSION", "UNIT_TOL", "Q_RANGE", "SATURATION", "Field", "Struct", "Flag", "STRUCTS", "struct",
            "PARAMS", "CTRL_INPUT", "CTRL_OUTPUT", "SENSORS", "SETPOINT", "MEKF_OUTPUT", "STATE",
-           "STATUS_FLAGS", "VALID_FLAGS", "IDENT_FLAGS", "IDENT_STATE", "IDENT_RESULT", "N_PI", "MEKF_FLAGS", "PARAMS_FLAGS", "CHECKS", "check_bounds", "FLAG_GROUPS", "FlagGroup", "flag", "valid_mask",
+           "STATUS_FLAGS", "VALID_FLAGS", "IDENT_FLAGS", "IDENT_STATE", "IDENT_RESULT", "N_PI", "BALANCE_RESULT", "MAX_ADJUSTMENTS", "MEKF_FLAGS", "PARAMS_FLAGS", "CHECKS", "check_bounds", "FLAG_GROUPS", "FlagGroup", "flag", "valid_mask",
            "SENSOR_RANGE", "IMU0_ONLY", "ALL_SENSORS", "C_TYPES", "Function", "FUNCTIONS",
            "N_ERR", "N_P", "ROTATION_TOL", "STATE_CHECKED", "STATE_BOUND", "DIAG_FLAGS"]
 
@@ -457,10 +457,23 @@ IDENT_RESULT = Struct("gimbal_ident_result", "What gimbal_ident_finish found.", 
       "inertia about its COG (xx yy zz xy xz yz); written into gimbal_params when WRITTEN"),
     R("status", 1, "", "GIMBAL_IDENT_* flags", ctype="uint32"),
 ), estimator=True)
+MAX_ADJUSTMENTS = 6              # [balance]'s slides (params.MAX_ADJUSTMENTS)
+BALANCE_RESULT = Struct("gimbal_balance_result", "What gimbal_balance advises (docs/"
+                        "identification.md).", (
+    R("d", MAX_ADJUSTMENTS, "m", "how far to move each adjustment (GIMBAL_BALANCE_N of them, in "
+      "the order of GIMBAL_BALANCE_LABELS; > 0 the way of GIMBAL_BALANCE_PLUS), the rest 0"),
+    R("worst_before", 3, "N m", "the largest gravity torque per joint over the working range, "
+      "now"),
+    R("worst_after", 3, "N m", "the same after the moves"),
+    R("nominal_before", 3, "N m", "the gravity torque per joint at the nominal pose, now"),
+    R("nominal_after", 3, "N m", "the same after the moves"),
+    R("status", 1, "", "0, or GIMBAL_PARAMS_* flags of the controller's part: nothing computed",
+      ctype="uint32"),
+))
 del R
 
 STRUCTS = (PARAMS, CTRL_INPUT, CTRL_OUTPUT, SENSORS, SETPOINT, MEKF_OUTPUT, STATE, IDENT_STATE,
-           IDENT_RESULT)
+           IDENT_RESULT, BALANCE_RESULT)
 
 
 def struct(name: str) -> Struct:
@@ -635,6 +648,10 @@ FUNCTIONS = (
              "const gimbal_sensors *in, const gimbal_setpoint *sp, gimbal_ctrl_output *out",
              "The whole 1 kHz tick: estimator, then the controller on its outputs. Returns "
              "out->status.", estimator=True),
+    Function("uint32_t", "gimbal_balance", "const gimbal_params *p, gimbal_balance_result *res",
+             "The balance advice for the camera in p (after gimbal_ident_finish wrote it): how far "
+             "to move each slide so that gravity pulls on no joint, and the gravity torques before "
+             "and after. Returns res->status."),
     Function("uint32_t", "gimbal_ident_start", "gimbal_ident_state *s, const gimbal_params *p, "
              "const gimbal_sensors *first",
              "Start the camera identification (docs/identification.md) with the handle still: "

@@ -17,8 +17,10 @@ import time
 from pathlib import Path
 
 from . import __version__, ident
+from .balance import advice_lines, advise
 from .codegen import build_spec, compare_trees, write_tree
 from .codegen.render import PRECISIONS, foreign_files
+from .controller import runtime_vector
 from .model import CAMERA_PARAMETERS, GimbalModel
 from .params import ParamError, load_params
 from .scenario import SCENARIOS, get_scenario
@@ -80,10 +82,17 @@ def _cmd_accuracy(a) -> int:
 
 def _cmd_identify(a) -> int:
     model = GimbalModel(a.loaded)
-    print(f"{a.loaded.source}: the camera's inertial parameters pi = "
-          f"[{', '.join(CAMERA_PARAMETERS)}] (kg, kg m, kg m^2; about frame 3's origin)")
-    for kind in ident.EXCITATIONS:
-        print("\n".join(ident.explain(model, kind, a.states, a.seed)))
+    if a.explain:
+        print(f"{a.loaded.source}: the camera's inertial parameters pi = "
+              f"[{', '.join(CAMERA_PARAMETERS)}] (kg, kg m, kg m^2; about frame 3's origin)")
+        for kind in ident.EXCITATIONS:
+            print("\n".join(ident.explain(model, kind, a.states, a.seed)))
+    if a.balance:
+        cam = a.loaded.camera
+        print(f"{a.loaded.source}: balancing the camera of [camera] (mass {cam.mass:g} kg, COG "
+              f"{', '.join(f'{1e3 * x:.1f}' for x in cam.com)} mm in frame 3) over the working "
+              "range of [identification]:")
+        print("\n".join(advice_lines(model, advise(model, runtime_vector(a.loaded)))))
     return 0
 
 
@@ -243,8 +252,8 @@ def _check_bench(a, ap) -> None:
 
 
 def _check_identify(a, ap) -> None:
-    if not a.explain:
-        ap.error("argument --explain: identify needs it (the only action so far)")
+    if not (a.explain or a.balance):
+        ap.error("argument --explain/--balance: identify needs one of them")
     _load(a)
 
 
@@ -329,11 +338,14 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--real", choices=("float", "double"), default="float")
     c.set_defaults(func=_cmd_accuracy, check_args=_check_accuracy, parser=c)
     i = sub.add_parser("identify", help="which of the camera's inertial parameters the joint "
-                                        "torques determine")
+                                        "torques determine; how to balance it")
     i.add_argument("--params", **par)
     i.add_argument("--explain", action="store_true",
                    help="print the base parameters (the identifiable combinations) of the "
                         "camera, the handle still and moving")
+    i.add_argument("--balance", action="store_true",
+                   help="print how far to move each slide of [balance] to balance the camera of "
+                        "[camera], and the gravity torques before and after")
     i.add_argument("--states", type=_int_in(10, MAX_STATES), default=200, metavar="N",
                    help=f"random states of the excitation, 10 <= N <= {MAX_STATES}")
     i.add_argument("--seed", type=_int_in(0, 2 ** 32 - 1), default=1)

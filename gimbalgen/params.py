@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .abi import MAX_ADJUSTMENTS
+
 __all__ = ["ParamError", "Body", "Friction", "Gains", "Controller", "Sensors", "Estimator",
            "Kinematics", "Encoders", "Shot", "PAPER_AXES", "paper_kinematics", "identity_encoders",
            "paper_shot", "AXIS_NAMES", "MIN_AXIS_ANGLE_DEG", "Params", "Range", "RANGES", "MAX_FILE_BYTES", "PRECISIONS", "range_of",
@@ -208,6 +210,24 @@ IDENT_AMPLITUDE = math.radians(30.0)   # rad, the default half-width
 
 
 @dataclass(frozen=True)
+class Adjustment:
+    """[balance.<name>]: a slide of the gimbal (gimbalgen.balance). ``frame`` 3 moves the
+    camera on its plate, 2 the tilt assembly (link 3 and the camera) against link 2, 1 the roll
+    assembly (links 2, 3, camera) against link 1, along ``direction`` (that frame's axes)."""
+    name: str
+    frame: int
+    direction: np.ndarray
+    plus: str = "+"            # what a positive displacement is called ("forward")
+    minus: str = "-"           # and a negative one ("back")
+
+
+def default_balance() -> tuple[Adjustment, ...]:
+    """Without [balance]: the camera slid along each axis of frame 3."""
+    return tuple(Adjustment(f"camera along {c}3", 3, np.eye(3)[i], f"+{c}3", f"-{c}3")
+                 for i, c in enumerate("xyz"))
+
+
+@dataclass(frozen=True)
 class Params:
     gravity: float           # m/s^2
     p1: Body
@@ -224,6 +244,7 @@ class Params:
     encoders: Encoders = dataclasses.field(default_factory=identity_encoders)
     scenario: Shot = dataclasses.field(default_factory=paper_shot)
     ident: Identification | None = None
+    balance: tuple = dataclasses.field(default_factory=default_balance)
 
     @property
     def identification(self) -> Identification:
@@ -317,6 +338,10 @@ RANGES: dict[str, Range] = {
                                 integer=True),
     "scenario.handle_attitude": Range(-360.0, 360.0, "deg", "Euler angles of eq. (6)"),
     "scenario.joints": Range(-math.pi, math.pi, "rad", "a turn"),
+    "balance.*.frame": Range(1, 3, "", "the frame the slide moves in: 3 the camera, 2 the tilt "
+                             "assembly, 1 the roll assembly", integer=True),
+    "balance.*.direction": Range(-1.000001, 1.000001, "", "a unit vector's entries (normalised "
+                                 "within 1e-6)"),
     "identification.center": Range(-180.0, 180.0, "deg", "a turn either way"),
     "identification.amplitude": Range(0.0, 180.0, "deg", "up to a whole turn's sweep",
                                       lo_open=True),
@@ -615,6 +640,35 @@ def _identification(v, shot: Shot, key="identification") -> Identification:
     return Identification(centre, amp, rec)
 
 
+_TEXT_OK = set(" !#$%&'()+,-.0123456789:;<=>?@ABCDEFGHIJKLMNOPQRSTUVWXYZ[]^_abcdefghijklmnopqrstuvwxyz{|}~")
+
+
+def _text(v, key) -> str:
+    """A short label for a display and for gimbal.h: printable ASCII, no quote or backslash."""
+    if not isinstance(v, str) or not v.strip() or len(v) > 60 or not set(v) <= _TEXT_OK:
+        raise ParamError(key, f"expected a short text (1-60 printable ASCII characters, no quote, "
+                              f"backslash or asterisk), got {_show(v)}")
+    return v
+
+
+def _balance(v, key="balance") -> tuple[Adjustment, ...]:
+    if not isinstance(v, dict) or not v:
+        raise ParamError(key, "expected a table of adjustments ([balance.<name>] with frame, "
+                              "direction)")
+    if len(v) > MAX_ADJUSTMENTS:
+        raise ParamError(key, f"at most {MAX_ADJUSTMENTS} adjustments, got {len(v)}")
+    out = []
+    for name, a in v.items():
+        k = f"{key}.{name}"
+        _table(a, k, ("frame", "direction"), ("label", "plus", "minus"))
+        texts = {t: _text(a[t], f"{k}.{t}") for t in ("label", "plus", "minus") if t in a}
+        out.append(Adjustment(texts.get("label", _text(name, k)),
+                              _integer(a["frame"], f"{k}.frame"),
+                              _axis(a["direction"], f"{k}.direction"), texts.get("plus", "+"),
+                              texts.get("minus", "-")))
+    return tuple(out)
+
+
 SENSOR_KEYS = ("imu0_position", "imu3_position", "gyro_arw", "gyro_bias_instability",
                "gyro_turn_on_bias", "accel_vrw", "accel_bias_instability", "accel_turn_on_bias",
                "gyro_range", "accel_range", "encoder_bits", "seed")
@@ -809,7 +863,8 @@ def params_from_dict(d: dict, source: str = "<memory>", reals=("float", "double"
     each of ``reals`` (the precisions the C will be generated in)."""
     try:
         _table(d, "", ("gravity", "bodies", "camera", "friction", "controller", "actuators"),
-               ("sensors", "estimator", "kinematics", "encoders", "scenario", "identification"))
+               ("sensors", "estimator", "kinematics", "encoders", "scenario", "identification",
+                "balance"))
         bodies = _table(d["bodies"], "bodies", ("p1", "p2", "p3"))
         fr = _table(d["friction"], "friction", ("viscous", "coulomb", "tanh_shape"))
         ctl = _table(d["controller"], "controller", ("Lambda0", "Lambda1", "Ts"),
@@ -852,6 +907,8 @@ def params_from_dict(d: dict, source: str = "<memory>", reals=("float", "double"
             scenario=_shot(d.get("scenario", {})))
         if "identification" in d:
             params = params.replace(ident=_identification(d["identification"], params.scenario))
+        if "balance" in d:
+            params = params.replace(balance=_balance(d["balance"]))
         check_representable(params, reals)
         return params
     except ParamError as e:

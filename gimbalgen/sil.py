@@ -138,9 +138,12 @@ class EstRun:
 def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "float",
                          t_still: float = 2.0, valid: int | None = None, seed: int | None = None,
                          n_sub: int = 5, gains: tuple | None = None,
-                         rot_ff: float | None = None, inject=None) -> EstRun:
+                         rot_ff: float | None = None, inject=None,
+                         camera: np.ndarray | None = None) -> EstRun:
     """``gains``: (Lambda0, Lambda1) and ``rot_ff`` (the weight of the handle-rotation
-    feedforward) set in gimbal_params at run time instead of the defaults. ``inject(t, z,
+    feedforward) set in gimbal_params at run time instead of the defaults; ``camera`` (10:
+    mass, com, inertia xx yy zz xy xz yz, :func:`gimbalgen.model.camera_vector`) the
+    controller's camera instead of the plant's. ``inject(t, z,
     valid) -> (z, valid)``: what the sensors deliver instead of the sample z (gimbal_sensors'
     reals, raw) with its valid bits, at time t (a fault campaign); ``sensors`` logs what was
     delivered."""
@@ -154,6 +157,9 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
         pv["lambda0"], pv["lambda1"] = gains
     if rot_ff is not None:
         pv["rot_ff"] = rot_ff
+    if camera is not None:
+        k = abi.PARAMS.offset("camera_mass")
+        reals(ffi, p, "gimbal_params")[k:k + len(camera)] = camera
     st, sens = ffi.new("gimbal_state*"), ffi.new("gimbal_sensors*")
     sp, out = ffi.new("gimbal_setpoint*"), ffi.new("gimbal_ctrl_output*")
     z_c, spv = reals(ffi, sens, "gimbal_sensors"), view(ffi, sp, "gimbal_setpoint")

@@ -62,7 +62,7 @@ CASES = [  # (flag named in the error, argv; {tmp} is the test's folder)
     ("--run", ["results", "--out", "{tmp}/r.md", "--run", "T={tmp}/adir"]),   # no summary.json
     ("--bench", ["results", "--out", "{tmp}/r.md", "--bench", "{tmp}/missing.json"]),
     ("--out", ["results", "--out", "{tmp}/adir"]),
-    ("--explain", ["identify"]),
+    ("--explain/--balance", ["identify"]),
     ("--states", ["identify", "--explain", "--states", "9"]),
     ("--states", ["identify", "--explain", "--states", "many"]),
     ("--seed", ["identify", "--explain", "--seed", "-1"]),

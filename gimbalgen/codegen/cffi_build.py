@@ -35,7 +35,7 @@ def cdef_text(spec: GenSpec, real: str) -> str:
     est = spec.has_estimator
     parts = [f"typedef {real} gimbal_real;", "#define GIMBALGEN_ABI_VERSION ...",
              "#define GIMBAL_TICK_HZ ...",
-             "#define GIMBAL_STATUS_OK ..."]
+             "#define GIMBAL_STATUS_OK ...", "#define GIMBAL_BALANCE_N ..."]
     parts += [_struct(s) for s in abi.STRUCTS if est or not s.estimator]
     parts += [f"#define {f.name} ..." for g in abi.FLAG_GROUPS if est or not g.estimator
               for f in g.flags]

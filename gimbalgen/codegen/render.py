@@ -245,7 +245,8 @@ def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
                zero=literal(0.0, prec), unit_lo=literal(unit_lo, prec),
                rotation_tol=literal(abi.ROTATION_TOL, prec),
                unit_hi=literal(unit_hi, prec), ident_base=spec.ident_base,
-               ident_index=spec.ident_index,
+               ident_index=spec.ident_index, balance=spec.params.balance,
+               n_adj_max=abi.MAX_ADJUSTMENTS,
                ident=dict(k_max=literal(1e6, prec), n_pi=abi.N_PI,
                           cam_refs=abi.PARAMS.c_refs("p")[abi.PARAMS.offset("camera_mass"):
                                                            abi.PARAMS.offset("camera_mass")

@@ -15,6 +15,7 @@ import numpy as np
 
 from .. import abi
 from ..controller import controller_function, runtime_vector
+from ..balance import balance_function
 from ..ident import describe
 from ..ident_tick import ident_functions
 from ..mekf import (N_EST, N_FLAGS, N_SENSORS, N_STATE, SCHEDULE, estimator_vector,
@@ -145,6 +146,15 @@ def build_spec(params: Params) -> GenSpec:
                           "Control law (21)+(22) as published (rot_ff = 0: the rotational "
                           "feedforward's work skipped), saturated.", transform=lambda r: r,
                           public=False))
+    res = abi.BALANCE_RESULT.c_refs("res")
+    n_adj = len(params.balance)
+    K.append(_kernel_from(
+        "gimbal_balance_kernel", balance_function(model), [rt],
+        [Arg("d", n_adj, refs=res[abi.BALANCE_RESULT.slice("d")][:n_adj])]
+        + [Arg(n, 3, refs=res[abi.BALANCE_RESULT.slice(n)])
+           for n in ("worst_before", "worst_after", "nominal_before", "nominal_after")],
+        "The balance advice (docs/identification.md).", lambda r: ca.densify(ca.vec(r)), False,
+        "const gimbal_params *p, gimbal_balance_result *res"))
     has_est = params.estimator is not None and params.sensors is not None
     ident_base, ident_index = [], []
     if has_est:

@@ -162,7 +162,8 @@ def image_sizes(elf: Path, size_tool: str = "arm-none-eabi-size") -> dict:
 
 def linked_bytes(map_path: Path) -> dict:
     """Bytes the linker kept, by origin, from a GNU ld map file: the controller and estimator
-    (gimbal.o), the camera identification (gimbal.o's *ident* sections), newlib's libm, and the
+    (gimbal.o), the camera identification and balance advisor (gimbal.o's *ident*, *balance*
+    sections), newlib's libm, and the
     rest (start-up, application, board, libc)."""
     text = map_path.read_text()
     text = text[text.index("Linker script and memory map"):]
@@ -173,7 +174,8 @@ def linked_bytes(map_path: Path) -> dict:
         if int(addr, 16) == 0:
             continue
         kind = "ram" if sec.startswith((".data", ".bss")) else "flash"
-        who = ("identification" if origin.endswith("/gimbal.o") and "ident" in sec else
+        who = ("identification" if origin.endswith("/gimbal.o")
+               and ("ident" in sec or "balance" in sec) else
                "controller" if origin.endswith("/gimbal.o") else
                "libm" if "libm.a" in origin else "other")
         out[who][kind] += int(size, 16)

@@ -130,10 +130,22 @@ def _bench_m4(m: dict) -> list[str]:
                  f"{m['fstack_usage_bytes'].get('gimbal_ctrl_step', '?')} B, libm not included)")
     lines.append(f"- cortex-m4f: gimbal_ctrl_step with rot_ff = 0 (eq. 21 as published) "
                  f"{i0['mean']:.0f} instructions mean (min {i0['min']}, max {i0['max']})")
+    if "gimbal_ident_step record" in m:
+        rec, st = m["gimbal_ident_step record"], m["gimbal_ident_step settle"]
+        lines.append(
+            f"- cortex-m4f: gimbal_ident_step (the camera identification, in place of "
+            f"gimbal_step) {rec['instructions']['mean']:.0f} instructions per record tick mean, "
+            f"worst {rec['instructions']['max']} ({rec['n_ticks']} ticks); settle ticks "
+            f"{st['instructions']['mean']:.0f} mean, worst {st['instructions']['max']}; stack "
+            f"{max(rec['stack_bytes_max'], st['stack_bytes_max'])} B measured; "
+            f"gimbal_ident_finish once {m['gimbal_ident_finish']['instructions']} instructions, "
+            f"stack {m['gimbal_ident_finish']['stack_bytes_max']} B")
     lk, img = m["linked_bytes"], m["image_bytes"]
     ctl, lm = lk.get("controller", {}), lk.get("libm", {})
+    idn = lk.get("identification", {})
     lines.append(f"- cortex-m4f: generated C (controller + MEKF) flash {ctl.get('flash', 0)} B, "
-                 f"static RAM {ctl.get('ram', 0)} B; newlib libm {lm.get('flash', 0)} B flash; "
+                 f"static RAM {ctl.get('ram', 0)} B; camera identification and balance advisor "
+                 f"{idn.get('flash', 0)} B flash; newlib libm {lm.get('flash', 0)} B flash; "
                  f"whole image text {img['text']} B, data {img['data']} B, bss {img['bss']} B")
     return lines
 
