@@ -50,6 +50,7 @@ run: install
 	    --no-plots --out $(OUT)/$$g || exit 1; done
 	$(BIN)/gimbalgen bench --out $(OUT)/bench.json
 	$(BIN)/python -m gimbalgen.studies.faults --out out/faults/report.md
+	$(BIN)/python -m gimbalgen.studies.identification --out out/identification/report.md
 	$(MAKE) -s hil
 	$(MAKE) -s fuzz
 	@mkdir -p out/kills
@@ -67,6 +68,7 @@ run: install
 	  --bench $(OUT)/bench.json \
 	  --text "The firmware on an emulated STM32F405 (\`make hil\`)=out/hil/report.md" \
 	  --text "Sensor faults in the closed loop (python -m gimbalgen.studies.faults)=out/faults/report.md" \
+	  --text "Identifying the camera (python -m gimbalgen.studies.identification)=out/identification/report.md" \
 	  --text "Sanitizer fuzzing of the generated C (\`make fuzz\`)=out/fuzz/report.md" \
 	  --text "Generation killed at random instants=out/kills/report.md"
 	@echo "report: $(OUT)/report.md; results: docs/results.md"

@@ -106,9 +106,12 @@ def scenario_comparison(p: Params, ident: dict, real: str = "float") -> dict:
 
 
 def report(idents: dict, scen: dict) -> str:
+    seeds = [s["seed"] for s in next(iter(idents.values()))["per_seed"]]
     lines = ["A camera 20 % heavier than the parameter file says, its COG 30 % further out and "
              "its inertia 30 % larger. The generated float routine (`gimbal_ident_*`) on the "
-             "full plant, simulated sensors; sensor seeds 1-8.", "",
+             f"full plant, simulated sensors; sensor seeds {seeds[0]}-{seeds[-1]}. Error: of "
+             "each base parameter, relative to the truth (first moments also as a COG of the "
+             "true mass).", "",
              "| gimbal | parameter | file | truth | worst error | mean std |",
              "|---|---|---|---|---|---|"]
     for g, r in idents.items():
