@@ -16,7 +16,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from . import __version__, ident
+from . import __version__, abi, ident, runlog
 from .balance import advice_lines, advise
 from .codegen import build_spec, compare_trees, write_tree
 from .codegen.render import PRECISIONS, foreign_files
@@ -24,7 +24,7 @@ from .controller import runtime_vector
 from .model import CAMERA_PARAMETERS, GimbalModel
 from .params import ParamError, load_params
 from .scenario import SCENARIOS, get_scenario
-from .studies import accuracy, bench, paper, report
+from .studies import accuracy, bench, identification, paper, report
 from .studies.variants import paper_variants
 
 MAX_SEEDS = 1000            # --seeds, --offline-seeds: each seed is a closed loop of ~0.5 s
@@ -32,10 +32,13 @@ MAX_DRAWS = 1000            # --draws: each draw is 1,000 random states
 MAX_STATES = 100000         # identify --states: each is one regressor evaluation
 MAX_BANDWIDTH_HZ = 200.0    # --bandwidth; also at most 0.1 / Ts of the parameter file
 REALS = tuple(PRECISIONS)   # generate's precisions, each a folder of --out
+IDENT_SCENARIO = "identification"     # simulate's scenario of the identification routine
 MEKF_ONLY = ("seeds", "offline_seeds", "bandwidth", "rotational_ff")    # simulate's, dest names
 
 
 def _cmd_simulate(a) -> int:
+    if a.scenario == IDENT_SCENARIO:
+        return _simulate_identification(a)
     opts = paper.Options(tuple(a.variant or ()), a.controller, not a.no_integration_check,
                          a.estimator, a.seeds or 0, a.offline_seeds or 0, a.bandwidth,
                          a.rotational_ff, not a.no_plots)
@@ -43,6 +46,18 @@ def _cmd_simulate(a) -> int:
     summary = paper.simulate(GimbalModel(a.loaded), get_scenario(a.scenario, a.loaded.scenario), opts, out)
     print("\n".join(report.format_summary(summary)))
     print(f"\nwrote {out / 'summary.json'} and {out / 'report.md'}")
+    return 0
+
+
+def _simulate_identification(a) -> int:
+    run = identification.simulate_run(a.loaded, seed=a.seed)
+    flags = [f.name.removeprefix("GIMBAL_IDENT_") for f in abi.IDENT_FLAGS
+             if run.finish & f.mask]
+    print(f"{a.loaded.source}: the identification routine (generated float C) on the full "
+          f"plant, {run.t[-1] + a.loaded.controller.Ts:.3f} s: {' '.join(flags) or 'no flag'}")
+    if a.log:
+        path = runlog.write_log(Path(a.log), run.t, run.sensors, run.valid, run.tau)
+        print(f"wrote {path} ({len(run.t)} rows)")
     return 0
 
 
@@ -87,12 +102,35 @@ def _cmd_identify(a) -> int:
               f"[{', '.join(CAMERA_PARAMETERS)}] (kg, kg m, kg m^2; about frame 3's origin)")
         for kind in ident.EXCITATIONS:
             print("\n".join(ident.explain(model, kind, a.states, a.seed)))
+    if a.log:
+        return _identify_log(a)
     if a.balance:
         cam = a.loaded.camera
         print(f"{a.loaded.source}: balancing the camera of [camera] (mass {cam.mass:g} kg, COG "
               f"{', '.join(f'{1e3 * x:.1f}' for x in cam.com)} mm in frame 3) over the working "
               "range of [identification]:")
         print("\n".join(advice_lines(model, advise(model, runtime_vector(a.loaded)))))
+    return 0
+
+
+def _identify_log(a) -> int:
+    res, base = identification.fit_log(a.loaded, a.read_log)
+    if not isinstance(res, tuple):
+        print(f"{a.log}: the log's first sample has no encoder reading: nothing fitted",
+              file=sys.stderr)
+        return 1
+    rt, beta, std, status = res
+    flags = [f.name.removeprefix("GIMBAL_IDENT_") for f in abi.IDENT_FLAGS if status & f.mask]
+    print(f"{a.log}: {len(a.read_log['t'])} ticks; the fit: {' '.join(flags) or 'no flag'}")
+    if not status & abi.flag("GIMBAL_IDENT_WRITTEN"):
+        print("refused: nothing written (docs/identification.md: the flags)", file=sys.stderr)
+        return 1
+    lines = identification.camera_section(a.loaded, rt, beta, std, base, a.log)
+    print("\n".join(lines))
+    Path(a.out_camera).write_text("\n".join(lines) + "\n")
+    print(f"wrote {a.out_camera}")
+    if a.balance:
+        print("\n".join(advice_lines(GimbalModel(a.loaded), advise(GimbalModel(a.loaded), rt))))
     return 0
 
 
@@ -225,6 +263,20 @@ def _check_generate(a, ap) -> None:
 
 
 def _check_simulate(a, ap) -> None:
+    if a.scenario == IDENT_SCENARIO:
+        for flag, bad in (("--variant", a.variant), ("--estimator", a.estimator != "ideal"),
+                          ("--controller", a.controller != "python")):
+            if bad:
+                ap.error(f"argument {flag}: not with --scenario {IDENT_SCENARIO} (the "
+                         "identification routine drives the joints)")
+    else:
+        for flag, v in (("--log", a.log), ("--seed", a.seed)):
+            if v is not None:
+                ap.error(f"argument {flag}: only with --scenario {IDENT_SCENARIO}")
+    if a.log is not None:
+        if Path(a.log).suffix not in (".csv", ".npz"):
+            ap.error(f"argument --log: a log is .csv or .npz, got {a.log!r}")
+        _need(ap, "--log", _file_problem(Path(a.log)))
     if a.estimator != "mekf":
         for dest in MEKF_ONLY:
             if getattr(a, dest) is not None:
@@ -252,9 +304,18 @@ def _check_bench(a, ap) -> None:
 
 
 def _check_identify(a, ap) -> None:
-    if not (a.explain or a.balance):
-        ap.error("argument --explain/--balance: identify needs one of them")
+    if not (a.explain or a.balance or a.log):
+        ap.error("argument --explain/--balance/--log: identify needs one of them")
+    if a.out is not None and not a.log:
+        ap.error("argument --out: only with --log")
     _load(a)
+    if a.log:
+        a.out_camera = a.out or str(Path(a.log).with_name(Path(a.log).stem + "_camera.toml"))
+        _need(ap, "--out", _file_problem(Path(a.out_camera)))
+        try:
+            a.read_log = runlog.read_log(a.log, a.loaded.controller.Ts)
+        except runlog.LogError as e:
+            ap.error(f"argument --log: {e}")
 
 
 def _check_accuracy(a, ap) -> None:
@@ -301,7 +362,13 @@ def _parser() -> argparse.ArgumentParser:
     g.set_defaults(func=_cmd_generate, check_args=_check_generate, parser=g)
     s = sub.add_parser("simulate", help="closed-loop simulation of a scenario, with report")
     s.add_argument("--params", **par)
-    s.add_argument("--scenario", default="paper", choices=tuple(SCENARIOS))
+    s.add_argument("--scenario", default="paper", choices=tuple(SCENARIOS) + (IDENT_SCENARIO,),
+                   help=f"{IDENT_SCENARIO}: the handle still, the camera identification "
+                        "routine (generated float C) drives the joints")
+    s.add_argument("--log", metavar="FILE", help=f"with --scenario {IDENT_SCENARIO}: write the "
+                   "run's log (.csv or .npz; columns: docs/identification.md)")
+    s.add_argument("--seed", type=_int_in(0, 2 ** 32 - 1), default=None,
+                   help="sensor seed of a single run (default: the file's)")
     s.add_argument("--out", default="out")
     s.add_argument("--variant", action="append",
                    help="only this variant (repeatable; the names of the report's table)")
@@ -346,6 +413,11 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("--balance", action="store_true",
                    help="print how far to move each slide of [balance] to balance the camera of "
                         "[camera], and the gravity torques before and after")
+    i.add_argument("--log", metavar="FILE", help="fit the camera to a log of the routine (.csv "
+                   "or .npz, from simulate --log or a gimbal's telemetry); print and write "
+                   "the [camera] found")
+    i.add_argument("--out", metavar="FILE", help="with --log: where the [camera] goes (default "
+                   "FILE_camera.toml beside the log)")
     i.add_argument("--states", type=_int_in(10, MAX_STATES), default=200, metavar="N",
                    help=f"random states of the excitation, 10 <= N <= {MAX_STATES}")
     i.add_argument("--seed", type=_int_in(0, 2 ** 32 - 1), default=1)

@@ -265,7 +265,8 @@ def ident_functions(model: GimbalModel, base: BaseParameters | None = None):
     S = ca.SX.sym
     c = _Symbols(model, base, L, S("state", L.size), S("sens", abi.SENSORS.n_reals()), S("ok"),
                  S("rt", N_RUNTIME))
-    fn = {f.name(): f for f in (_start(c), _track(c), _rows(c), _qr(c), _finish(c))}
+    fn = {f.name(): f for f in (_start(c), _track(c), _track(c, logged=True), _rows(c), _qr(c),
+                                _finish(c))}
     return fn, L, base
 
 
@@ -281,8 +282,33 @@ def _start(c: _Symbols) -> ca.Function:
                         ["sens", "rt"], ["state"])
 
 
-def _track(c: _Symbols) -> ca.Function:
-    """Every tick: reference, computed torque, the filters, IMU0's monitor, the diagnoses."""
+def _filters(c: _Symbols, q_in, tau):
+    """The state-variable filters, both driven by samples at t_k: the encoders and the torque
+    about t_k (the mean of the last command and this one). Returns the encoder filter's next
+    angles and rates, the torque filter's next state, and this tick's sample."""
+    st, Ts = c.st, c.Ts
+    qf, dqf = st["qf"][0:3], st["qf"][3:6]
+    A, B = _svf(Ts, FILTER_HZ)
+    A_, B_ = ca.DM(A), ca.DM(B)
+    tau_mid = 0.5 * (st["tau_prev"] + tau)
+    qn, tn = [], []
+    for j in range(3):
+        qn.append(A_ @ ca.vertcat(qf[j], dqf[j]) + B_ * q_in[j])
+        tn.append(A_ @ ca.vertcat(st["tf"][j], st["tf"][3 + j]) + B_ * tau_mid[j])
+    qf1, dqf1 = ca.vertcat(*[v[0] for v in qn]), ca.vertcat(*[v[1] for v in qn])
+    tf1 = ca.vertcat(*[v[0] for v in tn])
+    # the sample at the middle of the tick: a held input's filter has there the mean
+    # acceleration over the tick (its value at the tick's start carries the step of the held
+    # encoder angle, w^2 times the increment)
+    smp = ca.vertcat(0.5 * (qf + qf1), 0.5 * (dqf + dqf1), (dqf1 - dqf) / Ts,
+                     0.5 * (st["tf"][0:3] + tf1))
+    return qf1, dqf1, ca.vertcat(tf1, *[v[1] for v in tn]), smp
+
+
+def _track(c: _Symbols, logged: bool = False) -> ca.Function:
+    """Every tick: reference, computed torque, the filters, IMU0's monitor, the diagnoses.
+    ``logged``: ident_track_logged, the same with the torque an input (a log's commanded
+    torque, for the fit offline) instead of the computed one, and no TRACKING."""
     model, L, Ts, xs = c.model, c.L, c.Ts, c.xs
     sens, ok, rt, st, sn = c.sens, c.ok, c.rt, c.st, c.sn
     ctl, cam_v, fric, n_settle, flag = c.ctl, c.cam_v, c.fric, c.n_settle, c.flag
@@ -316,6 +342,9 @@ def _track(c: _Symbols) -> ca.Function:
     tau = (D @ (ddq_ref + wc * wc * e + 2 * wc * de) + model.g_rt(q_ref, r0, cam_v, fric)
            + model.tau_f_rt(dq_ref, cam_v, fric))
     tau_max = ctl["tau_max"]
+    tau_in = ca.SX.sym("tau_in", 3)
+    if logged:
+        tau = tau_in
     sat = ca.mmax(ca.fabs(tau) - tau_max) >= 0
     # a sum keeps a NaN (fmax, and so the saturation, would drop it): a corrupted state
     finite = ca.sum1(ca.fabs(tau)) < 1e30
@@ -325,38 +354,25 @@ def _track(c: _Symbols) -> ca.Function:
     diag = st["diag"]
     diag = _add(diag, move_run >= MOVE_TICKS, flag["GIMBAL_IDENT_MOVED"])
     diag = _add(diag, bad_run >= BAD_TICKS, flag["GIMBAL_IDENT_SENSOR"])
-    diag = _add(diag, ca.logic_and(ok > 0, ca.mmax(ca.fabs(e)) > TRACK_TOL),
-                flag["GIMBAL_IDENT_TRACKING"])
+    if not logged:
+        diag = _add(diag, ca.logic_and(ok > 0, ca.mmax(ca.fabs(e)) > TRACK_TOL),
+                    flag["GIMBAL_IDENT_TRACKING"])
     diag = _add(diag, ca.logic_and(recording, sat), flag["GIMBAL_IDENT_SATURATED"])
     diag = _add(diag, t >= done_t, flag["GIMBAL_IDENT_DONE"])
     diag = _add(diag, ca.logic_not(finite), flag["GIMBAL_IDENT_CORRUPT"])
     aborted = _aborted(diag, flag)
     tau = ca.if_else(aborted, ca.DM.zeros(3), tau)
-    # the filters, both driven by samples at t_k: the encoders and the torque about t_k
-    # (the mean of the last command and this one)
-    A, B = _svf(Ts, FILTER_HZ)
-    A_, B_ = ca.DM(A), ca.DM(B)
-    tau_mid = 0.5 * (st["tau_prev"] + tau)
-    qn, tn = [], []
-    for j in range(3):
-        qn.append(A_ @ ca.vertcat(qf[j], dqf[j]) + B_ * q_in[j])
-        tn.append(A_ @ ca.vertcat(st["tf"][j], st["tf"][3 + j]) + B_ * tau_mid[j])
-    qf1, dqf1 = ca.vertcat(*[v[0] for v in qn]), ca.vertcat(*[v[1] for v in qn])
-    tf1 = ca.vertcat(*[v[0] for v in tn])
-    # the sample at the middle of the tick: a held input's filter has there the mean
-    # acceleration over the tick (its value at the tick's start carries the step of the held
-    # encoder angle, w^2 times the increment)
-    smp = ca.vertcat(0.5 * (qf + qf1), 0.5 * (dqf + dqf1), (dqf1 - dqf) / Ts,
-                     0.5 * (st["tf"][0:3] + tf1))
+    qf1, dqf1, tf_next, smp = _filters(c, q_in, tau)
     nxt = dict(st, k=ca.if_else(ca.logic_or(aborted, t >= done_t), k, k + 1),
-               qf=ca.vertcat(qf1, dqf1),
-               tf=ca.vertcat(tf1, *[v[1] for v in tn]), tau_prev=tau,
+               qf=ca.vertcat(qf1, dqf1), tf=tf_next, tau_prev=tau,
                acc_sum=acc_sum, w_sum=w_sum, acc_lp=acc_lp, smp=smp,
                move_run=ca.fmin(move_run, 1e6), bad_run=ca.fmin(bad_run, 1e6), diag=diag)
-    return ca.Function("ident_track", [xs, sens, ok, rt],
-                        [L.join(nxt), tau, diag, recording],
-                        ["state", "sens", "ok", "rt"],
-                        ["state_next", "tau", "status", "recording"])
+    ins, names = [xs, sens, ok, rt], ["state", "sens", "ok", "rt"]
+    if logged:
+        ins, names = ins + [tau_in], names + ["tau_in"]
+    return ca.Function("ident_track_logged" if logged else "ident_track", ins,
+                       [L.join(nxt), tau, diag, recording], names,
+                       ["state_next", "tau", "status", "recording"])
 
 
 def _rows(c: _Symbols) -> ca.Function:
@@ -533,6 +549,29 @@ class IdentReference:
                          else self.fn["ident_qr"](x)).ravel()
         self.state = x
         return np.array(tau).ravel(), int(float(status))
+
+    def step_logged(self, z, valid: int, rt, tau):
+        """A tick of a log: the commanded torque ``tau`` given (ident_track_logged)."""
+        zc, ok, _ = self._sample(z, valid)
+        x, _, status, rec = self.fn["ident_track_logged"](self.state, zc, ok, rt, tau)
+        x = np.array(x).ravel()
+        k = int(self.state[0])
+        if float(rec) > 0:
+            x = np.array(self.fn["ident_rows"](x, rt) if k % 2 == 0
+                         else self.fn["ident_qr"](x)).ravel()
+        self.state = x
+        return int(float(status))
+
+    def fit_log(self, sensors, valid, tau, rt):
+        """The fit of a log of the routine from its start (rows: raw samples, valid bits,
+        commanded torques): finish's (rt', beta, std, status), or ``None`` with the start's
+        flags when its first sample has no encoders."""
+        bad = self.start(sensors[0], int(valid[0]), rt)
+        if bad:
+            return None, bad
+        for z, v, t in zip(sensors, valid, tau):
+            self.step_logged(z, int(v), rt, t)
+        return self.finish(rt), 0
 
     def finish(self, rt):
         """(gimbal_params' controller part after, beta, std, status)."""

@@ -232,6 +232,8 @@ class IdentRun:
     beta: np.ndarray         # the base parameters found
     std: np.ndarray          # their standard deviations
     finish: int              # gimbal_ident_finish's flags
+    sensors: np.ndarray      # the samples delivered (gimbal_sensors' reals, raw), per tick
+    valid: np.ndarray        # their valid bits
 
 
 def run_identification(plant: GimbalModel, routine, rt: np.ndarray, scenario: str = "still",
@@ -254,6 +256,7 @@ def run_identification(plant: GimbalModel, routine, rt: np.ndarray, scenario: st
     T = duration if duration is not None else total_time(params.identification.record_time)
     n = int(round(T / Ts)) + 1
     t, q, tau_log, sta = np.arange(n) * Ts, np.empty((n, 3)), np.empty((n, 3)), np.empty(n, int)
+    sens, val = np.empty((n, N_SAMPLE)), np.empty(n, np.int64)
     stop = abi.flag("GIMBAL_IDENT_DONE") | abi.flag("GIMBAL_IDENT_MOVED") | \
         abi.flag("GIMBAL_IDENT_SENSOR") | abi.flag("GIMBAL_IDENT_TRACKING")
     valid_all = abi.valid_mask(abi.ALL_SENSORS)
@@ -265,13 +268,14 @@ def run_identification(plant: GimbalModel, routine, rt: np.ndarray, scenario: st
         if k == 0:
             routine.start(z, valid, rt)
         tau, sta[k] = routine.step(z, valid, rt)
-        q[k], tau_log[k] = x[:3], tau
+        q[k], tau_log[k], sens[k], val[k] = x[:3], tau, z, valid
         x, tr = (np.array(v).ravel() for v in step(x, k * Ts, tau)[:2])
         if duration is None and sta[k] & stop:
             last = k + 1
             break
     rt_new, beta, std, fin = routine.finish(rt)
-    return IdentRun(t[:last], q[:last], tau_log[:last], sta[:last], rt_new, beta, std, fin)
+    return IdentRun(t[:last], q[:last], tau_log[:last], sta[:last], rt_new, beta, std, fin,
+                    sens[:last], val[:last])
 
 
 class IdentC:

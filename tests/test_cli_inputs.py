@@ -62,14 +62,22 @@ CASES = [  # (flag named in the error, argv; {tmp} is the test's folder)
     ("--run", ["results", "--out", "{tmp}/r.md", "--run", "T={tmp}/adir"]),   # no summary.json
     ("--bench", ["results", "--out", "{tmp}/r.md", "--bench", "{tmp}/missing.json"]),
     ("--out", ["results", "--out", "{tmp}/adir"]),
-    ("--explain/--balance", ["identify"]),
+    ("--explain/--balance/--log", ["identify"]),
+    ("--log", ["identify", "--log", "{tmp}/missing.csv"]),
+    ("--log", ["identify", "--log", "{tmp}/afile"]),
+    ("--out", ["identify", "--balance", "--out", "{tmp}/c.toml"]),
+    ("--log", ["simulate", "--log", "{tmp}/l.csv"]),
+    ("--seed", ["simulate", "--seed", "3"]),
+    ("--log", ["simulate", "--scenario", "identification", "--log", "{tmp}/l.txt"]),
+    ("--log", ["simulate", "--scenario", "identification", "--log", "{tmp}/adir"]),
+    ("--estimator", ["simulate", "--scenario", "identification", "--estimator", "mekf"]),
     ("--states", ["identify", "--explain", "--states", "9"]),
     ("--states", ["identify", "--explain", "--states", "many"]),
     ("--seed", ["identify", "--explain", "--seed", "-1"]),
     ("--params", ["identify", "--explain", "--params", "{tmp}/bad.toml"]),
 ]
 # what each may not create: the out paths above that do not exist beforehand
-FRESH = ("o", "b.json", "g", "r.md")
+FRESH = ("o", "b.json", "g", "r.md", "c.toml", "l.csv")
 # the real command for these cases
 REAL = {"--seeds": MEKF + ["--seeds", "-1"], "--out": ["simulate", "--out", "/proc/self"],
         "--draws": ["accuracy", "--draws", "0"]}

@@ -249,3 +249,39 @@ def test_corrupted_state_and_bad_params(paper):
     assert c.start(z, valid, bad) == F["GIMBAL_IDENT_BAD_PARAMS"]
     _, _, _, fin = c.finish(rt)
     assert not fin & F["GIMBAL_IDENT_WRITTEN"]
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".npz"])
+def test_offline_fit_of_the_log_equals_the_routine(identified, tmp_path, suffix):
+    """The run's log (gimbalgen.runlog) fitted offline (the reference on the logged torques)
+    gives the base parameters the generated float routine found on board."""
+    from gimbalgen import runlog
+    from gimbalgen.studies.identification import fit_log
+    p, _, _, run = identified
+    path = runlog.write_log(tmp_path / f"run{suffix}", run.t, run.sensors, run.valid, run.tau)
+    log = runlog.read_log(path, p.controller.Ts)
+    (rt, beta, std, status), base = fit_log(p, log)
+    assert status == run.finish
+    np.testing.assert_allclose(beta, run.beta, rtol=2e-3, atol=2e-3 * np.abs(run.beta).max())
+    np.testing.assert_allclose(std, run.std, rtol=0.2)
+
+
+def test_bad_logs_are_refused(tmp_path, paper):
+    from gimbalgen import runlog
+    p, _ = paper
+    n = 10
+    t = np.arange(n) * p.controller.Ts
+    z = np.zeros((n, abi.SENSORS.n_reals()))
+    good = runlog.write_log(tmp_path / "g.npz", t, z, np.full(n, 31), np.zeros((n, 3)))
+    assert len(runlog.read_log(good, p.controller.Ts)["t"]) == n
+    cases = {"steps": (t * 2, 31), "nonfinite": (np.r_[t[:-1], np.nan], 31),
+             "valid": (t, -1)}
+    for name, (tt, v) in cases.items():
+        f = runlog.write_log(tmp_path / f"{name}.csv", tt, z, np.full(n, v), np.zeros((n, 3)))
+        with pytest.raises(runlog.LogError):
+            runlog.read_log(f, p.controller.Ts)
+    (tmp_path / "short.csv").write_text("t,q1\n0,1\n")
+    with pytest.raises(runlog.LogError, match="'omega0_x' missing"):
+        runlog.read_log(tmp_path / "short.csv", p.controller.Ts)
+    with pytest.raises(runlog.LogError, match=r"\.csv or \.npz"):
+        runlog.read_log(tmp_path / "x.txt", p.controller.Ts)

@@ -23,13 +23,15 @@ from ..balance import advise
 from ..model import (CAMERA_PARAMETERS, N_CAMERA, GimbalModel, camera_from_parameters,
                      camera_parameters, camera_vector)
 from ..params import Params, default_params_path, load_params
+from ..runlog import sensors_of, torques_of
 from ..scenario import get_scenario
 from ..controller import PROPOSED
 from ..sil import IdentC, run_closed_loop_c, run_closed_loop_mekf, run_identification
 from ..sim import VariantSpec
 from .metrics import ANGLES, summarise_camera
 
-__all__ = ["true_camera", "identify_seeds", "scenario_comparison", "report", "main"]
+__all__ = ["true_camera", "identify_seeds", "scenario_comparison", "report", "main",
+           "simulate_run", "fit_log", "camera_section"]
 
 MASS_OFF, COG_OFF, INERTIA_OFF = 1.2, 1.3, 1.3
 CAMERAS = ("exact", "file", "identified")
@@ -157,6 +159,44 @@ def report(idents: dict, scen: dict) -> str:
                 devs = ", ".join(f"{100 * x:+.1f} %" for x in dev)
                 lines.append(f"| {lab} | {name} | {cells} | {devs} |")
     return "\n".join(lines) + "\n"
+
+
+def simulate_run(p: Params, seed: int | None = None, real: str = "float"):
+    """`gimbalgen simulate --scenario identification`: the generated routine on the plant of
+    ``p`` (its [camera] the true one and the routine's start), simulated sensors."""
+    return run_identification(GimbalModel(p), IdentC(p, real), runtime_vector(p), seed=seed)
+
+
+def fit_log(p: Params, log: dict):
+    """`gimbalgen identify --log`: the routine's fit of a log of it (the Python reference, the
+    log's torques): ((rt', beta, std, status), the base parameters) or (None with the flags of
+    a start that failed)."""
+    ref = IdentReference(GimbalModel(p))
+    res, bad = ref.fit_log(sensors_of(log), log["valid"].astype(np.int64), torques_of(log),
+                           runtime_vector(p))
+    return (res if res is not None else bad), ref.base
+
+
+def camera_section(p: Params, rt, beta, std, base, source: str) -> list[str]:
+    """The identified [camera] as TOML lines, with the standard deviations."""
+    k = abi.PARAMS.offset("camera_mass")
+    c = np.asarray(rt[k:k + N_CAMERA], float)
+    m = c[0]
+    std_of = dict(zip(base.independent, std))
+    sd_c = [std_of.get(i, np.nan) / m for i in (1, 2, 3)]
+    J = _inertia(c[4:10])
+    names = [CAMERA_PARAMETERS[i] for i in base.independent]
+    mass_note = (f"std {std_of[0]:.2g}" if 0 in std_of
+                 else f"kept from {Path(p.source).name}: the torques do not see it here")
+    rows = ", ".join("[" + ", ".join(f"{x:.6g}" for x in r) + "]" for r in J)
+    return [f"# identified by gimbalgen identify --log {source} (base parameters "
+            f"{', '.join(names)}; standard deviations "
+            f"{', '.join(f'{n} {s:.2g}' for n, s in zip(names, std))})",
+            "[camera]",
+            f"mass = {m:.6g}                       # kg, {mass_note}",
+            f"com = [{', '.join(f'{x:.6g}' for x in c[1:4])}]   # m, std "
+            f"{', '.join(f'{x:.2g}' for x in sd_c)}",
+            f"inertia = [{rows}]   # kg m^2, about the COG, frame-3 axes"]
 
 
 def main(argv=None) -> int:
