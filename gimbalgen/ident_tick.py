@@ -538,28 +538,26 @@ class IdentReference:
         self.state = np.array(self.fn["ident_start"](zc, rt)).ravel()
         return 0
 
+    def _schedule(self, x, rec, rt) -> None:
+        """After the track kernel: rows on even ticks of the record, qr on odd ones."""
+        x = np.array(x).ravel()
+        if float(rec) > 0:
+            x = np.array(self.fn["ident_rows"](x, rt) if int(self.state[0]) % 2 == 0
+                         else self.fn["ident_qr"](x)).ravel()
+        self.state = x
+
     def step(self, z, valid: int, rt):
         """(tau, status) of one tick."""
         zc, ok, _ = self._sample(z, valid)
         x, tau, status, rec = self.fn["ident_track"](self.state, zc, ok, rt)
-        x = np.array(x).ravel()
-        k = int(self.state[0])
-        if float(rec) > 0:
-            x = np.array(self.fn["ident_rows"](x, rt) if k % 2 == 0
-                         else self.fn["ident_qr"](x)).ravel()
-        self.state = x
+        self._schedule(x, rec, rt)
         return np.array(tau).ravel(), int(float(status))
 
     def step_logged(self, z, valid: int, rt, tau):
         """A tick of a log: the commanded torque ``tau`` given (ident_track_logged)."""
         zc, ok, _ = self._sample(z, valid)
         x, _, status, rec = self.fn["ident_track_logged"](self.state, zc, ok, rt, tau)
-        x = np.array(x).ravel()
-        k = int(self.state[0])
-        if float(rec) > 0:
-            x = np.array(self.fn["ident_rows"](x, rt) if k % 2 == 0
-                         else self.fn["ident_qr"](x)).ravel()
-        self.state = x
+        self._schedule(x, rec, rt)
         return int(float(status))
 
     def fit_log(self, sensors, valid, tau, rt):

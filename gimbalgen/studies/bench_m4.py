@@ -184,6 +184,15 @@ def linked_bytes(map_path: Path) -> dict:
     return {k: dict(v) for k, v in out.items()}
 
 
+def _sample_bytes(z) -> bytes:
+    """A gimbal_sensors of the float build: the sample z, every sensor valid."""
+    rec = np.zeros((), abi.SENSORS.dtype("float"))
+    for name, v in abi.SENSORS.split(z).items():
+        rec[name] = v
+    rec["valid"] = abi.valid_mask(abi.ALL_SENSORS)
+    return rec.tobytes()
+
+
 def bench_step(elf: Path, n_ticks: int = 100) -> dict:
     """Instructions and stack of gimbal_mekf_step and gimbal_step per tick, over whole update
     windows of simulated sensor data (paper scenario, moving)."""
@@ -200,12 +209,7 @@ def bench_step(elf: Path, n_ticks: int = 100) -> dict:
     sp["r3d"], sp["omega3d"] = [np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0], [0, 0.1, 0]
     emu.write(SP, sp.tobytes())
 
-    def sample(z):
-        rec = np.zeros((), abi.SENSORS.dtype("float"))
-        for name, v in abi.SENSORS.split(z).items():
-            rec[name] = v
-        rec["valid"] = abi.valid_mask(abi.ALL_SENSORS)
-        return rec.tobytes()
+    sample = _sample_bytes
     res = {}
     not_ready = abi.flag("GIMBAL_MEKF_NOT_READY")
     for fn, args in (("gimbal_mekf_step", (S, P, I, O)), ("gimbal_step", (S, P, I, SP, O))):
@@ -258,12 +262,7 @@ def bench_ident(elf: Path, n_ticks: int = 100, seed: int = 3) -> dict:
                      SCRATCH + 0x1800)
     emu.call("gimbal_params_default", P)
 
-    def sample(z):
-        rec = np.zeros((), abi.SENSORS.dtype("float"))
-        for name, v in abi.SENSORS.split(z).items():
-            rec[name] = v
-        rec["valid"] = abi.valid_mask(abi.ALL_SENSORS)
-        return rec.tobytes()
+    sample = _sample_bytes
 
     ref = excitation_function(model)
     k_q = abi.SENSORS.slice("q")
