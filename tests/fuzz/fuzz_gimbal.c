@@ -1644,7 +1644,7 @@ static unsigned long ident_episode(unsigned long e, unsigned long budget) {
     CHECK(ident_torque_finite, finite_n(out.tau, 3) && finite_n(out.tau_ff, 3) &&
           finite_n(out.tau_fb, 3), "a non-finite torque");
     for (j = 0; j < 3; ++j) {
-      CHECK(ident_torque_within_tau_max, fabs((double)out.tau[j]) <= (double)p.tau_max[j] ||
+      CHECK(ident_torque_within_tau_max, fabs((double)out.tau[j]) <= (double)pp->tau_max[j] ||
             bad_params, "|tau| > tau_max");
       CHECK(ident_torque_is_ff, out.tau_ff[j] == out.tau[j] && out.tau_fb[j] == 0,
             "tau_ff != tau or tau_fb != 0");
