@@ -18,10 +18,12 @@ __all__ = ["ABI_VERSION", "UNIT_TOL", "Q_RANGE", "SATURATION", "Field", "Struct"
            "PARAMS", "CTRL_INPUT", "CTRL_OUTPUT", "SENSORS", "SETPOINT", "MEKF_OUTPUT", "STATE",
            "STATUS_FLAGS", "VALID_FLAGS", "IDENT_FLAGS", "IDENT_STATE", "IDENT_RESULT", "N_PI", "BALANCE_RESULT", "MAX_ADJUSTMENTS", "MEKF_FLAGS", "PARAMS_FLAGS", "CHECKS", "check_bounds", "FLAG_GROUPS", "FlagGroup", "flag", "valid_mask",
            "SENSOR_RANGE", "IMU0_ONLY", "ALL_SENSORS", "C_TYPES", "Function", "FUNCTIONS",
-           "N_ERR", "N_P", "ROTATION_TOL", "STATE_CHECKED", "STATE_BOUND", "DIAG_FLAGS"]
+           "N_ERR", "N_P", "ROTATION_TOL", "STATE_CHECKED", "STATE_BOUND", "DIAG_FLAGS", "Enum",
+           "FOLLOW_PARAMS", "FOLLOW_INPUT", "FOLLOW_STATE", "FOLLOW_RANGES", "FOLLOW_MODES",
+           "FOLLOW_COMMANDS", "FOLLOW_FLAGS"]
 
 # Bumped whenever the C API or the layout of a struct changes (firmware_c checks it).
-ABI_VERSION = 12
+ABI_VERSION = 13
 
 # Quaternion inputs whose squared norm is outside (1 -+ UNIT_TOL)^2 are rejected.
 UNIT_TOL = 1e-2
@@ -190,6 +192,15 @@ class Flag:
     @property
     def mask(self) -> int:
         return 1 << self.bit
+
+
+@dataclass(frozen=True)
+class Enum(Flag):
+    """One value of an enumeration (``bit`` is the value itself)."""
+
+    @property
+    def mask(self) -> int:
+        return self.bit
 
 
 R = Field   # brevity in the tables below
@@ -470,10 +481,69 @@ BALANCE_RESULT = Struct("gimbal_balance_result", "What gimbal_balance advises (d
     R("status", 1, "", "0, or GIMBAL_PARAMS_* flags of the controller's part: nothing computed",
       ctype="uint32"),
 ))
+FOLLOW_PARAMS = Struct("gimbal_follow_params", "The set-point generator's runtime parameters "
+                       "(docs/follow.md): per axis yaw, pitch, roll. gimbal_follow_step checks "
+                       "them (GIMBAL_FOLLOW_BAD_PARAMS).", (
+    R("follow_tau", 3, "s", "follow time constant: at a constant handle rate the lag is rate tau "
+      "+ deadband"),
+    R("deadband", 3, "rad", "follow deadband"),
+    R("expo", 3, "", "follow expo: 0 linear, 1 cubic (up to rate_max)"),
+    R("rate_max", 3, "rad/s", "set-point rate limit"),
+    R("accel_max", 3, "rad/s^2", "set-point acceleration limit (<= 0.5 deg/s per tick: bumpless)"),
+    R("joy_rate", 3, "rad/s", "joystick: the full stick's rate"),
+    R("joy_expo", 3, "", "joystick expo: 0 linear, 1 cubic"),
+    R("joy_deadband", 3, "", "joystick deadband, of the full stick"),
+    R("ext_tau", 1, "s", "external target: the time constant its angle is tracked with"),
+    R("timeout", 1, "s", "external target: older than this, the set-point is held (HOLD)"),
+    R("pitch_limits", 2, "rad", "the set-point's pitch range over the horizon (min, max)"),
+    R("stored_pose", 3, "rad", "RECENTER_STORED's pose: yaw from the handle's heading, pitch, "
+      "roll"),
+), estimator=True)
+_DEG = np.pi / 180
+# gimbal_follow_params' ranges (SI; gimbal_follow_step checks them, [follow] too, in its units)
+FOLLOW_RANGES = {"follow_tau": (1e-4, 1e3), "deadband": (0.0, 30 * _DEG), "expo": (0.0, 1.0),
+                 "rate_max": (0.1 * _DEG, 1000 * _DEG), "accel_max": (0.1 * _DEG, 500 * _DEG),
+                 "joy_rate": (0.0, 1000 * _DEG), "joy_expo": (0.0, 1.0),
+                 "joy_deadband": (0.0, 0.5), "ext_tau": (1e-4, 1e3), "timeout": (0.05, 60.0),
+                 "pitch_limits": (-90 * _DEG, 90 * _DEG), "stored_pose": (-180 * _DEG, 180 * _DEG)}
+
+FOLLOW_INPUT = Struct("gimbal_follow_input", "One tick's inputs of the set-point generator.", (
+    R("r0", 4, "", "estimated base attitude r_I^0 (gimbal_mekf_output.r0)"),
+    R("r3", 4, "", "estimated camera attitude r_I^3 (gimbal_mekf_output.r3): where a restart "
+      "begins"),
+    R("joystick", 3, "", "joystick rate per axis (yaw right, pitch up, roll right), -1 .. 1"),
+    R("ext_q", 4, "", "external target (EXT_NEW): the camera's FRD frame in NED with the "
+      "estimator's heading (w x y z); NaN: rate only"),
+    R("ext_rate", 3, "rad/s", "external target's rates: roll, pitch, yaw (MAVLink's x y z); NaN: "
+      "none"),
+    R("mode", 1, "", "GIMBAL_FOLLOW_MODE_*", ctype="uint32"),
+    R("command", 1, "", "GIMBAL_FOLLOW_* command bits, each acting on the tick it is set",
+      ctype="uint32"),
+), estimator=True)
+
+FOLLOW_STATE = Struct("gimbal_follow_state", "The set-point generator's state (caller-owned; "
+                      "docs/follow.md).", (
+    R("s", 3, "rad", "the set-point: yaw, pitch, roll of the camera's FRD axes (Z-Y-X)"),
+    R("ds", 3, "rad/s", "their rates"),
+    R("offset", 3, "rad", "per axis: the set-point's offset from the handle while following"),
+    R("h_prev", 3, "rad", "last tick's handle angles"),
+    R("h_ok", 1, "", "1 when h_prev is a tick old (its difference a rate)"),
+    R("tgt", 3, "rad", "external target: the last frame's angles (relative where ext_rel)"),
+    R("tgt_rate", 3, "rad/s", "external target: its rates (given, or from the last two frames)"),
+    R("ext_prev", 3, "rad", "external target: the last attitude frame's angles"),
+    R("ext_kind", 3, "", "external target per axis: 0 none, 1 rate only, 2 angle"),
+    R("ext_rel", 3, "", "external target per axis: 1 relative to the handle (vehicle frame)"),
+    R("ext_clock", 1, "ticks", "ticks since the last accepted frame"),
+    R("ext_have", 1, "", "1 once a frame was accepted"),
+    R("phase", 1, "", "0 operator, 1 recenter, 2 recenter to the stored pose, 3 external, 4 hold"),
+    R("mode", 1, "", "the operator's mode of the last tick"),
+    R("pose", 3, "rad", "the set-point as stored_pose would hold it (yaw from the handle's "
+      "heading, pitch, roll): copy it there to store the pose"),
+), estimator=True)
 del R
 
 STRUCTS = (PARAMS, CTRL_INPUT, CTRL_OUTPUT, SENSORS, SETPOINT, MEKF_OUTPUT, STATE, IDENT_STATE,
-           IDENT_RESULT, BALANCE_RESULT)
+           IDENT_RESULT, BALANCE_RESULT, FOLLOW_PARAMS, FOLLOW_INPUT, FOLLOW_STATE)
 
 
 def struct(name: str) -> Struct:
@@ -569,6 +639,38 @@ IDENT_FLAGS = (
     Flag("GIMBAL_IDENT_CORRUPT", 9, "the state's tick count or flags are no integers, or the "
          "torque came out non-finite: aborted, tau = 0"),
 )
+# The set-point generator (gimbalgen.follow, docs/follow.md)
+FOLLOW_MODES = tuple(Enum(f"GIMBAL_FOLLOW_MODE_{n}", i, c) for i, (n, c) in enumerate((
+    ("LOCK", "every axis holds its attitude (the joystick moves it)"),
+    ("PAN", "the yaw follows the handle's heading"),
+    ("PAN_TILT", "yaw and pitch follow the handle"),
+    ("FPV", "every axis follows the handle"))))
+FOLLOW_COMMANDS = (
+    Flag("GIMBAL_FOLLOW_RECENTER", 0, "recenter: to the handle's heading and a level horizon"),
+    Flag("GIMBAL_FOLLOW_RECENTER_STORED", 1, "recenter to stored_pose"),
+    Flag("GIMBAL_FOLLOW_EXT_NEW", 2, "ext_q and ext_rate hold a new external frame"),
+    Flag("GIMBAL_FOLLOW_EXT_YAW_VEHICLE", 3, "its yaw is relative to the handle's heading"),
+    Flag("GIMBAL_FOLLOW_EXT_PITCH_VEHICLE", 4, "its pitch is relative to the handle's"),
+    Flag("GIMBAL_FOLLOW_EXT_ROLL_VEHICLE", 5, "its roll is relative to the handle's"),
+)
+FOLLOW_FLAGS = (
+    Flag("GIMBAL_FOLLOW_RECENTERING", 0, "a recenter is under way"),
+    Flag("GIMBAL_FOLLOW_EXTERNAL", 1, "the set-point tracks the external target"),
+    Flag("GIMBAL_FOLLOW_HOLD", 2, "the external target timed out: the attitude held until a new "
+         "frame, a mode change or a recenter"),
+    Flag("GIMBAL_FOLLOW_EXT_REJECTED", 3, "this tick's external frame rejected (a finite q not "
+         "unit, an infinite rate, or nothing in it)"),
+    Flag("GIMBAL_FOLLOW_HEADING_HELD", 4, "the handle's forward within 5 deg of vertical: its "
+         "heading and roll held"),
+    Flag("GIMBAL_FOLLOW_PITCH_LIMIT", 5, "the pitch brakes at, or sits on, pitch_limits"),
+    Flag("GIMBAL_FOLLOW_BAD_INPUT", 6, "r0 not a unit quaternion (the handle's angles held) or "
+         "a joystick entry not finite (taken as 0)"),
+    Flag("GIMBAL_FOLLOW_MODE_INVALID", 7, "mode unknown: LOCK"),
+    Flag("GIMBAL_FOLLOW_CORRUPT", 8, "the state was not finite, or an integer field no integer "
+         "in range: restarted at r3 (at rest)"),
+    Flag("GIMBAL_FOLLOW_BAD_PARAMS", 9, "a gimbal_follow_params field out of range: the set-point "
+         "held, the state not touched"),
+)
 IDENT_ABORTS = ("GIMBAL_IDENT_MOVED", "GIMBAL_IDENT_SENSOR", "GIMBAL_IDENT_TRACKING",
                 "GIMBAL_IDENT_CORRUPT")
 
@@ -580,6 +682,11 @@ class FlagGroup:
     flags: tuple[Flag, ...]
     estimator: bool = False     # declared only when the parameter file has an estimator
 
+    @property
+    def enum(self) -> bool:
+        """Values, not bits."""
+        return all(isinstance(f, Enum) for f in self.flags)
+
 
 FLAG_GROUPS = (
     FlagGroup("status", "Status flags of gimbal_ctrl_output.status (also the return value of "
@@ -588,6 +695,10 @@ FLAG_GROUPS = (
     FlagGroup("params", "What gimbal_params_check() finds out of range", PARAMS_FLAGS),
     FlagGroup("mekf", "Estimator status flags (gimbal_mekf_output.status; or'ed into "
               "gimbal_ctrl_output.status by gimbal_step)", MEKF_FLAGS, True),
+    FlagGroup("follow_mode", "gimbal_follow_input.mode", FOLLOW_MODES, True),
+    FlagGroup("follow_command", "gimbal_follow_input.command bits", FOLLOW_COMMANDS, True),
+    FlagGroup("follow", "Set-point generator status (gimbal_follow_step's return)", FOLLOW_FLAGS,
+              True),
     FlagGroup("ident", "Camera identification (gimbal_ident_step's return and "
               "gimbal_ctrl_output.status; gimbal_ident_result.status)", IDENT_FLAGS, True),
 )
@@ -648,10 +759,27 @@ FUNCTIONS = (
              "const gimbal_sensors *in, const gimbal_setpoint *sp, gimbal_ctrl_output *out",
              "The whole 1 kHz tick: estimator, then the controller on its outputs. Returns "
              "out->status.", estimator=True),
+    Function("int", "gimbal_step_est", "gimbal_state *s, const gimbal_params *p, "
+             "const gimbal_sensors *in, const gimbal_setpoint *sp, gimbal_ctrl_output *out, "
+             "gimbal_mekf_output *est",
+             "gimbal_step, with the tick's estimate in est (its status: the tick's estimator "
+             "flags; no estimate while NOT_READY: identity attitudes, zeros): the set-point "
+             "generator's r0 and r3 for the next tick.", estimator=True),
     Function("uint32_t", "gimbal_balance", "const gimbal_params *p, gimbal_balance_result *res",
              "The balance advice for the camera in p (after gimbal_ident_finish wrote it): how far "
              "to move each slide so that gravity pulls on no joint, and the gravity torques before "
              "and after. Returns res->status."),
+    Function("void", "gimbal_follow_params_default", "gimbal_follow_params *fp",
+             "The parameter file's [follow] values.", estimator=True),
+    Function("void", "gimbal_follow_init", "gimbal_follow_state *s, const gimbal_follow_input *in",
+             "Start the set-point generator at the camera's attitude in->r3 (or, not a unit "
+             "quaternion, level at the handle's heading from in->r0), at rest, in LOCK: the first "
+             "set-point is where the camera is (docs/follow.md).", estimator=True),
+    Function("uint32_t", "gimbal_follow_step", "gimbal_follow_state *s, const gimbal_follow_params "
+             "*fp, const gimbal_follow_input *in, gimbal_setpoint *sp",
+             "One 1 kHz tick of the set-point generator: the mode, joystick, recenter or the "
+             "external target into sp (for gimbal_step). Returns the GIMBAL_FOLLOW_* flags.",
+             estimator=True),
     Function("uint32_t", "gimbal_ident_start", "gimbal_ident_state *s, const gimbal_params *p, "
              "const gimbal_sensors *first",
              "Start the camera identification (docs/identification.md) with the handle still: "

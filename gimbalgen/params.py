@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .abi import MAX_ADJUSTMENTS
+from .abi import FOLLOW_RANGES, MAX_ADJUSTMENTS
 
 __all__ = ["ParamError", "Body", "Friction", "Gains", "Controller", "Sensors", "Estimator",
            "Kinematics", "Encoders", "Shot", "PAPER_AXES", "paper_kinematics", "identity_encoders",
@@ -210,6 +210,32 @@ IDENT_AMPLITUDE = math.radians(30.0)   # rad, the default half-width
 
 
 @dataclass(frozen=True)
+class Follow:
+    """[follow]: the set-point generator (gimbalgen.follow, docs/follow.md). The camera's axes
+    are folded into the code; the rest are the defaults of gimbal_follow_params. Per axis in the
+    order yaw, pitch, roll; angles in rad."""
+    line_of_sight: np.ndarray | None = None   # frame-3 unit vector (None: the shot's roll axis)
+    up: np.ndarray | None = None              # frame-3 unit vector, up on a level camera
+    tau: np.ndarray = dataclasses.field(default_factory=lambda: np.array([0.3, 0.3, 0.3]))
+    deadband: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.radians([1.0, 1.0, 1.0]))
+    expo: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+    rate_max: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.radians([180.0, 120.0, 90.0]))
+    accel_max: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.radians([400.0, 400.0, 400.0]))
+    joystick_rate: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.radians([60.0, 45.0, 30.0]))
+    joystick_expo: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, 0.3))
+    joystick_deadband: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, 0.05))
+    external_tau: float = 0.1                 # s
+    timeout: float = 1.0                      # s
+    pitch_limits: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.radians([-90.0, 45.0]))
+    stored_pose: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+
+
+@dataclass(frozen=True)
 class Adjustment:
     """[balance.<name>]: a slide of the gimbal (gimbalgen.balance). ``frame`` 3 moves the
     camera on its plate, 2 the tilt assembly (link 3 and the camera) against link 2, 1 the roll
@@ -245,6 +271,7 @@ class Params:
     scenario: Shot = dataclasses.field(default_factory=paper_shot)
     ident: Identification | None = None
     balance: tuple = dataclasses.field(default_factory=default_balance)
+    follow: Follow = dataclasses.field(default_factory=Follow)
 
     @property
     def identification(self) -> Identification:
@@ -309,6 +336,22 @@ _COM = Range(-2.0, 2.0, "m", "a centre of gravity within 2 m of its frame's orig
 _INERTIA = Range(-100.0, 100.0, "kg m^2", "above a 100 kg, 2 m cube (67)")
 _GAIN = "far beyond the bandwidth of any gimbal's mechanics"
 _TAU = Range(1e-4, 1e3, "s", "time constants from 0.1 ms to 17 min")
+# [follow] key -> (gimbal_follow_params field, unit, why): the ranges are the C's (abi)
+_FOLLOW_KEYS = {
+    "tau": ("follow_tau", "s", "time constants from 0.1 ms to 17 min"),
+    "deadband": ("deadband", "deg", "a follow that waits at most 30 deg"),
+    "expo": ("expo", "", "0 linear, 1 cubic"),
+    "rate_max": ("rate_max", "deg/s", "up to the fastest gimbal motors' reach"),
+    "accel_max": ("accel_max", "deg/s^2", "at most 0.5 deg/s per 1 ms tick: every switch "
+                  "bumpless"),
+    "joystick_rate": ("joy_rate", "deg/s", "the full stick's rate"),
+    "joystick_expo": ("joy_expo", "", "0 linear, 1 cubic"),
+    "joystick_deadband": ("joy_deadband", "", "of the full stick"),
+    "external_tau": ("ext_tau", "s", "time constants from 0.1 ms to 17 min"),
+    "timeout": ("timeout", "s", "from a 20 Hz stream's gap to a minute"),
+    "pitch_limits": ("pitch_limits", "deg", "the camera's pitch over the horizon"),
+    "stored_pose": ("stored_pose", "deg", "yaw from the handle's heading, pitch, roll"),
+}
 RANGES: dict[str, Range] = {
     "gravity": Range(0.0, 100.0, "m/s^2", "any planet or moon; Jupiter's is 25", lo_open=True),
     "bodies.*.mass": _MASS, "camera.mass": _MASS,
@@ -347,6 +390,11 @@ RANGES: dict[str, Range] = {
                                       lo_open=True),
     "identification.record_time": Range(5.0, 24.0, "s", "long enough for the slowest harmonic, "
                                         "short enough for the routine's 30 s"),
+    **{f"follow.{k}": Range(*(np.array(FOLLOW_RANGES[f]) * (180 / math.pi if u.startswith("deg")
+                                                          else 1.0)), u, why)
+       for k, (f, u, why) in _FOLLOW_KEYS.items()},
+    "follow.*": Range(-1.000001, 1.000001, "", "a unit vector's entries (normalised "
+                      "within 1e-6)"),
     "scenario.*_axis": Range(-1.000001, 1.000001, "", "a unit vector's entries (normalised "
                              "within 1e-6)"),
     # Simulation only, in datasheet units; from strategic-grade IMUs to the noisiest MEMS.
@@ -643,6 +691,38 @@ def _identification(v, shot: Shot, key="identification") -> Identification:
 _TEXT_OK = set(" !#$%&'()+,-.0123456789:;<=>?@ABCDEFGHIJKLMNOPQRSTUVWXYZ[]^_abcdefghijklmnopqrstuvwxyz{|}~")
 
 
+_FOLLOW_DEG = ("deadband", "rate_max", "accel_max", "joystick_rate", "pitch_limits",
+               "stored_pose")
+
+
+def _follow(v, key="follow") -> Follow:
+    vectors = ("tau", "deadband", "expo", "rate_max", "accel_max", "joystick_rate",
+               "joystick_expo", "joystick_deadband", "pitch_limits", "stored_pose")
+    scalars = ("external_tau", "timeout")
+    _table(v, key, (), ("line_of_sight", "up") + vectors + scalars)
+    base, out = Follow(), {}
+    for n in ("line_of_sight", "up"):
+        out[n] = _axis(v[n], f"{key}.{n}") if n in v else None
+    if (out["line_of_sight"] is None) != (out["up"] is None):
+        raise ParamError(f"{key}.{'up' if out['up'] is None else 'line_of_sight'}",
+                         "line_of_sight and up go together (the camera's axes, frame 3)")
+    if out["up"] is not None and abs(float(out["up"] @ out["line_of_sight"])) > UNIT_TOL:
+        raise ParamError(f"{key}.up", f"must be perpendicular to {key}.line_of_sight, got cos = "
+                                      f"{float(out['up'] @ out['line_of_sight']):.3g}")
+    for n in vectors:
+        if n not in v:
+            out[n] = getattr(base, n)
+            continue
+        x = _vector(v[n], f"{key}.{n}", 2 if n == "pitch_limits" else 3)
+        out[n] = np.radians(x) if n in _FOLLOW_DEG else x
+    for n in scalars:
+        out[n] = _scalar(v[n], f"{key}.{n}", "positive") if n in v else getattr(base, n)
+    if not out["pitch_limits"][0] < out["pitch_limits"][1]:
+        raise ParamError(f"{key}.pitch_limits", "the lower limit must lie below the upper, got "
+                                                f"{_show(v['pitch_limits'])}")
+    return Follow(**out)
+
+
 def _text(v, key) -> str:
     """A short label for a display and for gimbal.h: printable ASCII, no quote or backslash."""
     if not isinstance(v, str) or not v.strip() or len(v) > 60 or not set(v) <= _TEXT_OK:
@@ -864,7 +944,7 @@ def params_from_dict(d: dict, source: str = "<memory>", reals=("float", "double"
     try:
         _table(d, "", ("gravity", "bodies", "camera", "friction", "controller", "actuators"),
                ("sensors", "estimator", "kinematics", "encoders", "scenario", "identification",
-                "balance"))
+                "balance", "follow"))
         bodies = _table(d["bodies"], "bodies", ("p1", "p2", "p3"))
         fr = _table(d["friction"], "friction", ("viscous", "coulomb", "tanh_shape"))
         ctl = _table(d["controller"], "controller", ("Lambda0", "Lambda1", "Ts"),
@@ -909,6 +989,8 @@ def params_from_dict(d: dict, source: str = "<memory>", reals=("float", "double"
             params = params.replace(ident=_identification(d["identification"], params.scenario))
         if "balance" in d:
             params = params.replace(balance=_balance(d["balance"]))
+        if "follow" in d:
+            params = params.replace(follow=_follow(d["follow"]))
         check_representable(params, reals)
         return params
     except ParamError as e:

@@ -315,3 +315,43 @@ class IdentC:
         parts = abi.IDENT_RESULT.split(r)
         nb = self.lib.GIMBAL_IDENT_N_BASE
         return rv, parts["beta"][:nb], parts["std"][:nb], int(status)
+
+
+class FollowC:
+    """The generated gimbal_follow_* through cffi, with :class:`FollowReference`'s interface."""
+
+    def __init__(self, params, real: str = "float", fp=None):
+        mod = load_generated(params, real)
+        self.ffi, self.lib = mod.ffi, mod.lib
+        self.st = self.ffi.new("gimbal_follow_state*")
+        self.fp = self.ffi.new("gimbal_follow_params*")
+        self.inp = self.ffi.new("gimbal_follow_input*")
+        self.sp = self.ffi.new("gimbal_setpoint*")
+        self.lib.gimbal_follow_params_default(self.fp)
+        if fp is not None:
+            self.set_params(fp)
+        self._u = reals(self.ffi, self.inp, "gimbal_follow_input")
+        self._x = reals(self.ffi, self.st, "gimbal_follow_state")
+
+    def set_params(self, fp) -> None:
+        """gimbal_follow_params' real vector."""
+        reals(self.ffi, self.fp, "gimbal_follow_params")[:] = fp
+
+    @property
+    def state(self) -> np.ndarray:
+        return self._x.astype(float)
+
+    @state.setter
+    def state(self, x) -> None:
+        self._x[:] = x
+
+    def init(self, r3, r0) -> None:
+        self._u[abi.FOLLOW_INPUT.slice("r3")] = r3
+        self._u[abi.FOLLOW_INPUT.slice("r0")] = r0
+        self.lib.gimbal_follow_init(self.st, self.inp)
+
+    def step(self, u: dict, mode: int, command: int = 0):
+        self._u[:] = abi.FOLLOW_INPUT.pack(u)
+        self.inp.mode, self.inp.command = mode, command
+        status = self.lib.gimbal_follow_step(self.st, self.fp, self.inp, self.sp)
+        return np.array(list(self.sp.r3d)), np.array(list(self.sp.omega3d)), int(status)

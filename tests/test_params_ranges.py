@@ -47,7 +47,8 @@ LEAVES = [(p, v) for p, v in _leaves(DOC) if isinstance(v, (int, float))] + [
 SHIPPED = {f.name: tomllib.loads(f.read_text())
            for f in sorted(default_params_path().parent.glob("*.toml"))}
 # keys that the shipped files give as names ("x", "-y"): their numeric form is tested apart
-NAME_VALUED = {"kinematics.axes", "scenario.*_axis", "sensors.imu?_rotation", "balance.*.direction"}
+NAME_VALUED = {"kinematics.axes", "scenario.*_axis", "sensors.imu?_rotation", "balance.*.direction",
+               "follow.*"}
 
 
 def dotted(path) -> str:

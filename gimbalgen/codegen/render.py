@@ -28,6 +28,7 @@ import jinja2
 import numpy as np
 
 from .. import __version__, abi
+from ..follow import INTEGER_FIELDS
 from ..mekf import CHECK_CHUNK, WINDOW, integer_entries, integer_groups
 from .printer import DOUBLE, FLOAT, Precision, literal, print_body
 from .spec import GenSpec, Kernel
@@ -96,9 +97,9 @@ def _flag_groups() -> dict[str, dict]:
     out = {}
     for g in abi.FLAG_GROUPS:
         width = max(len(f.name) for f in g.flags)
-        out[g.key] = dict(title=g.title, flags=[dict(name=f.name, bit=f.bit, comment=f.comment,
-                                                     pad=1 + width - len(f.name))
-                                                for f in g.flags])
+        out[g.key] = dict(title=g.title, enum=g.enum,
+                          flags=[dict(name=f.name, bit=f.bit, comment=f.comment,
+                                      pad=1 + width - len(f.name)) for f in g.flags])
     return out
 
 
@@ -202,6 +203,19 @@ def _integer_ctx(prec: Precision) -> dict:
                 int_first=", ".join(f"{v}u" for v in integer_groups()))
 
 
+def _follow_ctx(spec: GenSpec, prec: Precision) -> dict:
+    """The set-point generator's C: the defaults of gimbal_follow_params, the state's fields for
+    follow_sane and its integer fields (gimbalgen.follow.INTEGER_FIELDS), the command bits."""
+    fields = [dict(name=n, size=len(v), vals=[literal(x, prec) for x in v])
+              for n, v in spec.follow_defaults.items()]
+    ref = lambda f: f"s->{f.name}" if f.length > 1 else f"&s->{f.name}"   # noqa: E731
+    state = [dict(ref=ref(f), n=f.length) for f in abi.FOLLOW_STATE.real_fields()]
+    ints = [dict(ref=ref(abi.FOLLOW_STATE.field(n)), n=abi.FOLLOW_STATE.field(n).length,
+                 top=literal(float(top), prec)) for n, top in INTEGER_FIELDS.items()]
+    return dict(fields=fields, state=state, ints=ints, n_cmd=1 + len(abi.FOLLOW_COMMANDS),
+                commands=[f.name for f in abi.FOLLOW_COMMANDS], last_mode=len(abi.FOLLOW_MODES) - 1)
+
+
 def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
     """File name -> text for one precision."""
     prec = PRECISIONS[real]
@@ -252,7 +266,8 @@ def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
                                                            abi.PARAMS.offset("camera_mass")
                                                            + abi.N_PI],
                           diag_end=literal(float(2 ** len(abi.IDENT_FLAGS)), prec),
-                          corrupt=literal(float(abi.flag("GIMBAL_IDENT_CORRUPT")), prec)))
+                          corrupt=literal(float(abi.flag("GIMBAL_IDENT_CORRUPT")), prec)),
+               follow=_follow_ctx(spec, prec))
     env = _env()
     return {out: env.get_template(tpl).render(banner=_banner(tpl, spec, prec), **ctx)
             for tpl, out in FILES}

@@ -16,6 +16,7 @@ import numpy as np
 from .. import abi
 from ..controller import controller_function, runtime_vector
 from ..balance import balance_function
+from ..follow import follow_functions, follow_vector
 from ..ident import describe
 from ..ident_tick import ident_functions
 from ..mekf import (N_EST, N_FLAGS, N_SENSORS, N_STATE, SCHEDULE, estimator_vector,
@@ -91,6 +92,7 @@ class GenSpec:
     schedule: dict = field(default_factory=dict)    # window phase -> kernel name
     ident_base: list = field(default_factory=list)  # the routine's base parameters, as text
     ident_index: list = field(default_factory=list)  # which entry of pi each one starts from
+    follow_defaults: dict = field(default_factory=dict)  # gimbal_follow_params field -> floats
 
 
 def _row_major(M):
@@ -160,16 +162,19 @@ def build_spec(params: Params) -> GenSpec:
     if has_est:
         K += _mekf_kernels(model)
         kernels, base = _ident_kernels(model)
-        K += kernels
+        K += kernels + _follow_kernels(params)
         ident_base, ident_index = describe(base), list(base.independent)
     src = Path(params.source)
     sha = hashlib.sha256(src.read_bytes()).hexdigest() if src.exists() else "in-memory"
     rv = np.concatenate([runtime_vector(params),
                          estimator_vector(params) if has_est else np.zeros(N_EST)])
     defaults = {n: [float(x) for x in v] for n, v in abi.PARAMS.split(rv).items()}
+    follow_defaults = ({n: [float(x) for x in v]
+                        for n, v in abi.FOLLOW_PARAMS.split(follow_vector(params)).items()}
+                       if has_est else {})
     return GenSpec(params, sha, src.name, K, defaults, abi.ABI_VERSION, has_est,
                    {ph: f"gimbal_{name}_kernel" for ph, name in SCHEDULE.items()}, ident_base,
-                   ident_index)
+                   ident_index, follow_defaults)
 
 
 def _ident_kernels(model: GimbalModel) -> tuple[list[Kernel], object]:
@@ -213,6 +218,42 @@ def _ident_kernels(model: GimbalModel) -> tuple[list[Kernel], object]:
                       False, "const gimbal_ident_state *s, const gimbal_params *p, "
                       "gimbal_ident_result *res, gimbal_real status[1]")]
     return K, base
+
+
+def _follow_kernels(params: Params) -> list[Kernel]:
+    """The set-point generator's kernels (gimbalgen.follow): its state in place in a
+    gimbal_follow_state, the set-point into a gimbal_setpoint."""
+    f = follow_functions(params)
+    flat = lambda r: ca.densify(ca.vec(r))   # noqa: E731
+    st_in = Arg("state", abi.FOLLOW_STATE.n_reals(), refs=abi.FOLLOW_STATE.c_refs("s"))
+    st = Arg("state_next", abi.FOLLOW_STATE.n_reals(), refs=abi.FOLLOW_STATE.c_refs("s"))
+    u = Arg("u", abi.FOLLOW_INPUT.n_reals(), refs=abi.FOLLOW_INPUT.c_refs("in"))
+    fp = Arg("fp", abi.FOLLOW_PARAMS.n_reals(), refs=abi.FOLLOW_PARAMS.c_refs("fp"))
+    n_cmd = 1 + len(abi.FOLLOW_COMMANDS)
+    cmd = Arg("cmd", n_cmd)
+    sp = abi.SETPOINT.c_refs("sp")
+    r3d = Arg("r3d", 4, refs=sp[abi.SETPOINT.slice("r3d")])
+    w3d = Arg("omega3d", 3, refs=sp[abi.SETPOINT.slice("omega3d")])
+    inp = abi.FOLLOW_INPUT.c_refs("in")
+    r3 = Arg("r3", 4, refs=inp[abi.FOLLOW_INPUT.slice("r3")])
+    r0 = Arg("r0", 4, refs=inp[abi.FOLLOW_INPUT.slice("r0")])
+    one = lambda n: Arg(n, 1, refs=[f"{n}[0]"])   # noqa: E731
+    return [
+        _kernel_from("gimbal_follow_step_kernel", f["follow_step"], [st_in, u, cmd, fp],
+                     [st, r3d, w3d, one("status")],
+                     "Set-point generator tick (docs/follow.md).", flat, False,
+                     f"gimbal_follow_state *s, const gimbal_follow_input *in, "
+                     f"const gimbal_real cmd[{n_cmd}], const gimbal_follow_params *fp, "
+                     "gimbal_setpoint *sp, gimbal_real status[1]", in_place=True),
+        _kernel_from("gimbal_follow_init_kernel", f["follow_init"], [r3, r0], [st],
+                     "Set-point generator: a fresh state at the camera's attitude.", flat, False,
+                     "gimbal_follow_state *s, const gimbal_follow_input *in"),
+        _kernel_from("gimbal_follow_hold_kernel", f["follow_hold"], [st_in], [r3d, w3d],
+                     "Set-point generator: the state's set-point, at rest.", flat, False,
+                     "const gimbal_follow_state *s, gimbal_setpoint *sp"),
+        _kernel_from("gimbal_follow_check_kernel", f["follow_check"], [fp], [one("bad")],
+                     "Set-point generator: 1 when a parameter is out of range.", flat, False,
+                     "const gimbal_follow_params *fp, gimbal_real bad[1]")]
 
 
 def _mekf_kernels(model: GimbalModel) -> list[Kernel]:
