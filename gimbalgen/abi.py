@@ -501,10 +501,10 @@ FOLLOW_PARAMS = Struct("gimbal_follow_params", "The set-point generator's runtim
 ), estimator=True)
 _DEG = np.pi / 180
 # gimbal_follow_params' ranges (SI; gimbal_follow_step checks them, [follow] too, in its units)
-FOLLOW_RANGES = {"follow_tau": (1e-4, 1e3), "deadband": (0.0, 30 * _DEG), "expo": (0.0, 1.0),
+FOLLOW_RANGES = {"follow_tau": (0.01, 1e3), "deadband": (0.0, 30 * _DEG), "expo": (0.0, 1.0),
                  "rate_max": (0.1 * _DEG, 1000 * _DEG), "accel_max": (0.1 * _DEG, 500 * _DEG),
                  "joy_rate": (0.0, 1000 * _DEG), "joy_expo": (0.0, 1.0),
-                 "joy_deadband": (0.0, 0.5), "ext_tau": (1e-4, 1e3), "timeout": (0.05, 60.0),
+                 "joy_deadband": (0.0, 0.5), "ext_tau": (0.01, 1e3), "timeout": (0.05, 60.0),
                  "pitch_limits": (-90 * _DEG, 90 * _DEG), "stored_pose": (-180 * _DEG, 180 * _DEG)}
 
 FOLLOW_INPUT = Struct("gimbal_follow_input", "One tick's inputs of the set-point generator.", (
@@ -528,6 +528,8 @@ FOLLOW_STATE = Struct("gimbal_follow_state", "The set-point generator's state (c
     R("offset", 3, "rad", "per axis: the set-point's offset from the handle while following"),
     R("h_prev", 3, "rad", "last tick's handle angles"),
     R("h_ok", 1, "", "1 when h_prev is a tick old (its difference a rate)"),
+    R("joy_on", 3, "", "per axis: 1 while the joystick moves it, and until the set-point has "
+      "stopped after it (a following axis follows from there)"),
     R("tgt", 3, "rad", "external target: the last frame's angles (relative where ext_rel)"),
     R("tgt_rate", 3, "rad/s", "external target: its rates (given, or from the last two frames)"),
     R("ext_prev", 3, "rad", "external target: the last attitude frame's angles"),

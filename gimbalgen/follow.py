@@ -42,7 +42,7 @@ from . import kinematics as kin
 from .params import Params
 
 __all__ = ["MODES", "FOLLOWS", "PHASES", "RECENTER_TAU", "RECENTER_DONE", "RECENTER_DONE_RATE",
-           "HEADING_MIN", "EXT_DT_MAX", "EXT_CLOCK_MAX", "INTEGER_FIELDS", "follow_state_sane", "camera_axes", "follow_vector", "follow_functions",
+           "HEADING_MIN", "EXT_DT_MAX", "ext_clock_max", "integer_fields", "follow_state_sane", "camera_axes", "follow_vector", "follow_functions",
            "FollowReference", "wrap", "euler_of", "setpoint_of"]
 
 # the operator's modes (gimbal_follow_input.mode) and which axes (yaw, pitch, roll) follow
@@ -51,13 +51,20 @@ FOLLOWS = ((0, 0, 0), (1, 0, 0), (1, 1, 0), (1, 1, 1))
 # gimbal_follow_state.phase
 PHASES = ("OPERATOR", "RECENTER", "RECENTER_STORED", "EXTERNAL", "HOLD")
 RECENTER_TAU = 0.05          # s, the recenter's last approach is first order with this
-RECENTER_DONE = 1e-3         # rad: the recenter ends within this of its target on every axis
-RECENTER_DONE_RATE = 1e-2    # rad/s ... and this slow
+RECENTER_DONE = 2e-3         # rad: the recenter ends within this of its target on every axis
+RECENTER_DONE_RATE = 2e-2    # rad/s ... and this close to the target's rate
 HEADING_MIN = float(np.sin(np.radians(5.0)))   # the handle's forward within 5 deg of vertical:
                                                # its heading and roll are held
 EXT_DT_MAX = 0.25            # s: frames further apart give no rate; none extrapolated longer
-EXT_CLOCK_MAX = 1e6          # ticks: the clock since the last frame stops here
+TIMEOUT_MAX = 60.0           # s, the largest timeout (abi.FOLLOW_RANGES)
+GIMBAL_LOCK_C2 = 1e-10       # cos^2 theta below this: theta = +-90 deg, phi folded into psi
 T_W = np.diag([1.0, -1.0, -1.0])               # I (z up) -> W (z down)
+
+
+def ext_clock_max(Ts: float) -> float:
+    """ticks: the clock since the last frame stops past the largest timeout (an exact integer in
+    float: at most 2^24)."""
+    return float(min(int(np.ceil(TIMEOUT_MAX / Ts)) + 2, 2 ** 24))
 
 
 def wrap(a):
@@ -100,8 +107,11 @@ def euler_of(R):
     """(psi, theta, phi) of R = R_z(psi) R_y(theta) R_x(phi), and the squared cosine of theta
     (from the first column: small where psi and phi are ill-defined)."""
     c2 = R[0, 0] ** 2 + R[1, 0] ** 2
-    return (ca.vertcat(ca.atan2(R[1, 0], R[0, 0]), ca.atan2(-R[2, 0], ca.sqrt(c2)),
-                       ca.atan2(R[2, 1], R[2, 2])), c2)
+    # at theta = +-90 deg only psi -+ phi is defined: phi = 0, psi from the second column
+    lock = c2 < GIMBAL_LOCK_C2
+    psi = ca.if_else(lock, ca.atan2(-R[0, 1], R[1, 1]), ca.atan2(R[1, 0], R[0, 0]))
+    phi = ca.if_else(lock, 0, ca.atan2(R[2, 1], R[2, 2]))
+    return ca.vertcat(psi, ca.atan2(-R[2, 0], ca.sqrt(c2)), phi), c2
 
 
 def _frd(r, M):
@@ -184,6 +194,7 @@ class _Tick:
     def __init__(self, Ts: float, M: np.ndarray):
         S = ca.SX.sym
         self.Ts, self.M = Ts, M
+        self.clock_max = ext_clock_max(Ts)
         self.st_v = S("state", abi.FOLLOW_STATE.n_reals())
         self.u_v = S("u", abi.FOLLOW_INPUT.n_reals())
         self.cmd_v = S("cmd", 1 + len(abi.FOLLOW_COMMANDS))
@@ -238,8 +249,10 @@ def _external(c: _Tick) -> dict:
     w_e = ca.vertcat(c.u["ext_rate"][2], c.u["ext_rate"][1], c.u["ext_rate"][0])
     w_has = [ca.logic_not(_nan(w_e[i])) for i in range(3)]
     w_bad = ca.DM(0)
+    w_top = abi.FOLLOW_RANGES["rate_max"][1]           # rad/s: beyond, no gimbal's rate
     for i in range(3):
-        w_bad = ca.logic_or(w_bad, ca.logic_and(w_has[i], ca.logic_not(_finite(w_e[i]))))
+        w_ok = ca.logic_and(w_e[i] >= -w_top, w_e[i] <= w_top)
+        w_bad = ca.logic_or(w_bad, ca.logic_and(w_has[i], ca.logic_not(w_ok)))
     a_ext, _ = euler_of(kin.quat_rotmat(ca.if_else(q_good, q_e, ca.DM([1, 0, 0, 0]))))
     rel = ca.vertcat(bit["GIMBAL_FOLLOW_EXT_YAW_VEHICLE"], bit["GIMBAL_FOLLOW_EXT_PITCH_VEHICLE"],
                      bit["GIMBAL_FOLLOW_EXT_ROLL_VEHICLE"])
@@ -271,13 +284,15 @@ def _external(c: _Tick) -> dict:
 
 
 def _recenter_target(c: _Tick, h, stored):
+    """(h_yaw, 0, 0) or the stored pose, its pitch within pitch_limits."""
     fp = c.fp
-    return ca.vertcat(h[0] + ca.if_else(stored, fp["stored_pose"][0], 0),
-                      ca.if_else(stored, fp["stored_pose"][1], 0),
+    pitch = ca.fmin(ca.fmax(ca.if_else(stored, fp["stored_pose"][1], 0), fp["pitch_limits"][0]),
+                    fp["pitch_limits"][1])
+    return ca.vertcat(h[0] + ca.if_else(stored, fp["stored_pose"][0], 0), pitch,
                       ca.if_else(stored, fp["stored_pose"][2], 0))
 
 
-def _phase(c: _Tick, h, ext: dict):
+def _phase(c: _Tick, h, dh, ext: dict):
     """This tick's phase (PHASES), and whether the operator's mode changed."""
     st, bit = c.st, c.bit
     phase = st["phase"]
@@ -290,9 +305,11 @@ def _phase(c: _Tick, h, ext: dict):
     err = wrap(_recenter_target(c, h, phase == 2) - st["s"])
     done = ca.DM(1)
     for i in range(3):
-        done = ca.logic_and(done, ca.logic_and(ca.fabs(err[i]) < RECENTER_DONE,
-                                               ca.fabs(st["ds"][i]) < RECENTER_DONE_RATE))
-    ph = ca.if_else(ext_now, 3, ca.if_else(lost, 4, ca.if_else(
+        moving = dh[0] if i == 0 else 0              # the yaw target turns with the handle
+        done = ca.logic_and(done, ca.logic_and(
+            ca.fabs(err[i]) < RECENTER_DONE, ca.fabs(st["ds"][i] - moving) < RECENTER_DONE_RATE))
+    # at the timeout a mode chosen meanwhile takes over (it was kept: mode_n), else HOLD
+    ph = ca.if_else(ext_now, 3, ca.if_else(lost, ca.if_else(changed, 0, 4), ca.if_else(
         rcs > 0, 2, ca.if_else(rc > 0, 1, ca.if_else(
             ca.logic_and(phase == 4, ca.logic_not(op_cmd)), 4, ca.if_else(
                 ca.logic_or(changed, ca.logic_and(ca.logic_or(phase == 1, phase == 2), done)),
@@ -333,16 +350,19 @@ def _commanded(c: _Tick, h, dh, joy_ok, ext: dict, ph):
         fol = c.follows(i)
         jr = _joystick(c, i, joy_ok[i])
         op = ca.if_else(fol, _follow_rate(c, i, wrap(h[i] + o[i] - s[i])), 0) + jr
-        rc_rate = _brake(wrap(rc_target[i] - s[i]), RECENTER_TAU, fp["accel_max"][i])
+        rc_rate = (dh[0] if i == 0 else 0) + _brake(wrap(rc_target[i] - s[i]), RECENTER_TAU,
+                                                    fp["accel_max"][i])
         # external: the target carried on at its rate, relative to the handle where asked
         rel = ext["ext_rel"][i] > 0
         target = ca.if_else(rel, h[i], 0) + ext["tgt"][i] + ext["tgt_rate"][i] * ext_t
         ff = ca.if_else(rel, dh[i], 0) + ca.if_else(ext["age"] <= EXT_DT_MAX,
                                                      ext["tgt_rate"][i], 0)
         kind = ext["ext_kind"][i]
+        # a rate-only axis runs at its rate until the timeout
         ex_rate = ca.if_else(kind == 2, ff + _brake(wrap(target - s[i]), fp["ext_tau"],
                                                     fp["accel_max"][i]),
-                             ca.if_else(kind == 1, ff, 0))
+                             ca.if_else(kind == 1, ca.if_else(rel, dh[i], 0)
+                                        + ext["tgt_rate"][i], 0))
         cmd.append(ca.if_else(ph == 0, op, ca.if_else(ca.logic_or(ph == 1, ph == 2), rc_rate,
                                                       ca.if_else(ph == 3, ex_rate, 0))))
         joy.append(ca.if_else(ca.logic_and(ph == 0, fol), jr, 0))
@@ -355,9 +375,15 @@ def _integrate(c: _Tick, cmd):
     s, ds, fp, Ts = c.st["s"], c.st["ds"], c.fp, c.Ts
     a_max, r_max = fp["accel_max"], fp["rate_max"]
     lo, hi = fp["pitch_limits"][0], fp["pitch_limits"][1]
-    room_hi = ca.sqrt(2 * a_max[1] * ca.fmax(hi - s[1], 0))
-    room_lo = ca.sqrt(2 * a_max[1] * ca.fmax(s[1] - lo, 0))
-    c1 = ca.fmin(ca.fmax(cmd[1], -room_lo), room_hi)
+    # the rate from which half of accel_max stops within the room left, in discrete time (half:
+    # the frame-3 scaling below may take up to half of a tick's change); from outside the range
+    # (a start there, limits narrowed) the pitch is brought in, not clamped
+    a_b = 0.5 * a_max[1]
+    room = lambda x: a_b * Ts * (ca.sqrt(0.25 + 2 * ca.fmax(x, 0) / (a_b * Ts * Ts)) - 0.5)  # noqa: E731
+    inside = ca.logic_and(s[1] >= lo, s[1] <= hi)
+    ub = ca.if_else(s[1] <= hi, room(hi - s[1]), _brake(hi - s[1], RECENTER_TAU, a_b))
+    lb = ca.if_else(s[1] >= lo, -room(s[1] - lo), _brake(lo - s[1], RECENTER_TAU, a_b))
+    c1 = ca.fmin(ca.fmax(cmd[1], lb), ub)
     c.flag(ca.logic_or(c1 != cmd[1], ca.logic_or(s[1] >= hi, s[1] <= lo)),
            "GIMBAL_FOLLOW_PITCH_LIMIT")
     cmd = ca.fmin(ca.fmax(ca.vertcat(cmd[0], c1, cmd[2]), -r_max), r_max)
@@ -370,7 +396,7 @@ def _integrate(c: _Tick, cmd):
     m = ca.fmax(ca.fmax(ca.fabs(dw[0]), ca.fabs(dw[1])), ca.fabs(dw[2]))
     ds_n = ds + dds * (lim / ca.fmax(m, lim))
     s_n = s + 0.5 * Ts * (ds + ds_n)
-    pitch = ca.fmin(ca.fmax(s_n[1], lo), hi)
+    pitch = ca.if_else(inside, ca.fmin(ca.fmax(s_n[1], lo), hi), s_n[1])
     ds_n = ca.vertcat(ds_n[0], ca.if_else(pitch != s_n[1], 0, ds_n[1]), ds_n[2])
     return ca.vertcat(wrap(s_n[0]), pitch, wrap(s_n[2])), ds_n
 
@@ -379,20 +405,31 @@ def _step(c: _Tick) -> ca.Function:
     """follow_step (module docstring)."""
     h, dh, joy_ok = _handle(c)
     ext = _external(c)
-    ph, changed = _phase(c, h, ext)
+    ph, changed = _phase(c, h, dh, ext)
     cmd, joy = _commanded(c, h, dh, joy_ok, ext, ph)
     s_n, ds_n = _integrate(c, cmd)
-    # the follow offsets: moved by the joystick while following, else captured
-    o, o_n = c.st["offset"], []
+    # the follow offsets: captured wherever the axis does not follow, or the joystick moves it
+    # (and until the set-point has stopped after the stick: no creep back), so that the follow
+    # starts from where the camera is; the pitch's kept within pitch_limits (no wind-up)
+    o_n, joy_on = [], []
+    a_ts = c.fp["accel_max"] * c.Ts
     for i in range(3):
-        following = ca.logic_and(ca.logic_and(ph == 0, c.follows(i)), ca.logic_not(changed))
-        o_n.append(ca.if_else(following, wrap(o[i] + c.Ts * joy[i]), wrap(s_n[i] - h[i])))
+        stick = ca.logic_or(joy[i] != 0, ca.logic_and(c.st["joy_on"][i] > 0,
+                                                      ca.fabs(ds_n[i]) > a_ts[i]))
+        joy_on.append(ca.if_else(stick, 1, 0))
+        following = ca.logic_and(ca.logic_and(ph == 0, c.follows(i)),
+                                 ca.logic_and(ca.logic_not(changed), ca.logic_not(stick)))
+        o_n.append(ca.if_else(following, c.st["offset"][i], wrap(s_n[i] - h[i])))
+    lo, hi = c.fp["pitch_limits"][0], c.fp["pitch_limits"][1]
+    o_n[1] = ca.fmin(ca.fmax(o_n[1], lo - h[1]), hi - h[1])
     r3d, w3d = setpoint_of(s_n, ds_n, c.M)
     new = dict(s=s_n, ds=ds_n, offset=ca.vertcat(*o_n), h_prev=h, h_ok=ca.DM(1),
+               joy_on=ca.vertcat(*joy_on),
                tgt=ext["tgt"], tgt_rate=ext["tgt_rate"], ext_prev=ext["ext_prev"],
                ext_kind=ext["ext_kind"], ext_rel=ext["ext_rel"],
-               ext_clock=ca.fmin(ext["clock"], EXT_CLOCK_MAX), ext_have=ext["ext_have"],
-               phase=ph, mode=c.mode, pose=ca.vertcat(wrap(s_n[0] - h[0]), s_n[1], s_n[2]))
+               ext_clock=ca.fmin(ext["clock"], c.clock_max), ext_have=ext["ext_have"],
+               # an operator's mode change waits while the external target has control
+               phase=ph, mode=ca.if_else(ph == 3, c.st["mode"], c.mode), pose=ca.vertcat(wrap(s_n[0] - h[0]), s_n[1], s_n[2]))
     st_n = ca.vertcat(*[new[f.name] for f in abi.FOLLOW_STATE.real_fields()])
     return ca.Function("follow_step", [c.st_v, c.u_v, c.cmd_v, c.fp_v],
                        [st_n, r3d, w3d, sum(c.status[1:], c.status[0])],
@@ -407,7 +444,8 @@ def _init(M) -> ca.Function:
     cam, _ = euler_of(_frd(ca.if_else(r3_ok, r3_in, ca.DM([1, 0, 0, 0])), M))
     s0 = ca.if_else(r3_ok, cam, ca.vertcat(h[0], 0, 0))
     z = ca.DM.zeros(3)
-    init = dict(s=s0, ds=z, offset=wrap(s0 - h), h_prev=h, h_ok=ca.DM(0), tgt=z, tgt_rate=z,
+    init = dict(s=s0, ds=z, offset=wrap(s0 - h), h_prev=h, h_ok=ca.DM(0), joy_on=z, tgt=z,
+                tgt_rate=z,
                 ext_prev=z, ext_kind=z, ext_rel=z, ext_clock=ca.DM(0), ext_have=ca.DM(0),
                 phase=ca.DM(0), mode=ca.DM(0), pose=ca.vertcat(wrap(s0[0] - h[0]), s0[1], s0[2]))
     return ca.Function("follow_init", [r3_in, r0_in],
@@ -436,6 +474,7 @@ class FollowReference:
 
     def __init__(self, params: Params, fp=None):
         self.fn = follow_functions(params)
+        self.Ts = params.controller.Ts
         self.fp = follow_vector(params) if fp is None else np.asarray(fp, float)
         self.state = None
 
@@ -447,15 +486,21 @@ class FollowReference:
         return np.array([float(mode)] + bits)
 
     def sane(self) -> bool:
-        return follow_state_sane(self.state)
+        return self.state is not None and follow_state_sane(self.state, self.Ts)
 
     def step(self, u: dict, mode: int, command: int = 0):
         """(r3d, omega3d, status) of one tick; ``u`` the real fields of gimbal_follow_input."""
         flags = 0
         if bool(np.asarray(self.fn["follow_check"](self.fp)).ravel()[0]):
-            r3d, w3d = self.fn["follow_hold"](self.state)
-            return (np.array(r3d).ravel(), np.array(w3d).ravel(),
-                    abi.flag("GIMBAL_FOLLOW_BAD_PARAMS"))
+            # the state's set-point at rest, or (a corrupted state) the camera's attitude
+            if self.sane():
+                r3d, w3d = (np.array(v).ravel() for v in self.fn["follow_hold"](self.state))
+            else:
+                r3 = np.asarray(u["r3"], float)
+                n2 = float(r3 @ r3)
+                ok = (1 - abi.UNIT_TOL) ** 2 < n2 < (1 + abi.UNIT_TOL) ** 2
+                r3d, w3d = (r3 if ok else np.array([1.0, 0, 0, 0])), np.zeros(3)
+            return r3d, w3d, abi.flag("GIMBAL_FOLLOW_BAD_PARAMS")
         if not self.sane():
             self.init(u["r3"], u["r0"])
             flags |= abi.flag("GIMBAL_FOLLOW_CORRUPT")
@@ -467,17 +512,18 @@ class FollowReference:
         return np.array(r3d).ravel(), np.array(w3d).ravel(), int(float(status)) | flags
 
 
-# gimbal_follow_state's integer fields and the largest value each may hold
-INTEGER_FIELDS = {"h_ok": 1, "ext_kind": 2, "ext_rel": 1, "ext_clock": EXT_CLOCK_MAX,
-                  "ext_have": 1, "phase": len(PHASES) - 1, "mode": len(MODES) - 1}
+def integer_fields(Ts: float) -> dict:
+    """gimbal_follow_state's integer fields and the largest value each may hold."""
+    return {"h_ok": 1, "joy_on": 1, "ext_kind": 2, "ext_rel": 1, "ext_clock": ext_clock_max(Ts),
+            "ext_have": 1, "phase": len(PHASES) - 1, "mode": len(MODES) - 1}
 
 
-def follow_state_sane(x) -> bool:
+def follow_state_sane(x, Ts: float) -> bool:
     """What gimbal_follow_step checks first: every entry within +-abi.STATE_BOUND (finite), the
-    integer fields (INTEGER_FIELDS) integers from 0 to their largest value."""
+    integer fields (integer_fields) integers from 0 to their largest value."""
     x = np.asarray(x, float)
     if not np.all(np.abs(x) <= abi.STATE_BOUND):
         return False
     d = abi.FOLLOW_STATE.split(x)
-    return all(v == int(v) and 0 <= v <= top for n, top in INTEGER_FIELDS.items()
+    return all(v == int(v) and 0 <= v <= top for n, top in integer_fields(Ts).items()
                for v in d[n])

@@ -338,7 +338,7 @@ _GAIN = "far beyond the bandwidth of any gimbal's mechanics"
 _TAU = Range(1e-4, 1e3, "s", "time constants from 0.1 ms to 17 min")
 # [follow] key -> (gimbal_follow_params field, unit, why): the ranges are the C's (abi)
 _FOLLOW_KEYS = {
-    "tau": ("follow_tau", "s", "time constants from 0.1 ms to 17 min"),
+    "tau": ("follow_tau", "s", "from 10 ms (ten ticks) to 17 min"),
     "deadband": ("deadband", "deg", "a follow that waits at most 30 deg"),
     "expo": ("expo", "", "0 linear, 1 cubic"),
     "rate_max": ("rate_max", "deg/s", "up to the fastest gimbal motors' reach"),
@@ -347,7 +347,7 @@ _FOLLOW_KEYS = {
     "joystick_rate": ("joy_rate", "deg/s", "the full stick's rate"),
     "joystick_expo": ("joy_expo", "", "0 linear, 1 cubic"),
     "joystick_deadband": ("joy_deadband", "", "of the full stick"),
-    "external_tau": ("ext_tau", "s", "time constants from 0.1 ms to 17 min"),
+    "external_tau": ("ext_tau", "s", "from 10 ms (ten ticks) to 17 min"),
     "timeout": ("timeout", "s", "from a 20 Hz stream's gap to a minute"),
     "pitch_limits": ("pitch_limits", "deg", "the camera's pitch over the horizon"),
     "stored_pose": ("stored_pose", "deg", "yaw from the handle's heading, pitch, roll"),

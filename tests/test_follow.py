@@ -159,7 +159,8 @@ def test_c_equals_reference_double(ref_run):
 
 def test_c_equals_reference_float(ref_run):
     """The float C: tick by tick from the reference's state (rounded to float), the same
-    set-point within float's rounding and the same flags; run on its own, within 1e-3 rad (the
+    set-point within float's rounding (the rates within 1e-3 rad/s: the handle's rate is the
+    difference of float angles over a tick) and the same flags; run on its own, within 1e-3 rad (the
     angles integrate float's rounding: a set-point at 1 rad moves in steps of 6e-8 rad)."""
     p, (r, w, s, _) = ref_run
     ref, c = FollowReference(p), sil.FollowC(p, "float")
@@ -175,7 +176,7 @@ def test_c_equals_reference_float(ref_run):
         worst_w = max(worst_w, float(np.abs(wa - wb).max()))
         same += sa == sb
     assert worst_r < 2e-6, worst_r
-    assert worst_w < 2e-4, worst_w
+    assert worst_w < 1e-3, worst_w     # the handle's rate: a float angle's step over Ts
     assert same >= len(r) - 5, len(r) - same
     rc, wc, sc, _ = run(sil.FollowC(p, "float"), p)
     assert max(_rel(a, b) for a, b in zip(r, rc)) < 1e-3
@@ -201,6 +202,7 @@ def test_bumpless(ref_run):
     _, (r, w, _, events) = ref_run
     kinds = {ev for _, ev in events}
     assert kinds == {"mode", "joystick", "recenter", "external", "timeout"}
+    assert _max_rate_step(w) < 0.5 * DEG, _max_rate_step(w) / DEG
     for k, ev in events:
         n = float(np.linalg.norm(w[k - 1]))
         turn = kin.quat_about(n * TS, w[k - 1] / n) if n > 0 else np.array([1.0, 0, 0, 0])
@@ -314,23 +316,157 @@ def test_external_pitch_down():
 
 
 def test_external_timeout_holds():
-    """A stream that stops: the set-point holds (HOLD) where it is 1 s after the last frame."""
+    """A 20 Hz attitude stream of a 20 deg/s pan that stops: the set-point carries the pan on
+    for EXT_DT_MAX, then holds; HOLD from the timeout on, at rest, until a mode change; a
+    rate-only stream runs at its rate until the timeout."""
     p = load("underslung")
     r0 = kin.numeric(kin.r_I0_euler(*p.scenario.handle_attitude))
     gen = FollowReference(p)
     gen.init(r0, r0)
-    rs = []
+    yaw, flags = [], []
     for k in range(4000):
-        new = k % 50 == 0 and k < 1000
+        new = k % 50 == 0 and k <= 1000
+        u = dict(r0=r0, r3=r0, joystick=np.zeros(3), ext_rate=NAN3,
+                 ext_q=ext_q(20 * DEG * k * TS, 0.0, 0.0) if new else NAN4)
+        _, w, s = gen.step(u, MODE["PAN"] if k >= 3000 else MODE["LOCK"],
+                           C["GIMBAL_FOLLOW_EXT_NEW"] if new else 0)
+        yaw.append(float(abi.FOLLOW_STATE.split(gen.state)["s"][0]))
+        flags.append(s)
+    yaw = np.array(yaw)
+    assert abs(yaw[1000] - 20 * DEG) < 0.2 * DEG
+    assert yaw[1000 + round(EXT_DT_MAX / TS)] - yaw[1000] > 0.8 * 20 * DEG * EXT_DT_MAX
+    assert flags[1900] & F["GIMBAL_FOLLOW_EXTERNAL"] and not flags[1900] & F["GIMBAL_FOLLOW_HOLD"]
+    assert all(f & F["GIMBAL_FOLLOW_HOLD"] for f in flags[2100:3000])
+    assert np.ptp(yaw[2100:3000]) < 1e-9 and not w.any()
+    assert not flags[3001] & F["GIMBAL_FOLLOW_HOLD"]              # the mode change ends it
+    gen.init(r0, r0)                                               # rate only
+    for k in range(1500):
+        new = k == 0
         u = dict(r0=r0, r3=r0, joystick=np.zeros(3), ext_q=NAN4,
                  ext_rate=np.array([0.0, 0.0, 0.3]) if new else NAN3)
-        r, w, s = gen.step(u, MODE["LOCK"], C["GIMBAL_FOLLOW_EXT_NEW"] if new else 0)
-        rs.append(r)
-        if k == 1500:
-            assert s & F["GIMBAL_FOLLOW_EXTERNAL"]
-        if k == 2500:
-            assert s & F["GIMBAL_FOLLOW_HOLD"]
-    assert _rel(rs[2500], rs[-1]) == 0.0 and np.abs(w).max() == 0.0
+        gen.step(u, MODE["LOCK"], C["GIMBAL_FOLLOW_EXT_NEW"] if new else 0)
+        if k == 900:
+            assert abs(abi.FOLLOW_STATE.split(gen.state)["ds"][0] - 0.3) < 1e-9
+    assert abi.FOLLOW_STATE.split(gen.state)["ds"][0] == 0.0
+
+
+def _still(p):
+    r0 = kin.numeric(kin.r_I0_euler(*p.scenario.handle_attitude))
+    return r0, dict(r0=r0, r3=r0, joystick=np.zeros(3), ext_q=NAN4, ext_rate=NAN3)
+
+
+def _max_rate_step(ws):
+    return float(np.abs(np.diff(np.array(ws), axis=0)).max())
+
+
+def test_recenter_ends_while_the_handle_turns():
+    """PAN, the handle turning at 20 deg/s: a recenter ends (RECENTERING clears) within 1.5 s
+    and the camera follows on; a stored pose above the pitch limit is brought to the limit and
+    ends too."""
+    p = load("koenigseder2017")
+    phi0, th0, psi0 = p.scenario.handle_attitude
+    gen = FollowReference(p)
+    for stored, k_end in (((0.0, 0.0, 0.0), 1500), ((0.0, 80 * DEG, 0.0), 2500)):
+        fp = follow_vector(p)
+        fp[abi.FOLLOW_PARAMS.slice("stored_pose")] = stored
+        gen.fp = fp
+        flags = []
+        for k in range(3000):
+            r0 = euler_r0(phi0, th0, psi0 - 20 * DEG * k * TS)
+            if k == 0:
+                gen.init(frd_quat(p, r0, yaw=40 * DEG), r0)
+            u = dict(r0=r0, r3=r0, joystick=np.zeros(3), ext_q=NAN4, ext_rate=NAN3)
+            cmd = (C["GIMBAL_FOLLOW_RECENTER_STORED"] if any(stored) else
+                   C["GIMBAL_FOLLOW_RECENTER"]) if k == 100 else 0
+            _, _, s = gen.step(u, MODE["PAN"], cmd)
+            flags.append(s)
+        assert flags[100] & F["GIMBAL_FOLLOW_RECENTERING"]
+        assert not any(f & F["GIMBAL_FOLLOW_RECENTERING"] for f in flags[100 + k_end:]), stored
+        st = abi.FOLLOW_STATE.split(gen.state)
+        assert abs(st["s"][1] - min(stored[1], p.follow.pitch_limits[1])) < 1e-3
+
+
+def test_pitch_limit_is_bumpless():
+    """Full pitch stick into the upper limit, and a start 15 deg outside it: the pitch stops at
+    (or is brought to) the limit with no rate step above 0.5 deg/s; no offset wind-up in
+    PAN_TILT: the stick back down moves the camera at once."""
+    p = load("handheld_prt")
+    hi = p.follow.pitch_limits[1]
+    r0, u = _still(p)
+    for start, mode in ((0.0, "LOCK"), (hi + 15 * DEG, "LOCK"), (0.0, "PAN_TILT")):
+        gen = FollowReference(p)
+        gen.init(frd_quat(p, r0, pitch=start), r0)
+        ws, pitch = [], []
+        for k in range(5000):
+            u["joystick"] = np.array([0.0, 1.0 if start == 0.0 and k < 4000 else
+                                      (-1.0 if k >= 4000 else 0.0), 0.0])
+            _, w, _ = gen.step(u, MODE[mode])
+            ws.append(w)
+            pitch.append(float(abi.FOLLOW_STATE.split(gen.state)["s"][1]))
+        assert _max_rate_step(ws) < 0.5 * DEG, (start, mode, _max_rate_step(ws) / DEG)
+        assert max(pitch[:4000]) <= max(hi, start) + 1e-9
+        assert abs(pitch[3999] - hi) < 1e-6, (start, mode, pitch[3999] / DEG)
+        assert pitch[4500] < hi - 5 * DEG, (start, mode)     # the stick back: it moves
+
+
+def test_joystick_release_does_not_creep():
+    """PAN, the handle still: a yaw pan by stick stops where the stick lets it stop."""
+    p = load("koenigseder2017")
+    r0, u = _still(p)
+    gen = FollowReference(p)
+    gen.init(r0, r0)
+    yaw = []
+    for k in range(4000):
+        u["joystick"] = np.array([1.0 if k < 1000 else 0.0, 0.0, 0.0])
+        gen.step(u, MODE["PAN"])
+        yaw.append(float(abi.FOLLOW_STATE.split(gen.state)["s"][0]))
+    stop = int(np.argmax(np.abs(np.diff(yaw[1000:])) == 0)) + 1000
+    assert abs(yaw[-1] - yaw[stop]) < 1e-9, (yaw[-1] - yaw[stop]) / DEG
+
+
+def test_nadir_target_keeps_its_heading():
+    """A MAVLink nadir (pitch -90 deg) with a yaw: the line of sight straight down and the
+    image turned by that yaw (Z-Y-X at gimbal lock)."""
+    p = load("underslung")
+    r0, u = _still(p)
+    fp = follow_vector(p)
+    fp[abi.FOLLOW_PARAMS.slice("pitch_limits")] = [-90 * DEG, 30 * DEG]
+    gen = FollowReference(p, fp)
+    gen.init(r0, r0)
+    for k in range(4000):
+        u["ext_q"] = ext_q(60 * DEG, -90 * DEG, 0.0) if k % 50 == 0 else NAN4
+        r, _, _ = gen.step(u, MODE["LOCK"], C["GIMBAL_FOLLOW_EXT_NEW"] if k % 50 == 0 else 0)
+    want = frd_quat(p, r0, yaw=60 * DEG, pitch=-90 * DEG)
+    assert _rel(r, want) < 0.05 * DEG, _rel(r, want) / DEG
+
+
+def test_absurd_external_rates_rejected():
+    p = load("koenigseder2017")
+    r0, u = _still(p)
+    gen = FollowReference(p)
+    gen.init(r0, r0)
+    u["ext_rate"] = np.array([0.0, 0.0, 1e21])
+    _, _, s = gen.step(u, MODE["LOCK"], C["GIMBAL_FOLLOW_EXT_NEW"])
+    assert s & F["GIMBAL_FOLLOW_EXT_REJECTED"] and not s & F["GIMBAL_FOLLOW_EXTERNAL"]
+
+
+def test_mode_change_during_external_waits():
+    """A mode change while the external target has control is kept: at the timeout the
+    operator's mode takes over (no HOLD)."""
+    p = load("koenigseder2017")
+    r0, u = _still(p)
+    gen = FollowReference(p)
+    gen.init(r0, r0)
+    flags = []
+    for k in range(2500):
+        new = k % 50 == 0 and k <= 500
+        u["ext_q"] = ext_q(0.2, -0.1, 0.0) if new else NAN4
+        _, _, s = gen.step(u, MODE["PAN"] if k >= 300 else MODE["LOCK"],
+                           C["GIMBAL_FOLLOW_EXT_NEW"] if new else 0)
+        flags.append(s)
+    assert flags[400] & F["GIMBAL_FOLLOW_EXTERNAL"]
+    assert not any(f & (F["GIMBAL_FOLLOW_EXTERNAL"] | F["GIMBAL_FOLLOW_HOLD"])
+                   for f in flags[1600:])
 
 
 def test_external_rate_from_frames():
@@ -349,7 +485,6 @@ def test_external_rate_from_frames():
         rates.append(abi.FOLLOW_STATE.split(gen.state)["ds"][0])
     rates = np.array(rates[3000:])
     assert np.abs(rates - 30 * DEG).max() < 1 * DEG, np.abs(rates - 30 * DEG).max() / DEG
-    assert EXT_DT_MAX > 0.05
 
 
 @pytest.mark.parametrize("real", ["double", "float"])
@@ -370,8 +505,9 @@ def test_corrupt_state_restarts(real):
             x[abi.FOLLOW_STATE.slice(f.name)][0] = bad
             gen.state = x
             r, w, s = gen.step(u, MODE["PAN"])
-            if not follow_state_sane(x):
-                assert s & F["GIMBAL_FOLLOW_CORRUPT"], (f.name, bad)
+            insane = not follow_state_sane(x, TS)
+            assert bool(s & F["GIMBAL_FOLLOW_CORRUPT"]) == insane, (f.name, bad)
+            if insane:
                 assert _rel(r, r3) < 1e-4
             r, w, s = gen.step(u, MODE["PAN"])
             assert not s & F["GIMBAL_FOLLOW_CORRUPT"] and np.all(np.isfinite(r)), (f.name, bad)
@@ -390,6 +526,11 @@ def test_corrupt_state_restarts(real):
             _, _, s = g.step(u, MODE["PAN"])
             assert s == F["GIMBAL_FOLLOW_BAD_PARAMS"], (f.name, i, bad)
             assert np.array_equal(g.state, before)
+    x = gen.state                                   # bad parameters and a corrupted state:
+    x[0] = np.nan                                   # the camera's attitude, at rest
+    gen.state = x
+    r, w, s = gen.step(u, MODE["PAN"])
+    assert s == F["GIMBAL_FOLLOW_BAD_PARAMS"] and _rel(r, r3) < 1e-6 and not w.any()
     v = fp.copy()                                   # the pitch limits out of order
     v[abi.FOLLOW_PARAMS.slice("pitch_limits")] = [0.2, -0.2]
     g.set_params(v)

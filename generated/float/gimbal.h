@@ -409,6 +409,7 @@ typedef struct {
   gimbal_real offset[3];   /* per axis: the set-point's offset from the handle while following [rad] */
   gimbal_real h_prev[3];   /* last tick's handle angles [rad] */
   gimbal_real h_ok;        /* 1 when h_prev is a tick old (its difference a rate) */
+  gimbal_real joy_on[3];   /* per axis: 1 while the joystick moves it, and until the set-point has stopped after it (a following axis follows from there) */
   gimbal_real tgt[3];      /* external target: the last frame's angles (relative where ext_rel) [rad] */
   gimbal_real tgt_rate[3]; /* external target: its rates (given, or from the last two frames) [rad/s] */
   gimbal_real ext_prev[3]; /* external target: the last attitude frame's angles [rad] */

@@ -28,7 +28,7 @@ import jinja2
 import numpy as np
 
 from .. import __version__, abi
-from ..follow import INTEGER_FIELDS
+from ..follow import integer_fields
 from ..mekf import CHECK_CHUNK, WINDOW, integer_entries, integer_groups
 from .printer import DOUBLE, FLOAT, Precision, literal, print_body
 from .spec import GenSpec, Kernel
@@ -205,13 +205,14 @@ def _integer_ctx(prec: Precision) -> dict:
 
 def _follow_ctx(spec: GenSpec, prec: Precision) -> dict:
     """The set-point generator's C: the defaults of gimbal_follow_params, the state's fields for
-    follow_sane and its integer fields (gimbalgen.follow.INTEGER_FIELDS), the command bits."""
+    follow_sane and its integer fields (gimbalgen.follow.integer_fields), the command bits."""
     fields = [dict(name=n, size=len(v), vals=[literal(x, prec) for x in v])
               for n, v in spec.follow_defaults.items()]
     ref = lambda f: f"s->{f.name}" if f.length > 1 else f"&s->{f.name}"   # noqa: E731
     state = [dict(ref=ref(f), n=f.length) for f in abi.FOLLOW_STATE.real_fields()]
     ints = [dict(ref=ref(abi.FOLLOW_STATE.field(n)), n=abi.FOLLOW_STATE.field(n).length,
-                 top=literal(float(top), prec)) for n, top in INTEGER_FIELDS.items()]
+                 top=literal(float(top), prec))
+            for n, top in integer_fields(spec.params.controller.Ts).items()]
     return dict(fields=fields, state=state, ints=ints, n_cmd=1 + len(abi.FOLLOW_COMMANDS),
                 commands=[f.name for f in abi.FOLLOW_COMMANDS], last_mode=len(abi.FOLLOW_MODES) - 1)
 

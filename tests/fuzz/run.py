@@ -50,9 +50,13 @@ ASAN_OPTIONS = ("detect_leaks=1:detect_stack_use_after_return=1:check_initializa
 UBSAN_OPTIONS = "print_stacktrace=1:halt_on_error=1:exitcode=87"
 SANITIZER_MARKERS = ("AddressSanitizer", "LeakSanitizer", "UndefinedBehaviorSanitizer",
                      "runtime error:", "SUMMARY:")
+# The flag groups of the entry points the harness calls (GIMBAL_VALID_* are inputs; the
+# set-point generator, gimbal_follow_*, is not fuzzed by it: tests/test_follow.py covers it).
+FUZZED_GROUPS = ("status", "params", "mekf", "ident")
 # Flags the harness must have seen at least once in a run of the make test size (every
-# GIMBAL_STATUS_*, GIMBAL_MEKF_* and GIMBAL_PARAMS_* flag; GIMBAL_VALID_* are inputs).
-REQUIRED_FLAGS = tuple(f.name for g in abi.FLAG_GROUPS if g.key != "valid" for f in g.flags)
+# GIMBAL_STATUS_*, GIMBAL_MEKF_*, GIMBAL_PARAMS_* and GIMBAL_IDENT_* flag).
+REQUIRED_FLAGS = tuple(f.name for g in abi.FLAG_GROUPS if g.key in FUZZED_GROUPS
+                       for f in g.flags)
 TEST_CALLS, TEST_TICKS = 100_000, 10_000
 
 # Broken copies of gimbal.c that the harness must catch (name: pattern, replacement, the check
@@ -140,7 +144,7 @@ def abi_header() -> str:
             "typedef struct { const char *name; uint32_t mask; int params; } fz_flag;",
             "static const fz_flag FZ_FLAGS[] = {"]
     for g in abi.FLAG_GROUPS:
-        if g.key != "valid":
+        if g.key in FUZZED_GROUPS:
             kind = {"params": 1, "ident": 2}.get(g.key, 0)
             out += [f'  {{"{f.name}", {f.name}, {kind}}},' for f in g.flags]
     out += ["};", "#define FZ_N_FLAGS (sizeof FZ_FLAGS / sizeof FZ_FLAGS[0])", "",
