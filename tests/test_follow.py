@@ -355,6 +355,14 @@ def _still(p):
     return r0, dict(r0=r0, r3=r0, joystick=np.zeros(3), ext_q=NAN4, ext_rate=NAN3)
 
 
+def _started(p, fp=None):
+    """The handle still at the shot's attitude, its input, and a generator started there."""
+    r0, u = _still(p)
+    gen = FollowReference(p, fp)
+    gen.init(r0, r0)
+    return r0, u, gen
+
+
 def _max_rate_step(ws):
     return float(np.abs(np.diff(np.array(ws), axis=0)).max())
 
@@ -412,9 +420,7 @@ def test_pitch_limit_is_bumpless():
 def test_joystick_release_does_not_creep():
     """PAN, the handle still: a yaw pan by stick stops where the stick lets it stop."""
     p = load("koenigseder2017")
-    r0, u = _still(p)
-    gen = FollowReference(p)
-    gen.init(r0, r0)
+    r0, u, gen = _started(p)
     yaw = []
     for k in range(4000):
         u["joystick"] = np.array([1.0 if k < 1000 else 0.0, 0.0, 0.0])
@@ -428,11 +434,9 @@ def test_nadir_target_keeps_its_heading():
     """A MAVLink nadir (pitch -90 deg) with a yaw: the line of sight straight down and the
     image turned by that yaw (Z-Y-X at gimbal lock)."""
     p = load("underslung")
-    r0, u = _still(p)
     fp = follow_vector(p)
     fp[abi.FOLLOW_PARAMS.slice("pitch_limits")] = [-90 * DEG, 30 * DEG]
-    gen = FollowReference(p, fp)
-    gen.init(r0, r0)
+    r0, u, gen = _started(p, fp)
     for k in range(4000):
         u["ext_q"] = ext_q(60 * DEG, -90 * DEG, 0.0) if k % 50 == 0 else NAN4
         r, _, _ = gen.step(u, MODE["LOCK"], C["GIMBAL_FOLLOW_EXT_NEW"] if k % 50 == 0 else 0)
@@ -442,9 +446,7 @@ def test_nadir_target_keeps_its_heading():
 
 def test_absurd_external_rates_rejected():
     p = load("koenigseder2017")
-    r0, u = _still(p)
-    gen = FollowReference(p)
-    gen.init(r0, r0)
+    r0, u, gen = _started(p)
     u["ext_rate"] = np.array([0.0, 0.0, 1e21])
     _, _, s = gen.step(u, MODE["LOCK"], C["GIMBAL_FOLLOW_EXT_NEW"])
     assert s & F["GIMBAL_FOLLOW_EXT_REJECTED"] and not s & F["GIMBAL_FOLLOW_EXTERNAL"]
@@ -454,9 +456,7 @@ def test_mode_change_during_external_waits():
     """A mode change while the external target has control is kept: at the timeout the
     operator's mode takes over (no HOLD)."""
     p = load("koenigseder2017")
-    r0, u = _still(p)
-    gen = FollowReference(p)
-    gen.init(r0, r0)
+    r0, u, gen = _started(p)
     flags = []
     for k in range(2500):
         new = k % 50 == 0 and k <= 500
