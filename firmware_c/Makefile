@@ -14,9 +14,10 @@ M4FLAGS := $(M4CPU) $(STRICT) -O3 -ffunction-sections -fdata-sections -fstack-us
 M4SRC   := $(GEN)/gimbal.c app/gimbal_app.c m4/startup.c m4/board_stub.c m4/main.c
 M4OBJ   := $(patsubst %.c,$(BUILD)/m4/%.o,$(notdir $(M4SRC)))
 ELF     := $(BUILD)/m4/gimbal_fw.elf
-# The tick calls gimbal_step; the stand-alone entry points stay in the image for `make bench`.
+# The tick calls gimbal_step_est and gimbal_follow_step; the stand-alone entry points stay in the
+# image for `make bench`.
 KEEP    := -Wl,--undefined=gimbal_ctrl_step -Wl,--undefined=gimbal_mekf_step \
-           -Wl,--undefined=gimbal_balance
+           -Wl,--undefined=gimbal_step -Wl,--undefined=gimbal_balance
 
 HOSTCC  ?= cc
 HOSTOBJ := $(BUILD)/host/gimbal.o $(BUILD)/host/gimbal_app.o $(BUILD)/host/hal_host.o

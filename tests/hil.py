@@ -51,9 +51,13 @@ TOL_RATE = 0.01               # relative, tick rate of the unmodified image
 # firmware_c/hil/board_replay.h: replay_record, and its REPLAY_FAIL_* bits
 RECORD = np.dtype([("omega0", "<f4", 3), ("acc0", "<f4", 3), ("omega3", "<f4", 3),
                    ("acc3", "<f4", 3), ("q", "<f4", 3), ("r3d", "<f4", 4),
-                   ("omega3d", "<f4", 3), ("fail", "<u4")])
-assert RECORD.itemsize == 92
-FAIL_ENCODERS, FAIL_IMU0, FAIL_IMU3, FAIL_SETPOINT = 1, 2, 4, 8
+                   ("omega3d", "<f4", 3), ("fail", "<u4"), ("joystick", "<f4", 3),
+                   ("mode", "<u4"), ("command", "<u4")])
+assert RECORD.itemsize == 112
+FAIL_ENCODERS, FAIL_IMU0, FAIL_IMU3, FAIL_SETPOINT, FAIL_OPERATOR = 1, 2, 4, 8, 16
+# From this tick on the board gives no direct set-point: the set-point generator's, driven by
+# the operator's script of operator_script() (its cost is the difference of the two parts).
+FOLLOW_FROM = 9000
 
 
 def app_flags() -> dict:
@@ -100,6 +104,7 @@ class Canned:
     status: np.ndarray        # gimbal_step's status words in the closed loop
     bad: dict                 # tick -> what was written over it
     first_bad: int
+    events: dict              # tick -> the operator's script (operator_script)
 
 
 def record_closed_loop(seed: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -147,15 +152,34 @@ def inject_bad_samples(records: np.ndarray) -> dict:
     put(5006, "encoder read fails", fail=FAIL_ENCODERS)
     put(8000, "IMU0 gyro y 20 rad/s (> 450 deg/s)", "omega0", 1, 20.0)
     put(8001, "both IMU reads fail", fail=FAIL_IMU0 | FAIL_IMU3)
-    put(8002, "set-point read fails", fail=FAIL_SETPOINT)
+    put(8002, "no direct set-point: the generator's, from the estimate", fail=FAIL_SETPOINT)
     put(8003, "set-point r3d w NaN", "r3d", 0, np.nan)
     return bad
+
+
+def operator_script(records: np.ndarray) -> dict:
+    """From FOLLOW_FROM on (in place): the generator's set-point, the operator in pan-follow,
+    a yaw stick, a recenter, FPV, a failed operator read and an invalid mode. Returns tick ->
+    description of the events."""
+    from gimbalgen.abi import flag
+    gen = slice(FOLLOW_FROM, None)
+    records["fail"][gen] |= FAIL_SETPOINT
+    records["mode"][gen] = flag("GIMBAL_FOLLOW_MODE_PAN")
+    records["joystick"][FOLLOW_FROM + 1000:FOLLOW_FROM + 1500, 0] = 0.5
+    records["command"][FOLLOW_FROM + 2000] = flag("GIMBAL_FOLLOW_RECENTER")
+    records["mode"][FOLLOW_FROM + 2500:] = flag("GIMBAL_FOLLOW_MODE_FPV")
+    records["fail"][FOLLOW_FROM + 2800] |= FAIL_OPERATOR
+    records["mode"][FOLLOW_FROM + 2900] = 7
+    return {FOLLOW_FROM: "pan-follow", FOLLOW_FROM + 1000: "yaw stick 0.5 for 0.5 s",
+            FOLLOW_FROM + 2000: "recenter", FOLLOW_FROM + 2500: "FPV",
+            FOLLOW_FROM + 2800: "operator read fails", FOLLOW_FROM + 2900: "mode 7 (invalid)"}
 
 
 def canned(seed: int | None = None) -> Canned:
     records, tau, status = record_closed_loop(seed)
     bad = inject_bad_samples(records)
-    return Canned(records, tau, status, bad, min(bad))
+    events = operator_script(records)
+    return Canned(records, tau, status, bad, min(bad), events)
 
 
 # ---- builds and runs ----------------------------------------------------------------------------
@@ -446,11 +470,16 @@ def summary(c: Canned, m4: Replay, host: Replay) -> dict:
     ins, cal = instructions(m4)
     k = c.first_bad
     loop = np.abs(host.tau[:k].astype(float) - c.tau[:k].astype(float))
+    direct, gen = ins[:FOLLOW_FROM], ins[FOLLOW_FROM:]
     return dict(
         compare=cmp_, calibration_1000_nops=cal, icount_shift=ICOUNT_SHIFT,
-        insn_mean=float(ins.mean()), insn_worst=float(ins.max()),
-        insn_worst_tick=int(ins.argmax()), insn_first=float(ins[0]),
-        insn_worst_after_first=float(ins[1:].max()), insn_p99=float(np.percentile(ins, 99)),
+        insn_mean=float(direct.mean()), insn_worst=float(direct.max()),
+        insn_worst_tick=int(direct.argmax()), insn_first=float(ins[0]),
+        insn_worst_after_first=float(direct[1:].max()),
+        insn_p99=float(np.percentile(direct, 99)),
+        follow_ticks=len(gen), follow_insn_mean=float(gen.mean()),
+        follow_insn_worst=float(gen.max()), follow_insn_p99=float(np.percentile(gen, 99)),
+        follow_insn_split=float(gen.mean() - direct[FOLLOW_FROM // 2:].mean()),
         replay_vs_closed_loop_max_dtau=float(loop.max()),
         replay_vs_closed_loop_bit_identical=int(np.all(host.tau_bits[:k]
                                                        == c.tau[:k].view(np.uint32), axis=1).sum()),
@@ -476,9 +505,15 @@ def report(s: dict, rates: dict) -> str:
         f"{s['replay_vs_closed_loop_bit_identical']} bit-identical",
         f"instructions per tick (gimbal_app_tick, -icount shift={s['icount_shift']}, SysTick "
         f"counts; 1000 NOPs measure {s['calibration_1000_nops']:.2f}):",
-        f"  mean {s['insn_mean']:.0f}, worst {s['insn_worst']:.0f} (tick "
-        f"{s['insn_worst_tick']}), worst after the first {s['insn_worst_after_first']:.0f}, "
-        f"p99 {s['insn_p99']:.0f}, first tick {s['insn_first']:.0f}",
+        f"  the HAL's set-point (ticks 0-{FOLLOW_FROM - 1}): mean {s['insn_mean']:.0f}, worst "
+        f"{s['insn_worst']:.0f} (tick {s['insn_worst_tick']}), worst after the first "
+        f"{s['insn_worst_after_first']:.0f}, p99 {s['insn_p99']:.0f}, first tick "
+        f"{s['insn_first']:.0f}",
+        f"  the set-point generator's ({s['follow_ticks']} ticks from {FOLLOW_FROM}: pan-follow, "
+        f"stick, recenter, FPV): mean {s['follow_insn_mean']:.0f}, worst "
+        f"{s['follow_insn_worst']:.0f}, p99 {s['follow_insn_p99']:.0f}; the generator's share "
+        f"of the mean {s['follow_insn_split']:.0f} (against the HAL's set-point's ticks "
+        f"{FOLLOW_FROM // 2}-{FOLLOW_FROM - 1})",
     ]
     for mode, r in rates.items():
         if mode == RATE_MODES[0]:

@@ -21,10 +21,14 @@ GEN = ROOT / "generated" / "float"
 def _cdef():
     return cdef_text(build_spec(load_params()), "float") + """
 typedef struct { gimbal_params params; gimbal_state state; uint32_t ident_status;
-                 gimbal_ident_result ident_result; ...; } gimbal_app;
+                 gimbal_ident_result ident_result; gimbal_setpoint setpoint;
+                 gimbal_follow_params follow_params; gimbal_follow_state follow;
+                 gimbal_follow_input operator_in; gimbal_mekf_output est; uint32_t est_ok;
+                 uint32_t follow_on; uint32_t follow_status; ...; } gimbal_app;
 typedef struct {
   gimbal_real q[3], omega0[3], acc0[3], omega3[3], acc3[3], r3d[4], omega3d[3];
-  gimbal_real tau[3]; int fail; int fail_setpoint; unsigned writes;
+  gimbal_follow_input op;
+  gimbal_real tau[3]; int fail; int no_setpoint; int fail_operator; unsigned writes;
 } hal_host_state;
 #define GIMBAL_APP_SENSOR_FAULT ...
 #define GIMBAL_APP_SETPOINT_FAULT ...
@@ -33,6 +37,9 @@ typedef struct {
 #define GIMBAL_APP_READY_GRACE ...
 #define GIMBAL_APP_IDENTIFYING ...
 #define GIMBAL_APP_IDENT_END ...
+#define GIMBAL_APP_FOLLOW_READ_FAULT ...
+#define GIMBAL_APP_FOLLOW_WAIT ...
+#define GIMBAL_APP_FOLLOW_DIRECT ...
 void gimbal_app_init(gimbal_app *app);
 void gimbal_app_request_ident(gimbal_app *app);
 unsigned hal_host_tick(void *app, hal_host_state *s);
@@ -123,9 +130,11 @@ def test_sensor_fault_is_survived(host, model, rng):
     st = lib.hal_host_tick(app, s)
     assert st & lib.GIMBAL_APP_SENSOR_FAULT and st & lib.GIMBAL_MEKF_COASTING
     assert all(np.isfinite(list(s.tau)))
-    s.fail, s.fail_setpoint = 0, 1
+    # no direct set-point (before READY): no torque, the generator waits for an estimate
+    s.fail, s.no_setpoint = 0, 1
     st = lib.hal_host_tick(app, s)
-    assert st & lib.GIMBAL_APP_SETPOINT_FAULT and list(s.tau) == [0.0, 0.0, 0.0]
+    assert app.follow_status & lib.GIMBAL_APP_FOLLOW_WAIT and list(s.tau) == [0.0, 0.0, 0.0]
+    assert not st & lib.GIMBAL_APP_SETPOINT_FAULT
 
 
 def test_power_up_without_sensors_times_out(host, model, rng):
@@ -151,6 +160,97 @@ def test_power_up_without_sensors_times_out(host, model, rng):
     st = lib.hal_host_tick(app, s)
     assert not st & (lib.GIMBAL_MEKF_NOT_READY | lib.GIMBAL_APP_READY_TIMEOUT)
     assert any(abs(x) > 1e-3 for x in s.tau)
+
+
+def _until_ready(lib, app, s, limit=1000):
+    """Ticks until the first one the estimator is READY; returns that tick's status."""
+    for _ in range(limit):
+        st = lib.hal_host_tick(app, s)
+        if not st & lib.GIMBAL_MEKF_NOT_READY:
+            return st
+        assert list(s.tau) == [0.0, 0.0, 0.0]
+    raise AssertionError("never READY")
+
+
+def test_generator_drives_the_tick(host, model, rng):
+    """No direct set-point: no torque until READY, nor on the READY tick (no estimate yet to
+    start the generator from); from the next tick on, the tick equals gimbal_follow_step on the
+    last tick's estimate followed by gimbal_step_est, bit for bit, through pan-follow, a stick, a
+    recenter, FPV, a failed operator read and an invalid mode."""
+    ffi, lib = host
+    app, s = ffi.new("gimbal_app*"), ffi.new("hal_host_state*")
+    lib.gimbal_app_init(app)
+    _fill(s, model, rng)
+    s.no_setpoint = 1
+    s.op.mode = lib.GIMBAL_FOLLOW_MODE_PAN
+    st = _until_ready(lib, app, s)
+    assert app.follow_status & lib.GIMBAL_APP_FOLLOW_WAIT and not app.follow_on
+    assert list(s.tau) == [0.0, 0.0, 0.0] and app.est_ok == 1
+    # the same from here by hand, on copies of the app's estimator state and parameters
+    state, p, fp = ffi.new("gimbal_state*"), ffi.new("gimbal_params*"), ffi.new(
+        "gimbal_follow_params*")
+    ffi.memmove(state, ffi.addressof(app.state), ffi.sizeof("gimbal_state"))
+    ffi.memmove(p, ffi.addressof(app.params), ffi.sizeof("gimbal_params"))
+    lib.gimbal_follow_params_default(fp)
+    fs, fin = ffi.new("gimbal_follow_state*"), ffi.new("gimbal_follow_input*")
+    est, sp, out = (ffi.new("gimbal_mekf_output*"), ffi.new("gimbal_setpoint*"),
+                    ffi.new("gimbal_ctrl_output*"))
+    ffi.memmove(est, ffi.addressof(app.est), ffi.sizeof("gimbal_mekf_output"))
+    started, taus = False, []
+    for k in range(900):
+        s.op.joystick[0] = 0.5 if 100 <= k < 300 else 0.0
+        s.op.command = lib.GIMBAL_FOLLOW_RECENTER if k == 400 else 0
+        s.op.mode = (lib.GIMBAL_FOLLOW_MODE_FPV if k >= 500 else lib.GIMBAL_FOLLOW_MODE_PAN) \
+            if k != 800 else 7
+        s.fail_operator = int(k == 700)
+        s.q[0] += 2e-4 * np.sin(k / 50)
+        st = lib.hal_host_tick(app, s)
+        sens = _sensors_from(ffi, s)
+        sens.valid = lib.GIMBAL_VALID_ALL
+        fin.r0[0:4], fin.r3[0:4] = list(est.r0), list(est.r3)
+        if k == 700:       # the read failed: the last mode, no stick, no command
+            fin.joystick[0:3], fin.command = [0.0] * 3, 0
+        else:
+            fin.joystick[0:3], fin.mode, fin.command = list(s.op.joystick), s.op.mode, \
+                s.op.command
+        if not started:
+            lib.gimbal_follow_init(fs, fin)
+            started = True
+        fst = lib.gimbal_follow_step(fs, fp, fin, sp)
+        lib.gimbal_step_est(state, p, sens, sp, out, est)
+        assert list(s.tau) == list(out.tau), k
+        assert list(app.setpoint.r3d) == list(sp.r3d), k
+        assert app.follow_on == 1 and app.follow_status & 0x3FF == fst, k
+        faulty = k in (700, 800)
+        assert bool(st & lib.GIMBAL_APP_SETPOINT_FAULT) == faulty, k
+        assert bool(app.follow_status & lib.GIMBAL_APP_FOLLOW_READ_FAULT) == (k == 700), k
+        assert bool(fst & lib.GIMBAL_FOLLOW_MODE_INVALID) == (k == 800), k
+        taus.append(list(s.tau))
+    assert np.abs(taus).max() > 1e-3 and np.all(np.isfinite(taus))
+
+
+def test_generator_takes_over_from_a_direct_setpoint(host, model, rng):
+    """A board whose direct set-point stops: the generator starts at the last estimate (the
+    camera held where it is), the torque carries on; the direct set-point back, the generator
+    stops and starts afresh at the next gap."""
+    ffi, lib = host
+    app, s = ffi.new("gimbal_app*"), ffi.new("hal_host_state*")
+    lib.gimbal_app_init(app)
+    _fill(s, model, rng)
+    _until_ready(lib, app, s)
+    for _ in range(50):
+        lib.hal_host_tick(app, s)
+    assert app.follow_status == lib.GIMBAL_APP_FOLLOW_DIRECT and not app.follow_on
+    r3 = list(app.est.r3)
+    s.no_setpoint = 1
+    st = lib.hal_host_tick(app, s)
+    assert app.follow_on and not st & lib.GIMBAL_APP_SETPOINT_FAULT
+    assert np.allclose(list(app.setpoint.r3d), r3, atol=1e-6)
+    assert list(app.setpoint.omega3d) == [0.0, 0.0, 0.0]
+    assert any(abs(x) > 1e-3 for x in s.tau)
+    s.no_setpoint = 0
+    lib.hal_host_tick(app, s)
+    assert not app.follow_on and list(app.setpoint.r3d) == list(s.r3d)
 
 
 def test_identification_command(host, params):

@@ -58,16 +58,33 @@ def test_bad_samples_are_flagged_and_survived(replay):
         5006: app["GIMBAL_APP_SENSOR_FAULT"] | f("GIMBAL_MEKF_REJECT_Q"),
         8000: f("GIMBAL_MEKF_REJECT_OMEGA0"),
         8001: app["GIMBAL_APP_SENSOR_FAULT"] | f("GIMBAL_MEKF_COASTING"),
-        8002: app["GIMBAL_APP_SETPOINT_FAULT"], 8003: f("GIMBAL_STATUS_BAD_SETPOINT")}
+        8003: f("GIMBAL_STATUS_BAD_SETPOINT")}
     assert set(expect) <= set(c.bad)
     for k, mask in expect.items():
         assert m4.status[k] & mask == mask, (k, c.bad[k], hex(m4.status[k]))
-    assert np.all(m4.tau[[8002, 8003]] == 0)
+    assert np.all(m4.tau[8003] == 0)
+    # no direct set-point for a tick: the generator's, started at the estimate (at rest: the
+    # camera is stopped), drives on
+    assert np.abs(m4.tau[8002]).max() > 0.05
     faults = app["GIMBAL_APP_SENSOR_FAULT"] | app["GIMBAL_APP_SETPOINT_FAULT"]
     clean = np.setdiff1d(np.arange(len(m4.status)), list(c.bad))
+    clean = np.setdiff1d(clean, [hil.FOLLOW_FROM + 2800, hil.FOLLOW_FROM + 2900])
     assert not np.any(m4.status[clean] & faults)
     # the loop carries on: torques well away from zero again after the last bad tick
     assert np.abs(m4.tau[8010:8100]).max() > 0.05
+
+
+def test_generator_ticks(replay):
+    """The operator's script on the generator's set-point: the failed operator read and the
+    invalid mode flagged, each on its tick only; the torque finite and never zeroed."""
+    c, m4, _ = replay
+    app = hil.app_flags()
+    k0, n = hil.FOLLOW_FROM, len(m4.status)
+    for k in (k0 + 2800, k0 + 2900):
+        assert m4.status[k] & app["GIMBAL_APP_SETPOINT_FAULT"], (k, c.events[k])
+    gen = m4.tau[k0:]
+    assert np.all(np.isfinite(gen)) and np.all(np.abs(gen).max(axis=1) > 0)
+    assert n - k0 == 3000
 
 
 def test_replay_reproduces_the_recorded_closed_loop(replay):
@@ -83,5 +100,9 @@ def test_instructions_per_tick(replay):
     _, m4, _ = replay
     ins, cal = hil.instructions(m4)
     assert abs(cal - 1000) < 0.5          # the SysTick method counts 1000 NOPs as 1000
-    assert ins.mean() <= 8000             # README's target for the tick (1 ms = 168,000 cycles)
+    direct, gen = ins[:hil.FOLLOW_FROM], ins[hil.FOLLOW_FROM:]
+    # the estimator and controller's budget (README): the tick on the HAL's set-point
+    assert direct.mean() <= 8000
+    # the whole tick with the set-point generator within a tenth of the 1 ms tick (168,000
+    # cycles at 168 MHz), worst case too; its mean and split go to the report (make hil)
     assert ins.max() <= 16_800

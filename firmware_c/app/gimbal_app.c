@@ -1,5 +1,7 @@
 #include "gimbal_app.h"
 
+#include <string.h>
+
 void gimbal_app_init(gimbal_app *app) {
   gimbal_params_default(&app->params);
   app->started = 0;
@@ -8,6 +10,12 @@ void gimbal_app_init(gimbal_app *app) {
   app->ident_request = 0;
   app->identifying = 0;
   app->ident_status = 0;
+  gimbal_follow_params_default(&app->follow_params);
+  memset(&app->operator_in, 0, sizeof app->operator_in);
+  app->operator_in.mode = GIMBAL_FOLLOW_MODE_LOCK;
+  app->est_ok = 0;
+  app->follow_on = 0;
+  app->follow_status = 0;
 }
 
 void gimbal_app_request_ident(gimbal_app *app) { app->ident_request = 1u; }
@@ -49,10 +57,49 @@ static uint32_t ident_tick(gimbal_app *app, const gimbal_hal *hal, uint32_t stat
   if ((app->ident_status & IDENT_OVER) != 0u) {
     app->ident_status |= gimbal_ident_finish(&app->ident, &app->params, &app->ident_result);
     app->identifying = 0;
-    app->started = 0;                 /* the estimator starts again from the next sample */
+    app->started = 0;                 /* the estimator starts again from the next sample, */
+    app->est_ok = 0;                  /* and the generator from its first estimate */
     status |= GIMBAL_APP_IDENT_END;
   }
   return status;
+}
+
+/* The tick's set-point into app->setpoint: the HAL's if it gives one, else the generator's on
+ * the operator's input and the last tick's estimate (started from that estimate, at rest: the
+ * first set-point is where the camera is). Returns 0 when there is none yet. */
+static int setpoint_tick(gimbal_app *app, const gimbal_hal *hal) {
+  gimbal_follow_input *in = &app->operator_in;
+  const uint32_t mode = in->mode;
+  uint32_t fs = 0u;
+  int i;
+  if (hal->read_setpoint != 0 &&
+      hal->read_setpoint(hal->ctx, app->setpoint.r3d, app->setpoint.omega3d) == 0) {
+    app->follow_on = 0;
+    app->follow_status = GIMBAL_APP_FOLLOW_DIRECT;
+    return 1;
+  }
+  if (hal->read_operator(hal->ctx, in) != 0) {
+    in->mode = mode;
+    in->command = 0u;
+    for (i = 0; i < 3; ++i) in->joystick[i] = 0;
+    fs |= GIMBAL_APP_FOLLOW_READ_FAULT;
+  }
+  if (!app->est_ok) {
+    app->follow_on = 0;
+    app->follow_status = fs | GIMBAL_APP_FOLLOW_WAIT;
+    return 0;
+  }
+  for (i = 0; i < 4; ++i) {
+    in->r0[i] = app->est.r0[i];
+    in->r3[i] = app->est.r3[i];
+  }
+  if (!app->follow_on) {
+    gimbal_follow_init(&app->follow, in);
+    app->follow_on = 1;
+  }
+  app->follow_status = fs | gimbal_follow_step(&app->follow, &app->follow_params, in,
+                                               &app->setpoint);
+  return 1;
 }
 
 uint32_t gimbal_app_tick(gimbal_app *app, const gimbal_hal *hal) {
@@ -67,23 +114,28 @@ uint32_t gimbal_app_tick(gimbal_app *app, const gimbal_hal *hal) {
     s->valid &= ~(GIMBAL_VALID_OMEGA3 | GIMBAL_VALID_ACC3);
   if (s->valid != GIMBAL_VALID_ALL) status |= GIMBAL_APP_SENSOR_FAULT;
   if (app->ident_request || app->identifying) {
+    app->est_ok = 0;
     app->out.status = ident_tick(app, hal, status);
     return app->out.status;
   }
   if (!app->started && gimbal_state_init(&app->state, &app->params, s) == 0u) {
     app->started = 1;                 /* bad parameters: retried on the next tick */
+    app->est_ok = 0;
     status |= GIMBAL_APP_STARTED;
   }
-  if (hal->read_setpoint(hal->ctx, app->setpoint.r3d, app->setpoint.omega3d) != 0) {
-    gimbal_mekf_output est;
-    status |= (uint32_t)gimbal_mekf_step(&app->state, &app->params, s, &est);
+  if (setpoint_tick(app, hal)) {
+    status |= (uint32_t)gimbal_step_est(&app->state, &app->params, s, &app->setpoint, &app->out,
+                                        &app->est);
+    hal->write_torques(hal->ctx, app->out.tau);
+  } else {                            /* the estimator alone; no torque without a set-point */
+    status |= (uint32_t)gimbal_mekf_step(&app->state, &app->params, s, &app->est);
     zero_torque(app, hal);
-    app->out.status = ready_watch(app, status) | GIMBAL_APP_SETPOINT_FAULT;
-    return app->out.status;
   }
-  status |= (uint32_t)gimbal_step(&app->state, &app->params, s, &app->setpoint, &app->out);
+  /* an estimate to start the generator from: the running estimator's, once READY (a
+   * re-initialisation's warm-up stops the generator; it starts again from the new estimate) */
+  app->est_ok = app->started && (app->est.status & GIMBAL_MEKF_NOT_READY) == 0u;
+  if ((app->follow_status & GIMBAL_APP_FOLLOW_FAULTS) != 0u) status |= GIMBAL_APP_SETPOINT_FAULT;
   status = ready_watch(app, status);
-  hal->write_torques(hal->ctx, app->out.tau);
   app->out.status = status;
   return status;
 }

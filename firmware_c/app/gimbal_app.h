@@ -21,12 +21,27 @@
 #define GIMBAL_APP_READY_TIMEOUT (1u << 28) /* NOT_READY for warmup_time and GIMBAL_APP_READY_GRACE
                                             * ticks more: the sensors do not deliver a tilt */
 #define GIMBAL_APP_SENSOR_FAULT (1u << 29) /* a HAL read failed: that sensor marked invalid */
-#define GIMBAL_APP_SETPOINT_FAULT (1u << 30) /* no set-point: torques zeroed */
+#define GIMBAL_APP_SETPOINT_FAULT (1u << 30) /* the set-point side needs a look: app->follow_status
+                                            * says what (the operator read failed, or the
+                                            * generator flagged its input, state or parameters) */
 #define GIMBAL_APP_STARTED      (1u << 31) /* this tick initialised the estimator */
 
 /* Ticks beyond warmup_time that the power-up may take: invalid samples are not averaged, and a
  * shaken handle or a lying accelerometer (a mean specific force off g) starts it again. */
 #define GIMBAL_APP_READY_GRACE 2000u
+
+/* app->follow_status: the generator's GIMBAL_FOLLOW_* flags (bits 0-9) of the tick, and these */
+#define GIMBAL_APP_FOLLOW_READ_FAULT (1u << 16) /* read_operator failed: the last mode kept, no
+                                                 * joystick, no command */
+#define GIMBAL_APP_FOLLOW_WAIT       (1u << 17) /* no set-point yet: the generator starts from the
+                                                 * estimate of the first tick READY; torques
+                                                 * zeroed */
+#define GIMBAL_APP_FOLLOW_DIRECT     (1u << 18) /* read_setpoint gave the set-point: the generator
+                                                 * stopped (it starts again from the estimate) */
+/* the follow_status bits that raise GIMBAL_APP_SETPOINT_FAULT */
+#define GIMBAL_APP_FOLLOW_FAULTS (GIMBAL_APP_FOLLOW_READ_FAULT | GIMBAL_FOLLOW_BAD_INPUT | \
+                                  GIMBAL_FOLLOW_MODE_INVALID | GIMBAL_FOLLOW_CORRUPT | \
+                                  GIMBAL_FOLLOW_BAD_PARAMS)
 
 typedef struct {
   gimbal_params params;      /* runtime parameters (gimbal_params_default at init) */
@@ -35,7 +50,14 @@ typedef struct {
   uint32_t ticks;            /* ticks run */
   uint32_t not_ready;        /* consecutive ticks NOT_READY (GIMBAL_APP_READY_TIMEOUT) */
   gimbal_sensors sensors;    /* last samples (for telemetry) */
-  gimbal_setpoint setpoint;
+  gimbal_setpoint setpoint;   /* the tick's set-point (the generator's or the HAL's) */
+  gimbal_follow_params follow_params; /* the generator's runtime parameters ([follow] at init) */
+  gimbal_follow_state follow; /* its state */
+  gimbal_follow_input operator_in;   /* the operator's last input (read_operator) */
+  gimbal_mekf_output est;    /* the last tick's estimate: the generator's r0 and r3 */
+  uint32_t est_ok;           /* 1 when est is an estimate (READY, of the running estimator) */
+  uint32_t follow_on;        /* 1 while the generator runs */
+  uint32_t follow_status;    /* GIMBAL_FOLLOW_* and GIMBAL_APP_FOLLOW_* flags of the tick */
   gimbal_ctrl_output out;    /* last controller output */
   uint32_t ident_request;    /* set by gimbal_app_request_ident, taken by the next tick */
   uint32_t identifying;      /* 1 while the identification runs */
@@ -51,8 +73,10 @@ void gimbal_app_init(gimbal_app *app);
  * done, aborted or refused), the camera it found is in app->params if ident_result.status has
  * GIMBAL_IDENT_WRITTEN, and the estimator starts again. */
 void gimbal_app_request_ident(gimbal_app *app);
-/* One tick: read the sensors (a failed read clears that sensor's valid bit), run gimbal_step
- * (estimator, then controller), write torques. Returns the status word. */
+/* One tick: read the sensors (a failed read clears that sensor's valid bit); the set-point from
+ * the HAL's read_setpoint if it gives one, else from the generator (gimbal_follow_step on the
+ * operator's input and the last tick's estimate); gimbal_step (estimator, then controller); write
+ * torques. Returns the status word; app->follow_status says how the set-point came about. */
 uint32_t gimbal_app_tick(gimbal_app *app, const gimbal_hal *hal);
 
 #endif /* GIMBAL_APP_H */

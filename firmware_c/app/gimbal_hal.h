@@ -14,7 +14,14 @@ typedef struct {
   int (*read_imu0)(void *ctx, gimbal_real omega0[3], gimbal_real acc0[3]);
   /* IMU3 on the camera mount: gyro [rad/s] and specific force [m/s^2], frame 3 */
   int (*read_imu3)(void *ctx, gimbal_real omega3[3], gimbal_real acc3[3]);
-  /* operator set-point: desired camera attitude r_{I,d}^3 and rate (frame 3) */
+  /* the operator's side of the set-point generator (docs/follow.md): fills joystick, mode,
+   * command and, with GIMBAL_FOLLOW_EXT_NEW, ext_q and ext_rate of *in (the tick fills r0 and r3
+   * from the estimate). Returns 0 on success; on a failure the tick keeps the last mode and takes
+   * no joystick and no command (the set-point holds or follows on, never jumps). */
+  int (*read_operator)(void *ctx, gimbal_follow_input *in);
+  /* optional (NULL: none): a set-point given directly, the desired camera attitude r_{I,d}^3
+   * and rate (frame 3), for a motion-control rig or a replay. Returns 0 when it gives one this
+   * tick; otherwise the generator's set-point is used, started from the estimate. */
   int (*read_setpoint)(void *ctx, gimbal_real r3d[4], gimbal_real omega3d[3]);
   /* motor torque commands [N m] */
   void (*write_torques)(void *ctx, const gimbal_real tau[3]);

@@ -50,6 +50,14 @@ static int rd_sp(void *c, gimbal_real r3d[4], gimbal_real w3d[3]) {
   return failed(REPLAY_FAIL_SETPOINT);
 }
 
+static int rd_op(void *c, gimbal_follow_input *in) {
+  (void)c;
+  copy3(in->joystick, g_rec->joystick);
+  in->mode = g_rec->mode;
+  in->command = g_rec->command;
+  return failed(REPLAY_FAIL_OPERATOR);
+}
+
 static void wr_tau(void *c, const gimbal_real tau[3]) {
   (void)c;
   copy3(g_tau, tau);
@@ -60,6 +68,7 @@ void board_hal(gimbal_hal *hal) {
   hal->read_encoders = rd_enc;
   hal->read_imu0 = rd_imu0;
   hal->read_imu3 = rd_imu3;
+  hal->read_operator = rd_op;
   hal->read_setpoint = rd_sp;
   hal->write_torques = wr_tau;
 }

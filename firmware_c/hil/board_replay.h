@@ -9,20 +9,23 @@
 
 #include "board.h"
 
-/* One tick of canned data: 23 little-endian 32-bit words, no padding (tests/hil.py RECORD). */
+/* One tick of canned data: 28 little-endian 32-bit words, no padding (tests/hil.py RECORD). */
 typedef struct {
   gimbal_real omega0[3], acc0[3]; /* IMU0: gyro [rad/s], specific force [m/s^2], frame 0 */
   gimbal_real omega3[3], acc3[3]; /* IMU3: the same, frame 3 */
   gimbal_real q[3];               /* encoders [rad] */
-  gimbal_real r3d[4], omega3d[3]; /* set-point */
+  gimbal_real r3d[4], omega3d[3]; /* a direct set-point */
   uint32_t fail;                  /* REPLAY_FAIL_*: these HAL reads report failure this tick */
+  gimbal_real joystick[3];        /* the operator: joystick, mode, command bits */
+  uint32_t mode, command;
 } replay_record;
 
-#define REPLAY_RECORD_BYTES 92u
+#define REPLAY_RECORD_BYTES 112u
 #define REPLAY_FAIL_ENCODERS (1u << 0)
 #define REPLAY_FAIL_IMU0     (1u << 1)
 #define REPLAY_FAIL_IMU3     (1u << 2)
-#define REPLAY_FAIL_SETPOINT (1u << 3)
+#define REPLAY_FAIL_SETPOINT (1u << 3) /* no direct set-point: the generator's */
+#define REPLAY_FAIL_OPERATOR (1u << 4)
 
 /* the record the next gimbal_app_tick reads (board_hal's callbacks read it) */
 void board_replay_set(const replay_record *r);

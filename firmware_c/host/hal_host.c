@@ -31,7 +31,17 @@ static int rd_sp(void *c, gimbal_real r3d[4], gimbal_real w3d[3]) {
   hal_host_state *s = (hal_host_state *)c;
   copy(r3d, s->r3d, 4);
   copy(w3d, s->omega3d, 3);
-  return s->fail_setpoint;
+  return s->no_setpoint;
+}
+
+static int rd_op(void *c, gimbal_follow_input *in) {
+  hal_host_state *s = (hal_host_state *)c;
+  copy(in->joystick, s->op.joystick, 3);
+  copy(in->ext_q, s->op.ext_q, 4);
+  copy(in->ext_rate, s->op.ext_rate, 3);
+  in->mode = s->op.mode;
+  in->command = s->op.command;
+  return s->fail_operator;
 }
 
 static void wr_tau(void *c, const gimbal_real tau[3]) {
@@ -45,6 +55,7 @@ void hal_host_init(gimbal_hal *hal, hal_host_state *s) {
   hal->read_encoders = rd_enc;
   hal->read_imu0 = rd_imu0;
   hal->read_imu3 = rd_imu3;
+  hal->read_operator = rd_op;
   hal->read_setpoint = rd_sp;
   hal->write_torques = wr_tau;
 }

@@ -6,9 +6,11 @@
 
 typedef struct {
   gimbal_real q[3], omega0[3], acc0[3], omega3[3], acc3[3], r3d[4], omega3d[3];
+  gimbal_follow_input op;   /* the operator's input read_operator hands out (not r0, r3) */
   gimbal_real tau[3];       /* last torque written */
   int fail;                 /* nonzero: every sensor read fails (fault injection) */
-  int fail_setpoint;        /* nonzero: the set-point read fails */
+  int no_setpoint;          /* nonzero: read_setpoint gives none (the generator's is used) */
+  int fail_operator;        /* nonzero: read_operator fails */
   unsigned writes;          /* number of torque writes */
 } hal_host_state;
 

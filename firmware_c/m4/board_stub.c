@@ -24,13 +24,12 @@ static int rd_imu3(void *c, gimbal_real w[3], gimbal_real a[3]) {
   return 0;
 }
 
-static int rd_sp(void *c, gimbal_real r3d[4], gimbal_real w3d[3]) {
+/* the operator's controls (buttons, a joystick): none on the stub, the mode LOCK */
+static int rd_op(void *c, gimbal_follow_input *in) {
   (void)c;
-  r3d[0] = 0.70710678f;
-  r3d[1] = 0.0f;
-  r3d[2] = 0.70710678f;
-  r3d[3] = 0.0f;
-  w3d[0] = w3d[1] = w3d[2] = 0.0f;
+  in->joystick[0] = in->joystick[1] = in->joystick[2] = 0.0f;
+  in->mode = GIMBAL_FOLLOW_MODE_LOCK;
+  in->command = 0u;
   return 0;
 }
 
@@ -48,6 +47,7 @@ void board_hal(gimbal_hal *hal) {
   hal->read_encoders = rd_enc;
   hal->read_imu0 = rd_imu0;
   hal->read_imu3 = rd_imu3;
-  hal->read_setpoint = rd_sp;
+  hal->read_operator = rd_op;
+  hal->read_setpoint = 0; /* the generator's set-point */
   hal->write_torques = wr_tau;
 }

@@ -98,6 +98,7 @@ def _m4() -> dict:
             "gimbal_ctrl_step_rot_ff_0": bench_m4.bench_ctrl_step(elf, rot_ff=0.0),
             **bench_m4.bench_step(elf),
             **bench_m4.bench_ident(elf),
+            **bench_m4.bench_follow(elf),
             "linked_bytes": bench_m4.linked_bytes(build / "gimbal_fw.map"),
             "image_bytes": bench_m4.image_sizes(elf),
             "fstack_usage_bytes": stack_su}

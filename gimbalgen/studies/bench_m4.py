@@ -16,6 +16,7 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 
 from .. import abi
@@ -27,8 +28,8 @@ from ..sensors import SensorSim, open_loop_truth, sample_many
 from ..sim import loop_pieces, run_closed_loop
 from .variants import paper_variants
 
-__all__ = ["M4Emulator", "bench_ctrl_step", "bench_step", "bench_ident", "image_sizes",
-           "linked_bytes"]
+__all__ = ["M4Emulator", "bench_ctrl_step", "bench_step", "bench_ident", "bench_follow",
+           "image_sizes", "linked_bytes"]
 
 FLASH, FLASH_SIZE = 0x08000000, 1 << 20
 RAM, RAM_SIZE = 0x20000000, 128 << 10
@@ -163,8 +164,8 @@ def image_sizes(elf: Path, size_tool: str = "arm-none-eabi-size") -> dict:
 def linked_bytes(map_path: Path) -> dict:
     """Bytes the linker kept, by origin, from a GNU ld map file: the controller and estimator
     (gimbal.o), the camera identification and balance advisor (gimbal.o's *ident*, *balance*
-    sections), newlib's libm, and the
-    rest (start-up, application, board, libc)."""
+    sections), the set-point generator (its *follow* sections), newlib's libm, and the rest
+    (start-up, application, board, libc)."""
     text = map_path.read_text()
     text = text[text.index("Linker script and memory map"):]
     pat = re.compile(r"^ (\.(?:text|rodata|data|bss)[^\s]*)\s*\n?\s+0x([0-9a-f]+)\s+0x([0-9a-f]+)"
@@ -176,6 +177,7 @@ def linked_bytes(map_path: Path) -> dict:
         kind = "ram" if sec.startswith((".data", ".bss")) else "flash"
         who = ("identification" if origin.endswith("/gimbal.o")
                and ("ident" in sec or "balance" in sec) else
+               "follow" if origin.endswith("/gimbal.o") and "follow" in sec else
                "controller" if origin.endswith("/gimbal.o") else
                "libm" if "libm.a" in origin else "other")
         out[who][kind] += int(size, 16)
@@ -298,3 +300,50 @@ def bench_ident(elf: Path, n_ticks: int = 100, seed: int = 3) -> dict:
                                    "stack_bytes_max": start.stack_bytes},
             "gimbal_ident_finish": {"instructions": fin.instructions,
                                     "stack_bytes_max": fin.stack_bytes}}
+
+
+def bench_follow(elf: Path, n_ticks: int = 300) -> dict:
+    """Instructions and stack of gimbal_follow_step per tick on the emulated Cortex-M4F (float
+    build), on the paper scenario's handle motion: n_ticks in each mode, with the stick, and
+    from a recenter's start."""
+    params = load_params()
+    model = GimbalModel(params)
+    sc = get_scenario("paper")
+    Ts = params.controller.Ts
+    ts = ca.SX.sym("t")
+    base = ca.Function("r0_of_t", [ts], [sc.base(ts)[0]])
+    emu = M4Emulator(elf)
+    P, S, I, O = SCRATCH, SCRATCH + 0x400, SCRATCH + 0x1000, SCRATCH + 0x1400
+    emu.call("gimbal_follow_params_default", P)
+    u = np.zeros((), abi.FOLLOW_INPUT.dtype("float"))
+    t = 3.0
+    u["r0"] = np.array(base(t)).ravel()
+    u["r3"] = np.array(model.fc(np.zeros(3) if sc.joints is None else sc.joints,
+                                u["r0"])).ravel()
+    emu.write(I, u.tobytes())
+    init = emu.call("gimbal_follow_init", S, I)
+    f = abi.flag
+    parts = (("lock", "GIMBAL_FOLLOW_MODE_LOCK", (0, 0, 0), 0),
+             ("pan", "GIMBAL_FOLLOW_MODE_PAN", (0, 0, 0), 0),
+             ("pan_tilt", "GIMBAL_FOLLOW_MODE_PAN_TILT", (0, 0, 0), 0),
+             ("fpv", "GIMBAL_FOLLOW_MODE_FPV", (0, 0, 0), 0),
+             ("stick", "GIMBAL_FOLLOW_MODE_PAN", (0.5, 0.3, 0), 0),
+             ("recenter", "GIMBAL_FOLLOW_MODE_PAN", (0, 0, 0), f("GIMBAL_FOLLOW_RECENTER")))
+    res, every, per = {}, [], collections.Counter()
+    for name, mode, stick, command in parts:
+        out = []
+        for k in range(n_ticks):
+            t += Ts
+            u["r0"] = np.array(base(t)).ravel()
+            u["mode"], u["joystick"] = f(mode), stick
+            u["command"] = command if k == 0 else 0
+            emu.write(I, u.tobytes())
+            out.append(emu.call("gimbal_follow_step", S, P, I, O))
+            per.update(out[-1].per_function)
+        res[f"gimbal_follow_step {name}"] = _stats(out)
+        every += out
+    res["gimbal_follow_step"] = dict(_stats(every), per_function_mean={
+        k: v / len(every) for k, v in per.most_common(6)})
+    res["gimbal_follow_init"] = {"instructions": init.instructions,
+                                 "stack_bytes_max": init.stack_bytes}
+    return res

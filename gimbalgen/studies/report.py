@@ -140,12 +140,22 @@ def _bench_m4(m: dict) -> list[str]:
             f"{max(rec['stack_bytes_max'], st['stack_bytes_max'])} B measured; "
             f"gimbal_ident_finish once {m['gimbal_ident_finish']['instructions']} instructions, "
             f"stack {m['gimbal_ident_finish']['stack_bytes_max']} B")
+    if "gimbal_follow_step" in m:
+        fo = m["gimbal_follow_step"]
+        modes = ", ".join(f"{k.split()[-1]} {v['instructions']['mean']:.0f}"
+                          for k, v in m.items() if k.startswith("gimbal_follow_step "))
+        lines.append(
+            f"- cortex-m4f: gimbal_follow_step (the set-point generator) "
+            f"{fo['instructions']['mean']:.0f} instructions per tick mean, worst "
+            f"{fo['instructions']['max']} ({fo['n_ticks']} ticks of the paper's handle motion; "
+            f"by part: {modes}); stack {fo['stack_bytes_max']} B measured")
     lk, img = m["linked_bytes"], m["image_bytes"]
     ctl, lm = lk.get("controller", {}), lk.get("libm", {})
-    idn = lk.get("identification", {})
+    idn, fol = lk.get("identification", {}), lk.get("follow", {})
     lines.append(f"- cortex-m4f: generated C (controller + MEKF) flash {ctl.get('flash', 0)} B, "
                  f"static RAM {ctl.get('ram', 0)} B; camera identification and balance advisor "
-                 f"{idn.get('flash', 0)} B flash; newlib libm {lm.get('flash', 0)} B flash; "
+                 f"{idn.get('flash', 0)} B flash; set-point generator {fol.get('flash', 0)} B "
+                 f"flash; newlib libm {lm.get('flash', 0)} B flash; "
                  f"whole image text {img['text']} B, data {img['data']} B, bss {img['bss']} B")
     return lines
 
