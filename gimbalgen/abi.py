@@ -23,7 +23,7 @@ __all__ = ["ABI_VERSION", "UNIT_TOL", "Q_RANGE", "SATURATION", "Field", "Struct"
            "FOLLOW_COMMANDS", "FOLLOW_FLAGS"]
 
 # Bumped whenever the C API or the layout of a struct changes (firmware_c checks it).
-ABI_VERSION = 13
+ABI_VERSION = 14
 
 # Quaternion inputs whose squared norm is outside (1 -+ UNIT_TOL)^2 are rejected.
 UNIT_TOL = 1e-2
@@ -781,6 +781,14 @@ FUNCTIONS = (
              "*fp, const gimbal_follow_input *in, gimbal_setpoint *sp",
              "One 1 kHz tick of the set-point generator: the mode, joystick, recenter or the "
              "external target into sp (for gimbal_step). Returns the GIMBAL_FOLLOW_* flags.",
+             estimator=True),
+    Function("uint32_t", "gimbal_follow_report", "const gimbal_mekf_output *est, gimbal_real q[4], "
+             "gimbal_real rate[3], gimbal_real *delta_yaw",
+             "The camera's attitude as a MAVLink gimbal device reports it (docs/follow.md): q its "
+             "FRD axes in the vehicle frame (yaw from the handle's heading, pitch and roll from "
+             "the horizon; w x y z), rate its body rates (x roll right, y pitch up, z yaw right) "
+             "[rad/s], delta_yaw the handle's heading [rad] (earth q = q_z(delta_yaw) q). Returns "
+             "GIMBAL_FOLLOW_BAD_INPUT (q identity, zeros) when est holds no attitude, else 0.",
              estimator=True),
     Function("uint32_t", "gimbal_ident_start", "gimbal_ident_state *s, const gimbal_params *p, "
              "const gimbal_sensors *first",

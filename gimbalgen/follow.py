@@ -178,14 +178,16 @@ def follow_functions(params: Params) -> dict:
       real fields of gimbal_follow_input, ``cmd`` its mode (a valid one) and command bits as
       reals (FOLLOW_COMMANDS' order), ``fp`` gimbal_follow_params' reals;
     * ``follow_hold(state) -> (r3d, omega3d)``: the state's set-point at rest;
-    * ``follow_check(fp) -> bad``: 1 when a field of gimbal_follow_params is out of its range.
+    * ``follow_check(fp) -> bad``: 1 when a field of gimbal_follow_params is out of its range;
+    * ``follow_report(r0, r3, omega3) -> (q, rate, delta_yaw, ok)``: the camera's attitude as a
+      MAVLink gimbal device reports it (:func:`_report`).
     """
     c = _Tick(params.controller.Ts, camera_axes(params))
     r3h, w3h = setpoint_of(c.st["s"], ca.DM.zeros(3), c.M)
     return {"follow_step": _step(c), "follow_init": _init(c.M),
             "follow_hold": ca.Function("follow_hold", [c.st_v], [r3h, w3h], ["state"],
                                        ["r3d", "omega3d"]),
-            "follow_check": _check_function(c.fp_v, c.fp)}
+            "follow_check": _check_function(c.fp_v, c.fp), "follow_report": _report(c.M)}
 
 
 class _Tick:
@@ -451,6 +453,28 @@ def _init(M) -> ca.Function:
     return ca.Function("follow_init", [r3_in, r0_in],
                        [ca.vertcat(*[init[f.name] for f in abi.FOLLOW_STATE.real_fields()])],
                        ["r3", "r0"], ["state"])
+
+
+def _report(M) -> ca.Function:
+    """follow_report: the camera's FRD frame in the vehicle frame (W turned by the handle's
+    heading: yaw relative to the handle, pitch and roll to the horizon), the handle's heading
+    delta_yaw (so that q_W = q_z(delta_yaw) q, MAVLink's q_earth = q_delta_yaw * q_vehicle) and
+    the camera's body rates in its FRD axes (x roll right, y pitch up, z yaw right). ok = 0 when
+    r0 or r3 is no unit quaternion or omega3 not finite: identity, zeros."""
+    r0, r3, w3 = ca.SX.sym("r0", 4), ca.SX.sym("r3", 4), ca.SX.sym("omega3", 3)
+    w_ok = ca.logic_and(ca.logic_and(_finite(w3[0]), _finite(w3[1])), _finite(w3[2]))
+    ok = ca.logic_and(ca.logic_and(_unit_finite(r0), _unit_finite(r3)), w_ok)
+    one = ca.DM([1, 0, 0, 0])
+    h, _ = euler_of(_frd(ca.if_else(ok, r0, one), M))
+    q_m = ca.DM(kin.rotmat_to_quat(M))
+    # FRD in W: conj(q_T) r3 q_M, q_T the half turn about x (setpoint_of's inverse)
+    q_w = kin.quat_mul(kin.quat_mul(ca.DM([0.0, -1.0, 0.0, 0.0]), ca.if_else(ok, r3, one)), q_m)
+    q_v = kin.quat_mul(kin.quat_axis(-h[0], 2), q_w)
+    q_v = ca.if_else(q_v[0] < 0, -q_v, q_v)                # w >= 0: one of the two
+    rate = ca.DM(M).T @ ca.if_else(ok, w3, ca.DM.zeros(3))
+    return ca.Function("follow_report", [r0, r3, w3],
+                       [ca.if_else(ok, q_v, one), rate, ca.if_else(ok, h[0], 0), ok],
+                       ["r0", "r3", "omega3"], ["q", "rate", "delta_yaw", "ok"])
 
 
 def _check_function(fp_v, fp) -> ca.Function:

@@ -559,3 +559,68 @@ def test_reference_and_c_setpoint_agree_with_closed_form():
             r2 = kin.numeric(setpoint_of(s2, ds, M)[0])
             d = kin.numeric(kin.quat_mul(kin.quat_conj(r), r2))
             assert np.allclose(2 * d[1:] / h, kin.numeric(w), atol=1e-5)
+
+
+def _report_c(lib, ffi, r0, r3, w3):
+    est = ffi.new("gimbal_mekf_output*")
+    est.r0[0:4], est.r3[0:4], est.omega3[0:3] = list(r0), list(r3), list(w3)
+    q, rate, dy = ffi.new("gimbal_real[4]"), ffi.new("gimbal_real[3]"), ffi.new("gimbal_real*")
+    status = lib.gimbal_follow_report(est, q, rate, dy)
+    return np.array(list(q)), np.array(list(rate)), float(dy[0]), int(status)
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+@pytest.mark.parametrize("name", SHIPPED)
+def test_report_against_rotation_matrices(name, real):
+    """gimbal_follow_report against numpy: q_z(delta_yaw) q is the camera's FRD frame in W
+    (T R(r3) M, built from rotation matrices), delta_yaw the heading of the handle's FRD frame
+    (T R(r0) M), the rate M^T omega3; both precisions, random attitudes."""
+    p = load(name)
+    mod = sil.load_generated(p, real)
+    M, T = camera_axes(p), np.diag([1.0, -1.0, -1.0])
+    rng = np.random.default_rng(11)
+    tol = 1e-12 if real == "double" else 3e-6
+    for _ in range(200):
+        r0, r3 = (v / np.linalg.norm(v) for v in rng.normal(size=(2, 4)))
+        w3 = rng.normal(size=3)
+        q, rate, dy, status = _report_c(mod.lib, mod.ffi, r0, r3, w3)
+        assert status == 0 and q[0] >= 0
+        Rh = T @ kin.numeric(kin.quat_rotmat(r0)) @ M
+        c2 = Rh[0, 0] ** 2 + Rh[1, 0] ** 2
+        heading = np.arctan2(Rh[1, 0], Rh[0, 0]) if c2 > 1e-10 else np.arctan2(-Rh[0, 1],
+                                                                                Rh[1, 1])
+        assert abs(np.angle(np.exp(1j * (dy - heading)))) < 10 * tol / max(c2, 1e-3)
+        q_w = _qmul([np.cos(dy / 2), 0, 0, np.sin(dy / 2)], q)
+        R_cam = T @ kin.numeric(kin.quat_rotmat(r3)) @ M
+        assert np.abs(kin.numeric(kin.quat_rotmat(q_w)) - R_cam).max() < 10 * tol
+        assert np.abs(rate - M.T @ w3).max() < 10 * tol * (1 + np.abs(w3).max())
+
+
+def test_report_rejects_what_is_no_attitude():
+    p = load(SHIPPED[0])
+    mod = sil.load_generated(p, "float")
+    good = np.array([1.0, 0, 0, 0])
+    for r0, r3, w3 in ((good, NAN4, np.zeros(3)), (2 * good, good, np.zeros(3)),
+                       (good, good, [0, np.inf, 0]), (np.zeros(4), good, np.zeros(3))):
+        q, rate, dy, status = _report_c(mod.lib, mod.ffi, r0, r3, w3)
+        assert status == F["GIMBAL_FOLLOW_BAD_INPUT"]
+        assert list(q) == [1, 0, 0, 0] and not rate.any() and dy == 0
+
+
+def test_report_of_an_external_target_round_trips():
+    """A MAVLink target (yaw 40 deg from the handle's heading, pitch -30 deg, roll 5 deg, vehicle
+    frame for the yaw) through the generator comes back from gimbal_follow_report as the same
+    vehicle-frame q, on every shipped gimbal."""
+    for name in SHIPPED:
+        p = load(name)
+        r0 = kin.numeric(kin.r_I0_euler(*p.scenario.handle_attitude))
+        gen, fc = FollowReference(p), sil.FollowC(p, "double")
+        gen.init(r0, r0)
+        target = ext_q(40 * DEG, -30 * DEG, 5 * DEG)
+        cmd = C["GIMBAL_FOLLOW_EXT_NEW"] | C["GIMBAL_FOLLOW_EXT_YAW_VEHICLE"]
+        for k in range(3000):
+            u = dict(r0=r0, r3=r0, joystick=np.zeros(3), ext_rate=NAN3, ext_q=target)
+            r, _, s = gen.step(u, MODE["LOCK"], cmd if k % 50 == 0 else 0)
+        q, _, _, status = _report_c(fc.lib, fc.ffi, r0, r, np.zeros(3))
+        assert status == 0
+        assert min(np.abs(q - target).max(), np.abs(q + target).max()) < 1e-6, (name, q, target)

@@ -8,7 +8,7 @@
 #include "gimbal_hal.h"
 
 /* This firmware was written against this API of the generated code. */
-#define GIMBAL_APP_EXPECTS_ABI 13
+#define GIMBAL_APP_EXPECTS_ABI 14
 #if GIMBALGEN_ABI_VERSION != GIMBAL_APP_EXPECTS_ABI
 #error "generated/ comes from another gimbalgen ABI version: regenerate or update firmware_c"
 #endif

@@ -5,7 +5,7 @@
 
 #include <math.h>
 
-#if GIMBALGEN_ABI_VERSION != 13
+#if GIMBALGEN_ABI_VERSION != 14
 #error "gimbal.h and gimbal.c come from different gimbalgen generations"
 #endif
 
@@ -28182,6 +28182,191 @@ static void gimbal_follow_check_kernel(const gimbal_follow_params *fp, gimbal_re
   bad[0] = w3;
 }
 
+/* Set-point generator: the camera's attitude as a gimbal device reports it. */
+static void gimbal_follow_report_kernel(const gimbal_mekf_output *est, gimbal_real q[4], gimbal_real rate[3], gimbal_real delta_yaw[1], gimbal_real ok[1]) {
+  gimbal_real w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15, w16, w17, w18, w19;
+  w0 = 0.9801;
+  w1 = est->r0[0];
+  w2 = w1 * w1;
+  w3 = est->r0[1];
+  w4 = w3 * w3;
+  w2 = w2 + w4;
+  w5 = est->r0[2];
+  w6 = w5 * w5;
+  w2 = w2 + w6;
+  w7 = est->r0[3];
+  w8 = w7 * w7;
+  w2 = w2 + w8;
+  w9 = (w0 <= w2) ? 1.0 : 0.0;
+  w10 = 1.0201;
+  w2 = (w2 <= w10) ? 1.0 : 0.0;
+  w9 = (w9 != 0.0 && w2 != 0.0) ? 1.0 : 0.0;
+  w2 = est->r3[0];
+  w11 = w2 * w2;
+  w12 = est->r3[1];
+  w13 = w12 * w12;
+  w11 = w11 + w13;
+  w13 = est->r3[2];
+  w14 = w13 * w13;
+  w11 = w11 + w14;
+  w14 = est->r3[3];
+  w15 = w14 * w14;
+  w11 = w11 + w15;
+  w0 = (w0 <= w11) ? 1.0 : 0.0;
+  w11 = (w11 <= w10) ? 1.0 : 0.0;
+  w0 = (w0 != 0.0 && w11 != 0.0) ? 1.0 : 0.0;
+  w9 = (w9 != 0.0 && w0 != 0.0) ? 1.0 : 0.0;
+  w0 = (-1.0e+30);
+  w11 = est->omega3[0];
+  w10 = (w0 <= w11) ? 1.0 : 0.0;
+  w15 = 1.0e+30;
+  w16 = (w11 <= w15) ? 1.0 : 0.0;
+  w10 = (w10 != 0.0 && w16 != 0.0) ? 1.0 : 0.0;
+  w16 = est->omega3[1];
+  w17 = (w0 <= w16) ? 1.0 : 0.0;
+  w18 = (w16 <= w15) ? 1.0 : 0.0;
+  w17 = (w17 != 0.0 && w18 != 0.0) ? 1.0 : 0.0;
+  w10 = (w10 != 0.0 && w17 != 0.0) ? 1.0 : 0.0;
+  w17 = est->omega3[2];
+  w0 = (w0 <= w17) ? 1.0 : 0.0;
+  w15 = (w17 <= w15) ? 1.0 : 0.0;
+  w0 = (w0 != 0.0 && w15 != 0.0) ? 1.0 : 0.0;
+  w10 = (w10 != 0.0 && w0 != 0.0) ? 1.0 : 0.0;
+  w9 = (w9 != 0.0 && w10 != 0.0) ? 1.0 : 0.0;
+  w10 = w3 * w7;
+  w10 = (w9 != 0.0) ? w10 : 0.0;
+  w1 = (w9 != 0.0) ? w1 : 0.0;
+  w0 = (w9 == 0.0) ? 1.0 : 0.0;
+  w15 = 1.0;
+  w0 = (w0 != 0.0) ? w15 : 0.0;
+  w1 = w1 + w0;
+  w15 = w1 * w5;
+  w10 = w10 + w15;
+  w10 = w10 + w10;
+  w15 = w10 * w10;
+  w15 = (w9 != 0.0) ? w15 : 0.0;
+  w15 = (w9 != 0.0) ? w15 : 0.0;
+  w18 = w5 * w7;
+  w18 = (w9 != 0.0) ? w18 : 0.0;
+  w18 = (w9 != 0.0) ? w18 : 0.0;
+  w19 = w1 * w3;
+  w19 = (w9 != 0.0) ? w19 : 0.0;
+  w18 = w18 - w19;
+  w18 = w18 + w18;
+  w19 = w18 * w18;
+  w15 = w15 + w19;
+  w19 = 1.0e-10;
+  w15 = (w15 < w19) ? 1.0 : 0.0;
+  w3 = w3 * w5;
+  w3 = (w9 != 0.0) ? w3 : 0.0;
+  w3 = (w9 != 0.0) ? w3 : 0.0;
+  w7 = w1 * w7;
+  w7 = (w9 != 0.0) ? w7 : 0.0;
+  w3 = w3 - w7;
+  w3 = w3 + w3;
+  w1 = w1 * w1;
+  w4 = (w9 != 0.0) ? w4 : 0.0;
+  w4 = (w9 != 0.0) ? w4 : 0.0;
+  w1 = w1 - w4;
+  w6 = (w9 != 0.0) ? w6 : 0.0;
+  w6 = (w9 != 0.0) ? w6 : 0.0;
+  w1 = w1 + w6;
+  w8 = (w9 != 0.0) ? w8 : 0.0;
+  w8 = (w9 != 0.0) ? w8 : 0.0;
+  w1 = w1 - w8;
+  w3 = atan2(w3, w1);
+  w3 = (w15 != 0.0) ? w3 : 0.0;
+  w15 = (w15 == 0.0) ? 1.0 : 0.0;
+  w18 = -w18;
+  w10 = (w9 != 0.0) ? w10 : 0.0;
+  w18 = atan2(w18, w10);
+  w15 = (w15 != 0.0) ? w18 : 0.0;
+  w3 = w3 + w15;
+  w15 = 2.0;
+  w15 = w3 / w15;
+  w18 = cos(w15);
+  w10 = 0.7071067811865476;
+  w2 = (w9 != 0.0) ? w2 : 0.0;
+  w2 = w2 + w0;
+  w1 = w10 * w2;
+  w8 = 0.7071067811865475;
+  w6 = w8 * w13;
+  w6 = -w6;
+  w6 = (w9 != 0.0) ? w6 : 0.0;
+  w1 = w1 - w6;
+  w6 = w18 * w1;
+  w15 = -w15;
+  w15 = sin(w15);
+  w4 = w10 * w14;
+  w4 = -w4;
+  w4 = (w9 != 0.0) ? w4 : 0.0;
+  w7 = w8 * w12;
+  w7 = -w7;
+  w7 = (w9 != 0.0) ? w7 : 0.0;
+  w4 = w4 - w7;
+  w7 = w15 * w4;
+  w6 = w6 - w7;
+  w7 = 0.0;
+  w7 = (w6 < w7) ? 1.0 : 0.0;
+  w5 = -w6;
+  w5 = (w7 != 0.0) ? w5 : 0.0;
+  w19 = (w7 == 0.0) ? 1.0 : 0.0;
+  w6 = (w19 != 0.0) ? w6 : 0.0;
+  w5 = w5 + w6;
+  w5 = (w9 != 0.0) ? w5 : 0.0;
+  w5 = w5 + w0;
+  q[0] = w5;
+  w12 = w10 * w12;
+  w14 = w8 * w14;
+  w12 = w12 + w14;
+  w14 = w18 * w12;
+  w14 = -w14;
+  w14 = (w9 != 0.0) ? w14 : 0.0;
+  w8 = w8 * w2;
+  w10 = w10 * w13;
+  w10 = -w10;
+  w10 = (w9 != 0.0) ? w10 : 0.0;
+  w8 = w8 + w10;
+  w10 = w15 * w8;
+  w14 = w14 + w10;
+  w10 = (w7 != 0.0) ? w14 : 0.0;
+  w14 = -w14;
+  w14 = (w19 != 0.0) ? w14 : 0.0;
+  w10 = w10 + w14;
+  w10 = (w9 != 0.0) ? w10 : 0.0;
+  q[1] = w10;
+  w8 = w18 * w8;
+  w12 = w15 * w12;
+  w12 = -w12;
+  w12 = (w9 != 0.0) ? w12 : 0.0;
+  w8 = w8 - w12;
+  w12 = -w8;
+  w12 = (w7 != 0.0) ? w12 : 0.0;
+  w8 = (w19 != 0.0) ? w8 : 0.0;
+  w12 = w12 + w8;
+  w12 = (w9 != 0.0) ? w12 : 0.0;
+  q[2] = w12;
+  w18 = w18 * w4;
+  w15 = w15 * w1;
+  w18 = w18 + w15;
+  w15 = -w18;
+  w7 = (w7 != 0.0) ? w15 : 0.0;
+  w19 = (w19 != 0.0) ? w18 : 0.0;
+  w7 = w7 + w19;
+  w7 = (w9 != 0.0) ? w7 : 0.0;
+  q[3] = w7;
+  w17 = (w9 != 0.0) ? w17 : 0.0;
+  rate[0] = w17;
+  w16 = -w16;
+  w16 = (w9 != 0.0) ? w16 : 0.0;
+  rate[1] = w16;
+  w11 = (w9 != 0.0) ? w11 : 0.0;
+  rate[2] = w11;
+  w3 = (w9 != 0.0) ? w3 : 0.0;
+  delta_yaw[0] = w3;
+  ok[0] = w9;
+}
+
 /* 1 if x[0..n-1] are all finite: x - x is 0 for finite x and NaN for NaN and inf, and NaN
  * survives the sum (two operations per entry instead of a classification; IEEE arithmetic, so
  * not for -ffast-math builds). */
@@ -28950,4 +29135,11 @@ uint32_t gimbal_follow_step(gimbal_follow_state *s, const gimbal_follow_params *
   cmd[6] = (in->command & GIMBAL_FOLLOW_EXT_ROLL_VEHICLE) != 0u ? 1.0 : 0.0;
   gimbal_follow_step_kernel(s, in, cmd, fp, sp, status);
   return flags | (uint32_t)(long)status[0];
+}
+
+uint32_t gimbal_follow_report(const gimbal_mekf_output *est, gimbal_real q[4], gimbal_real rate[3],
+                              gimbal_real *delta_yaw) {
+  gimbal_real ok[1];
+  gimbal_follow_report_kernel(est, q, rate, delta_yaw, ok);
+  return ok[0] != 0.0 ? 0u : GIMBAL_FOLLOW_BAD_INPUT;
 }

@@ -8,7 +8,7 @@
 #include <stdint.h>
 
 /* Bumped whenever this API or a struct layout changes; firmware checks it. */
-#define GIMBALGEN_ABI_VERSION 13
+#define GIMBALGEN_ABI_VERSION 14
 #define GIMBALGEN_REAL_IS_DOUBLE 1
 /* The tick the model, estimator and controller were generated for: call gimbal_step at this rate. */
 #define GIMBAL_TICK_HZ 1000u
@@ -444,6 +444,13 @@ void gimbal_follow_init(gimbal_follow_state *s, const gimbal_follow_input *in);
  * into sp (for gimbal_step). Returns the GIMBAL_FOLLOW_* flags. */
 uint32_t gimbal_follow_step(gimbal_follow_state *s, const gimbal_follow_params *fp,
                             const gimbal_follow_input *in, gimbal_setpoint *sp);
+/* The camera's attitude as a MAVLink gimbal device reports it (docs/follow.md): q its FRD axes in
+ * the vehicle frame (yaw from the handle's heading, pitch and roll from the horizon; w x y z), rate
+ * its body rates (x roll right, y pitch up, z yaw right) [rad/s], delta_yaw the handle's heading
+ * [rad] (earth q = q_z(delta_yaw) q). Returns GIMBAL_FOLLOW_BAD_INPUT (q identity, zeros) when est
+ * holds no attitude, else 0. */
+uint32_t gimbal_follow_report(const gimbal_mekf_output *est, gimbal_real q[4], gimbal_real rate[3],
+                              gimbal_real *delta_yaw);
 
 /* Model kernels (matrices row-major). */
 /* Generalised mass matrix D(q), eq. (14a), row-major 3x3 [kg m^2]. */

@@ -238,6 +238,7 @@ def _follow_kernels(params: Params) -> list[Kernel]:
     r3 = Arg("r3", 4, refs=inp[abi.FOLLOW_INPUT.slice("r3")])
     r0 = Arg("r0", 4, refs=inp[abi.FOLLOW_INPUT.slice("r0")])
     one = lambda n: Arg(n, 1, refs=[f"{n}[0]"])   # noqa: E731
+    est = abi.MEKF_OUTPUT.c_refs("est")
     return [
         _kernel_from("gimbal_follow_step_kernel", f["follow_step"], [st_in, u, cmd, fp],
                      [st, r3d, w3d, one("status")],
@@ -253,7 +254,15 @@ def _follow_kernels(params: Params) -> list[Kernel]:
                      "const gimbal_follow_state *s, gimbal_setpoint *sp"),
         _kernel_from("gimbal_follow_check_kernel", f["follow_check"], [fp], [one("bad")],
                      "Set-point generator: 1 when a parameter is out of range.", flat, False,
-                     "const gimbal_follow_params *fp, gimbal_real bad[1]")]
+                     "const gimbal_follow_params *fp, gimbal_real bad[1]"),
+        _kernel_from("gimbal_follow_report_kernel", f["follow_report"],
+                     [Arg("r0", 4, refs=est[abi.MEKF_OUTPUT.slice("r0")]),
+                      Arg("r3", 4, refs=est[abi.MEKF_OUTPUT.slice("r3")]),
+                      Arg("omega3", 3, refs=est[abi.MEKF_OUTPUT.slice("omega3")])],
+                     [Arg("q", 4), Arg("rate", 3), one("delta_yaw"), one("ok")],
+                     "Set-point generator: the camera's attitude as a gimbal device reports it.",
+                     flat, False, "const gimbal_mekf_output *est, gimbal_real q[4], "
+                     "gimbal_real rate[3], gimbal_real delta_yaw[1], gimbal_real ok[1]")]
 
 
 def _mekf_kernels(model: GimbalModel) -> list[Kernel]:
