@@ -192,7 +192,8 @@ class Build:
 
 
 def build(build_dir: Path) -> Build:
-    r = subprocess.run(["make", "-s", "-C", str(FW), "hil", f"BUILD={build_dir}"],
+    r = subprocess.run(["make", "-s", "-C", str(FW), "hil", f"BUILD={build_dir}",
+                        f"PYTHON={sys.executable}"],
                        capture_output=True, text=True, timeout=300)
     if r.returncode != 0:
         raise RuntimeError(f"make -C firmware_c hil failed:\n{r.stdout}{r.stderr}")
@@ -314,7 +315,8 @@ def ticks_offset() -> int:
            "const unsigned gg_off = offsetof(gimbal_app, ticks);\n")
     r = subprocess.run(["arm-none-eabi-gcc", "-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16",
                         "-mfloat-abi=hard", "-std=c99", "-I", str(FW / "app"), "-I",
-                        str(ROOT / "generated" / "float"), "-S", "-o", "-", "-x", "c", "-"],
+                        str(FW / "mavlink"), "-I", str(ROOT / "generated" / "float"), "-S", "-o",
+                        "-", "-x", "c", "-"],
                        input=src, capture_output=True, text=True, check=True)
     return int(re.search(r"gg_off:\s*\.word\s+(\d+)", r.stdout)[1])
 

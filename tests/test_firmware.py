@@ -1,9 +1,8 @@
 """firmware_c/: the host application tick, the ABI guard, and the Cortex-M4F image."""
-import importlib.util
 import subprocess
+import sys
 from pathlib import Path
 
-import cffi
 import numpy as np
 import pytest
 
@@ -13,6 +12,7 @@ from gimbalgen.codegen.cffi_build import cdef_text, load_generated
 from gimbalgen.studies.bench import _host
 from gimbalgen.studies.bench_m4 import SCRATCH, M4Emulator
 from tests.conftest import random_quat, require_tool
+from tests.mavlink_util import build_cffi
 
 ROOT = Path(__file__).resolve().parents[1]
 FW = ROOT / "firmware_c"
@@ -29,6 +29,8 @@ typedef struct {
   gimbal_real q[3], omega0[3], acc0[3], omega3[3], acc3[3], r3d[4], omega3d[3];
   gimbal_follow_input op;
   gimbal_real tau[3]; int fail; int no_setpoint; int fail_operator; unsigned writes;
+  int link_on; const unsigned char *link_in; size_t link_in_n; unsigned char link_out[4096];
+  size_t link_out_n;
 } hal_host_state;
 #define GIMBAL_APP_SENSOR_FAULT ...
 #define GIMBAL_APP_SETPOINT_FAULT ...
@@ -49,18 +51,10 @@ unsigned hal_host_tick(void *app, hal_host_state *s);
 @pytest.fixture(scope="module")
 def host(tmp_path_factory):
     d = tmp_path_factory.mktemp("fwhost")
-    ffi = cffi.FFI()
-    ffi.cdef(_cdef())
-    ffi.set_source("_fwhost", '#include "gimbal_app.h"\n#include "hal_host.h"\n',
-                   sources=[str(GEN / "gimbal.c"), str(FW / "app" / "gimbal_app.c"),
-                            str(FW / "host" / "hal_host.c")],
-                   include_dirs=[str(GEN), str(FW / "app"), str(FW / "host")],
-                   extra_compile_args=["-std=c99", "-O2"], libraries=["m"])
-    so = ffi.compile(tmpdir=str(d))
-    spec = importlib.util.spec_from_file_location("_fwhost", so)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.ffi, mod.lib
+    return build_cffi(d, "_fwhost", _cdef(), '#include "gimbal_app.h"\n#include "hal_host.h"\n',
+                      [GEN / "gimbal.c", FW / "app" / "gimbal_app.c",
+                       FW / "mavlink" / "gimbal_mav.c", FW / "host" / "hal_host.c"],
+                      [GEN, FW / "app", FW / "mavlink", FW / "host"])
 
 
 def _fill(s, model, rng):
@@ -310,23 +304,24 @@ def test_abi_mismatch_is_a_compile_error(tmp_path):
     line = f"#define GIMBALGEN_ABI_VERSION {abi.ABI_VERSION}\n"
     assert line in hdr
     (tmp_path / "gimbal.h").write_text(hdr.replace(line, "#define GIMBALGEN_ABI_VERSION 999\n"))
-    r = subprocess.run(["cc", "-std=c99", "-I", str(tmp_path), "-I", str(FW / "app"), "-c",
+    r = subprocess.run(["cc", "-std=c99", "-I", str(tmp_path), "-I", str(FW / "app"),
+                        "-I", str(FW / "mavlink"), "-c",
                         str(FW / "app" / "gimbal_app.c"), "-o", str(tmp_path / "a.o")],
                        capture_output=True, text=True)
     assert r.returncode != 0 and "another gimbalgen ABI version" in r.stderr
 
 
 def test_host_build_is_strict_clean(tmp_path):
-    subprocess.run(["make", "-s", "-C", str(FW), "host", f"BUILD={tmp_path}"], check=True,
-                   capture_output=True)
+    subprocess.run(["make", "-s", "-C", str(FW), "host", f"BUILD={tmp_path}",
+                    f"PYTHON={sys.executable}"], check=True, capture_output=True)
 
 
 @pytest.fixture(scope="module")
 def m4_elf(tmp_path_factory):
     require_tool("arm-none-eabi-gcc")
     d = tmp_path_factory.mktemp("fwm4")
-    r = subprocess.run(["make", "-C", str(FW), "m4", f"BUILD={d}"], capture_output=True,
-                       text=True)
+    r = subprocess.run(["make", "-C", str(FW), "m4", f"BUILD={d}", f"PYTHON={sys.executable}"],
+                       capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "no __aeabi_d* symbol" in r.stdout
     return d / "m4" / "gimbal_fw.elf"

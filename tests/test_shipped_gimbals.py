@@ -66,7 +66,8 @@ def test_m4_image_links_float_clean(gimbal, tmp_path):
     require_tool("arm-none-eabi-gcc")
     _, _, _, out = gimbal
     r = subprocess.run(["make", "-C", str(FW), "m4", f"GEN={out / 'float'}",
-                        f"BUILD={tmp_path}"], capture_output=True, text=True)
+                        f"BUILD={tmp_path}", f"PYTHON={sys.executable}"], capture_output=True,
+                       text=True)
     assert r.returncode == 0, r.stdout + r.stderr
     nm = subprocess.run(["arm-none-eabi-nm", str(tmp_path / "m4" / "gimbal_fw.elf")],
                         capture_output=True, text=True, check=True).stdout

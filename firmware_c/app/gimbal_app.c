@@ -16,6 +16,9 @@ void gimbal_app_init(gimbal_app *app) {
   app->est_ok = 0;
   app->follow_on = 0;
   app->follow_status = 0;
+  gimbal_mav_init(&app->mav, 1u);
+  app->ms = 0;
+  app->ms_frac = 0;
 }
 
 void gimbal_app_request_ident(gimbal_app *app) { app->ident_request = 1u; }
@@ -29,7 +32,11 @@ static void zero_torque(gimbal_app *app, const gimbal_hal *hal) {
 /* No torque until READY; NOT_READY longer than warmup_time and the grace (a power-up, or one
  * after a re-initialisation from a sample without a tilt): say why. */
 static uint32_t ready_watch(gimbal_app *app, uint32_t status) {
-  app->not_ready = (status & GIMBAL_MEKF_NOT_READY) ? app->not_ready + 1u : 0u;
+  if ((status & GIMBAL_MEKF_NOT_READY) == 0u) {
+    app->not_ready = 0;
+    return status;
+  }
+  app->not_ready++;
   if ((gimbal_real)app->not_ready >
       app->params.warmup_time * (gimbal_real)GIMBAL_TICK_HZ + (gimbal_real)GIMBAL_APP_READY_GRACE)
     status |= GIMBAL_APP_READY_TIMEOUT;
@@ -84,6 +91,7 @@ static int setpoint_tick(gimbal_app *app, const gimbal_hal *hal) {
     for (i = 0; i < 3; ++i) in->joystick[i] = 0;
     fs |= GIMBAL_APP_FOLLOW_READ_FAULT;
   }
+  if (hal->link_read != 0) gimbal_mav_operator(&app->mav, in);   /* the MAVLink target */
   if (!app->est_ok) {
     app->follow_on = 0;
     app->follow_status = fs | GIMBAL_APP_FOLLOW_WAIT;
@@ -102,7 +110,46 @@ static int setpoint_tick(gimbal_app *app, const gimbal_hal *hal) {
   return 1;
 }
 
-uint32_t gimbal_app_tick(gimbal_app *app, const gimbal_hal *hal) {
+/* The device's clock, and the link's bytes of this tick into it (at most LINK_READS
+ * reads). */
+#define LINK_READS 4
+static void link_rx(gimbal_app *app, const gimbal_hal *hal) {
+  uint8_t buf[64];
+  int k;
+  app->ms_frac += 1000u;            /* the device's clock */
+  while (app->ms_frac >= GIMBAL_TICK_HZ) {
+    app->ms_frac -= GIMBAL_TICK_HZ;
+    app->ms++;
+  }
+  for (k = 0; k < LINK_READS; ++k) {
+    const size_t n = hal->link_read(hal->ctx, buf, sizeof buf);
+    if (n == 0u) break;
+    gimbal_mav_rx(&app->mav, buf, n < sizeof buf ? n : sizeof buf);
+  }
+}
+
+/* The device's frame due this tick, if any. */
+static void link_tx(gimbal_app *app, const gimbal_hal *hal, uint32_t status) {
+  gimbal_mav_report r;
+  uint8_t buf[GIMBAL_MAV_TX_MAX];
+  size_t n;
+  if (!gimbal_mav_tx_due(&app->mav, app->ms)) return;
+  if (gimbal_follow_report(&app->est, r.q, r.rate, &r.delta_yaw) != 0u || !app->est_ok) {
+    r.q[0] = 1;
+    r.q[1] = r.q[2] = r.q[3] = r.rate[0] = r.rate[1] = r.rate[2] = r.delta_yaw = 0;
+  }
+  r.status = status;
+  r.follow_status = app->follow_status;
+  r.mode = app->operator_in.mode;
+  r.ready = (uint8_t)(app->est_ok != 0u);
+  r.calibrating = (uint8_t)(app->identifying != 0u || app->ident_request != 0u);
+  r.pitch_min = app->follow_params.pitch_limits[0];
+  r.pitch_max = app->follow_params.pitch_limits[1];
+  n = gimbal_mav_tx(&app->mav, app->ms, &r, buf, sizeof buf);
+  if (n != 0u) hal->link_write(hal->ctx, buf, n);
+}
+
+static uint32_t tick_body(gimbal_app *app, const gimbal_hal *hal) {
   gimbal_sensors *s = &app->sensors;
   uint32_t status = 0;
   app->ticks++;
@@ -137,5 +184,13 @@ uint32_t gimbal_app_tick(gimbal_app *app, const gimbal_hal *hal) {
   if ((app->follow_status & GIMBAL_APP_FOLLOW_FAULTS) != 0u) status |= GIMBAL_APP_SETPOINT_FAULT;
   status = ready_watch(app, status);
   app->out.status = status;
+  return status;
+}
+
+uint32_t gimbal_app_tick(gimbal_app *app, const gimbal_hal *hal) {
+  uint32_t status;
+  if (hal->link_read != 0) link_rx(app, hal);
+  status = tick_body(app, hal);
+  if (hal->link_read != 0 && hal->link_write != 0) link_tx(app, hal, status);
   return status;
 }

@@ -6,6 +6,7 @@
 
 #include "gimbal.h"
 #include "gimbal_hal.h"
+#include "gimbal_mav.h"
 
 /* This firmware was written against this API of the generated code. */
 #define GIMBAL_APP_EXPECTS_ABI 14
@@ -58,6 +59,9 @@ typedef struct {
   uint32_t est_ok;           /* 1 when est is an estimate (READY, of the running estimator) */
   uint32_t follow_on;        /* 1 while the generator runs */
   uint32_t follow_status;    /* GIMBAL_FOLLOW_* and GIMBAL_APP_FOLLOW_* flags of the tick */
+  gimbal_mav mav;            /* the MAVLink gimbal device (with the HAL's link_read/write) */
+  uint32_t ms;               /* the device's clock: milliseconds of ticks with a link [ms] */
+  uint32_t ms_frac;          /* the tick's remainder of a millisecond [1/GIMBAL_TICK_HZ ms] */
   gimbal_ctrl_output out;    /* last controller output */
   uint32_t ident_request;    /* set by gimbal_app_request_ident, taken by the next tick */
   uint32_t identifying;      /* 1 while the identification runs */

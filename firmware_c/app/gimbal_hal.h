@@ -23,6 +23,11 @@ typedef struct {
    * and rate (frame 3), for a motion-control rig or a replay. Returns 0 when it gives one this
    * tick; otherwise the generator's set-point is used, started from the estimate. */
   int (*read_setpoint)(void *ctx, gimbal_real r3d[4], gimbal_real omega3d[3]);
+  /* optional (NULL: no MAVLink): the MAVLink link's bytes received since the last call, at
+   * most cap of them (returns how many), and bytes to send (the driver queues them); with
+   * link_read NULL the device does not run */
+  size_t (*link_read)(void *ctx, uint8_t *buf, size_t cap);
+  void (*link_write)(void *ctx, const uint8_t *buf, size_t n);
   /* motor torque commands [N m] */
   void (*write_torques)(void *ctx, const gimbal_real tau[3]);
 } gimbal_hal;

@@ -70,6 +70,8 @@ void board_hal(gimbal_hal *hal) {
   hal->read_imu3 = rd_imu3;
   hal->read_operator = rd_op;
   hal->read_setpoint = rd_sp;
+  hal->link_read = 0;
+  hal->link_write = 0;
   hal->write_torques = wr_tau;
 }
 

@@ -50,6 +50,23 @@ static void wr_tau(void *c, const gimbal_real tau[3]) {
   s->writes++;
 }
 
+static size_t link_rd(void *c, uint8_t *buf, size_t cap) {
+  hal_host_state *s = (hal_host_state *)c;
+  const size_t n = s->link_in_n < cap ? s->link_in_n : cap;
+  size_t i;
+  for (i = 0; i < n; ++i) buf[i] = s->link_in[i];
+  s->link_in += n;
+  s->link_in_n -= n;
+  return n;
+}
+
+static void link_wr(void *c, const uint8_t *buf, size_t n) {
+  hal_host_state *s = (hal_host_state *)c;
+  size_t i;
+  for (i = 0; i < n && s->link_out_n < sizeof s->link_out; ++i)
+    s->link_out[s->link_out_n++] = buf[i];
+}
+
 void hal_host_init(gimbal_hal *hal, hal_host_state *s) {
   hal->ctx = s;
   hal->read_encoders = rd_enc;
@@ -58,6 +75,8 @@ void hal_host_init(gimbal_hal *hal, hal_host_state *s) {
   hal->read_operator = rd_op;
   hal->read_setpoint = rd_sp;
   hal->write_torques = wr_tau;
+  hal->link_read = s->link_on ? link_rd : 0;
+  hal->link_write = s->link_on ? link_wr : 0;
 }
 
 unsigned hal_host_tick(void *app, hal_host_state *s) {

@@ -12,6 +12,12 @@ typedef struct {
   int no_setpoint;          /* nonzero: read_setpoint gives none (the generator's is used) */
   int fail_operator;        /* nonzero: read_operator fails */
   unsigned writes;          /* number of torque writes */
+  /* the MAVLink link (link_on nonzero): bytes in, taken by the next tick, and bytes out */
+  int link_on;
+  const unsigned char *link_in;
+  size_t link_in_n;
+  unsigned char link_out[4096];
+  size_t link_out_n;        /* bytes in link_out (the writes beyond it are dropped) */
 } hal_host_state;
 
 void hal_host_init(gimbal_hal *hal, hal_host_state *s);

@@ -49,5 +49,7 @@ void board_hal(gimbal_hal *hal) {
   hal->read_imu3 = rd_imu3;
   hal->read_operator = rd_op;
   hal->read_setpoint = 0; /* the generator's set-point */
+  hal->link_read = 0;     /* no MAVLink link on the stub */
+  hal->link_write = 0;
   hal->write_torques = wr_tau;
 }

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -64,8 +65,8 @@ def _generate(params: Params) -> dict:
 
 
 def _make(*targets: str) -> None:
-    subprocess.run(["make", "-s", "-C", str(firmware_dir()), *targets], check=True,
-                   stdout=subprocess.DEVNULL)
+    subprocess.run(["make", "-s", "-C", str(firmware_dir()), *targets, f"PYTHON={sys.executable}"],
+                   check=True, stdout=subprocess.DEVNULL)
 
 
 def _host(params: Params) -> dict:
@@ -99,6 +100,10 @@ def _m4() -> dict:
             **bench_m4.bench_step(elf),
             **bench_m4.bench_ident(elf),
             **bench_m4.bench_follow(elf),
+            **bench_m4.bench_mavlink(elf),
+            "mavlink_state_bytes": bench_m4.mavlink_ram(firmware_dir().parent / "generated" /
+                                                        "float", firmware_dir(),
+                                                        firmware_dir() / "build"),
             "linked_bytes": bench_m4.linked_bytes(build / "gimbal_fw.map"),
             "image_bytes": bench_m4.image_sizes(elf),
             "fstack_usage_bytes": stack_su}

@@ -29,7 +29,7 @@ from ..sim import loop_pieces, run_closed_loop
 from .variants import paper_variants
 
 __all__ = ["M4Emulator", "bench_ctrl_step", "bench_step", "bench_ident", "bench_follow",
-           "image_sizes", "linked_bytes"]
+           "bench_mavlink", "mavlink_ram", "image_sizes", "linked_bytes"]
 
 FLASH, FLASH_SIZE = 0x08000000, 1 << 20
 RAM, RAM_SIZE = 0x20000000, 128 << 10
@@ -105,7 +105,8 @@ class M4Emulator:
         self._count.clear()
         uc.emu_start(self.symbols[name] | 1, RETURN_ADDR)
         words = np.frombuffer(self.read(base, STACK_SIZE), dtype="<u4")
-        used = STACK_SIZE - 4 * int(np.argmax(words != PAINT))
+        touched = words != PAINT
+        used = STACK_SIZE - 4 * int(np.argmax(touched)) if touched.any() else 0
         return CallResult(sum(self._count.values()), used, dict(self._count),
                           uc.reg_read(UC_ARM_REG_R0))
 
@@ -164,7 +165,8 @@ def image_sizes(elf: Path, size_tool: str = "arm-none-eabi-size") -> dict:
 def linked_bytes(map_path: Path) -> dict:
     """Bytes the linker kept, by origin, from a GNU ld map file: the controller and estimator
     (gimbal.o), the camera identification and balance advisor (gimbal.o's *ident*, *balance*
-    sections), the set-point generator (its *follow* sections), newlib's libm, and the rest
+    sections), the set-point generator (its *follow* sections), the MAVLink device
+    (gimbal_mav.o), newlib's libm, and the rest
     (start-up, application, board, libc)."""
     text = map_path.read_text()
     text = text[text.index("Linker script and memory map"):]
@@ -178,6 +180,7 @@ def linked_bytes(map_path: Path) -> dict:
         who = ("identification" if origin.endswith("/gimbal.o")
                and ("ident" in sec or "balance" in sec) else
                "follow" if origin.endswith("/gimbal.o") and "follow" in sec else
+               "mavlink" if origin.endswith("/gimbal_mav.o") else
                "controller" if origin.endswith("/gimbal.o") else
                "libm" if "libm.a" in origin else "other")
         out[who][kind] += int(size, 16)
@@ -347,3 +350,72 @@ def bench_follow(elf: Path, n_ticks: int = 300) -> dict:
     res["gimbal_follow_init"] = {"instructions": init.instructions,
                                  "stack_bytes_max": init.stack_bytes}
     return res
+
+
+def _mav_report_dtype():
+    """gimbal_mav_report of the float build (firmware_c/mavlink/gimbal_mav.h), C layout."""
+    return np.dtype([("q", "<f4", 4), ("rate", "<f4", 3), ("delta_yaw", "<f4"),
+                     ("status", "<u4"), ("follow_status", "<u4"), ("mode", "<u4"),
+                     ("ready", "u1"), ("calibrating", "u1"), ("pitch_min", "<f4"),
+                     ("pitch_max", "<f4")], align=True)
+
+
+def bench_mavlink(elf: Path, seconds: float = 2.0, hz: int = 50) -> dict:
+    """Instructions per tick of the MAVLink gimbal device on the emulated Cortex-M4F, as
+    gimbal_app_tick runs it (firmware_c/app/gimbal_app.c): a manager streaming
+    GIMBAL_DEVICE_SET_ATTITUDE at ``hz`` (each frame's bytes in the tick it completes), the
+    device sending its HEARTBEAT and 10 Hz ATTITUDE_STATUS; per tick gimbal_mav_rx,
+    gimbal_mav_operator, gimbal_mav_tx_due and, when a frame is due, gimbal_follow_report and
+    gimbal_mav_tx. The stack is the deepest of those calls."""
+    # pymavlink is a development dependency ([dev]), like unicorn: imported where used
+    from pymavlink.dialects.v20 import common
+    mav = common.MAVLink(None, srcSystem=1, srcComponent=1)
+    emu = M4Emulator(elf)
+    D, IN, EST, REP, BUF, DATA = (SCRATCH, SCRATCH + 0x400, SCRATCH + 0x800, SCRATCH + 0xC00,
+                                  SCRATCH + 0x1000, SCRATCH + 0x1400)
+    emu.call("gimbal_mav_init", D, 1)
+    est = np.zeros((), abi.MEKF_OUTPUT.dtype("float"))
+    est["r0"] = [np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0]
+    est["r3"] = est["r0"]
+    emu.write(EST, est.tobytes())
+    rep = np.zeros((), _mav_report_dtype())
+    rep["q"], rep["ready"] = [1, 0, 0, 0], 1
+    emu.write(REP, rep.tobytes())
+    emu.write(IN, np.zeros((), abi.FOLLOW_INPUT.dtype("float")).tobytes())
+    n_ticks, every = int(round(seconds * 1000)), 1000 // hz
+    per_tick, stack, sent = [], 0, 0
+    for k in range(n_ticks):
+        calls = []
+        if k % every == 0:
+            a = 0.3 * np.sin(k / 1000)
+            frame = common.MAVLink_gimbal_device_set_attitude_message(
+                1, 154, 0x0C, [float(np.cos(a)), 0.0, float(np.sin(a)), 0.0],
+                float("nan"), float("nan"), float("nan")).pack(mav)
+            emu.write(DATA, frame)
+            calls.append(emu.call("gimbal_mav_rx", D, DATA, len(frame)))
+            calls.append(emu.call("gimbal_mav_operator", D, IN))
+        due = emu.call("gimbal_mav_tx_due", D, k)
+        calls.append(due)
+        if due.value:
+            calls.append(emu.call("gimbal_follow_report", EST, REP, REP + 16, REP + 28))
+            tx = emu.call("gimbal_mav_tx", D, k, REP, BUF, 280)
+            calls.append(tx)
+            sent += tx.value
+        per_tick.append(sum(c.instructions for c in calls))
+        stack = max([stack] + [c.stack_bytes for c in calls])
+    ins = np.array(per_tick)
+    return {"mavlink per tick": {"instructions": {"mean": float(ins.mean()),
+                                                  "max": int(ins.max())},
+                                 "stack_bytes_max": stack, "n_ticks": n_ticks,
+                                 "set_attitude_hz": hz, "bytes_sent_per_s": sent / seconds}}
+
+
+def mavlink_ram(gen_dir: Path, fw_dir: Path, build_dir: Path) -> int:
+    """sizeof(gimbal_mav) on the Cortex-M4F (the device's state; it lives in gimbal_app)."""
+    src = ('#include <stddef.h>\n#include "gimbal_mav.h"\n'
+           "const unsigned gg_size = sizeof(gimbal_mav);\n")
+    r = subprocess.run(["arm-none-eabi-gcc", "-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16",
+                        "-mfloat-abi=hard", "-std=c99", "-I", str(fw_dir / "mavlink"), "-I",
+                        str(gen_dir), "-isystem", str(build_dir / "mavlink"), "-S", "-o", "-",
+                        "-x", "c", "-"], input=src, capture_output=True, text=True, check=True)
+    return int(re.search(r"gg_size:\s*\.word\s+(\d+)", r.stdout)[1])

@@ -150,6 +150,16 @@ def _bench_m4(m: dict) -> list[str]:
             f"{fo['instructions']['max']} ({fo['n_ticks']} ticks of the paper's handle motion; "
             f"by part: {modes}); stack {fo['stack_bytes_max']} B measured")
     lk, img = m["linked_bytes"], m["image_bytes"]
+    if "mavlink per tick" in m:
+        mv = m["mavlink per tick"]
+        lines.append(
+            f"- cortex-m4f: the MAVLink gimbal device {mv['instructions']['mean']:.0f} "
+            f"instructions per tick mean, worst {mv['instructions']['max']} (a "
+            f"{mv['set_attitude_hz']} Hz SET_ATTITUDE stream in; HEARTBEAT and 10 Hz "
+            f"ATTITUDE_STATUS out, {mv['bytes_sent_per_s']:.0f} B/s; gimbal_follow_report "
+            f"included); stack {mv['stack_bytes_max']} B measured; flash "
+            f"{lk.get('mavlink', {}).get('flash', 0)} B (gimbal_mav.o), state "
+            f"{m['mavlink_state_bytes']} B RAM (gimbal_mav, inside gimbal_app)")
     ctl, lm = lk.get("controller", {}), lk.get("libm", {})
     idn, fol = lk.get("identification", {}), lk.get("follow", {})
     lines.append(f"- cortex-m4f: generated C (controller + MEKF) flash {ctl.get('flash', 0)} B, "
