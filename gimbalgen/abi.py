@@ -23,7 +23,7 @@ __all__ = ["ABI_VERSION", "UNIT_TOL", "Q_RANGE", "SATURATION", "Field", "Struct"
            "FOLLOW_COMMANDS", "FOLLOW_FLAGS"]
 
 # Bumped whenever the C API or the layout of a struct changes (firmware_c checks it).
-ABI_VERSION = 14
+ABI_VERSION = 15
 
 # Quaternion inputs whose squared norm is outside (1 -+ UNIT_TOL)^2 are rejected.
 UNIT_TOL = 1e-2
@@ -526,6 +526,8 @@ FOLLOW_STATE = Struct("gimbal_follow_state", "The set-point generator's state (c
     R("s", 3, "rad", "the set-point: yaw, pitch, roll of the camera's FRD axes (Z-Y-X)"),
     R("ds", 3, "rad/s", "their rates"),
     R("offset", 3, "rad", "per axis: the set-point's offset from the handle while following"),
+    R("fol_rate", 3, "rad/s", "per axis: the follow's rate command, smoothed over follow_tau "
+      "/ 4 (the follow critically damped); the set-point's rate while the axis does not follow"),
     R("h_prev", 3, "rad", "last tick's handle angles"),
     R("h_ok", 1, "", "1 when h_prev is a tick old (its difference a rate)"),
     R("joy_on", 3, "", "per axis: 1 while the joystick moves it, and until the set-point has "

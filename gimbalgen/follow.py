@@ -57,6 +57,7 @@ HEADING_MIN = float(np.sin(np.radians(5.0)))   # the handle's forward within 5 d
                                                # its heading and roll are held
 EXT_DT_MAX = 0.25            # s: frames further apart give no rate; none extrapolated longer
 TIMEOUT_MAX = 60.0           # s, the largest timeout (abi.FOLLOW_RANGES)
+FOLLOW_SMOOTH = 0.25         # the follow rate's smoothing, of follow_tau: critically damped
 GIMBAL_LOCK_C2 = 1e-10       # cos^2 theta below this: theta = +-90 deg, phi folded into psi
 T_W = np.diag([1.0, -1.0, -1.0])               # I (z up) -> W (z down)
 
@@ -347,11 +348,20 @@ def _commanded(c: _Tick, h, dh, joy_ok, ext: dict, ph):
     s, o, fp = c.st["s"], c.st["offset"], c.fp
     rc_target = _recenter_target(c, h, ph == 2)
     ext_t = ca.fmin(ext["age"], EXT_DT_MAX)
-    cmd, joy = [], []
+    cmd, joy, fol_rate = [], [], []      # fol_rate: the follow's, where it follows
     for i in range(3):
         fol = c.follows(i)
         jr = _joystick(c, i, joy_ok[i])
-        op = ca.if_else(fol, _follow_rate(c, i, wrap(h[i] + o[i] - s[i])), 0) + jr
+        # the follow's rate through a first-order lag of follow_tau * FOLLOW_SMOOTH: the follow
+        # then is critically damped and rolls off twice as fast above its corner, so that a
+        # shaking handle's motion through the deadband (a square wave of it) reaches the camera
+        # smoothed; the steady lag stays rate tau + deadband. The lag starts from the set-point's
+        # rate (fol_rate tracks ds while the axis does not follow): no dip when it resumes.
+        raw = _follow_rate(c, i, wrap(h[i] + o[i] - s[i]))
+        k_f = c.Ts / (FOLLOW_SMOOTH * fp["follow_tau"][i] + c.Ts)
+        fr = c.st["fol_rate"][i] + k_f * (raw - c.st["fol_rate"][i])
+        fol_rate.append(fr)
+        op = ca.if_else(fol, fr, 0) + jr
         rc_rate = (dh[0] if i == 0 else 0) + _brake(wrap(rc_target[i] - s[i]), RECENTER_TAU,
                                                     fp["accel_max"][i])
         # external: the target carried on at its rate, relative to the handle where asked
@@ -368,7 +378,7 @@ def _commanded(c: _Tick, h, dh, joy_ok, ext: dict, ph):
         cmd.append(ca.if_else(ph == 0, op, ca.if_else(ca.logic_or(ph == 1, ph == 2), rc_rate,
                                                       ca.if_else(ph == 3, ex_rate, 0))))
         joy.append(ca.if_else(ca.logic_and(ph == 0, fol), jr, 0))
-    return ca.vertcat(*cmd), joy
+    return ca.vertcat(*cmd), joy, ca.vertcat(*fol_rate)
 
 
 def _integrate(c: _Tick, cmd):
@@ -393,8 +403,13 @@ def _integrate(c: _Tick, cmd):
     dds = ca.fmin(ca.fmax(cmd - ds, -step), step)
     # ... and the camera's rate (frame 3, the Euler rates mixed) changes by at most the largest
     # accel_max Ts per component: the whole change scaled down, its direction kept
+    # (less what the angles' own change does to that mix at the present rates, so that the
+    # whole change stays within it where it can)
     dw = _euler_rates(s, dds)
+    mix = _euler_rates(s + ds * Ts, ds) - _euler_rates(s, ds)
     lim = ca.mmax(step)
+    lim = ca.fmax(lim - ca.fmax(ca.fmax(ca.fabs(mix[0]), ca.fabs(mix[1])), ca.fabs(mix[2])),
+                  0.1 * lim)
     m = ca.fmax(ca.fmax(ca.fabs(dw[0]), ca.fabs(dw[1])), ca.fabs(dw[2]))
     ds_n = ds + dds * (lim / ca.fmax(m, lim))
     s_n = s + 0.5 * Ts * (ds + ds_n)
@@ -408,8 +423,10 @@ def _step(c: _Tick) -> ca.Function:
     h, dh, joy_ok = _handle(c)
     ext = _external(c)
     ph, changed = _phase(c, h, dh, ext)
-    cmd, joy = _commanded(c, h, dh, joy_ok, ext, ph)
+    cmd, joy, fol_rate = _commanded(c, h, dh, joy_ok, ext, ph)
     s_n, ds_n = _integrate(c, cmd)
+    fol_rate = ca.vertcat(*[ca.if_else(ca.logic_and(ph == 0, c.follows(i)), fol_rate[i], ds_n[i])
+                            for i in range(3)])
     # the follow offsets: captured wherever the axis does not follow, or the joystick moves it
     # (and until the set-point has stopped after the stick: no creep back), so that the follow
     # starts from where the camera is; the pitch's kept within pitch_limits (no wind-up)
@@ -425,7 +442,8 @@ def _step(c: _Tick) -> ca.Function:
     lo, hi = c.fp["pitch_limits"][0], c.fp["pitch_limits"][1]
     o_n[1] = ca.fmin(ca.fmax(o_n[1], lo - h[1]), hi - h[1])
     r3d, w3d = setpoint_of(s_n, ds_n, c.M)
-    new = dict(s=s_n, ds=ds_n, offset=ca.vertcat(*o_n), h_prev=h, h_ok=ca.DM(1),
+    new = dict(s=s_n, ds=ds_n, offset=ca.vertcat(*o_n), fol_rate=fol_rate, h_prev=h,
+               h_ok=ca.DM(1),
                joy_on=ca.vertcat(*joy_on),
                tgt=ext["tgt"], tgt_rate=ext["tgt_rate"], ext_prev=ext["ext_prev"],
                ext_kind=ext["ext_kind"], ext_rel=ext["ext_rel"],
@@ -446,7 +464,8 @@ def _init(M) -> ca.Function:
     cam, _ = euler_of(_frd(ca.if_else(r3_ok, r3_in, ca.DM([1, 0, 0, 0])), M))
     s0 = ca.if_else(r3_ok, cam, ca.vertcat(h[0], 0, 0))
     z = ca.DM.zeros(3)
-    init = dict(s=s0, ds=z, offset=wrap(s0 - h), h_prev=h, h_ok=ca.DM(0), joy_on=z, tgt=z,
+    init = dict(s=s0, ds=z, offset=wrap(s0 - h), fol_rate=z, h_prev=h, h_ok=ca.DM(0),
+                joy_on=z, tgt=z,
                 tgt_rate=z,
                 ext_prev=z, ext_kind=z, ext_rel=z, ext_clock=ca.DM(0), ext_have=ca.DM(0),
                 phase=ca.DM(0), mode=ca.DM(0), pose=ca.vertcat(wrap(s0[0] - h[0]), s0[1], s0[2]))

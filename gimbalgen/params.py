@@ -218,7 +218,7 @@ class Follow:
     up: np.ndarray | None = None              # frame-3 unit vector, up on a level camera
     tau: np.ndarray = dataclasses.field(default_factory=lambda: np.array([0.3, 0.3, 0.3]))
     deadband: np.ndarray = dataclasses.field(
-        default_factory=lambda: np.radians([1.0, 1.0, 1.0]))
+        default_factory=lambda: np.radians([0.25, 0.25, 0.25]))
     expo: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
     rate_max: np.ndarray = dataclasses.field(
         default_factory=lambda: np.radians([180.0, 120.0, 90.0]))
