@@ -51,6 +51,8 @@ run: install
 	$(BIN)/gimbalgen bench --out $(OUT)/bench.json
 	$(BIN)/python -m gimbalgen.studies.faults --out out/faults/report.md
 	$(BIN)/python -m gimbalgen.studies.identification --out out/identification/report.md
+	$(BIN)/python -m gimbalgen.studies.follow_sil --out out/follow/report.md \
+	  --figure docs/figures/follow_modes.png --link-base docs
 	$(MAKE) -s hil
 	$(MAKE) -s fuzz
 	@mkdir -p out/kills
@@ -69,6 +71,7 @@ run: install
 	  --text "The firmware on an emulated STM32F405 (\`make hil\`)=out/hil/report.md" \
 	  --text "Sensor faults in the closed loop (python -m gimbalgen.studies.faults)=out/faults/report.md" \
 	  --text "Identifying the camera (python -m gimbalgen.studies.identification)=out/identification/report.md" \
+	  --text "The set-point generator in the closed loop (python -m gimbalgen.studies.follow_sil)=out/follow/report.md" \
 	  --text "Sanitizer fuzzing of the generated C (\`make fuzz\`)=out/fuzz/report.md" \
 	  --text "Generation killed at random instants=out/kills/report.md"
 	@echo "report: $(OUT)/report.md; results: docs/results.md"

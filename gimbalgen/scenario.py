@@ -28,7 +28,7 @@ import numpy as np
 from . import kinematics as kin
 from .params import Shot, paper_shot
 
-__all__ = ["Scenario", "paper_scenario", "SCENARIOS", "get_scenario"]
+__all__ = ["Scenario", "paper_scenario", "follow_scenario", "SCENARIOS", "get_scenario"]
 
 DEG = np.pi / 180
 
@@ -113,7 +113,48 @@ def still_scenario(shot: Shot | None = None, duration: float = 10.0) -> Scenario
                     ca.Function("angles", [t], [ca.vertcat(phi, theta, psi)]), shot.joints)
 
 
-SCENARIOS = {"paper": paper_scenario, "still": still_scenario}
+def follow_scenario(shot: Shot | None = None, shake: bool = True) -> Scenario:
+    """The paper's handle motion (base rotation and translation) plus a turn and a tilt of the
+    handle, for the set-point generator (gimbalgen.studies.follow_sil drives the camera with it;
+    here the camera is only held, omega3d = 0), 26 s: the heading turns at 30 deg/s from 3 to
+    9 s (180 deg, 0.3 s smooth ramps at each end), the handle tilts by 20 deg from 11 to 13 s
+    (a smoothstep). ``shake=False``: the turn and the tilt alone ("follow_calm")."""
+    shot = shot or paper_shot()
+    t = ca.SX.sym("t")
+    env = _smoothstep(t, 0.0, 1.0) * (1.0 if shake else 0.0)
+    w = 2 * np.pi
+    ramp = 30 * DEG * _ramp_integral(t, 3.0, 9.0, 0.3)
+    tilt = 20 * DEG * _smoothstep(t, 11.0, 13.0)
+    phi, theta, psi = _handle(shot, t, env * 15 * DEG * ca.sin(w * 1.0 * t),
+                              env * 10 * DEG * ca.sin(w * 0.7 * t + 1.0) + tilt,
+                              env * 15 * DEG * ca.sin(w * 1.2 * t + 0.5) + ramp)
+    r0 = kin.r_I0_euler(phi, theta, psi)
+    acc, freq, phase = 5.0, np.array([1.0, 1.3, 0.8]), np.array([0.0, 0.7, 1.9])
+    p = ca.vertcat(*[env * acc / (w * f) ** 2 * ca.sin(w * f * t + ph)
+                     for f, ph in zip(freq, phase)])
+    return Scenario("follow" if shake else "follow_calm", 26.0, _base_function(r0, p, t),
+                    ca.Function("omega3d", [t], [ca.SX.zeros(3) + 0 * t]),
+                    follow_scenario.__doc__.split("\n\n")[0],
+                    ca.Function("angles", [t], [ca.vertcat(phi, theta, psi)]), shot.joints)
+
+
+def _ramp_integral(t, t0, t1, tr):
+    """The time integral of a unit rate that rises over tr from t0 and falls over tr to t1
+    (quintic smoothsteps): 0 before t0, t1 - t0 - tr after t1."""
+    def smooth_int(a, b):      # integral of smoothstep(t, a, b) from a to t
+        x = ca.fmin(ca.fmax((t - a) / (b - a), 0), 1)
+        inside = (b - a) * (x ** 4 * (2.5 - 3 * x + x ** 2))
+        return ca.if_else(t > b, (b - a) / 2 + (t - b), inside)
+    return smooth_int(t0, t0 + tr) - smooth_int(t1 - tr, t1)
+
+
+def follow_calm_scenario(shot: Shot | None = None) -> Scenario:
+    """follow_scenario's turn and tilt without the paper's handle motion."""
+    return follow_scenario(shot, shake=False)
+
+
+SCENARIOS = {"paper": paper_scenario, "still": still_scenario, "follow": follow_scenario,
+             "follow_calm": follow_calm_scenario}
 
 
 def get_scenario(name: str, shot: Shot | None = None) -> Scenario:

@@ -135,18 +135,29 @@ class EstRun:
     r3d: np.ndarray          # the set-point r_{I,d}^3 per sample
 
 
+def _abg_error(model: GimbalModel) -> ca.Function:
+    """The camera's angle error against a set-point r3d, as _compiled_real reports it against
+    the scenario's."""
+    r3, r3d = ca.SX.sym("r3", 4), ca.SX.sym("r3d", 4)
+    b = shot_basis_of(model)
+    return ca.Function("abg_error", [r3, r3d], [wrap_angle(kin.camera_angles(r3, b)
+                                                           - kin.camera_angles(r3d, b))])
+
+
 def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "float",
                          t_still: float = 2.0, valid: int | None = None, seed: int | None = None,
                          n_sub: int = 5, gains: tuple | None = None,
                          rot_ff: float | None = None, inject=None,
-                         camera: np.ndarray | None = None) -> EstRun:
+                         camera: np.ndarray | None = None, setpoint=None) -> EstRun:
     """``gains``: (Lambda0, Lambda1) and ``rot_ff`` (the weight of the handle-rotation
     feedforward) set in gimbal_params at run time instead of the defaults; ``camera`` (10:
     mass, com, inertia xx yy zz xy xz yz, :func:`gimbalgen.model.camera_vector`) the
     controller's camera instead of the plant's. ``inject(t, z,
     valid) -> (z, valid)``: what the sensors deliver instead of the sample z (gimbal_sensors'
     reals, raw) with its valid bits, at time t (a fault campaign); ``sensors`` logs what was
-    delivered."""
+    delivered. ``setpoint(t, est) -> (r3d, omega3d)``: the set-point instead of the scenario's,
+    from the previous tick's estimate (a gimbal_mekf_output, as gimbal_step_est gives it; the
+    set-point generator's place in firmware_c); ``err_abg`` is then against it."""
     params = model.params
     Ts = params.controller.Ts
     mod = load_generated(params, real)
@@ -172,6 +183,8 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
     x = initial_state(model, scenario)
     tr, w3d, err = (np.array(v).ravel() for v in truth_fn(x, t0, np.zeros(3)))
     r0_est = ffi.new("gimbal_real[4]")
+    est = ffi.new("gimbal_mekf_output*")
+    err_of = _abg_error(model) if setpoint is not None else None
     T, E, R0t, R0e, TAU, STA, SEN = (np.empty(n), np.empty((n, 3)), np.empty((n, 4)),
                                      np.empty((n, 4)), np.empty((n, 3)),
                                      np.empty(n, np.uint32), np.empty((n, N_SAMPLE)))
@@ -186,12 +199,17 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
         z_c[:] = z
         if k == 0:
             lib.gimbal_state_init(st, p, sens)
-        spv["r3d"], spv["omega3d"] = x[6:10], w3d
-        STA[k] = lib.gimbal_step(st, p, sens, sp, out)
+        if setpoint is None:
+            spv["r3d"], spv["omega3d"] = x[6:10], w3d
+            STA[k] = lib.gimbal_step(st, p, sens, sp, out)
+        else:
+            spv["r3d"], spv["omega3d"] = setpoint(t, est)
+            err = np.array(err_of(truth["r3"], spv["r3d"])).ravel()
+            STA[k] = lib.gimbal_step_est(st, p, sens, sp, out, est)
         tau = np.array(list(out.tau))
         lib.gimbal_state_attitude(st, r0_est)
         T[k], E[k], R0t[k], R0e[k], TAU[k], SEN[k] = t, err, truth["r0"], list(r0_est), tau, z
-        R3D[k] = x[6:10]
+        R3D[k] = spv["r3d"]
         x, tr, w3d, err = (np.array(v).ravel() for v in step(x, t, tau))
     return EstRun(T, E, R0t, R0e, TAU, STA, SEN, sim.turn_on, TR, R3D)
 
