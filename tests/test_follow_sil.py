@@ -33,6 +33,7 @@ def test_pan_follow_smooth_and_accurate(fig):
     assert max(f["err_max_deg"][:2]) <= 0.3, f["err_max_deg"]
     assert f["overshoot_pct"] <= 1.0, f
     assert f["lock_drift_setpoint_deg_min"] < 0.01
+    assert f["switch_torque_step_pct"] <= 5.0, f
     if name == "follow_calm":
         # a constant handle rate: the steady lag rate tau + deadband
         assert abs(f["pan_lag_error_pct"]) <= 5.0, f

@@ -194,6 +194,10 @@ def figures(log: dict, params: Params | None = None) -> dict:
     k_in = int(np.argmax(gap > -1.0 * DEG))
     rec_flag = abi.flag("GIMBAL_FOLLOW_RECENTERING")
     done = np.flatnonzero((log["status"][k0 + 1:k_fpv] & rec_flag) == 0)
+    # the torque's step at each switch (its tick and the next), of tau_max
+    d_tau = np.abs(np.diff(log["tau"], axis=0)) / params.tau_max
+    switches = [t0 for t0, _, _ in SCRIPT if t0 >= 0] + [RECENTER_AT]
+    tau_step = max(float(d_tau[int(np.argmax(t >= t0)) - 1:][:2].max()) for t0 in switches)
     # drift: LOCK, no stick
     dw = _window(t, DRIFT_WINDOW)
     minutes = (DRIFT_WINDOW[1] - DRIFT_WINDOW[0]) / 60
@@ -211,6 +215,7 @@ def figures(log: dict, params: Params | None = None) -> dict:
         "recenter_deg": np.degrees(size), "recenter_within_1deg_s": float(t[k0 + k_in] - t[k0]),
         "recenter_overshoot_deg": float(np.degrees(max(0.0, np.max(gap[k_in:])))),
         "recenter_done_s": float(t[k0 + 1 + done[0]] - t[k0]) if len(done) else None,
+        "switch_torque_step_pct": 100 * tau_step,
         "lock_drift_setpoint_deg_min": np.degrees(drift_sp),
         "lock_drift_camera_deg_min": np.degrees(drift_cam),
         "follow_tau_s": tau, "deadband_deg": np.degrees(dead)}
@@ -265,6 +270,8 @@ ROWS = (
      "<= 0.5 deg"),
     ("recenter: RECENTERING ended after", lambda f: "not before FPV"
      if f["recenter_done_s"] is None else f"{f['recenter_done_s']:.2f} s", ""),
+    ("torque step at a switch (mode, stick, recenter), of tau_max", lambda f:
+     f"{f['switch_torque_step_pct']:.2f} %", "<= 5 %"),
     ("LOCK, no stick: set-point drift", lambda f: f"{f['lock_drift_setpoint_deg_min']:.4f} "
      "deg/min", "< 0.01 deg/min"),
     ("LOCK, no stick: camera drift (true; the estimator's heading drift included)", lambda f:
