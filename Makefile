@@ -53,6 +53,7 @@ run: install
 	$(BIN)/python -m gimbalgen.studies.identification --out out/identification/report.md
 	$(BIN)/python -m gimbalgen.studies.follow_sil --out out/follow/report.md \
 	  --figure docs/figures/follow_modes.png --link-base docs
+	$(BIN)/python -m gimbalgen.studies.mavlink_sil --out out/mavlink/report.md
 	$(MAKE) -s hil
 	$(MAKE) -s fuzz
 	@mkdir -p out/kills
@@ -72,6 +73,7 @@ run: install
 	  --text "Sensor faults in the closed loop (python -m gimbalgen.studies.faults)=out/faults/report.md" \
 	  --text "Identifying the camera (python -m gimbalgen.studies.identification)=out/identification/report.md" \
 	  --text "The set-point generator in the closed loop (python -m gimbalgen.studies.follow_sil)=out/follow/report.md" \
+	  --text "A MAVLink stream in the closed loop (python -m gimbalgen.studies.mavlink_sil)=out/mavlink/report.md" \
 	  --text "Sanitizer fuzzing of the generated C (\`make fuzz\`)=out/fuzz/report.md" \
 	  --text "Generation killed at random instants=out/kills/report.md"
 	@echo "report: $(OUT)/report.md; results: docs/results.md"

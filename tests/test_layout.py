@@ -8,7 +8,7 @@ import pytest
 PKG = Path(__file__).resolve().parents[1] / "gimbalgen"
 LIBRARY = [p for p in PKG.rglob("*.py") if "studies" not in p.parts and p.name != "cli.py"]
 # imported inside functions on purpose: optional development dependencies of the M4 bench
-LAZY_OK = {"unicorn", "unicorn.arm_const", "elftools.elf.elffile", "pymavlink.dialects.v20"}
+LAZY_OK = {"unicorn", "unicorn.arm_const", "elftools.elf.elffile", "pymavlink", "pymavlink.dialects.v20"}
 
 
 def _imports(path, tree=None):

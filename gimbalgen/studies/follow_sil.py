@@ -39,7 +39,8 @@ from ..params import Params, load_params  # noqa: E402
 from ..scenario import get_scenario  # noqa: E402
 from ..sensors import split_truth  # noqa: E402
 
-__all__ = ["SCRIPT", "run", "figures", "main"]
+__all__ = ["SCRIPT", "run", "figures", "main", "frd_angles_function", "frd_angles", "wrap_pi",
+           "hf_rms"]
 
 DEG = np.pi / 180
 NAN4, NAN3 = np.full(4, np.nan), np.full(3, np.nan)
@@ -92,14 +93,14 @@ class _Generator:
         return r3d, w3d
 
 
-def _angles_function(M) -> ca.Function:
+def frd_angles_function(M) -> ca.Function:
     """(yaw, pitch, roll) of the FRD frame T R(r) M of a quaternion (docs/follow.md)."""
     r = ca.SX.sym("r", 4)
     a, _ = euler_of(ca.DM(np.diag([1.0, -1.0, -1.0])) @ kin.quat_rotmat(r) @ ca.DM(M))
     return ca.Function("frd_angles", [r], [a]).map(1 << 15)
 
 
-def _angles(fn, R: np.ndarray) -> np.ndarray:
+def frd_angles(fn, R: np.ndarray) -> np.ndarray:
     out = []
     for k in range(0, len(R), 1 << 15):
         block = np.zeros((1 << 15, 4))
@@ -119,17 +120,17 @@ def run(params: Params | None = None, seed: int = 1, scenario: str = "follow") -
     gen = _Generator(params)
     res = sil.run_closed_loop_mekf(model, get_scenario(scenario, params.scenario), "float",
                                    t_still=T_STILL, seed=seed, setpoint=gen)
-    fn = _angles_function(camera_axes(params))
+    fn = frd_angles_function(camera_axes(params))
     tr = split_truth(res.truth)
-    return dict(t=res.t, handle=_angles(fn, res.r0_true), setpoint=_angles(fn, res.r3d),
-                handle_est=_angles(fn, np.array(gen.r0)),
-                camera=_angles(fn, tr["r3"]), omega3=tr["omega3"], err=res.err_abg,
+    return dict(t=res.t, handle=frd_angles(fn, res.r0_true), setpoint=frd_angles(fn, res.r3d),
+                handle_est=frd_angles(fn, np.array(gen.r0)),
+                camera=frd_angles(fn, tr["r3"]), omega3=tr["omega3"], err=res.err_abg,
                 status=np.array([s for _, s, _, _ in gen.log], np.uint32),
                 mode=np.array([m for _, _, m, _ in gen.log]),
                 offset=np.array([o for _, _, _, o in gen.log]), tau=res.tau)
 
 
-def _wrap(a):
+def wrap_pi(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
@@ -137,7 +138,7 @@ def _window(t, w):
     return (t >= w[0]) & (t < w[1])
 
 
-def _hf_rms(x: np.ndarray, Ts: float, f0: float = 2.0, seg: float = 8.0) -> float:
+def hf_rms(x: np.ndarray, Ts: float, f0: float = 2.0, seg: float = 8.0) -> float:
     """RMS of x's content above f0 [Hz]: Welch (Hann windows of seg s, half overlapping), so
     that a large motion just below f0 does not leak above it; x (n, k) summed over k."""
     n = int(round(seg / Ts))
@@ -169,9 +170,9 @@ def figures(log: dict, params: Params | None = None) -> dict:
     h_u = np.unwrap(h[:, 0])
     turn = float(h_u[t >= TURN[1]][0] - h_u[t >= TURN[0]][0])
     sgn = np.sign(turn)
-    follow_err = _wrap(log["handle_est"][:, 0] + log["offset"] - s[:, 0]) * sgn
+    follow_err = wrap_pi(log["handle_est"][:, 0] + log["offset"] - s[:, 0]) * sgn
     lag = float(np.mean(follow_err[lag_w]))
-    lag_cam = float(np.mean(_wrap(h[:, 0] + log["offset"] - c[:, 0])[lag_w] * sgn))
+    lag_cam = float(np.mean(wrap_pi(h[:, 0] + log["offset"] - c[:, 0])[lag_w] * sgn))
     rate = float(abs(np.polyfit(t[lag_w], h_u[lag_w], 1)[0]))
     expect = rate * tau + dead
     # after the turn: the set-point past the handle, both averaged over the shake's periods
@@ -181,16 +182,16 @@ def figures(log: dict, params: Params | None = None) -> dict:
     overshoot = float(max(0.0, np.max(past[avg // 2:-avg // 2])))
     # the camera's rate above 2 Hz (after the start), all of it and in PAN
     run_w = t >= 0
-    rate_hf = _hf_rms(log["omega3"][run_w], Ts)
+    rate_hf = hf_rms(log["omega3"][run_w], Ts)
     pan_w = _window(t, (SCRIPT[1][0], SCRIPT[2][0]))
-    rate_hf_pan = _hf_rms(log["omega3"][pan_w], Ts)
+    rate_hf_pan = hf_rms(log["omega3"][pan_w], Ts)
     err = np.abs(log["err"][run_w]).max(axis=0)
     # the recenter: from RECENTER_AT to the first tick within 1 deg of its target (the
     # handle's heading, moving with the shake), the overshoot past it from there until FPV
     k0 = int(np.argmax(t >= RECENTER_AT))
     k_fpv = int(np.argmax(t >= SCRIPT[5][0]))
-    size = float(_wrap(s[k0, 0] - h[k0, 0]))
-    gap = _wrap(s[k0:k_fpv, 0] - h[k0:k_fpv, 0]) * -np.sign(size)
+    size = float(wrap_pi(s[k0, 0] - h[k0, 0]))
+    gap = wrap_pi(s[k0:k_fpv, 0] - h[k0:k_fpv, 0]) * -np.sign(size)
     k_in = int(np.argmax(gap > -1.0 * DEG))
     rec_flag = abi.flag("GIMBAL_FOLLOW_RECENTERING")
     done = np.flatnonzero((log["status"][k0 + 1:k_fpv] & rec_flag) == 0)
@@ -201,8 +202,8 @@ def figures(log: dict, params: Params | None = None) -> dict:
     # drift: LOCK, no stick
     dw = _window(t, DRIFT_WINDOW)
     minutes = (DRIFT_WINDOW[1] - DRIFT_WINDOW[0]) / 60
-    drift_sp = float(np.abs(_wrap(s[dw, 0][-1] - s[dw, 0][0])) / minutes)
-    drift_cam = float(np.abs(_wrap(c[dw, 0][-1] - c[dw, 0][0])) / minutes)
+    drift_sp = float(np.abs(wrap_pi(s[dw, 0][-1] - s[dw, 0][0])) / minutes)
+    drift_cam = float(np.abs(wrap_pi(c[dw, 0][-1] - c[dw, 0][0])) / minutes)
     return {
         "pan_lag_deg": np.degrees(lag), "pan_lag_camera_deg": np.degrees(lag_cam),
         "pan_handle_rate_deg_s": np.degrees(rate),
