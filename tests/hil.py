@@ -13,7 +13,12 @@ Two checks (tests/test_hil.py runs them under ``make test``; ``make hil`` prints
   it -- streamed in from a host file by semihosting, and prints per tick the torques (IEEE-754
   bits) and the status word on the semihosting console. The host float build of the same
   sources (firmware_c/hil/replay_host.c) replays the same file; the two are compared tick by
-  tick. The test image runs under ``-icount shift=ICOUNT_SHIFT,sleep=off``, where every
+  tick. From LINK_FROM on the board's MAVLink link is connected: USART1 of the emulated
+  board, fed from a Unix socket with a gimbal manager's canned stream packed by pymavlink
+  (:func:`link_stream`: discovery, INFORMATION, a 50 Hz status rate, a 20 Hz attitude stream
+  with garbage, a bad checksum and an invalid frame in it, then silence to the time-out); the
+  bytes the image sends back are parsed by pymavlink, and must equal the host build's. The
+  test image runs under ``-icount shift=ICOUNT_SHIFT,sleep=off``, where every
   instruction lasts 2^shift ns of virtual time: SysTick, which counts the 168 MHz core clock of
   that virtual time, gives each ``gimbal_app_tick``'s instruction count (:func:`instructions`;
   calibrated in the image with 1000 NOPs). Instructions, not cycles: QEMU models no pipeline,
@@ -52,12 +57,18 @@ TOL_RATE = 0.01               # relative, tick rate of the unmodified image
 RECORD = np.dtype([("omega0", "<f4", 3), ("acc0", "<f4", 3), ("omega3", "<f4", 3),
                    ("acc3", "<f4", 3), ("q", "<f4", 3), ("r3d", "<f4", 4),
                    ("omega3d", "<f4", 3), ("fail", "<u4"), ("joystick", "<f4", 3),
-                   ("mode", "<u4"), ("command", "<u4")])
-assert RECORD.itemsize == 112
+                   ("mode", "<u4"), ("command", "<u4"), ("link", "<u4")])
+assert RECORD.itemsize == 116
 FAIL_ENCODERS, FAIL_IMU0, FAIL_IMU3, FAIL_SETPOINT, FAIL_OPERATOR = 1, 2, 4, 8, 16
+LINK_UP, LINK_BYTES = 1 << 31, 0xFFFF
+LINK_READY = 0xA5             # the image's first byte on USART1 (hil/main_replay.c)
 # From this tick on the board gives no direct set-point: the set-point generator's, driven by
 # the operator's script of operator_script() (its cost is the difference of the two parts).
 FOLLOW_FROM = 9000
+# From this tick on the MAVLink link is connected (link_stream), to the end (MOTION_S of the
+# paper scenario's handle motion after its 2 s still start).
+LINK_FROM = 12000
+MOTION_S = 13.0
 
 
 def app_flags() -> dict:
@@ -105,12 +116,16 @@ class Canned:
     bad: dict                 # tick -> what was written over it
     first_bad: int
     events: dict              # tick -> the operator's script (operator_script)
+    link: "LinkStream"        # the gimbal manager's bytes (link_stream)
 
 
 def record_closed_loop(seed: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The paper scenario with everything real (gimbalgen.sil.run_closed_loop_mekf, float C,
-    2 s still start + 10 s of motion = 12,000 ticks) with gimbal_step's inputs recorded: records
-    (fail = 0), the loop's torques and status words."""
+    2 s still start + MOTION_S of motion = 15,000 ticks; the camera held from 9.5 s on) with
+    gimbal_step's inputs recorded: records (fail = 0, link = 0), the loop's torques and status
+    words."""
+    import dataclasses
+
     from gimbalgen import GimbalModel, load_params, sil
     from gimbalgen.codegen.cffi_build import load_generated
     from gimbalgen.scenario import get_scenario
@@ -118,8 +133,9 @@ def record_closed_loop(seed: int | None = None) -> tuple[np.ndarray, np.ndarray,
     params = load_params()
     rec = _Recorder(load_generated(params, "float"))
     with mock.patch.object(sil, "load_generated", lambda p, real: rec):
-        run = sil.run_closed_loop_mekf(GimbalModel(params), get_scenario("paper"), "float",
-                                       seed=seed)
+        run = sil.run_closed_loop_mekf(
+            GimbalModel(params), dataclasses.replace(get_scenario("paper"), duration=MOTION_S),
+            "float", seed=seed)
     n = len(run.t)
     assert len(rec.sensors) == n, "run_closed_loop_mekf no longer calls load_generated().lib"
     sens = np.frombuffer(b"".join(s[:60] for s in rec.sensors), "<f4").reshape(n, 15)
@@ -175,11 +191,103 @@ def operator_script(records: np.ndarray) -> dict:
             FOLLOW_FROM + 2800: "operator read fails", FOLLOW_FROM + 2900: "mode 7 (invalid)"}
 
 
+@dataclass
+class LinkStream:
+    data: bytes               # the manager's bytes, in order
+    events: dict              # tick -> what arrives before it
+    frames: int               # good frames sent (the device counts them all)
+    bad_crc: int              # frames sent with a broken checksum
+    invalid: int              # SET_ATTITUDE frames it must refuse (both YAW_IN flags)
+    attitude_ticks: list      # ticks whose good SET_ATTITUDE carries the target
+    target_q: list            # the target, FRD in NED (w x y z)
+    request_tick: int         # REQUEST_MESSAGE(GIMBAL_DEVICE_INFORMATION) arrives before it
+    interval_tick: int        # SET_MESSAGE_INTERVAL(ATTITUDE_STATUS, 20 ms) arrives before it
+    last_tick: int            # the last attitude frame arrives before it
+
+
+LINK_HZ = 20                  # the attitude stream's rate (PX4's)
+STATUS_US = 20_000            # the status interval asked for: 50 Hz
+
+
+def link_stream(records: np.ndarray, seed: int = 7) -> LinkStream:
+    """A gimbal manager (system 1, component 1) on the link from LINK_FROM (in place: sets
+    records["link"]): its HEARTBEAT and a REQUEST_MESSAGE for the device's INFORMATION, a
+    SET_MESSAGE_INTERVAL for a 50 Hz ATTITUDE_STATUS, then a 20 Hz GIMBAL_DEVICE_SET_ATTITUDE
+    stream for 1 s with PX4's flags (ROLL|PITCH|YAW_LOCK: earth frame) holding the camera where
+    the recorded closed loop held it (so the replayed sensors agree with the commanded
+    set-point once the generator is there), with random bytes and false start bytes, a frame
+    with a broken checksum (a 60 deg pitch) and an invalid frame (both YAW_IN flags) between
+    its frames; then silence, so the device times out to HOLD 1 s after the last frame."""
+    from gimbalgen import load_params
+    from gimbalgen.follow import camera_axes
+    from gimbalgen.studies.follow_sil import frd_angles, frd_angles_function
+    from gimbalgen.studies.mavlink_dev import client
+    from gimbalgen.studies.mavlink_sil import ned_quat
+
+    common, mav = client()
+    fn = frd_angles_function(camera_axes(load_params()))
+    hold = records["r3d"][LINK_FROM].astype(float)
+    assert np.allclose(records["r3d"][LINK_FROM:], hold, atol=1e-6), "the camera is not held"
+    q = ned_quat(frd_angles(fn, hold[None, :])[0])
+    lock = (common.GIMBAL_DEVICE_FLAGS_ROLL_LOCK | common.GIMBAL_DEVICE_FLAGS_PITCH_LOCK
+            | common.GIMBAL_DEVICE_FLAGS_YAW_LOCK)
+    nan = float("nan")
+    rng = np.random.default_rng(seed)
+    at: dict = {}             # tick -> [(bytes, description)]
+
+    def put(k, data, what):
+        at.setdefault(k, []).append((data, what))
+
+    def cmd(command, *p):
+        return common.MAVLink_command_long_message(1, 154, command, 0, *p, *[0.0] * (7 - len(p)))
+
+    def attitude(qq, flags=lock):
+        return common.MAVLink_gimbal_device_set_attitude_message(1, 154, flags, qq, nan, nan, nan)
+
+    req, itv = LINK_FROM + 100, LINK_FROM + 200
+    put(req, common.MAVLink_heartbeat_message(common.MAV_TYPE_QUADROTOR,
+                                               common.MAV_AUTOPILOT_PX4, 0, 0,
+                                               common.MAV_STATE_ACTIVE, 3).pack(mav),
+        "manager HEARTBEAT")
+    put(req, cmd(common.MAV_CMD_REQUEST_MESSAGE,
+                 common.MAVLINK_MSG_ID_GIMBAL_DEVICE_INFORMATION).pack(mav),
+        "REQUEST_MESSAGE(GIMBAL_DEVICE_INFORMATION)")
+    put(itv, cmd(common.MAV_CMD_SET_MESSAGE_INTERVAL,
+                 common.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS, STATUS_US).pack(mav),
+        "SET_MESSAGE_INTERVAL(ATTITUDE_STATUS, 20 ms)")
+    period = 1000 // LINK_HZ
+    ticks = list(range(LINK_FROM + 300, LINK_FROM + 1301, period))
+    for k in ticks:
+        put(k, attitude(q).pack(mav), "SET_ATTITUDE (hold, earth frame)")
+    garbage = bytes(int(b) for b in rng.integers(0, 256, 40) if b not in (0xFD, 0xFE))
+    put(ticks[8] + 25, garbage + b"\xfe\xfe\xfd" + bytes(rng.integers(0, 256, 5).astype(np.uint8)),
+        "40 random bytes, false start bytes, a truncated frame")
+    wild = bytearray(attitude(ned_quat([0.0, 60 * np.pi / 180, 0.0])).pack(mav))
+    wild[-1] ^= 0x5A
+    put(ticks[10] + 25, bytes(wild), "SET_ATTITUDE, pitch +60 deg, checksum broken")
+    put(ticks[12] + 25, attitude(ned_quat([0.0, 60 * np.pi / 180, 0.0]),
+                                 lock | common.GIMBAL_DEVICE_FLAGS_YAW_IN_VEHICLE_FRAME
+                                 | common.GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME).pack(mav),
+        "SET_ATTITUDE with both YAW_IN flags (invalid)")
+    data, events = bytearray(), {}
+    records["link"][LINK_FROM:] = LINK_UP
+    for k in sorted(at):
+        chunk = b"".join(d for d, _ in at[k])
+        assert len(chunk) <= 256, "more than the app reads in one tick"
+        data += chunk
+        records["link"][k] |= len(chunk)
+        events[k] = "; ".join(w for _, w in at[k])
+    return LinkStream(bytes(data), events, frames=3 + len(ticks) + 1, bad_crc=1, invalid=1,
+                      attitude_ticks=ticks, target_q=q, request_tick=req, interval_tick=itv,
+                      last_tick=ticks[-1])
+
+
 def canned(seed: int | None = None) -> Canned:
     records, tau, status = record_closed_loop(seed)
     bad = inject_bad_samples(records)
     events = operator_script(records)
-    return Canned(records, tau, status, bad, min(bad), events)
+    link = link_stream(records)
+    return Canned(records, tau, status, bad, min(bad), events, link)
 
 
 # ---- builds and runs ----------------------------------------------------------------------------
@@ -207,7 +315,10 @@ class Replay:
     tau_bits: np.ndarray   # (n, 3) uint32
     status: np.ndarray     # uint32
     counts: np.ndarray     # SysTick counts across gimbal_app_tick (0 on the host)
+    tx: np.ndarray         # bytes the tick wrote on the link
     cal: tuple             # SysTick counts: two back-to-back reads, 1000 NOPs between two reads
+    device: dict           # the MAVLink device's counters at the end
+    link_out: bytes = b""  # the bytes written on the link, in order
     wall_s: float = 0.0
 
     @property
@@ -221,9 +332,12 @@ def parse_replay(text: str) -> Replay:
         raise ValueError(f"not a replay output: {text[:200]!r} ... {text[-200:]!r}")
     cal = tuple(int(w, 16) for w in lines[0].split()[1:3])
     rows = np.array([[int(w, 16) for w in ln.split()[1:]] for ln in lines[1:-1]], np.uint32)
-    if len(rows) != int(lines[-1].split()[1], 16):
+    end = [int(w, 16) for w in lines[-1].split()[1:]]
+    if len(rows) != end[0]:
         raise ValueError("replay output: tick lines missing")
-    return Replay(rows[:, 0], rows[:, 1:4].copy(), rows[:, 4].copy(), rows[:, 5].copy(), cal)
+    device = dict(zip(("rx_frames", "rx_bad_crc", "rx_skipped", "rx_rejected"), end[1:]))
+    return Replay(rows[:, 0], rows[:, 1:4].copy(), rows[:, 4].copy(), rows[:, 5].copy(),
+                  rows[:, 6].copy(), cal, device)
 
 
 def write_records(records: np.ndarray, path: Path) -> Path:
@@ -231,12 +345,17 @@ def write_records(records: np.ndarray, path: Path) -> Path:
     return path
 
 
-def run_host(exe: Path, data: Path, timeout: float = 60) -> Replay:
+def run_host(exe: Path, data: Path, link_in: bytes, timeout: float = 60) -> Replay:
+    """The host reference on the replay file and the link's bytes."""
+    lin, lout = data.with_suffix(".link_in"), data.with_suffix(".host_link_out")
+    lin.write_bytes(link_in)
     t0 = time.monotonic()
-    r = subprocess.run([str(exe), str(data)], capture_output=True, text=True, timeout=timeout)
+    r = subprocess.run([str(exe), str(data), str(lin), str(lout)], capture_output=True,
+                       text=True, timeout=timeout)
     if r.returncode != 0:
         raise RuntimeError(f"{exe.name} failed ({r.returncode}): {r.stderr}")
     rep = parse_replay(r.stdout)
+    rep.link_out = lout.read_bytes()
     rep.wall_s = time.monotonic() - t0
     return rep
 
@@ -245,31 +364,54 @@ def _qemu_opt(path: Path) -> str:
     return str(path).replace(",", ",,")     # a comma inside a QEMU option value is doubled
 
 
-def run_qemu_replay(elf: Path, data: Path, shift: int = ICOUNT_SHIFT,
-                    timeout: float = 120) -> Replay:
+def run_qemu_replay(elf: Path, data: Path, link_in: bytes, shift: int = ICOUNT_SHIFT,
+                    timeout: float = 180) -> Replay:
     """The test image under -icount shift=SHIFT,sleep=off; the data file is named on the
-    semihosting command line, the semihosting console goes to a file."""
+    semihosting command line, the semihosting console goes to a file. USART1 is a Unix socket
+    QEMU serves (it starts the machine once connected): after the image's LINK_READY byte the
+    link's bytes go in (the image takes each tick's from USART1 before the tick), and what the
+    image sends is read until QEMU exits."""
     data = data.resolve()
     out = data.with_suffix(".out")
     out.unlink(missing_ok=True)
-    cmd = [QEMU, "-M", MACHINE, "-nographic", "-monitor", "none", "-serial", "none",
-           "-icount", f"shift={shift},sleep=off",
-           "-chardev", f"file,id=semihost,path={_qemu_opt(out)}",
-           "-semihosting-config", f"enable=on,target=native,chardev=semihost,arg=gimbal_hil,"
-                                  f"arg={data.name}",
-           "-kernel", str(elf)]
-    t0 = time.monotonic()
-    try:
-        r = subprocess.run(cmd, cwd=data.parent, capture_output=True, text=True,
-                           timeout=timeout)
-    except subprocess.TimeoutExpired:        # subprocess.run kills QEMU before raising
-        raise RuntimeError(f"QEMU did not exit within {timeout} s: {' '.join(cmd)}") from None
+    with tempfile.TemporaryDirectory(prefix="gg-hil-") as d:
+        uart = Path(d) / "uart.sock"
+        cmd = [QEMU, "-M", MACHINE, "-nographic", "-monitor", "none",
+               "-chardev", f"socket,id=uart,path={_qemu_opt(uart)},server=on,wait=on",
+               "-serial", "chardev:uart", "-icount", f"shift={shift},sleep=off",
+               "-chardev", f"file,id=semihost,path={_qemu_opt(out)}",
+               "-semihosting-config", f"enable=on,target=native,chardev=semihost,"
+                                      f"arg=gimbal_hil,arg={data.name}",
+               "-kernel", str(elf)]
+        t0 = time.monotonic()
+        p = subprocess.Popen(cmd, cwd=data.parent, stdin=subprocess.DEVNULL,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            sock = _connect(uart, p, 30)
+            with sock:
+                sock.settimeout(timeout)
+                first = sock.recv(1)
+                if first != bytes([LINK_READY]):
+                    raise RuntimeError(f"USART1: {first!r} before the stream, not LINK_READY")
+                sock.sendall(link_in)
+                got = bytearray()
+                while chunk := sock.recv(65536):       # QEMU closes the socket as it exits
+                    got += chunk
+                    if time.monotonic() - t0 > timeout:
+                        raise RuntimeError(f"QEMU did not exit within {timeout} s")
+            _, err = p.communicate(timeout=max(1.0, timeout - (time.monotonic() - t0)))
+        except (subprocess.TimeoutExpired, socket.timeout):
+            raise RuntimeError(f"QEMU did not exit within {timeout} s: {' '.join(cmd)}") from None
+        finally:
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
     wall = time.monotonic() - t0
     text = out.read_text() if out.exists() else ""
-    if r.returncode != 0:
-        raise RuntimeError(f"QEMU exited with {r.returncode}: {r.stderr}\n{text[-500:]}")
+    if p.returncode != 0:
+        raise RuntimeError(f"QEMU exited with {p.returncode}: {err}\n{text[-500:]}")
     rep = parse_replay(text)
-    rep.wall_s = wall
+    rep.link_out, rep.wall_s = bytes(got), wall
     return rep
 
 
@@ -465,6 +607,75 @@ def tick_rate(elf: Path, mode: str = "pacer", virtual_s: float = 2.0,
                 systick_hz=CPU_HZ / (rvr + 1) if csr & 7 == 7 else 0.0)
 
 
+# ---- the link: the image's bytes back through pymavlink ----------------------------------------
+
+def link_frames(rep: Replay) -> list:
+    """(tick, message) of every frame the replay wrote on the link, parsed by pymavlink (the
+    gimbal manager's side)."""
+    from gimbalgen.studies.mavlink_dev import client
+
+    _, mav = client()
+    ticks = np.repeat(np.arange(len(rep.tx)), rep.tx)
+    if len(ticks) != len(rep.link_out):
+        raise ValueError(f"link: {len(rep.link_out)} bytes out, the tick lines count {len(ticks)}")
+    out = []
+    for k, b in zip(ticks, rep.link_out):
+        m = mav.parse_char(bytes([b]))
+        if m is not None:
+            out.append((int(k), m))
+    if mav.total_receive_errors:
+        raise ValueError(f"link: {mav.total_receive_errors} frames pymavlink could not take")
+    return out
+
+
+def link_summary(c: Canned, m4: Replay, host: Replay) -> dict:
+    """The link segment: what the device took, what it sent (parsed), the M4 against the host,
+    and the torque against the recorded closed loop once the stream holds the camera where the
+    loop held it (the replayed sensors are the loop's)."""
+    L = c.link
+    fm, fh = link_frames(m4), link_frames(host)
+    same = len(fm) == len(fh) and all(
+        a[0] == b[0] and a[1].get_type() == b[1].get_type() for a, b in zip(fm, fh))
+    dq = max((float(np.max(np.abs(np.subtract(a[1].q, b[1].q)))) for a, b in zip(fm, fh)
+              if a[1].get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS"), default=np.nan)
+    by = lambda name: [(k, m) for k, m in fm if m.get_type() == name]     # noqa: E731
+    status = by("GIMBAL_DEVICE_ATTITUDE_STATUS")
+    st_k = np.array([k for k, _ in status])
+    before = np.diff(st_k[st_k < L.interval_tick])
+    after = np.diff(st_k[st_k > L.interval_tick + 1])
+    info = [k for k, _ in by("GIMBAL_DEVICE_INFORMATION")]
+    acks = [(k, m.command, m.result) for k, m in by("COMMAND_ACK")]
+    comm_err = [k for k, m in status if m.failure_flags & 128]     # COMMS_ERROR: HOLD
+    one_yaw_in = all(bin(m.flags & 0x60).count("1") == 1 for _, m in status)
+    d = np.abs(m4.tau.astype(float) - c.tau.astype(float)).max(axis=1)
+    held = slice(L.last_tick - 200, L.last_tick)
+    hold = slice(L.last_tick + 1100, len(d))
+    ins, _ = instructions(m4)
+    link_ins = ins[LINK_FROM:]
+    rx = (c.records["link"][LINK_FROM:] & LINK_BYTES) > 0
+    return dict(
+        bytes_in=len(L.data), bytes_out=len(m4.link_out), frames_sent=L.frames,
+        bad_crc_sent=L.bad_crc, invalid_sent=L.invalid, device_m4=m4.device,
+        device_host=host.device, frames_out=len(fm), frames_equal=same,
+        tx_counts_equal=bool(np.array_equal(m4.tx, host.tx)), status_q_max_diff=dq,
+        heartbeats=[k for k, _ in by("HEARTBEAT")],
+        heartbeat_types=sorted({m.type for _, m in by("HEARTBEAT")}),
+        src_components=sorted({m.get_srcComponent() for _, m in fm}),
+        info_after_ms=(info[0] - L.request_tick) if info else None, acks=acks,
+        status_interval_before_ms=(float(before.mean()) if len(before) else np.nan),
+        status_interval_after_ms=(float(after.mean()) if len(after) else np.nan),
+        status_interval_after_max_ms=(int(after.max()) if len(after) else -1),
+        one_yaw_in_flag=one_yaw_in,
+        hold_after_ms=(comm_err[0] - L.last_tick) if comm_err else None,
+        dtau_before_ms0=float(d[LINK_FROM - 100:LINK_FROM].max()),
+        dtau_held_max=float(d[held].max()), dtau_hold_max=float(d[hold].max()),
+        tau_loop_held_max=float(np.abs(c.tau[held]).max()),
+        insn_mean=float(link_ins.mean()), insn_worst=float(link_ins.max()),
+        insn_worst_tick=int(LINK_FROM + link_ins.argmax()),
+        insn_rx_mean=float(link_ins[rx].mean()),
+        insn_split=float(link_ins.mean() - ins[FOLLOW_FROM:LINK_FROM].mean()))
+
+
 # ---- the report ---------------------------------------------------------------------------------
 
 def summary(c: Canned, m4: Replay, host: Replay) -> dict:
@@ -472,7 +683,7 @@ def summary(c: Canned, m4: Replay, host: Replay) -> dict:
     ins, cal = instructions(m4)
     k = c.first_bad
     loop = np.abs(host.tau[:k].astype(float) - c.tau[:k].astype(float))
-    direct, gen = ins[:FOLLOW_FROM], ins[FOLLOW_FROM:]
+    direct, gen = ins[:FOLLOW_FROM], ins[FOLLOW_FROM:LINK_FROM]
     return dict(
         compare=cmp_, calibration_1000_nops=cal, icount_shift=ICOUNT_SHIFT,
         insn_mean=float(direct.mean()), insn_worst=float(direct.max()),
@@ -486,7 +697,7 @@ def summary(c: Canned, m4: Replay, host: Replay) -> dict:
         replay_vs_closed_loop_bit_identical=int(np.all(host.tau_bits[:k]
                                                        == c.tau[:k].view(np.uint32), axis=1).sum()),
         replay_vs_closed_loop_ticks=k, bad_ticks=len(c.bad),
-        qemu_wall_s=m4.wall_s, host_wall_s=host.wall_s)
+        qemu_wall_s=m4.wall_s, host_wall_s=host.wall_s, link=link_summary(c, m4, host))
 
 
 def report(s: dict, rates: dict) -> str:
@@ -517,6 +728,34 @@ def report(s: dict, rates: dict) -> str:
         f"of the mean {s['follow_insn_split']:.0f} (against the HAL's set-point's ticks "
         f"{FOLLOW_FROM // 2}-{FOLLOW_FROM - 1})",
     ]
+    k = s["link"]
+    dev = k["device_m4"]
+    lines += [
+        f"MAVLink on USART1 (ticks {LINK_FROM}-{c['ticks'] - 1}; set-point generator, the "
+        f"operator in FPV): {k['bytes_in']} bytes in from a pymavlink manager, "
+        f"{k['bytes_out']} out",
+        f"  device took {dev['rx_frames']} frames of {k['frames_sent']} good sent (its "
+        f"counters on the host: {'the same' if k['device_host'] == dev else k['device_host']}),"
+        f" {dev['rx_bad_crc']} bad checksum, {dev['rx_rejected']} refused, {dev['rx_skipped']}"
+        f" bytes skipped",
+        f"  out, parsed by pymavlink: {k['frames_out']} frames, HEARTBEAT at ticks "
+        f"{k['heartbeats']}, INFORMATION {k['info_after_ms']} ms after the request, ACKs "
+        f"{[(a[0], a[1], a[2]) for a in k['acks']]} (tick, command, result)",
+        f"  ATTITUDE_STATUS every {k['status_interval_before_ms']:.1f} ms, then "
+        f"{k['status_interval_after_ms']:.1f} ms (worst {k['status_interval_after_max_ms']}) "
+        f"after SET_MESSAGE_INTERVAL 20 ms; one YAW_IN flag in each: {k['one_yaw_in_flag']}; "
+        f"HOLD (COMMS_ERROR) {k['hold_after_ms']} ms after the last frame",
+        f"  M4 and host: the same frames on the same ticks {k['frames_equal']}, status q within "
+        f"{k['status_q_max_diff']:.2g}",
+        f"  |tau_m4 - tau_loop|, the recorded loop holding the camera where the stream holds it: "
+        f"{k['dtau_before_ms0']:.3f} N m before the link (FPV on the replayed sensors), "
+        f"{k['dtau_held_max']:.3f} N m over the stream's last 200 ms (the loop's |tau| up to "
+        f"{k['tau_loop_held_max']:.3f}), {k['dtau_hold_max']:.3f} N m in HOLD after the time-out",
+        f"  instructions per tick: mean {k['insn_mean']:.0f} (ticks receiving bytes "
+        f"{k['insn_rx_mean']:.0f}), worst {k['insn_worst']:.0f} (tick {k['insn_worst_tick']}); "
+        f"the link's share of the mean {k['insn_split']:.0f} (against ticks "
+        f"{FOLLOW_FROM}-{LINK_FROM - 1})",
+    ]
     for mode, r in rates.items():
         if mode == RATE_MODES[0]:
             lines.append(f"unmodified image: SysTick CSR {r['systick_csr']:#x}, reload "
@@ -542,7 +781,7 @@ def main(argv=None) -> int:
     b = build(a.build.resolve())
     c = canned()
     data = write_records(c.records, a.out / "replay.bin")
-    m4, host = run_qemu_replay(b.hil, data), run_host(b.host, data)
+    m4, host = run_qemu_replay(b.hil, data, c.link.data), run_host(b.host, data, c.link.data)
     rates = {mode: tick_rate(b.image, mode) for mode in RATE_MODES}
     s = summary(c, m4, host)
     (a.out / "summary.json").write_text(json.dumps(dict(s, tick_rate=rates), indent=2) + "\n")
@@ -567,6 +806,13 @@ def problems(s: dict, rate: dict) -> list[str]:
         out.append(f"1000 NOPs measure {s['calibration_1000_nops']:.2f} instructions")
     if abs(rate["hz"] / 1000 - 1) > TOL_RATE or rate["systick_hz"] != 1000:
         out.append(f"tick rate {rate['hz']:.2f} Hz (SysTick {rate['systick_hz']:.1f} Hz)")
+    k = s["link"]
+    if k["device_m4"]["rx_frames"] != k["frames_sent"] or k["device_m4"] != k["device_host"]:
+        out.append(f"link: the device took {k['device_m4']} of {k['frames_sent']} frames")
+    if not (k["frames_equal"] and k["tx_counts_equal"]):
+        out.append("link: the M4 and the host sent different frames")
+    if k["info_after_ms"] is None or k["info_after_ms"] > 100:
+        out.append(f"link: INFORMATION {k['info_after_ms']} ms after the request")
     return out
 
 

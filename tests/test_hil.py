@@ -21,7 +21,8 @@ def replay(builds, tmp_path_factory):
     """The canned closed loop through the test image on QEMU and through the host build."""
     c = hil.canned()
     data = hil.write_records(c.records, tmp_path_factory.mktemp("replay") / "replay.bin")
-    return c, hil.run_qemu_replay(builds.hil, data), hil.run_host(builds.host, data)
+    return (c, hil.run_qemu_replay(builds.hil, data, c.link.data),
+            hil.run_host(builds.host, data, c.link.data))
 
 
 def test_unmodified_image_ticks_at_1khz(builds):
@@ -84,7 +85,7 @@ def test_generator_ticks(replay):
         assert m4.status[k] & app["GIMBAL_APP_SETPOINT_FAULT"], (k, c.events[k])
     gen = m4.tau[k0:]
     assert np.all(np.isfinite(gen)) and np.all(np.abs(gen).max(axis=1) > 0)
-    assert n - k0 == 3000
+    assert hil.LINK_FROM - k0 == 3000 and n - hil.LINK_FROM == 3000
 
 
 def test_replay_reproduces_the_recorded_closed_loop(replay):
@@ -100,9 +101,71 @@ def test_instructions_per_tick(replay):
     _, m4, _ = replay
     ins, cal = hil.instructions(m4)
     assert abs(cal - 1000) < 0.5          # the SysTick method counts 1000 NOPs as 1000
-    direct, gen = ins[:hil.FOLLOW_FROM], ins[hil.FOLLOW_FROM:]
+    direct, gen = ins[:hil.FOLLOW_FROM], ins[hil.FOLLOW_FROM:hil.LINK_FROM]
     # the estimator and controller's budget (README): the tick on the HAL's set-point
     assert direct.mean() <= 8000
     # the whole tick with the set-point generator within a tenth of the 1 ms tick (168,000
     # cycles at 168 MHz), worst case too; its mean and split go to the report (make hil)
-    assert ins.max() <= 16_800
+    assert gen.max() <= 16_800
+    # and with the MAVLink device parsing a frame and sending one, within an eighth
+    assert ins[hil.LINK_FROM:].max() <= 21_000
+
+
+@pytest.fixture(scope="module")
+def link(replay):
+    c, m4, host = replay
+    return c, m4, host, hil.link_summary(c, m4, host), hil.link_frames(m4)
+
+
+def test_link_frames_in_through_usart1(link):
+    """Every good frame of the manager's stream taken by the device, on the emulated board as
+    on the host; the broken checksum and the invalid frame counted and not taken."""
+    c, m4, host, s, _ = link
+    dev = m4.device
+    assert dev == host.device
+    assert dev["rx_frames"] == c.link.frames and dev["rx_bad_crc"] == c.link.bad_crc
+    assert dev["rx_rejected"] == c.link.invalid
+    assert dev["rx_skipped"] >= 40                  # the random bytes at least
+
+
+def test_link_frames_out_parsed_by_pymavlink(link):
+    """What the image sent on USART1, as pymavlink (the gimbal manager) reads it: discovery,
+    INFORMATION and ACKs within 100 ms, the status rate asked for, one YAW_IN flag, the
+    time-out to HOLD reported; the same frames on the same ticks as the host build's."""
+    from gimbalgen.studies.mavlink_dev import client
+    common, _ = client()
+    c, m4, host, s, frames = link
+    L = c.link
+    assert s["tx_counts_equal"] and s["frames_equal"] and s["status_q_max_diff"] <= 1e-5
+    assert not np.any(m4.tx[:hil.LINK_FROM])       # nothing before the link is connected
+    assert s["heartbeats"] == [hil.LINK_FROM, hil.LINK_FROM + 1000, hil.LINK_FROM + 2000]
+    assert s["heartbeat_types"] == [common.MAV_TYPE_GIMBAL] and s["src_components"] == [154]
+    assert 0 <= s["info_after_ms"] <= 100
+    acked = {cmd: (k, res) for k, cmd, res in s["acks"]}
+    for cmd, k in ((common.MAV_CMD_REQUEST_MESSAGE, L.request_tick),
+                   (common.MAV_CMD_SET_MESSAGE_INTERVAL, L.interval_tick)):
+        assert acked[cmd][1] == common.MAV_RESULT_ACCEPTED and 0 <= acked[cmd][0] - k <= 100
+    assert abs(s["status_interval_before_ms"] - 100) <= 1      # the default 10 Hz
+    assert abs(s["status_interval_after_ms"] - 20) <= 0.5 and s["status_interval_after_max_ms"] <= 21
+    assert s["one_yaw_in_flag"]
+    # no manager until its first frame; the set-point times out 1 s after the last one
+    first_att = L.attitude_ticks[0]
+    for k, m in frames:
+        if m.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS" and k < L.request_tick:
+            assert m.failure_flags & common.GIMBAL_DEVICE_ERROR_FLAGS_NO_MANAGER
+        if m.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS" and first_att < k < L.last_tick + 1000:
+            assert not m.failure_flags & (common.GIMBAL_DEVICE_ERROR_FLAGS_NO_MANAGER
+                                          | common.GIMBAL_DEVICE_ERROR_FLAGS_COMMS_ERROR), k
+    assert 1000 <= s["hold_after_ms"] <= 1000 + 25
+
+
+def test_link_stream_points_the_camera(link):
+    """The stream holds the camera where the recorded closed loop held it: once the generator
+    is there the torque is the loop's again (the replayed sensors are the loop's), and it
+    stays so in HOLD after the time-out -- held, not zeroed."""
+    c, m4, _, s, _ = link
+    tau_max = float(np.max(load_params().tau_max))
+    assert s["dtau_before_ms0"] > 0.5 * tau_max     # FPV on the replayed sensors: far off
+    assert s["dtau_held_max"] <= 0.025 * tau_max
+    assert s["dtau_hold_max"] <= 0.025 * tau_max
+    assert np.all(np.isfinite(m4.tau[hil.LINK_FROM:]))

@@ -7,8 +7,41 @@ typedef char replay_record_has_no_padding[sizeof(replay_record) == REPLAY_RECORD
 
 static const replay_record *g_rec;
 static gimbal_real g_tau[3]; /* stands in for the motor-driver registers */
+static uint8_t g_rx[REPLAY_RX_QUEUE], g_tx[REPLAY_TX_QUEUE];
+static uint32_t g_rx_head, g_rx_tail, g_tx_n; /* g_rx: a ring, head - tail bytes queued */
 
-void board_replay_set(const replay_record *r) { g_rec = r; }
+static size_t rd_link(void *c, uint8_t *buf, size_t cap) {
+  size_t n = 0;
+  (void)c;
+  while (n < cap && g_rx_tail != g_rx_head) buf[n++] = g_rx[g_rx_tail++ % REPLAY_RX_QUEUE];
+  return n;
+}
+
+static void wr_link(void *c, const uint8_t *buf, size_t n) {
+  size_t i;
+  (void)c;
+  for (i = 0; i < n && g_tx_n < REPLAY_TX_QUEUE; ++i) g_tx[g_tx_n++] = buf[i];
+}
+
+void board_replay_set(gimbal_hal *hal, const replay_record *r) {
+  const int up = (r->link & REPLAY_LINK_UP) != 0u;
+  g_rec = r;
+  hal->link_read = up ? rd_link : 0;
+  hal->link_write = up ? wr_link : 0;
+}
+
+int board_replay_rx_put(uint8_t byte) {
+  if (g_rx_head - g_rx_tail >= REPLAY_RX_QUEUE) return -1;
+  g_rx[g_rx_head++ % REPLAY_RX_QUEUE] = byte;
+  return 0;
+}
+
+uint32_t board_replay_tx_take(uint8_t *buf, uint32_t cap) {
+  uint32_t i, n = g_tx_n < cap ? g_tx_n : cap;
+  for (i = 0; i < n; ++i) buf[i] = g_tx[i];
+  g_tx_n = 0;
+  return n;
+}
 
 const gimbal_real *board_replay_torques(void) { return g_tau; }
 
@@ -92,7 +125,7 @@ static uint32_t bits(gimbal_real x) {
 }
 
 unsigned board_replay_line(char *buf, uint32_t tick, const gimbal_real tau[3], uint32_t status,
-                           uint32_t counts) {
+                           uint32_t counts, uint32_t tx) {
   char *p = buf;
   *p++ = 't';
   *p++ = ' ';
@@ -107,6 +140,8 @@ unsigned board_replay_line(char *buf, uint32_t tick, const gimbal_real tau[3], u
   p = board_replay_hex(p, status);
   *p++ = ' ';
   p = board_replay_hex(p, counts);
+  *p++ = ' ';
+  p = board_replay_hex(p, tx);
   *p++ = '\n';
   *p = '\0';
   return (unsigned)(p - buf);

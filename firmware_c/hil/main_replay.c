@@ -10,7 +10,15 @@
  * virtual time. Under QEMU's -icount shift=N every instruction lasts 2^N ns of virtual time, so
  * counts * 1e9 / (BOARD_CPU_HZ * 2^N) is the tick's instruction count (tests/hil.py). The first
  * line ("c EMPTY NOPS") calibrates: the counts of two back-to-back reads and of 1000 NOPs between
- * two reads. */
+ * two reads.
+ *
+ * The MAVLink link is USART1 (QEMU: the first -serial). After enabling it the image sends one
+ * byte, LINK_READY, so that the test starts its stream only then (QEMU drops what a disabled
+ * USART receives). Before each tick it takes the bytes the record says arrive before it from
+ * USART1 into the board's receive queue, and after the tick it sends the tick's bytes: outside
+ * the SysTick window, as a receive interrupt and a transmit DMA would, so the counts are the
+ * tick's own. The last line ("e TICKS FRAMES BAD_CRC SKIPPED REJECTED") carries the device's
+ * counters. */
 #include <stdint.h>
 
 #include "board_replay.h"
@@ -22,11 +30,22 @@
 #define SYST_CVR (*(volatile uint32_t *)0xE000E018u)
 #define SYST_CVR_ADDR 0xE000E018u
 #define BLOCK 64u    /* records per SYS_READ */
-#define LINE_MAX 64u /* a board_replay_line, with its NUL */
+
+/* USART1 (RM0090 section 30.6) and its clock enable */
+#define RCC_APB2ENR (*(volatile uint32_t *)0x40023844u)
+#define USART1_SR (*(volatile uint32_t *)0x40011000u)
+#define USART1_DR (*(volatile uint32_t *)0x40011004u)
+#define USART1_BRR (*(volatile uint32_t *)0x40011008u)
+#define USART1_CR1 (*(volatile uint32_t *)0x4001100Cu)
+#define USART_SR_RXNE (1u << 5)
+#define USART_SR_TXE (1u << 7)
+#define LINK_READY 0xA5u
+#define LINK_WAIT 20000000u /* polls of SR for one byte before giving up */
 
 static gimbal_app g_app;
 static replay_record g_block[BLOCK];
-static char g_text[BLOCK * LINE_MAX];
+static char g_text[BLOCK * REPLAY_LINE_MAX];
+static uint8_t g_tx[REPLAY_TX_QUEUE];
 
 void SysTick_Handler(void) {} /* SysTick runs without its interrupt here */
 
@@ -53,6 +72,28 @@ static void fail(const char *why) {
   sh_exit(1);
 }
 
+static void uart_init(void) {
+  RCC_APB2ENR |= 1u << 4;       /* USART1EN */
+  USART1_BRR = 0x0B6u;          /* 921600 baud at an 84 MHz APB2: 91.125 (QEMU ignores it) */
+  USART1_CR1 = (1u << 13) | (1u << 3) | (1u << 2); /* UE, TE, RE */
+}
+
+static void uart_putc(uint8_t b) {
+  while ((USART1_SR & USART_SR_TXE) == 0u) {
+  }
+  USART1_DR = b;
+}
+
+/* the record's bytes from USART1 into the board's receive queue */
+static void uart_receive(uint32_t n) {
+  uint32_t wait;
+  for (; n != 0u; --n) {
+    for (wait = 0; (USART1_SR & USART_SR_RXNE) == 0u; ++wait)
+      if (wait == LINK_WAIT) fail("USART1: a byte of the link's stream did not arrive");
+    if (board_replay_rx_put((uint8_t)(USART1_DR & 0xFFu)) != 0) fail("link: receive queue full");
+  }
+}
+
 /* the last space-separated word of the semihosting command line */
 static const char *data_path(char *cmd, uint32_t size) {
   const char *word = cmd;
@@ -70,6 +111,8 @@ int main(void) {
   int fd;
   board_hal(&hal);
   gimbal_app_init(&g_app);
+  uart_init();
+  uart_putc(LINK_READY);
   SYST_RVR = 0xFFFFFFu;
   SYST_CVR = 0;
   SYST_CSR = 5u; /* processor clock, enable, no interrupt */
@@ -88,12 +131,15 @@ int main(void) {
     if (n % REPLAY_RECORD_BYTES != 0u) fail("replay file: a partial record");
     p = g_text;
     for (k = 0; k < n / REPLAY_RECORD_BYTES; ++k) {
-      uint32_t t0, t1, status;
-      board_replay_set(&g_block[k]);
+      uint32_t t0, t1, status, tx, i;
+      board_replay_set(&hal, &g_block[k]);
+      uart_receive(g_block[k].link & REPLAY_LINK_BYTES);
       t0 = SYST_CVR;
       status = gimbal_app_tick(&g_app, &hal);
       t1 = SYST_CVR;
-      p += board_replay_line(p, tick++, board_replay_torques(), status, elapsed(t0, t1));
+      tx = board_replay_tx_take(g_tx, sizeof g_tx);
+      for (i = 0; i < tx; ++i) uart_putc(g_tx[i]);
+      p += board_replay_line(p, tick++, board_replay_torques(), status, elapsed(t0, t1), tx);
     }
     sh_write0(g_text);
   }
@@ -101,6 +147,12 @@ int main(void) {
   *p++ = 'e';
   *p++ = ' ';
   p = board_replay_hex(p, tick);
+  for (k = 0; k < 4; ++k) {
+    const uint32_t c[4] = {g_app.mav.rx_frames, g_app.mav.rx_bad_crc, g_app.mav.rx_skipped,
+                           g_app.mav.rx_rejected};
+    *p++ = ' ';
+    p = board_replay_hex(p, c[k]);
+  }
   *p++ = '\n';
   *p = '\0';
   sh_write0(g_text);

@@ -30,7 +30,7 @@ from ..follow import camera_axes
 from .follow_sil import frd_angles, frd_angles_function, hf_rms, wrap_pi
 from .mavlink_dev import build_device, client
 
-__all__ = ["shot", "run", "main"]
+__all__ = ["shot", "ned_quat", "run", "main"]
 
 DEG = np.pi / 180
 HZ = 20
@@ -48,8 +48,8 @@ def shot(t: float) -> np.ndarray:
     return np.array([yaw, -30 * DEG * _smooth(t, 1.0, 3.0), 0.0])
 
 
-def _q(a) -> list:
-    """FRD in NED of Z-Y-X angles (w x y z)."""
+def ned_quat(a) -> list:
+    """FRD in NED of Z-Y-X angles (yaw, pitch, roll) [rad]: (w x y z)."""
     cy, sy = np.cos(a[0] / 2), np.sin(a[0] / 2)
     cp, sp = np.cos(a[1] / 2), np.sin(a[1] / 2)
     cr, sr = np.cos(a[2] / 2), np.sin(a[2] / 2)
@@ -75,7 +75,7 @@ class _Link:
         self.calls += 1
         if t >= self.next_frame - 1e-9 and t >= 0:
             msg = self.common.MAVLink_gimbal_device_set_attitude_message(
-                1, 154, FLAGS, _q(shot(self.next_frame)), float("nan"), float("nan"),
+                1, 154, FLAGS, ned_quat(shot(self.next_frame)), float("nan"), float("nan"),
                 float("nan"))
             data = msg.pack(self.mav)
             self.lib.gimbal_mav_rx(self.m, data, len(data))
