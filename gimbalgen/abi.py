@@ -23,7 +23,7 @@ __all__ = ["ABI_VERSION", "UNIT_TOL", "Q_RANGE", "SATURATION", "Field", "Struct"
            "FOLLOW_COMMANDS", "FOLLOW_FLAGS"]
 
 # Bumped whenever the C API or the layout of a struct changes (firmware_c checks it).
-ABI_VERSION = 15
+ABI_VERSION = 16
 
 # Quaternion inputs whose squared norm is outside (1 -+ UNIT_TOL)^2 are rejected.
 UNIT_TOL = 1e-2
@@ -530,6 +530,8 @@ FOLLOW_STATE = Struct("gimbal_follow_state", "The set-point generator's state (c
       "/ 4 (the follow critically damped); the set-point's rate while the axis does not follow"),
     R("h_prev", 3, "rad", "last tick's handle angles"),
     R("h_ok", 1, "", "1 when h_prev is a tick old (its difference a rate)"),
+    R("h_lp", 1, "rad", "the handle's heading through a first-order lag of HEADING_TAU: the "
+      "recenter's target"),
     R("joy_on", 3, "", "per axis: 1 while the joystick moves it, and until the set-point has "
       "stopped after it (a following axis follows from there)"),
     R("tgt", 3, "rad", "external target: the last frame's angles (relative where ext_rel)"),

@@ -22,10 +22,13 @@ trapezoid rule:
   e_d = sign(e) max(|e| - d, 0), s' = e_d / tau (with expo: rate_max ((1 - x) u + x u^3),
   u = e_d / (rate_max tau)); at a constant handle rate the lag is Omega tau + d. The offset o
   is captured as wrap(s - h) whenever the axis is not following (so that it starts from where
-  it is: yaw lock and follow relative to the heading at the switch) and moved by the joystick;
+  it is: yaw lock and follow relative to the heading at the switch; an axis that follows in
+  both modes of a switch keeps it) and moved by the joystick;
 * lock: s' = 0, plus the joystick: rate joystick_rate ((1 - x) u + x u^3) past the deadband;
-* recenter: to (h_yaw, 0, 0) or the stored pose (h_yaw + yaw, pitch, roll): s' = sign(e)
-  min(|e| / RECENTER_TAU, sqrt(2 a |e|)), the rate from which accel_max stops at the target;
+* recenter: to (h_f, 0, 0) or the stored pose (h_f + yaw, pitch, roll), h_f the handle's
+  heading through a first-order lag of HEADING_TAU (a shaking handle's heading is no target):
+  s' = h_f' + sign(e) min(|e| / RECENTER_TAU, sqrt(2 a |e|)), the rate from which
+  a = RECENTER_BRAKE accel_max stops at the target;
 * external: the frame's angles extrapolated at its rates (given, or from the last two frames),
   s' = rate + the same braking law at external_tau; a rate-only axis s' = rate; older than
   timeout: held where it is (not zero torque) until a new frame, a mode change or a recenter.
@@ -42,7 +45,7 @@ from . import kinematics as kin
 from .params import Params
 
 __all__ = ["MODES", "FOLLOWS", "PHASES", "RECENTER_TAU", "RECENTER_DONE", "RECENTER_DONE_RATE",
-           "HEADING_MIN", "EXT_DT_MAX", "ext_clock_max", "integer_fields", "follow_state_sane", "camera_axes", "follow_vector", "follow_functions",
+           "HEADING_MIN", "HEADING_TAU", "RECENTER_BRAKE", "EXT_DT_MAX", "ext_clock_max", "integer_fields", "follow_state_sane", "camera_axes", "follow_vector", "follow_functions",
            "FollowReference", "wrap", "euler_of", "setpoint_of"]
 
 # the operator's modes (gimbal_follow_input.mode) and which axes (yaw, pitch, roll) follow
@@ -55,6 +58,9 @@ RECENTER_DONE = 2e-3         # rad: the recenter ends within this of its target 
 RECENTER_DONE_RATE = 2e-2    # rad/s ... and this close to the target's rate
 HEADING_MIN = float(np.sin(np.radians(5.0)))   # the handle's forward within 5 deg of vertical:
                                                # its heading and roll are held
+HEADING_TAU = 0.5            # s, the recenter's heading: the handle's through this lag
+RECENTER_BRAKE = 0.6         # of accel_max: the recenter's braking; the rest is for its
+                             # target's own acceleration (a shaking heading) and the frame-3 mix
 EXT_DT_MAX = 0.25            # s: frames further apart give no rate; none extrapolated longer
 TIMEOUT_MAX = 60.0           # s, the largest timeout (abi.FOLLOW_RANGES)
 FOLLOW_SMOOTH = 0.25         # the follow rate's smoothing, of follow_tau: critically damped
@@ -213,12 +219,13 @@ class _Tick:
     def flag(self, cond, name: str) -> None:
         self.status.append(ca.if_else(cond, self._masks[name], 0))
 
-    def follows(self, i: int):
-        """1 where the mode makes axis i follow the handle."""
+    def follows(self, i: int, mode=None):
+        """1 where the mode (default: this tick's) makes axis i follow the handle."""
+        mode = self.mode if mode is None else mode
         fol = ca.DM(0)
         for m, mask in enumerate(FOLLOWS):
             if mask[i]:
-                fol = ca.logic_or(fol, self.mode == m)
+                fol = ca.logic_or(fol, mode == m)
         return fol
 
 
@@ -237,7 +244,11 @@ def _handle(c: _Tick):
     joy_ok = _finite(u["joystick"])
     c.flag(ca.logic_or(ca.logic_not(r0_ok), ca.logic_not(ca.logic_and(
         ca.logic_and(joy_ok[0], joy_ok[1]), joy_ok[2]))), "GIMBAL_FOLLOW_BAD_INPUT")
-    return h, dh, joy_ok
+    # the recenter's heading: the handle's through a first-order lag, and its rate
+    k_h = c.Ts / (HEADING_TAU + c.Ts)
+    step_h = ca.if_else(st["h_ok"] > 0, k_h * wrap(h[0] - st["h_lp"]), 0)
+    hf = dict(h=ca.if_else(st["h_ok"] > 0, wrap(st["h_lp"] + step_h), h[0]), dh=step_h / c.Ts)
+    return h, dh, joy_ok, hf
 
 
 def _external(c: _Tick) -> dict:
@@ -286,16 +297,16 @@ def _external(c: _Tick) -> dict:
                 ext_have=ca.if_else(accept, 1, st["ext_have"]))
 
 
-def _recenter_target(c: _Tick, h, stored):
-    """(h_yaw, 0, 0) or the stored pose, its pitch within pitch_limits."""
+def _recenter_target(c: _Tick, heading, stored):
+    """(heading, 0, 0) or the stored pose, its pitch within pitch_limits."""
     fp = c.fp
     pitch = ca.fmin(ca.fmax(ca.if_else(stored, fp["stored_pose"][1], 0), fp["pitch_limits"][0]),
                     fp["pitch_limits"][1])
-    return ca.vertcat(h[0] + ca.if_else(stored, fp["stored_pose"][0], 0), pitch,
+    return ca.vertcat(heading + ca.if_else(stored, fp["stored_pose"][0], 0), pitch,
                       ca.if_else(stored, fp["stored_pose"][2], 0))
 
 
-def _phase(c: _Tick, h, dh, ext: dict):
+def _phase(c: _Tick, hf: dict, ext: dict):
     """This tick's phase (PHASES), and whether the operator's mode changed."""
     st, bit = c.st, c.bit
     phase = st["phase"]
@@ -305,10 +316,10 @@ def _phase(c: _Tick, h, dh, ext: dict):
     ext_now = ca.logic_or(ext["accept"], ca.logic_and(phase == 3, ext["fresh"]))
     lost = ca.logic_and(phase == 3, ca.logic_not(ext["fresh"]))
     # the recenter is done where last tick's state reached its target
-    err = wrap(_recenter_target(c, h, phase == 2) - st["s"])
+    err = wrap(_recenter_target(c, hf["h"], phase == 2) - st["s"])
     done = ca.DM(1)
     for i in range(3):
-        moving = dh[0] if i == 0 else 0              # the yaw target turns with the handle
+        moving = hf["dh"] if i == 0 else 0           # the yaw target turns with the handle
         done = ca.logic_and(done, ca.logic_and(
             ca.fabs(err[i]) < RECENTER_DONE, ca.fabs(st["ds"][i] - moving) < RECENTER_DONE_RATE))
     # at the timeout a mode chosen meanwhile takes over (it was kept: mode_n), else HOLD
@@ -342,11 +353,11 @@ def _follow_rate(c: _Tick, i: int, e):
     return _sgn(e_d) * ca.fmin(r * ((1 - x) * uf + x * uf ** 3), ca.sqrt(2 * a * ca.fabs(e_d)))
 
 
-def _commanded(c: _Tick, h, dh, joy_ok, ext: dict, ph):
+def _commanded(c: _Tick, h, dh, hf: dict, joy_ok, ext: dict, ph):
     """Per axis the commanded rate of this tick's phase, and the joystick's part on a
     following axis (it moves the offset too)."""
     s, o, fp = c.st["s"], c.st["offset"], c.fp
-    rc_target = _recenter_target(c, h, ph == 2)
+    rc_target = _recenter_target(c, hf["h"], ph == 2)
     ext_t = ca.fmin(ext["age"], EXT_DT_MAX)
     cmd, joy, fol_rate = [], [], []      # fol_rate: the follow's, where it follows
     for i in range(3):
@@ -362,8 +373,8 @@ def _commanded(c: _Tick, h, dh, joy_ok, ext: dict, ph):
         fr = c.st["fol_rate"][i] + k_f * (raw - c.st["fol_rate"][i])
         fol_rate.append(fr)
         op = ca.if_else(fol, fr, 0) + jr
-        rc_rate = (dh[0] if i == 0 else 0) + _brake(wrap(rc_target[i] - s[i]), RECENTER_TAU,
-                                                    fp["accel_max"][i])
+        rc_rate = (hf["dh"] if i == 0 else 0) + _brake(wrap(rc_target[i] - s[i]), RECENTER_TAU,
+                                                    RECENTER_BRAKE * fp["accel_max"][i])
         # external: the target carried on at its rate, relative to the handle where asked
         rel = ext["ext_rel"][i] > 0
         target = ca.if_else(rel, h[i], 0) + ext["tgt"][i] + ext["tgt_rate"][i] * ext_t
@@ -420,10 +431,10 @@ def _integrate(c: _Tick, cmd):
 
 def _step(c: _Tick) -> ca.Function:
     """follow_step (module docstring)."""
-    h, dh, joy_ok = _handle(c)
+    h, dh, joy_ok, hf = _handle(c)
     ext = _external(c)
-    ph, changed = _phase(c, h, dh, ext)
-    cmd, joy, fol_rate = _commanded(c, h, dh, joy_ok, ext, ph)
+    ph, changed = _phase(c, hf, ext)
+    cmd, joy, fol_rate = _commanded(c, h, dh, hf, joy_ok, ext, ph)
     s_n, ds_n = _integrate(c, cmd)
     fol_rate = ca.vertcat(*[ca.if_else(ca.logic_and(ph == 0, c.follows(i)), fol_rate[i], ds_n[i])
                             for i in range(3)])
@@ -436,20 +447,21 @@ def _step(c: _Tick) -> ca.Function:
         stick = ca.logic_or(joy[i] != 0, ca.logic_and(c.st["joy_on"][i] > 0,
                                                       ca.fabs(ds_n[i]) > a_ts[i]))
         joy_on.append(ca.if_else(stick, 1, 0))
+        kept = ca.logic_or(ca.logic_not(changed), c.follows(i, c.st["mode"]))
         following = ca.logic_and(ca.logic_and(ph == 0, c.follows(i)),
-                                 ca.logic_and(ca.logic_not(changed), ca.logic_not(stick)))
+                                 ca.logic_and(kept, ca.logic_not(stick)))
         o_n.append(ca.if_else(following, c.st["offset"][i], wrap(s_n[i] - h[i])))
     lo, hi = c.fp["pitch_limits"][0], c.fp["pitch_limits"][1]
     o_n[1] = ca.fmin(ca.fmax(o_n[1], lo - h[1]), hi - h[1])
     r3d, w3d = setpoint_of(s_n, ds_n, c.M)
     new = dict(s=s_n, ds=ds_n, offset=ca.vertcat(*o_n), fol_rate=fol_rate, h_prev=h,
-               h_ok=ca.DM(1),
+               h_ok=ca.DM(1), h_lp=hf["h"],
                joy_on=ca.vertcat(*joy_on),
                tgt=ext["tgt"], tgt_rate=ext["tgt_rate"], ext_prev=ext["ext_prev"],
                ext_kind=ext["ext_kind"], ext_rel=ext["ext_rel"],
                ext_clock=ca.fmin(ext["clock"], c.clock_max), ext_have=ext["ext_have"],
                # an operator's mode change waits while the external target has control
-               phase=ph, mode=ca.if_else(ph == 3, c.st["mode"], c.mode), pose=ca.vertcat(wrap(s_n[0] - h[0]), s_n[1], s_n[2]))
+               phase=ph, mode=ca.if_else(ph == 3, c.st["mode"], c.mode), pose=ca.vertcat(wrap(s_n[0] - hf["h"]), s_n[1], s_n[2]))
     st_n = ca.vertcat(*[new[f.name] for f in abi.FOLLOW_STATE.real_fields()])
     return ca.Function("follow_step", [c.st_v, c.u_v, c.cmd_v, c.fp_v],
                        [st_n, r3d, w3d, sum(c.status[1:], c.status[0])],
@@ -464,7 +476,7 @@ def _init(M) -> ca.Function:
     cam, _ = euler_of(_frd(ca.if_else(r3_ok, r3_in, ca.DM([1, 0, 0, 0])), M))
     s0 = ca.if_else(r3_ok, cam, ca.vertcat(h[0], 0, 0))
     z = ca.DM.zeros(3)
-    init = dict(s=s0, ds=z, offset=wrap(s0 - h), fol_rate=z, h_prev=h, h_ok=ca.DM(0),
+    init = dict(s=s0, ds=z, offset=wrap(s0 - h), fol_rate=z, h_prev=h, h_ok=ca.DM(0), h_lp=h[0],
                 joy_on=z, tgt=z,
                 tgt_rate=z,
                 ext_prev=z, ext_kind=z, ext_rel=z, ext_clock=ca.DM(0), ext_have=ca.DM(0),

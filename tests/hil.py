@@ -68,7 +68,7 @@ FOLLOW_FROM = 9000
 # From this tick on the MAVLink link is connected (link_stream), to the end (MOTION_S of the
 # paper scenario's handle motion after its 2 s still start).
 LINK_FROM = 12000
-MOTION_S = 13.0
+MOTION_S = 14.0
 
 
 def app_flags() -> dict:
@@ -121,7 +121,7 @@ class Canned:
 
 def record_closed_loop(seed: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The paper scenario with everything real (gimbalgen.sil.run_closed_loop_mekf, float C,
-    2 s still start + MOTION_S of motion = 15,000 ticks; the camera held from 9.5 s on) with
+    2 s still start + MOTION_S of motion = 16,000 ticks; the camera held from 9.5 s on) with
     gimbal_step's inputs recorded: records (fail = 0, link = 0), the loop's torques and status
     words."""
     import dataclasses
@@ -213,7 +213,7 @@ def link_stream(records: np.ndarray, seed: int = 7) -> LinkStream:
     """A gimbal manager (system 1, component 1) on the link from LINK_FROM (in place: sets
     records["link"]): its HEARTBEAT and a REQUEST_MESSAGE for the device's INFORMATION, a
     SET_MESSAGE_INTERVAL for a 50 Hz ATTITUDE_STATUS, then a 20 Hz GIMBAL_DEVICE_SET_ATTITUDE
-    stream for 1 s with PX4's flags (ROLL|PITCH|YAW_LOCK: earth frame) holding the camera where
+    stream for 2 s with PX4's flags (ROLL|PITCH|YAW_LOCK: earth frame) holding the camera where
     the recorded closed loop held it (so the replayed sensors agree with the commanded
     set-point once the generator is there), with random bytes and false start bytes, a frame
     with a broken checksum (a 60 deg pitch) and an invalid frame (both YAW_IN flags) between
@@ -256,7 +256,7 @@ def link_stream(records: np.ndarray, seed: int = 7) -> LinkStream:
                  common.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS, STATUS_US).pack(mav),
         "SET_MESSAGE_INTERVAL(ATTITUDE_STATUS, 20 ms)")
     period = 1000 // LINK_HZ
-    ticks = list(range(LINK_FROM + 300, LINK_FROM + 1301, period))
+    ticks = list(range(LINK_FROM + 300, LINK_FROM + 2301, period))
     for k in ticks:
         put(k, attitude(q).pack(mav), "SET_ATTITUDE (hold, earth frame)")
     garbage = bytes(int(b) for b in rng.integers(0, 256, 40) if b not in (0xFD, 0xFE))

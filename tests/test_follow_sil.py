@@ -39,9 +39,10 @@ def test_pan_follow_smooth_and_accurate(fig):
         assert abs(f["pan_lag_error_pct"]) <= 5.0, f
 
 
-def test_recenter_of_a_still_handle(runs):
-    """Without the shake (with it the recenter chases the shaking heading: reported)."""
-    f = runs["follow_calm"]
+def test_recenter_90deg(fig):
+    """A 90 deg recenter to the handle's heading (through the generator's HEADING_TAU lag: with
+    the paper's shake the raw heading swings by tens of degrees at 1.2 Hz, no target)."""
+    _, f = fig
     assert abs(abs(f["recenter_deg"]) - 90) < 2.0, f["recenter_deg"]
     assert f["recenter_within_1deg_s"] <= 1.5 and f["recenter_done_s"] <= 1.5, f
     assert f["recenter_overshoot_deg"] <= 0.5, f

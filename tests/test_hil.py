@@ -85,7 +85,7 @@ def test_generator_ticks(replay):
         assert m4.status[k] & app["GIMBAL_APP_SETPOINT_FAULT"], (k, c.events[k])
     gen = m4.tau[k0:]
     assert np.all(np.isfinite(gen)) and np.all(np.abs(gen).max(axis=1) > 0)
-    assert hil.LINK_FROM - k0 == 3000 and n - hil.LINK_FROM == 3000
+    assert hil.LINK_FROM - k0 == 3000 and n - hil.LINK_FROM == 4000
 
 
 def test_replay_reproduces_the_recorded_closed_loop(replay):
@@ -138,7 +138,7 @@ def test_link_frames_out_parsed_by_pymavlink(link):
     L = c.link
     assert s["tx_counts_equal"] and s["frames_equal"] and s["status_q_max_diff"] <= 1e-5
     assert not np.any(m4.tx[:hil.LINK_FROM])       # nothing before the link is connected
-    assert s["heartbeats"] == [hil.LINK_FROM, hil.LINK_FROM + 1000, hil.LINK_FROM + 2000]
+    assert s["heartbeats"] == [hil.LINK_FROM + 1000 * k for k in range(4)]
     assert s["heartbeat_types"] == [common.MAV_TYPE_GIMBAL] and s["src_components"] == [154]
     assert 0 <= s["info_after_ms"] <= 100
     acked = {cmd: (k, res) for k, cmd, res in s["acks"]}

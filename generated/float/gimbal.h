@@ -8,7 +8,7 @@
 #include <stdint.h>
 
 /* Bumped whenever this API or a struct layout changes; firmware checks it. */
-#define GIMBALGEN_ABI_VERSION 15
+#define GIMBALGEN_ABI_VERSION 16
 #define GIMBALGEN_REAL_IS_FLOAT 1
 /* The tick the model, estimator and controller were generated for: call gimbal_step at this rate. */
 #define GIMBAL_TICK_HZ 1000u
@@ -410,6 +410,7 @@ typedef struct {
   gimbal_real fol_rate[3]; /* per axis: the follow's rate command, smoothed over follow_tau / 4 (the follow critically damped); the set-point's rate while the axis does not follow [rad/s] */
   gimbal_real h_prev[3];   /* last tick's handle angles [rad] */
   gimbal_real h_ok;        /* 1 when h_prev is a tick old (its difference a rate) */
+  gimbal_real h_lp;        /* the handle's heading through a first-order lag of HEADING_TAU: the recenter's target [rad] */
   gimbal_real joy_on[3];   /* per axis: 1 while the joystick moves it, and until the set-point has stopped after it (a following axis follows from there) */
   gimbal_real tgt[3];      /* external target: the last frame's angles (relative where ext_rel) [rad] */
   gimbal_real tgt_rate[3]; /* external target: its rates (given, or from the last two frames) [rad/s] */

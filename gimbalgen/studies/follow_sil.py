@@ -14,7 +14,8 @@ Figures (docs/follow.md):
 * the overshoot after the turn, against the turn;
 * the camera's rate above 2 Hz (RMS);
 * alpha, beta, gamma of eq. (32): the camera against the generated set-point;
-* the recenter (its size, time, overshoot);
+* the recenter (its size, time, overshoot), against its target: the handle's heading through
+  the generator's HEADING_TAU lag;
 * the drift of the set-point and of the camera in LOCK without a stick.
 """
 from __future__ import annotations
@@ -70,9 +71,10 @@ class _Generator:
     def __init__(self, params: Params):
         self.gen = sil.FollowC(params, "float")
         self.started, self.calls = False, 0
-        self.log = []                     # (t, status, mode, yaw offset) per tick
+        self.log = []                     # (t, status, mode, yaw offset, h_lp) per tick
         self.r0 = []                      # the estimate r0 it was handed
         self._offset = abi.FOLLOW_STATE.slice("offset")
+        self._h_lp = abi.FOLLOW_STATE.slice("h_lp")
 
     def __call__(self, t, est):
         self.calls += 1
@@ -80,7 +82,7 @@ class _Generator:
         r0, r3 = np.array(list(est.r0)), np.array(list(est.r3))
         self.r0.append(r0 if abs(r0 @ r0 - 1) < 1e-3 else np.array([1.0, 0, 0, 0]))
         if not ready:
-            self.log.append((t, 0, 0, 0.0))
+            self.log.append((t, 0, 0, 0.0, 0.0))
             return (r3 if abs(r3 @ r3 - 1) < 1e-3 else np.array([1.0, 0, 0, 0])), np.zeros(3)
         if not self.started:
             self.gen.init(r3, r0)
@@ -89,7 +91,8 @@ class _Generator:
         cmd = abi.flag("GIMBAL_FOLLOW_RECENTER") if abs(t - RECENTER_AT) < 5e-4 else 0
         u = dict(r0=r0, r3=r3, joystick=np.array([stick, 0.0, 0.0]), ext_q=NAN4, ext_rate=NAN3)
         r3d, w3d, status = self.gen.step(u, mode, cmd)
-        self.log.append((t, status, mode, float(self.gen.state[self._offset][0])))
+        self.log.append((t, status, mode, float(self.gen.state[self._offset][0]),
+                         float(self.gen.state[self._h_lp][0])))
         return r3d, w3d
 
 
@@ -125,9 +128,10 @@ def run(params: Params | None = None, seed: int = 1, scenario: str = "follow") -
     return dict(t=res.t, handle=frd_angles(fn, res.r0_true), setpoint=frd_angles(fn, res.r3d),
                 handle_est=frd_angles(fn, np.array(gen.r0)),
                 camera=frd_angles(fn, tr["r3"]), omega3=tr["omega3"], err=res.err_abg,
-                status=np.array([s for _, s, _, _ in gen.log], np.uint32),
-                mode=np.array([m for _, _, m, _ in gen.log]),
-                offset=np.array([o for _, _, _, o in gen.log]), tau=res.tau)
+                status=np.array([g[1] for g in gen.log], np.uint32),
+                mode=np.array([g[2] for g in gen.log]),
+                offset=np.array([g[3] for g in gen.log]),
+                heading_lp=np.array([g[4] for g in gen.log]), tau=res.tau)
 
 
 def wrap_pi(a):
@@ -187,11 +191,13 @@ def figures(log: dict, params: Params | None = None) -> dict:
     rate_hf_pan = hf_rms(log["omega3"][pan_w], Ts)
     err = np.abs(log["err"][run_w]).max(axis=0)
     # the recenter: from RECENTER_AT to the first tick within 1 deg of its target (the
-    # handle's heading, moving with the shake), the overshoot past it from there until FPV
+    # handle's heading through the generator's lag), the overshoot past it from there while
+    # RECENTERING (after it, in LOCK, the set-point holds and the heading goes on moving)
     k0 = int(np.argmax(t >= RECENTER_AT))
     k_fpv = int(np.argmax(t >= SCRIPT[5][0]))
-    size = float(wrap_pi(s[k0, 0] - h[k0, 0]))
-    gap = wrap_pi(s[k0:k_fpv, 0] - h[k0:k_fpv, 0]) * -np.sign(size)
+    target = log["heading_lp"]
+    size = float(wrap_pi(s[k0, 0] - target[k0]))
+    gap = wrap_pi(s[k0:k_fpv, 0] - target[k0:k_fpv]) * -np.sign(size)
     k_in = int(np.argmax(gap > -1.0 * DEG))
     rec_flag = abi.flag("GIMBAL_FOLLOW_RECENTERING")
     done = np.flatnonzero((log["status"][k0 + 1:k_fpv] & rec_flag) == 0)
@@ -214,7 +220,8 @@ def figures(log: dict, params: Params | None = None) -> dict:
         "camera_rate_above_2hz_rms_pan_deg_s": np.degrees(rate_hf_pan),
         "err_max_deg": np.degrees(err).tolist(),
         "recenter_deg": np.degrees(size), "recenter_within_1deg_s": float(t[k0 + k_in] - t[k0]),
-        "recenter_overshoot_deg": float(np.degrees(max(0.0, np.max(gap[k_in:])))),
+        "recenter_overshoot_deg": float(np.degrees(max(0.0, np.max(
+            gap[k_in:1 + done[0] if len(done) else len(gap)])))),
         "recenter_done_s": float(t[k0 + 1 + done[0]] - t[k0]) if len(done) else None,
         "switch_torque_step_pct": 100 * tau_step,
         "lock_drift_setpoint_deg_min": np.degrees(drift_sp),
@@ -263,7 +270,7 @@ ROWS = (
      "deg/s", "<= 0.5 deg/s"),
     ("max abs alpha, beta, gamma against the set-point", lambda f: ", ".join(
         f"{e:.3f}" for e in f["err_max_deg"]) + " deg", "alpha, beta <= 0.3 deg"),
-    ("recenter to the handle's heading: its size", lambda f: f"{abs(f['recenter_deg']):.1f} deg",
+    ("recenter to the handle's heading (through HEADING_TAU): its size", lambda f: f"{abs(f['recenter_deg']):.1f} deg",
      "90 deg"),
     ("recenter: within 1 deg of its target after", lambda f: f"{f['recenter_within_1deg_s']:.2f} s",
      "1.5 s"),
