@@ -28,7 +28,7 @@ import numpy as np
 from . import kinematics as kin
 from .params import Shot, paper_shot
 
-__all__ = ["Scenario", "paper_scenario", "follow_scenario", "SCENARIOS", "get_scenario"]
+__all__ = ["Scenario", "SHAKE_HZ", "paper_scenario", "follow_scenario", "SCENARIOS", "get_scenario"]
 
 DEG = np.pi / 180
 
@@ -42,6 +42,11 @@ def _bump(t, t0, t1):
     """sin^2 window on [t0, t1], zero outside (C1)."""
     x = (t - t0) / (t1 - t0)
     return ca.if_else(ca.logic_and(x > 0, x < 1), ca.sin(np.pi * x) ** 2, 0)
+
+
+# the paper's handle motion: the frequencies of its roll, pitch and yaw [Hz] (eq. 6's phi,
+# theta, psi)
+SHAKE_HZ = (1.0, 0.7, 1.2)
 
 
 @dataclass(frozen=True)
@@ -86,9 +91,10 @@ def paper_scenario(shot: Shot | None = None) -> Scenario:
     t = ca.SX.sym("t")
     env = _smoothstep(t, 0.0, 1.0)
     w = 2 * np.pi
-    phi, theta, psi = _handle(shot, t, env * 15 * DEG * ca.sin(w * 1.0 * t),
-                              env * 10 * DEG * ca.sin(w * 0.7 * t + 1.0),
-                              env * 15 * DEG * ca.sin(w * 1.2 * t + 0.5))
+    f_phi, f_theta, f_psi = SHAKE_HZ
+    phi, theta, psi = _handle(shot, t, env * 15 * DEG * ca.sin(w * f_phi * t),
+                              env * 10 * DEG * ca.sin(w * f_theta * t + 1.0),
+                              env * 15 * DEG * ca.sin(w * f_psi * t + 0.5))
     r0 = kin.r_I0_euler(phi, theta, psi)
     acc, freq, phase = 5.0, np.array([1.0, 1.3, 0.8]), np.array([0.0, 0.7, 1.9])
     p = ca.vertcat(*[env * acc / (w * f) ** 2 * ca.sin(w * f * t + ph)
@@ -125,9 +131,10 @@ def follow_scenario(shot: Shot | None = None, shake: bool = True) -> Scenario:
     w = 2 * np.pi
     ramp = 30 * DEG * _ramp_integral(t, 3.0, 9.0, 0.3)
     tilt = 20 * DEG * _smoothstep(t, 11.0, 13.0)
-    phi, theta, psi = _handle(shot, t, env * 15 * DEG * ca.sin(w * 1.0 * t),
-                              env * 10 * DEG * ca.sin(w * 0.7 * t + 1.0) + tilt,
-                              env * 15 * DEG * ca.sin(w * 1.2 * t + 0.5) + ramp)
+    f_phi, f_theta, f_psi = SHAKE_HZ
+    phi, theta, psi = _handle(shot, t, env * 15 * DEG * ca.sin(w * f_phi * t),
+                              env * 10 * DEG * ca.sin(w * f_theta * t + 1.0) + tilt,
+                              env * 15 * DEG * ca.sin(w * f_psi * t + 0.5) + ramp)
     r0 = kin.r_I0_euler(phi, theta, psi)
     acc, freq, phase = 5.0, np.array([1.0, 1.3, 0.8]), np.array([0.0, 0.7, 1.9])
     p = ca.vertcat(*[env * acc / (w * f) ** 2 * ca.sin(w * f * t + ph)

@@ -34,9 +34,23 @@ def test_pan_follow_smooth_and_accurate(fig):
     assert f["overshoot_pct"] <= 1.0, f
     assert f["lock_drift_setpoint_deg_min"] < 0.01
     assert f["switch_torque_step_pct"] <= 5.0, f
-    if name == "follow_calm":
-        # a constant handle rate: the steady lag rate tau + deadband
-        assert abs(f["pan_lag_error_pct"]) <= 5.0, f
+    # the steady lag rate tau + deadband (with the shake: fitted with the shake's frequencies)
+    assert abs(f["pan_lag_error_pct"]) <= 5.0, f
+
+
+def test_shake_free_fit_takes_the_mean_out_of_a_shake():
+    """On a synthetic lag (a mean plus the paper's shake frequencies, their sums and a
+    difference) over the study's window: the plain window mean is off, the fit is not."""
+    t = np.arange(*follow_sil.LAG_WINDOW, 1e-3)
+    mean, slope = 0.16, 0.52
+    x = mean + slope * (t - t.mean())
+    for k, (f, a) in enumerate(((1.2, 0.25), (0.7, 0.1), (1.0, 0.1), (2.2, 0.03), (0.5, 0.02))):
+        x = x + a * np.sin(2 * np.pi * f * t + k)
+    fit = follow_sil._shake_free_fit(t, x, True)
+    assert abs(fit[0] - mean) < 1e-6 and abs(fit[1] - slope) < 1e-6
+    plain = follow_sil._shake_free_fit(t, x - slope * (t - t.mean()), False)[0]
+    assert abs(plain - mean) < 1e-6
+    assert abs(np.mean(x) - mean) > 1e-3 or abs(np.polyfit(t, x, 1)[0] - slope) > 1e-3
 
 
 def test_recenter_90deg(fig):

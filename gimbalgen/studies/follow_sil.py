@@ -10,7 +10,11 @@ through the turn and the tilt, PAN_TILT, a yaw stick in LOCK, a recenter, FPV, L
 Figures (docs/follow.md):
 
 * pan-follow lag over the turn's steady part, against rate tau + deadband (the follow law's
-  steady state for a constant handle rate; the handle also shakes by up to 15 deg at 1.2 Hz);
+  steady state for a constant handle rate). The handle also shakes (the paper's motion, tens of
+  degrees of heading at 0.7-1.2 Hz): the lag and the handle's rate are least-squares fits of a
+  mean (and a trend) together with sinusoids at the shake's frequencies, their sums and
+  differences (each with a whole period in the window), so that the window's part of a shake
+  period does not bias them; the plain window means are reported too;
 * the overshoot after the turn, against the turn;
 * the camera's rate above 2 Hz (RMS);
 * alpha, beta, gamma of eq. (32): the camera against the generated set-point;
@@ -37,7 +41,7 @@ from .. import kinematics as kin  # noqa: E402
 from ..follow import camera_axes, euler_of, follow_vector  # noqa: E402
 from ..model import GimbalModel  # noqa: E402
 from ..params import Params, load_params  # noqa: E402
-from ..scenario import get_scenario  # noqa: E402
+from ..scenario import SHAKE_HZ, get_scenario  # noqa: E402
 from ..sensors import split_truth  # noqa: E402
 
 __all__ = ["SCRIPT", "run", "figures", "main", "frd_angles_function", "frd_angles", "wrap_pi",
@@ -156,6 +160,20 @@ def hf_rms(x: np.ndarray, Ts: float, f0: float = 2.0, seg: float = 8.0) -> float
     return float(np.sqrt(np.mean(power)))
 
 
+def _shake_free_fit(t: np.ndarray, x: np.ndarray, trend: bool) -> np.ndarray:
+    """(mean, [slope]) of x(t) fitted by least squares together with sinusoids at SHAKE_HZ,
+    their sums, doubles and differences, those with a whole period or more within t's span."""
+    f0 = sorted(SHAKE_HZ)
+    freqs = {a + b for i, a in enumerate(f0) for b in f0[i:]} | set(f0)
+    freqs |= {abs(a - b) for i, a in enumerate(f0) for b in f0[i + 1:]}
+    tt = t - t.mean()
+    cols = [np.ones_like(tt)] + ([tt] if trend else [])
+    for f in sorted(freqs):
+        if f * (t[-1] - t[0]) >= 1.0:
+            cols += [np.sin(2 * np.pi * f * tt), np.cos(2 * np.pi * f * tt)]
+    return np.linalg.lstsq(np.column_stack(cols), x, rcond=None)[0][:2 if trend else 1]
+
+
 def _moving_mean(x: np.ndarray, n: int) -> np.ndarray:
     return np.convolve(x, np.ones(n) / n, mode="same")
 
@@ -175,10 +193,13 @@ def figures(log: dict, params: Params | None = None) -> dict:
     turn = float(h_u[t >= TURN[1]][0] - h_u[t >= TURN[0]][0])
     sgn = np.sign(turn)
     follow_err = wrap_pi(log["handle_est"][:, 0] + log["offset"] - s[:, 0]) * sgn
-    lag = float(np.mean(follow_err[lag_w]))
-    lag_cam = float(np.mean(wrap_pi(h[:, 0] + log["offset"] - c[:, 0])[lag_w] * sgn))
-    rate = float(abs(np.polyfit(t[lag_w], h_u[lag_w], 1)[0]))
+    cam_err = wrap_pi(h[:, 0] + log["offset"] - c[:, 0]) * sgn
+    lag = float(_shake_free_fit(t[lag_w], follow_err[lag_w], False)[0])
+    lag_cam = float(_shake_free_fit(t[lag_w], cam_err[lag_w], False)[0])
+    rate = float(abs(_shake_free_fit(t[lag_w], h_u[lag_w], True)[1]))
     expect = rate * tau + dead
+    lag_plain = float(np.mean(follow_err[lag_w]))
+    expect_plain = float(abs(np.polyfit(t[lag_w], h_u[lag_w], 1)[0])) * tau + dead
     # after the turn: the set-point past the handle, both averaged over the shake's periods
     ov = _window(t, OVERSHOOT_WINDOW)
     avg = int(round(1.0 / Ts))
@@ -214,6 +235,8 @@ def figures(log: dict, params: Params | None = None) -> dict:
         "pan_lag_deg": np.degrees(lag), "pan_lag_camera_deg": np.degrees(lag_cam),
         "pan_handle_rate_deg_s": np.degrees(rate),
         "pan_lag_expected_deg": np.degrees(expect), "pan_lag_error_pct": 100 * (lag / expect - 1),
+        "pan_lag_plain_deg": np.degrees(lag_plain),
+        "pan_lag_plain_error_pct": 100 * (lag_plain / expect_plain - 1),
         "turn_deg": np.degrees(turn), "overshoot_deg": np.degrees(overshoot),
         "overshoot_pct": 100 * overshoot / abs(turn),
         "camera_rate_above_2hz_rms_deg_s": np.degrees(rate_hf),
@@ -258,9 +281,12 @@ def plot(log: dict, path: Path) -> Path:
 
 ROWS = (
     ("pan-follow lag over the turn, set-point (against rate tau + deadband at the handle's "
-     "mean rate)", lambda f: f"{f['pan_lag_deg']:.2f} deg ({f['pan_lag_error_pct']:+.1f} % of "
+     "mean rate; both fitted with the shake's frequencies)", lambda f:
+     f"{f['pan_lag_deg']:.2f} deg ({f['pan_lag_error_pct']:+.1f} % of "
      f"{f['pan_lag_expected_deg']:.2f} deg at {f['pan_handle_rate_deg_s']:.1f} deg/s)",
      "within 5 %"),
+    ("the same, plain means over the window", lambda f: f"{f['pan_lag_plain_deg']:.2f} deg "
+     f"({f['pan_lag_plain_error_pct']:+.1f} %)", ""),
     ("pan-follow lag, the camera (true)", lambda f: f"{f['pan_lag_camera_deg']:.2f} deg", ""),
     ("overshoot after the turn (1 s means)", lambda f: f"{f['overshoot_deg']:.3f} deg "
      f"({f['overshoot_pct']:.2f} % of {abs(f['turn_deg']):.0f} deg)", "<= 1 %"),
