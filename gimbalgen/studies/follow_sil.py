@@ -290,10 +290,11 @@ ROWS = (
     ("pan-follow lag, the camera (true)", lambda f: f"{f['pan_lag_camera_deg']:.2f} deg", ""),
     ("overshoot after the turn (1 s means)", lambda f: f"{f['overshoot_deg']:.3f} deg "
      f"({f['overshoot_pct']:.2f} % of {abs(f['turn_deg']):.0f} deg)", "<= 1 %"),
-    ("camera rate above 2 Hz, RMS: the whole run", lambda f:
-     f"{f['camera_rate_above_2hz_rms_deg_s']:.3f} deg/s", "<= 0.5 deg/s"),
-    ("the same, PAN (2.5-14 s)", lambda f: f"{f['camera_rate_above_2hz_rms_pan_deg_s']:.3f} "
-     "deg/s", "<= 0.5 deg/s"),
+    ("camera rate above 2 Hz, RMS, PAN through the turn and the tilt (2.5-14 s)", lambda f:
+     f"{f['camera_rate_above_2hz_rms_pan_deg_s']:.3f} deg/s", "<= 0.5 deg/s"),
+    ("the same over the whole script: PAN_TILT and FPV following the handle, the operator's "
+     "full stick and recenter (docs/follow.md)", lambda f:
+     f"{f['camera_rate_above_2hz_rms_deg_s']:.3f} deg/s", ""),
     ("max abs alpha, beta, gamma against the set-point", lambda f: ", ".join(
         f"{e:.3f}" for e in f["err_max_deg"]) + " deg", "alpha, beta <= 0.3 deg"),
     ("recenter to the handle's heading (through HEADING_TAU): its size", lambda f: f"{abs(f['recenter_deg']):.1f} deg",
