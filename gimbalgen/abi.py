@@ -23,7 +23,7 @@ __all__ = ["ABI_VERSION", "UNIT_TOL", "Q_RANGE", "SATURATION", "Field", "Struct"
            "FOLLOW_COMMANDS", "FOLLOW_FLAGS"]
 
 # Bumped whenever the C API or the layout of a struct changes (firmware_c checks it).
-ABI_VERSION = 16
+ABI_VERSION = 17
 
 # Quaternion inputs whose squared norm is outside (1 -+ UNIT_TOL)^2 are rejected.
 UNIT_TOL = 1e-2
@@ -403,6 +403,8 @@ STATE = Struct("gimbal_state", "Everything that persists between ticks (caller-o
     R("tau_hold", 3, "N m", "feedforward of the last tick that was not degraded (gimbal_step)"),
     R("gate_run", 1, "windows", "consecutive accelerometer-block windows rejected by the gate"),
     R("motion", 1, "m^2", "operator-motion part of the position bound's variance"),
+    R("still_run", 1, "windows", "consecutive windows with the handle still (STILL_WINDOWS "
+      "start the still block on every other one)"),
     # this tick's diagnoses (DIAG_FLAGS), written by the tick kernel and the window kernel after it
     R("diag", 1, "", "this tick's diagnoses: sum of 2^i over the DIAG_FLAGS set (i-th flag)"),
     # the window's sums, their snapshots and the pending Joseph update: each is rewritten within
@@ -413,6 +415,8 @@ STATE = Struct("gimbal_state", "Everything that persists between ticks (caller-o
     R("fa", 3, "m/s^2", "window sum of specific forces, current frame 0"),
     R("fn", 1, "", "window count of accelerometer samples"),
     R("fw", 1, "rad^2/s^2", "window sum of |omega0|^2"),
+    R("ws", 3, "rad/s", "sum of R_3^0 omega0~ + z1 / 2 (frame 3) since the last gyro kernel "
+      "(the still block)"),
     R("gz_w", 3, "rad/s", "snapshot of gz at the last window end"),
     R("gR_w", 9, "", "snapshot of gR"),
     R("gn_w", 1, "", "snapshot of gn"),

@@ -61,6 +61,7 @@ WINDOW = 10                      # ticks per update window (100 Hz updates at Ts
 SCHEDULE = {1: "mekf_cov_a", 2: "mekf_cov_b", 3: "mekf_gyro", 4: "mekf_joseph_a",
             5: "mekf_joseph_b", 6: "mekf_joseph_c", 7: "mekf_acc", 8: "mekf_joseph_a",
             9: "mekf_joseph_b", 0: "mekf_joseph_c"}
+SCHEDULE_GYRO = 3                # the gyro block's phase
 
 TRACK_ZETA = 0.8      # damping of the angular-acceleration tracking loop
 JOSEPH_PARTS = ("mekf_joseph_a", "mekf_joseph_b", "mekf_joseph_c")   # P's packed entries in thirds
@@ -90,7 +91,7 @@ def integer_fields() -> dict[str, tuple[int, int]]:
             "q_sync": (0, ENC_SYNC), "q_start": (0, 1), "raw_ok": (0, 1), "acc_fault": (0, 2),
             "acc_calm": (0, PARITY_RELEASE), "degraded": (0, 1), "deg_run": (0, RESUME_TICKS),
             "warm_n": (0, 0), "gate_run": (0, DIVERGE_WINDOWS),
-            "diag": (0, 2 ** len(abi.DIAG_FLAGS) - 1), "gn": (0, WINDOW), "fn": (0, WINDOW),
+            "diag": (0, 2 ** len(abi.DIAG_FLAGS) - 1), "still_run": (0, STILL_RUN_MAX), "gn": (0, WINDOW), "fn": (0, WINDOW),
             "gn_w": (0, WINDOW), "fn_w": (0, WINDOW)}
 
 
@@ -319,6 +320,11 @@ ENC_SYNC_RATE = 0.2       # rad/s: an increment matches the gyros' joint rate wi
 HELD_MAX = 1.0e6          # cap of the q_held counters (ticks)
 CHI2_GATE_GYRO = 40.0     # chi-square (3 dof) gates of the two measurement blocks
 CHI2_GATE_ACC = 40.0
+STILL_WINDOWS = 10        # windows of a still handle in a row before the still block (0.1 s)
+STILL_RUN_MAX = 1000      # cap of still_run (even: the run alternates below it)
+STILL_SIGMAS = 2.0        # still window: IMU0's rate within 2 gyro-noise sigmas, mean square,
+STILL_DQ = 0.05           # rad/s: ... and every filtered joint rate within this (eq. 9's residual
+                          # errs with the joints' speed: a camera swinging after the power-up)
 DIVERGE_WINDOWS = 20      # accelerometer windows gated in a row that re-initialise
 RESUME_TICKS = 200        # degraded this long: the estimate is re-initialised when sensors return
 BIAS_KEEP = 5.0           # a re-initialisation keeps gyro biases within this many init_bias_sigma
@@ -639,7 +645,10 @@ def _window_sums(I: _Inputs, pr: dict, sd: dict, w0) -> dict:
                 fw=st["fw"] + g2 * ca.dot(w0, w0))
     phase = st["phase"] + 1
     wrap = phase >= WINDOW
-    out = dict(phase=ca.if_else(wrap, 0, phase))
+    # the still block's rate in frame 3, R_3^0 omega0~ (= omega3~ - m) plus half the residual:
+    # the mean of both gyros' base rates through eq. (9); summed until the gyro kernel takes it
+    out = dict(phase=ca.if_else(wrap, 0, phase),
+               ws=st["ws"] + g1 * (I.sn["omega3"] - pr["m"] + 0.5 * pr["z1"]))
     for k, v in sums.items():
         out[k] = ca.if_else(wrap, ca.DM.zeros(v.shape), v)
         out[k + "_w"] = ca.if_else(wrap, v, dRt @ st["fa_w"] if k == "fa" else st[k + "_w"])
@@ -793,7 +802,7 @@ def _apply_block(I: _Inputs, w: dict, name: str, H, R, innov, consumed: str, gat
 
 def _gyro_block(I: _Inputs) -> ca.Function:
     """mekf_gyro: IMU3's gyro through the encoders, z = mean over the window of the residual
-    = -mean(R_3^0) b0 + b3 + v.
+    = -mean(R_3^0) b0 + b3 + v; or, on every other window of a still handle, the still block.
 
     Noise of the window mean v = mean(n3 - R_3^0 n0) with trapezoid weights (sum of squares
     n - 1/2): both gyros' white noise, and the encoders' quantisation, which telescopes over the
@@ -801,6 +810,19 @@ def _gyro_block(I: _Inputs) -> ca.Function:
     attitude propagation over the window: with the propagation's weights a (IMU0) and 1 - a
     (IMU3), E[dtheta v^T] = (2a - 1) Ts sg2 (n - 1/2)/n mean(R_3^0)^T, zero for the equal-weight
     mean of both gyros.
+
+    The still block (a zero-rate update): with the handle and the joints still, the rate the
+    propagation integrates, the mean of both gyros' base rates, is the Earth's vertical part
+    alone. In frame 3 its window mean less that is z = mean(R_3^0 omega0~ + z1 / 2) - Rm eps
+    = (Rm b0 + b3) / 2 + v, the noise v = (R n0 + n3) / 2 a quarter of the residual's and
+    E[dtheta v^T] = -1/2 Ts sg2 (n - 1/2)/n Rm^T: the same block with H = [0, Rm/2, I/2, 0, 0].
+    It measures the heading's drift rate, which nothing else observes; the residual windows
+    between keep IMU3's bias against IMU0's. Still (STILL_WINDOWS windows in a row): every
+    sample of the window valid, |omega0| (bias-corrected) within WARM_STILL gyro-noise sigmas
+    in the mean square, as the power-up's test, and every filtered joint rate within STILL_DQ.
+    A turn of the handle carrying the camera along, slower than that bound, would be taken for
+    bias; the gate (CHI2_GATE_GYRO) and the joint test stop anything faster or any camera
+    held against it. A still window the gate rejects ends the run and flags nothing.
 
     Biases only (a Schmidt-style partial update: the attitude and translation rows of K are
     zero). The innovation is mostly gyro noise; through P's attitude-bias terms the full gain
@@ -814,16 +836,31 @@ def _gyro_block(I: _Inputs) -> ca.Function:
     senc2 = (e["encoder_resolution"] ** 2 / 6) / Ts ** 2              # of dq_inc / Ts
     n1 = ca.fmax(st["gn_w"], 1)
     Rm = ca.reshape(st["gR_w"], 3, 3).T / n1
-    H1 = ca.horzcat(Z3, -Rm, I3, Z3, Z3)
     innov1 = st["gz_w"] / n1 - (-Rm @ st["b0"] + st["b3"])
+    # the still sum runs from this kernel to the next (no snapshot), the other sums a window
+    # up to the last tick 0: those ticks and the 3 of this window all with both gyros
+    innov_s = (st["ws"] * (1 / WINDOW) - Rm @ (e["earth_rate_up"] * st["up0"])
+               - 0.5 * (Rm @ st["b0"] + st["b3"]))
     wsq = (n1 - 0.5) / n1 ** 2
-    R1 = (2 * sg2 * wsq + senc2 / n1 ** 2) * I3
-    C1 = ca.vertcat((2 * st["own_gyro"] - 1) * Ts * sg2 * wsq * n1 * (w["R0c"] @ Rm.T),
-                    ca.SX.zeros(N_ERR - 3, 3))
+    # the still test on this window's snapshot, the run, and every other still window's block
+    full = (st["gn_w"] >= WINDOW) * (st["fn_w"] >= WINDOW) * (st["gn"] >= SCHEDULE_GYRO)
+    calm = st["fw_w"] / ca.fmax(st["fn_w"], 1) <= STILL_SIGMAS ** 2 * 3 * sg2
+    joints = ca.mmax(ca.fabs(st["dq"])) <= STILL_DQ
+    still = full * calm * joints
+    run = still * ca.if_else(st["still_run"] >= STILL_RUN_MAX, STILL_RUN_MAX - 1,
+                             st["still_run"] + 1)
+    s = (run >= STILL_WINDOWS) * (run - 2 * ca.floor(run / 2))       # odd runs
+    H1 = ca.horzcat(Z3, ca.if_else(s, 0.5, -1) * Rm, ca.if_else(s, 0.5, 1) * I3, Z3, Z3)
+    R1 = (ca.if_else(s, 0.25, 1) * (2 * sg2 * wsq + senc2 / n1 ** 2)) * I3
+    C1 = ca.vertcat((ca.if_else(s, -0.5, 2 * st["own_gyro"] - 1) * Ts * sg2 * wsq * n1)
+                    * (w["R0c"] @ Rm.T), ca.SX.zeros(N_ERR - 3, 3))
     bias_only = ca.diag(ca.DM([0.0] * 3 + [1.0] * 6 + [0.0] * 6))
-    return _apply_block(I, w, "mekf_gyro", H1, R1, innov1, "gn_w", CHI2_GATE_GYRO, C=C1,
-                        rows=bias_only, attitude=False,
-                        extra=lambda passed, gated: dict(diag=_diag(st["diag"], gated_gyro=gated)))
+
+    def extra(passed, gated):
+        return dict(diag=_diag(st["diag"], gated_gyro=gated * (1 - s)),
+                    still_run=run * (1 - gated * s), ws=ca.DM.zeros(3))
+    return _apply_block(I, w, "mekf_gyro", H1, R1, ca.if_else(s, innov_s, innov1), "gn_w",
+                        CHI2_GATE_GYRO, C=C1, rows=bias_only, attitude=False, extra=extra)
 
 
 def _acc_block(I: _Inputs) -> ca.Function:

@@ -8,7 +8,7 @@
 #include <stdint.h>
 
 /* Bumped whenever this API or a struct layout changes; firmware checks it. */
-#define GIMBALGEN_ABI_VERSION 16
+#define GIMBALGEN_ABI_VERSION 17
 #define GIMBALGEN_REAL_IS_FLOAT 1
 /* The tick the model, estimator and controller were generated for: call gimbal_step at this rate. */
 #define GIMBAL_TICK_HZ 1000u
@@ -224,6 +224,7 @@ typedef struct {
   gimbal_real tau_hold[3];    /* feedforward of the last tick that was not degraded (gimbal_step) [N m] */
   gimbal_real gate_run;       /* consecutive accelerometer-block windows rejected by the gate [windows] */
   gimbal_real motion;         /* operator-motion part of the position bound's variance [m^2] */
+  gimbal_real still_run;      /* consecutive windows with the handle still (STILL_WINDOWS start the still block on every other one) [windows] */
   gimbal_real diag;           /* this tick's diagnoses: sum of 2^i over the DIAG_FLAGS set (i-th flag) */
   gimbal_real gz[3];          /* window sum of IMU3-gyro residuals [rad/s] */
   gimbal_real gR[9];          /* window sum of mean R_3^0 (row-major) */
@@ -231,6 +232,7 @@ typedef struct {
   gimbal_real fa[3];          /* window sum of specific forces, current frame 0 [m/s^2] */
   gimbal_real fn;             /* window count of accelerometer samples */
   gimbal_real fw;             /* window sum of |omega0|^2 [rad^2/s^2] */
+  gimbal_real ws[3];          /* sum of R_3^0 omega0~ + z1 / 2 (frame 3) since the last gyro kernel (the still block) [rad/s] */
   gimbal_real gz_w[3];        /* snapshot of gz at the last window end [rad/s] */
   gimbal_real gR_w[9];        /* snapshot of gR */
   gimbal_real gn_w;           /* snapshot of gn */
