@@ -91,7 +91,7 @@ def integer_fields() -> dict[str, tuple[int, int]]:
             "q_sync": (0, ENC_SYNC), "q_start": (0, 1), "raw_ok": (0, 1), "acc_fault": (0, 2),
             "acc_calm": (0, PARITY_RELEASE), "degraded": (0, 1), "deg_run": (0, RESUME_TICKS),
             "warm_n": (0, 0), "gate_run": (0, DIVERGE_WINDOWS),
-            "diag": (0, 2 ** len(abi.DIAG_FLAGS) - 1), "still_run": (0, STILL_RUN_MAX), "gn": (0, WINDOW), "fn": (0, WINDOW),
+            "diag": (0, 2 ** len(abi.DIAG_FLAGS) - 1), "still_run": (0, STILL_RUN_MAX), "still_blk": (0, 1), "gn": (0, WINDOW), "fn": (0, WINDOW),
             "gn_w": (0, WINDOW), "fn_w": (0, WINDOW)}
 
 
@@ -321,7 +321,7 @@ HELD_MAX = 1.0e6          # cap of the q_held counters (ticks)
 CHI2_GATE_GYRO = 40.0     # chi-square (3 dof) gates of the two measurement blocks
 CHI2_GATE_ACC = 40.0
 STILL_WINDOWS = 10        # windows of a still handle in a row before the still block (0.1 s)
-STILL_RUN_MAX = 1000      # cap of still_run (even: the run alternates below it)
+STILL_RUN_MAX = 1000      # cap of still_run
 STILL_SIGMAS = 2.0        # still window: IMU0's rate within 2 gyro-noise sigmas, mean square,
 STILL_DQ = 0.05           # rad/s: ... and every filtered joint rate within this (eq. 9's residual
                           # errs with the joints' speed: a camera swinging after the power-up)
@@ -836,20 +836,20 @@ def _gyro_block(I: _Inputs) -> ca.Function:
     senc2 = (e["encoder_resolution"] ** 2 / 6) / Ts ** 2              # of dq_inc / Ts
     n1 = ca.fmax(st["gn_w"], 1)
     Rm = ca.reshape(st["gR_w"], 3, 3).T / n1
-    innov1 = st["gz_w"] / n1 - (-Rm @ st["b0"] + st["b3"])
+    Rb0 = Rm @ st["b0"]
+    innov1 = st["gz_w"] / n1 - (-Rb0 + st["b3"])
     # the still sum runs from this kernel to the next (no snapshot), the other sums a window
     # up to the last tick 0: those ticks and the 3 of this window all with both gyros
     innov_s = (st["ws"] * (1 / WINDOW) - Rm @ (e["earth_rate_up"] * st["up0"])
-               - 0.5 * (Rm @ st["b0"] + st["b3"]))
+               - 0.5 * (Rb0 + st["b3"]))
     wsq = (n1 - 0.5) / n1 ** 2
     # the still test on this window's snapshot, the run, and every other still window's block
     full = (st["gn_w"] >= WINDOW) * (st["fn_w"] >= WINDOW) * (st["gn"] >= SCHEDULE_GYRO)
     calm = st["fw_w"] / ca.fmax(st["fn_w"], 1) <= STILL_SIGMAS ** 2 * 3 * sg2
     joints = ca.mmax(ca.fabs(st["dq"])) <= STILL_DQ
     still = full * calm * joints
-    run = still * ca.if_else(st["still_run"] >= STILL_RUN_MAX, STILL_RUN_MAX - 1,
-                             st["still_run"] + 1)
-    s = (run >= STILL_WINDOWS) * (run - 2 * ca.floor(run / 2))       # odd runs
+    run = still * ca.fmin(st["still_run"] + 1, STILL_RUN_MAX)
+    s = (run >= STILL_WINDOWS) * (1 - st["still_blk"])                # every other window
     H1 = ca.horzcat(Z3, ca.if_else(s, 0.5, -1) * Rm, ca.if_else(s, 0.5, 1) * I3, Z3, Z3)
     R1 = (ca.if_else(s, 0.25, 1) * (2 * sg2 * wsq + senc2 / n1 ** 2)) * I3
     C1 = ca.vertcat((ca.if_else(s, -0.5, 2 * st["own_gyro"] - 1) * Ts * sg2 * wsq * n1)
@@ -858,7 +858,7 @@ def _gyro_block(I: _Inputs) -> ca.Function:
 
     def extra(passed, gated):
         return dict(diag=_diag(st["diag"], gated_gyro=gated * (1 - s)),
-                    still_run=run * (1 - gated * s), ws=ca.DM.zeros(3))
+                    still_run=run * (1 - gated * s), still_blk=s, ws=ca.DM.zeros(3))
     return _apply_block(I, w, "mekf_gyro", H1, R1, ca.if_else(s, innov_s, innov1), "gn_w",
                         CHI2_GATE_GYRO, C=C1, rows=bias_only, attitude=False, extra=extra)
 

@@ -5771,6 +5771,7 @@ static void gimbal_mekf_start_kernel(gimbal_state *s, const gimbal_real sens[15]
   s->gate_run = w0;
   s->motion = w0;
   s->still_run = w0;
+  s->still_blk = w0;
   s->diag = w0;
   s->gz[0] = w0;
   s->gz[1] = w0;
@@ -6443,6 +6444,7 @@ static void gimbal_mekf_init_kernel(gimbal_state *s, const gimbal_real sens[15],
   s->gate_run = w4;
   s->motion = w4;
   s->still_run = w4;
+  s->still_blk = w4;
   s->diag = w4;
   s->gz[0] = w4;
   s->gz[1] = w4;
@@ -6960,6 +6962,7 @@ static GIMBAL_NOINLINE void gimbal_mekf_warm_kernel(gimbal_state *s, const gimba
   s->gate_run = w0;
   s->motion = w0;
   s->still_run = w0;
+  s->still_blk = w0;
   s->diag = w0;
   s->gz[0] = w0;
   s->gz[1] = w0;
@@ -8220,6 +8223,9 @@ static GIMBAL_NOINLINE void gimbal_mekf_ready_kernel(gimbal_state *s, const gimb
   w7 = s->still_run;
   w7 = (w11 != 0.0f) ? w7 : 0.0f;
   s->still_run = w7;
+  w7 = s->still_blk;
+  w7 = (w11 != 0.0f) ? w7 : 0.0f;
+  s->still_blk = w7;
   w7 = s->diag;
   w7 = (w11 != 0.0f) ? w7 : 0.0f;
   s->diag = w7;
@@ -9292,6 +9298,7 @@ static GIMBAL_NOINLINE void gimbal_mekf_reinit_kernel(gimbal_state *s, const gim
   s->gate_run = w15;
   s->motion = w15;
   s->still_run = w15;
+  s->still_blk = w15;
   s->diag = w15;
   s->gz[0] = w15;
   s->gz[1] = w15;
@@ -13202,29 +13209,21 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w24 = 0.05f;
   w19 = (w19 <= w24) ? 1.0f : 0.0f;
   w13 = w13 * w19;
-  w19 = 1000.0f;
-  w24 = s->still_run;
-  w19 = (w19 <= w24) ? 1.0f : 0.0f;
-  w25 = 999.0f;
-  w25 = (w19 != 0.0f) ? w25 : 0.0f;
-  w19 = (w19 == 0.0f) ? 1.0f : 0.0f;
-  w24 = w24 + w17;
-  w19 = (w19 != 0.0f) ? w24 : 0.0f;
-  w25 = w25 + w19;
-  w13 = w13 * w25;
+  w19 = s->still_run;
+  w19 = w19 + w17;
+  w24 = 1000.0f;
+  w19 = (w19 < w24) ? w19 : w24;
+  w13 = w13 * w19;
   w12 = (w12 <= w13) ? 1.0f : 0.0f;
-  w25 = 2.0f;
-  w25 = w13 / w25;
-  w25 = floorf(w25);
-  w25 = w25 + w25;
-  w25 = w13 - w25;
-  w12 = w12 * w25;
-  w25 = 0.1f;
-  w19 = s->ws[0];
-  w19 = w25 * w19;
-  w24 = s->gR_w[0];
+  w19 = s->still_blk;
+  w19 = w17 - w19;
+  w12 = w12 * w19;
+  w19 = 0.1f;
+  w24 = s->ws[0];
+  w24 = w19 * w24;
+  w25 = s->gR_w[0];
   w10 = (w10 > w17) ? w10 : w17;
-  w26 = w24 / w10;
+  w26 = w25 / w10;
   w27 = p->earth_rate_up;
   w28 = s->up0[0];
   w29 = w27 * w28;
@@ -13241,7 +13240,7 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w27 = w27 * w37;
   w38 = w36 * w27;
   w30 = w30 + w38;
-  w19 = w19 - w30;
+  w24 = w24 - w30;
   w30 = 0.5f;
   w38 = w26 * w8;
   w39 = s->b0[1];
@@ -13253,15 +13252,15 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w41 = s->b3[0];
   w42 = w38 + w41;
   w42 = w30 * w42;
-  w19 = w19 - w42;
-  w19 = (w12 != 0.0f) ? w19 : 0.0f;
+  w24 = w24 - w42;
+  w24 = (w12 != 0.0f) ? w24 : 0.0f;
   w42 = (w12 == 0.0f) ? 1.0f : 0.0f;
   w43 = s->gz_w[0];
   w44 = w43 / w10;
   w38 = w41 - w38;
   w44 = w44 - w38;
   w44 = (w42 != 0.0f) ? w44 : 0.0f;
-  w19 = w19 + w44;
+  w24 = w24 + w44;
   w44 = (w12 != 0.0f) ? w30 : 0.0f;
   w38 = (-1.0f);
   w38 = (w42 != 0.0f) ? w38 : 0.0f;
@@ -13407,7 +13406,7 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w90 = w90 + w94;
   w94 = w90 * w90;
   w89 = w89 - w94;
-  w94 = w89 * w19;
+  w94 = w89 * w24;
   w95 = w38 * w26;
   w96 = w95 * w74;
   w97 = w38 * w32;
@@ -13448,7 +13447,7 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w109 = w105 * w82;
   w104 = w104 - w109;
   w109 = s->ws[1];
-  w109 = w25 * w109;
+  w109 = w19 * w109;
   w110 = w46 * w29;
   w111 = w52 * w34;
   w110 = w110 + w111;
@@ -13477,13 +13476,13 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w110 = w96 * w60;
   w113 = w113 - w110;
   w110 = s->ws[2];
-  w25 = w25 * w110;
+  w19 = w19 * w110;
   w29 = w73 * w29;
   w34 = w76 * w34;
   w29 = w29 + w34;
   w27 = w79 * w27;
   w29 = w29 + w27;
-  w25 = w25 - w29;
+  w19 = w19 - w29;
   w29 = w73 * w8;
   w27 = w76 * w39;
   w29 = w29 + w27;
@@ -13492,15 +13491,15 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w27 = s->b3[2];
   w34 = w29 + w27;
   w30 = w30 * w34;
-  w25 = w25 - w30;
-  w25 = (w12 != 0.0f) ? w25 : 0.0f;
+  w19 = w19 - w30;
+  w19 = (w12 != 0.0f) ? w19 : 0.0f;
   w30 = s->gz_w[2];
   w34 = w30 / w10;
   w29 = w27 - w29;
   w34 = w34 - w29;
   w34 = (w42 != 0.0f) ? w34 : 0.0f;
-  w25 = w25 + w34;
-  w34 = w113 * w25;
+  w19 = w19 + w34;
+  w34 = w113 * w19;
   w94 = w94 + w34;
   w34 = w48 * w95;
   w29 = w50 * w97;
@@ -13545,8 +13544,8 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w117 = w96 * w113;
   w70 = w70 + w117;
   w94 = w94 / w70;
-  w94 = w19 * w94;
-  w117 = w104 * w19;
+  w94 = w24 * w94;
+  w117 = w104 * w24;
   w118 = w29 * w82;
   w119 = w96 * w96;
   w118 = w118 - w119;
@@ -13555,21 +13554,21 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w119 = w105 * w96;
   w120 = w29 * w90;
   w119 = w119 - w120;
-  w120 = w119 * w25;
+  w120 = w119 * w19;
   w117 = w117 + w120;
   w117 = w117 / w70;
   w117 = w109 * w117;
   w94 = w94 + w117;
-  w117 = w113 * w19;
+  w117 = w113 * w24;
   w120 = w119 * w109;
   w117 = w117 + w120;
   w120 = w29 * w60;
   w121 = w105 * w105;
   w120 = w120 - w121;
-  w121 = w120 * w25;
+  w121 = w120 * w19;
   w117 = w117 + w121;
   w117 = w117 / w70;
-  w117 = w25 * w117;
+  w117 = w19 * w117;
   w94 = w94 + w117;
   w117 = 40.0f;
   w94 = (w94 <= w117) ? 1.0f : 0.0f;
@@ -13580,7 +13579,7 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w121 = w113 * w74;
   w117 = w117 + w121;
   w117 = w117 / w70;
-  w121 = w117 * w19;
+  w121 = w117 * w24;
   w122 = w104 * w34;
   w123 = w118 * w49;
   w122 = w122 + w123;
@@ -13595,7 +13594,7 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w124 = w120 * w74;
   w123 = w123 + w124;
   w123 = w123 / w70;
-  w124 = w123 * w25;
+  w124 = w123 * w19;
   w121 = w121 + w124;
   w121 = (w94 != 0.0f) ? w121 : 0.0f;
   w8 = w8 + w121;
@@ -13606,7 +13605,7 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w121 = w113 * w83;
   w8 = w8 + w121;
   w8 = w8 / w70;
-  w121 = w8 * w19;
+  w121 = w8 * w24;
   w124 = w104 * w110;
   w125 = w118 * w61;
   w124 = w124 + w125;
@@ -13621,7 +13620,7 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w126 = w120 * w83;
   w125 = w125 + w126;
   w125 = w125 / w70;
-  w126 = w125 * w25;
+  w126 = w125 * w19;
   w121 = w121 + w126;
   w121 = (w94 != 0.0f) ? w121 : 0.0f;
   w39 = w39 + w121;
@@ -13632,7 +13631,7 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w121 = w113 * w85;
   w39 = w39 + w121;
   w39 = w39 / w70;
-  w121 = w39 * w19;
+  w121 = w39 * w24;
   w126 = w104 * w114;
   w127 = w118 * w65;
   w126 = w126 + w127;
@@ -13647,7 +13646,7 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w128 = w120 * w85;
   w127 = w127 + w128;
   w127 = w127 / w70;
-  w128 = w127 * w25;
+  w128 = w127 * w19;
   w121 = w121 + w128;
   w121 = (w94 != 0.0f) ? w121 : 0.0f;
   w40 = w40 + w121;
@@ -13658,7 +13657,7 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w121 = w113 * w99;
   w40 = w40 + w121;
   w40 = w40 / w70;
-  w121 = w40 * w19;
+  w121 = w40 * w24;
   w128 = w104 * w115;
   w129 = w118 * w106;
   w128 = w128 + w129;
@@ -13673,7 +13672,7 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w130 = w120 * w99;
   w129 = w129 + w130;
   w129 = w129 / w70;
-  w130 = w129 * w25;
+  w130 = w129 * w19;
   w121 = w121 + w130;
   w121 = (w94 != 0.0f) ? w121 : 0.0f;
   w41 = w41 + w121;
@@ -13690,7 +13689,7 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w121 = w113 * w91;
   w108 = w108 + w121;
   w108 = w108 / w70;
-  w121 = w108 * w19;
+  w121 = w108 * w24;
   w130 = w104 * w41;
   w131 = w118 * w68;
   w130 = w130 + w131;
@@ -13705,7 +13704,7 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w132 = w120 * w91;
   w131 = w131 + w132;
   w131 = w131 / w70;
-  w132 = w131 * w25;
+  w132 = w131 * w19;
   w121 = w121 + w132;
   w121 = (w94 != 0.0f) ? w121 : 0.0f;
   w111 = w111 + w121;
@@ -13728,7 +13727,7 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w93 = w113 * w87;
   w89 = w89 + w93;
   w89 = w89 / w70;
-  w19 = w89 * w19;
+  w24 = w89 * w24;
   w104 = w104 * w111;
   w118 = w118 * w103;
   w104 = w104 + w118;
@@ -13736,21 +13735,21 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w104 = w104 + w118;
   w104 = w104 / w70;
   w109 = w104 * w109;
-  w19 = w19 + w109;
+  w24 = w24 + w109;
   w113 = w113 * w111;
   w119 = w119 * w103;
   w113 = w113 + w119;
   w120 = w120 * w87;
   w113 = w113 + w120;
   w113 = w113 / w70;
-  w25 = w113 * w25;
-  w19 = w19 + w25;
-  w19 = (w94 != 0.0f) ? w19 : 0.0f;
-  w27 = w27 + w19;
+  w19 = w113 * w19;
+  w24 = w24 + w19;
+  w24 = (w94 != 0.0f) ? w24 : 0.0f;
+  w27 = w27 + w24;
   s->b3[2] = w27;
   w27 = s->P[3];
-  w19 = s->P[4];
-  w25 = s->P[5];
+  w24 = s->P[4];
+  w19 = s->P[5];
   w70 = s->P[6];
   w120 = s->P[7];
   w119 = s->P[8];
@@ -13809,6 +13808,7 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w37 = w17 - w37;
   w13 = w13 * w37;
   s->still_run = w13;
+  s->still_blk = w12;
   w13 = s->diag;
   w37 = 16.0f;
   w33 = w17 - w12;
@@ -13884,9 +13884,9 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   s->jK[43] = w9;
   s->jK[44] = w9;
   w9 = w27 * w95;
-  w94 = w19 * w97;
+  w94 = w24 * w97;
   w9 = w9 + w94;
-  w94 = w25 * w38;
+  w94 = w19 * w38;
   w9 = w9 + w94;
   w70 = w70 * w44;
   w9 = w9 + w70;
@@ -13968,9 +13968,9 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w9 = w9 + w6;
   s->jU[0] = w9;
   w9 = w27 * w47;
-  w6 = w19 * w53;
+  w6 = w24 * w53;
   w9 = w9 + w6;
-  w6 = w25 * w57;
+  w6 = w19 * w57;
   w9 = w9 + w6;
   w120 = w120 * w44;
   w9 = w9 + w120;
@@ -13983,10 +13983,10 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w9 = w9 + w120;
   s->jU[1] = w9;
   w27 = w27 * w72;
-  w19 = w19 * w77;
+  w24 = w24 * w77;
+  w27 = w27 + w24;
+  w19 = w19 * w80;
   w27 = w27 + w19;
-  w25 = w25 * w80;
-  w27 = w27 + w25;
   w119 = w119 * w44;
   w27 = w27 + w119;
   w2 = w2 * w73;
@@ -29053,14 +29053,15 @@ static uint32_t sanitize(const gimbal_params *p, const gimbal_sensors *in,
 /* The entries of gimbal_state that hold integers (counters, codes, 0/1 flags), with their
  * ranges 0 .. hi (docs/mekf.md), grouped by the window phase that checks them: int_first[phase]
  * is the first of the phase's group. */
-static const struct { uint16_t at; gimbal_real hi; } int_entries[29] = {
+static const struct { uint16_t at; gimbal_real hi; } int_entries[30] = {
   {182u, 1.0f}, {207u, 10.0f}, {223u, 200.0f}, {185u, 1000000.0f}, {208u, 10.0f}, {227u, 0.0f},
   {186u, 1000000.0f}, {209u, 10.0f}, {241u, 20.0f}, {187u, 1000000.0f}, {210u, 1.0f},
-  {243u, 1000.0f}, {188u, 4.0f}, {211u, 1.0f}, {244u, 2047.0f}, {189u, 20.0f}, {212u, 1.0f},
-  {257u, 10.0f}, {200u, 10.0f}, {213u, 1.0f}, {261u, 10.0f}, {201u, 10.0f}, {214u, 2.0f},
-  {278u, 10.0f}, {202u, 10.0f}, {215u, 20.0f}, {282u, 10.0f}, {203u, 10.0f}, {222u, 1.0f}
+  {243u, 1000.0f}, {188u, 4.0f}, {211u, 1.0f}, {244u, 1.0f}, {189u, 20.0f}, {212u, 1.0f},
+  {245u, 2047.0f}, {200u, 10.0f}, {213u, 1.0f}, {258u, 10.0f}, {201u, 10.0f}, {214u, 2.0f},
+  {262u, 10.0f}, {202u, 10.0f}, {215u, 20.0f}, {279u, 10.0f}, {203u, 10.0f}, {222u, 1.0f},
+  {283u, 10.0f}
 };
-static const uint16_t int_first[11] = { 0u, 3u, 6u, 9u, 12u, 15u, 18u, 21u, 24u, 27u, 29u };
+static const uint16_t int_first[11] = { 0u, 3u, 6u, 9u, 12u, 15u, 18u, 21u, 24u, 27u, 30u };
 
 /* The integrity check (docs/mekf.md): 1 if the magnitudes of this tick's slice of the state
  * (the window phase's tenth; all of it for a phase that is not an integer 0 .. 9.0f)
@@ -29071,12 +29072,12 @@ static int state_sane(const gimbal_state *s) {
   const gimbal_real *x = s->r0;
   const gimbal_real phase = s->phase;
   gimbal_real acc = 0.0f, acc2 = 0.0f;
-  size_t i, lo = 0, hi = 383, k0 = 0, k1 = 29;
+  size_t i, lo = 0, hi = 384, k0 = 0, k1 = 30;
   int ok = 1;
   if (phase >= 0.0f && phase <= 9.0f && phase == (gimbal_real)(int)phase) {
     const size_t ph = (size_t)(int)phase;
     lo = 39u * ph;
-    hi = lo + 39u < 383u ? lo + 39u : 383u;
+    hi = lo + 39u < 384u ? lo + 39u : 384u;
     k0 = int_first[ph];
     k1 = int_first[ph + 1u];
   }
