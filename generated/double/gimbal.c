@@ -3,6 +3,7 @@
  * Do not edit: regenerate with `gimbalgen generate`. */
 #include "gimbal.h"
 
+#include <float.h>
 #include <math.h>
 
 #if GIMBALGEN_ABI_VERSION != 17
@@ -28737,6 +28738,19 @@ static void gimbal_follow_report_kernel(const gimbal_mekf_output *est, gimbal_re
   ok[0] = w9;
 }
 
+/* The bit pattern of x (a union reinterprets it, C99 6.5.2.3): the fast parameter check
+ * compares non-negative reals as their patterns, one unsigned comparison per range. */
+#if FLT_RADIX != 2 || FLT_MANT_DIG != 24 || FLT_MAX_EXP != 128 || DBL_MANT_DIG != 53 || \
+    DBL_MAX_EXP != 1024
+#error "gimbal.c needs IEEE-754 binary32 float and binary64 double"
+#endif
+typedef union { gimbal_real r; uint64_t u; } real_pun;
+static uint64_t real_bits(gimbal_real x) {
+  real_pun v;
+  v.r = x;
+  return v.u;
+}
+
 /* 1 if x[0..n-1] are all finite: x - x is 0 for finite x and NaN for NaN and inf, and NaN
  * survives the sum (two operations per entry instead of a classification; IEEE arithmetic, so
  * not for -ffast-math builds). */
@@ -28817,37 +28831,37 @@ static GIMBAL_NOINLINE uint32_t params_flags_controller(const gimbal_params *p) 
 static uint32_t params_check_controller(const gimbal_params *p) {
   gimbal_real acc = 0.0;
   int ok = 1;
-  acc += p->camera_mass - p->camera_mass; ok &= p->camera_mass >= 2.2250738585072014e-308;
-  acc += p->camera_com[0] - p->camera_com[0];
-  acc += p->camera_com[1] - p->camera_com[1];
-  acc += p->camera_com[2] - p->camera_com[2];
+  ok &= real_bits(p->camera_mass) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
+  ok &= (real_bits(p->camera_com[0]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull;
+  ok &= (real_bits(p->camera_com[1]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull;
+  ok &= (real_bits(p->camera_com[2]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull;
   ok &= positive_definite(p->camera_inertia);
-  acc += p->camera_inertia[0] - p->camera_inertia[0];
-  acc += p->camera_inertia[1] - p->camera_inertia[1];
-  acc += p->camera_inertia[2] - p->camera_inertia[2];
-  acc += p->camera_inertia[3] - p->camera_inertia[3];
-  acc += p->camera_inertia[4] - p->camera_inertia[4];
-  acc += p->camera_inertia[5] - p->camera_inertia[5];
-  acc += p->friction_viscous[0] - p->friction_viscous[0]; ok &= p->friction_viscous[0] >= 0.0;
-  acc += p->friction_viscous[1] - p->friction_viscous[1]; ok &= p->friction_viscous[1] >= 0.0;
-  acc += p->friction_viscous[2] - p->friction_viscous[2]; ok &= p->friction_viscous[2] >= 0.0;
-  acc += p->friction_coulomb[0] - p->friction_coulomb[0]; ok &= p->friction_coulomb[0] >= 0.0;
-  acc += p->friction_coulomb[1] - p->friction_coulomb[1]; ok &= p->friction_coulomb[1] >= 0.0;
-  acc += p->friction_coulomb[2] - p->friction_coulomb[2]; ok &= p->friction_coulomb[2] >= 0.0;
-  acc += p->friction_shape[0] - p->friction_shape[0]; ok &= p->friction_shape[0] >= 2.2250738585072014e-308;
-  acc += p->friction_shape[1] - p->friction_shape[1]; ok &= p->friction_shape[1] >= 2.2250738585072014e-308;
-  acc += p->friction_shape[2] - p->friction_shape[2]; ok &= p->friction_shape[2] >= 2.2250738585072014e-308;
-  acc += p->lambda0[0] - p->lambda0[0]; ok &= p->lambda0[0] >= 2.2250738585072014e-308;
-  acc += p->lambda0[1] - p->lambda0[1]; ok &= p->lambda0[1] >= 2.2250738585072014e-308;
-  acc += p->lambda0[2] - p->lambda0[2]; ok &= p->lambda0[2] >= 2.2250738585072014e-308;
-  acc += p->lambda1[0] - p->lambda1[0]; ok &= p->lambda1[0] >= 2.2250738585072014e-308;
-  acc += p->lambda1[1] - p->lambda1[1]; ok &= p->lambda1[1] >= 2.2250738585072014e-308;
-  acc += p->lambda1[2] - p->lambda1[2]; ok &= p->lambda1[2] >= 2.2250738585072014e-308;
-  acc += p->tau_max[0] - p->tau_max[0]; ok &= p->tau_max[0] >= 2.2250738585072014e-308;
-  acc += p->tau_max[1] - p->tau_max[1]; ok &= p->tau_max[1] >= 2.2250738585072014e-308;
-  acc += p->tau_max[2] - p->tau_max[2]; ok &= p->tau_max[2] >= 2.2250738585072014e-308;
-  ok &= p->rot_ff >= 0.0; ok &= p->rot_ff <= 1.0;
-  ok &= p->slew_rate >= 2.2250738585072014e-308; ok &= p->slew_rate <= 1000000.0;
+  ok &= (real_bits(p->camera_inertia[0]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull;
+  ok &= (real_bits(p->camera_inertia[1]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull;
+  ok &= (real_bits(p->camera_inertia[2]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull;
+  ok &= (real_bits(p->camera_inertia[3]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull;
+  ok &= (real_bits(p->camera_inertia[4]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull;
+  ok &= (real_bits(p->camera_inertia[5]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull;
+  ok &= real_bits(p->friction_viscous[0] + 0.0) <= 0x7FEFFFFFFFFFFFFFull;
+  ok &= real_bits(p->friction_viscous[1] + 0.0) <= 0x7FEFFFFFFFFFFFFFull;
+  ok &= real_bits(p->friction_viscous[2] + 0.0) <= 0x7FEFFFFFFFFFFFFFull;
+  ok &= real_bits(p->friction_coulomb[0] + 0.0) <= 0x7FEFFFFFFFFFFFFFull;
+  ok &= real_bits(p->friction_coulomb[1] + 0.0) <= 0x7FEFFFFFFFFFFFFFull;
+  ok &= real_bits(p->friction_coulomb[2] + 0.0) <= 0x7FEFFFFFFFFFFFFFull;
+  ok &= real_bits(p->friction_shape[0]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
+  ok &= real_bits(p->friction_shape[1]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
+  ok &= real_bits(p->friction_shape[2]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
+  ok &= real_bits(p->lambda0[0]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
+  ok &= real_bits(p->lambda0[1]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
+  ok &= real_bits(p->lambda0[2]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
+  ok &= real_bits(p->lambda1[0]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
+  ok &= real_bits(p->lambda1[1]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
+  ok &= real_bits(p->lambda1[2]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
+  ok &= real_bits(p->tau_max[0]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
+  ok &= real_bits(p->tau_max[1]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
+  ok &= real_bits(p->tau_max[2]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
+  ok &= real_bits(p->rot_ff + 0.0) <= 0x3FF0000000000000ull;
+  ok &= real_bits(p->slew_rate) - 0x10000000000000ull <= 0x411E848000000000ull;
   return (ok && acc == 0.0) ? 0u : params_flags_controller(p);
 }
 
@@ -28912,38 +28926,38 @@ static GIMBAL_NOINLINE uint32_t params_flags_estimator(const gimbal_params *p) {
 static uint32_t params_check_estimator(const gimbal_params *p) {
   gimbal_real acc = 0.0;
   int ok = 1;
-  ok &= fabs(p->imu0_position[0]) <= 4.239921148868592e+149;
-  ok &= fabs(p->imu0_position[1]) <= 4.239921148868592e+149;
-  ok &= fabs(p->imu0_position[2]) <= 4.239921148868592e+149;
-  ok &= fabs(p->imu3_position[0]) <= 4.239921148868592e+149;
-  ok &= fabs(p->imu3_position[1]) <= 4.239921148868592e+149;
-  ok &= fabs(p->imu3_position[2]) <= 4.239921148868592e+149;
+  ok &= (real_bits(p->imu0_position[0]) & 0x7FFFFFFFFFFFFFFFull) <= 0x5F009456549BE1BDull;
+  ok &= (real_bits(p->imu0_position[1]) & 0x7FFFFFFFFFFFFFFFull) <= 0x5F009456549BE1BDull;
+  ok &= (real_bits(p->imu0_position[2]) & 0x7FFFFFFFFFFFFFFFull) <= 0x5F009456549BE1BDull;
+  ok &= (real_bits(p->imu3_position[0]) & 0x7FFFFFFFFFFFFFFFull) <= 0x5F009456549BE1BDull;
+  ok &= (real_bits(p->imu3_position[1]) & 0x7FFFFFFFFFFFFFFFull) <= 0x5F009456549BE1BDull;
+  ok &= (real_bits(p->imu3_position[2]) & 0x7FFFFFFFFFFFFFFFull) <= 0x5F009456549BE1BDull;
   ok &= unit_quaternion(p->imu0_mounting);
   ok &= unit_quaternion(p->imu3_mounting);
-  ok &= fabs(p->encoder_zero[0]) <= 100.0;
-  ok &= fabs(p->encoder_zero[1]) <= 100.0;
-  ok &= fabs(p->encoder_zero[2]) <= 100.0;
+  ok &= (real_bits(p->encoder_zero[0]) & 0x7FFFFFFFFFFFFFFFull) <= 0x4059000000000000ull;
+  ok &= (real_bits(p->encoder_zero[1]) & 0x7FFFFFFFFFFFFFFFull) <= 0x4059000000000000ull;
+  ok &= (real_bits(p->encoder_zero[2]) & 0x7FFFFFFFFFFFFFFFull) <= 0x4059000000000000ull;
   ok &= p->encoder_direction[0] * p->encoder_direction[0] == 1.0;
   ok &= p->encoder_direction[1] * p->encoder_direction[1] == 1.0;
   ok &= p->encoder_direction[2] * p->encoder_direction[2] == 1.0;
-  ok &= p->gyro_noise >= 1.4916681462400413e-151; ok &= p->gyro_noise <= 4.239921148868592e+149;
-  ok &= p->gyro_bias_rw >= 1.4916681462400413e-151; ok &= p->gyro_bias_rw <= 4.239921148868592e+149;
-  ok &= p->accel_noise >= 1.4916681462400413e-151; ok &= p->accel_noise <= 4.239921148868592e+149;
-  ok &= p->accel_model_noise >= 1.4916681462400413e-151; ok &= p->accel_model_noise <= 4.239921148868592e+149;
-  ok &= p->handle_position_sigma >= 1.4916681462400413e-151; ok &= p->handle_position_sigma <= 4.239921148868592e+149;
-  ok &= p->accel_inflation >= 0.0; ok &= p->accel_inflation <= 4.239921148868592e+149;
-  ok &= p->rate_inflation >= 0.0; ok &= p->rate_inflation <= 4.239921148868592e+149;
-  acc += p->motion_release_tau - p->motion_release_tau; ok &= p->motion_release_tau >= 2.2250738585072014e-308;
-  acc += p->dq_filter_tau - p->dq_filter_tau; ok &= p->dq_filter_tau >= 2.2250738585072014e-308;
-  ok &= p->domega_bandwidth >= 2.2250738585072014e-308; ok &= p->domega_bandwidth <= 100.0;
-  ok &= p->init_tilt_sigma >= 1.4916681462400413e-151; ok &= p->init_tilt_sigma <= 4.239921148868592e+149;
-  ok &= p->init_bias_sigma >= 1.4916681462400413e-151; ok &= p->init_bias_sigma <= 4.239921148868592e+149;
-  ok &= p->init_velocity_sigma >= 1.4916681462400413e-151; ok &= p->init_velocity_sigma <= 4.239921148868592e+149;
-  ok &= p->gyro_range >= 1.4916681462400413e-151; ok &= p->gyro_range <= 4.239921148868592e+149;
-  ok &= p->accel_range >= 1.4916681462400413e-151; ok &= p->accel_range <= 4.239921148868592e+149;
-  ok &= p->encoder_resolution >= 1.4916681462400413e-151; ok &= p->encoder_resolution <= 4.239921148868592e+149;
-  ok &= fabs(p->earth_rate_up) <= 7.2921159e-05;
-  ok &= p->warmup_time >= 0.001; ok &= p->warmup_time <= 60.0;
+  ok &= real_bits(p->gyro_noise) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
+  ok &= real_bits(p->gyro_bias_rw) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
+  ok &= real_bits(p->accel_noise) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
+  ok &= real_bits(p->accel_model_noise) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
+  ok &= real_bits(p->handle_position_sigma) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
+  ok &= real_bits(p->accel_inflation + 0.0) <= 0x5F009456549BE1BDull;
+  ok &= real_bits(p->rate_inflation + 0.0) <= 0x5F009456549BE1BDull;
+  ok &= real_bits(p->motion_release_tau) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
+  ok &= real_bits(p->dq_filter_tau) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
+  ok &= real_bits(p->domega_bandwidth) - 0x10000000000000ull <= 0x4049000000000000ull;
+  ok &= real_bits(p->init_tilt_sigma) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
+  ok &= real_bits(p->init_bias_sigma) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
+  ok &= real_bits(p->init_velocity_sigma) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
+  ok &= real_bits(p->gyro_range) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
+  ok &= real_bits(p->accel_range) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
+  ok &= real_bits(p->encoder_resolution) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
+  ok &= (real_bits(p->earth_rate_up) & 0x7FFFFFFFFFFFFFFFull) <= 0x3F131DA7F8ECF4C8ull;
+  ok &= real_bits(p->warmup_time) - 0x3F50624DD2F1A9FCull <= 0xFD9DB22D0E5604ull;
   return (ok && acc == 0.0) ? 0u : params_flags_estimator(p);
 }
 

@@ -3,6 +3,7 @@
  * Do not edit: regenerate with `gimbalgen generate`. */
 #include "gimbal.h"
 
+#include <float.h>
 #include <math.h>
 
 #if GIMBALGEN_ABI_VERSION != 17
@@ -28737,6 +28738,19 @@ static void gimbal_follow_report_kernel(const gimbal_mekf_output *est, gimbal_re
   ok[0] = w9;
 }
 
+/* The bit pattern of x (a union reinterprets it, C99 6.5.2.3): the fast parameter check
+ * compares non-negative reals as their patterns, one unsigned comparison per range. */
+#if FLT_RADIX != 2 || FLT_MANT_DIG != 24 || FLT_MAX_EXP != 128 || DBL_MANT_DIG != 53 || \
+    DBL_MAX_EXP != 1024
+#error "gimbal.c needs IEEE-754 binary32 float and binary64 double"
+#endif
+typedef union { gimbal_real r; uint32_t u; } real_pun;
+static uint32_t real_bits(gimbal_real x) {
+  real_pun v;
+  v.r = x;
+  return v.u;
+}
+
 /* 1 if x[0..n-1] are all finite: x - x is 0 for finite x and NaN for NaN and inf, and NaN
  * survives the sum (two operations per entry instead of a classification; IEEE arithmetic, so
  * not for -ffast-math builds). */
@@ -28817,37 +28831,37 @@ static GIMBAL_NOINLINE uint32_t params_flags_controller(const gimbal_params *p) 
 static uint32_t params_check_controller(const gimbal_params *p) {
   gimbal_real acc = 0.0f;
   int ok = 1;
-  acc += p->camera_mass - p->camera_mass; ok &= p->camera_mass >= 1.1754944e-38f;
-  acc += p->camera_com[0] - p->camera_com[0];
-  acc += p->camera_com[1] - p->camera_com[1];
-  acc += p->camera_com[2] - p->camera_com[2];
+  ok &= real_bits(p->camera_mass) - 0x800000u <= 0x7EFFFFFFu;
+  ok &= (real_bits(p->camera_com[0]) & 0x7FFFFFFFu) <= 0x7F7FFFFFu;
+  ok &= (real_bits(p->camera_com[1]) & 0x7FFFFFFFu) <= 0x7F7FFFFFu;
+  ok &= (real_bits(p->camera_com[2]) & 0x7FFFFFFFu) <= 0x7F7FFFFFu;
   ok &= positive_definite(p->camera_inertia);
-  acc += p->camera_inertia[0] - p->camera_inertia[0];
-  acc += p->camera_inertia[1] - p->camera_inertia[1];
-  acc += p->camera_inertia[2] - p->camera_inertia[2];
-  acc += p->camera_inertia[3] - p->camera_inertia[3];
-  acc += p->camera_inertia[4] - p->camera_inertia[4];
-  acc += p->camera_inertia[5] - p->camera_inertia[5];
-  acc += p->friction_viscous[0] - p->friction_viscous[0]; ok &= p->friction_viscous[0] >= 0.0f;
-  acc += p->friction_viscous[1] - p->friction_viscous[1]; ok &= p->friction_viscous[1] >= 0.0f;
-  acc += p->friction_viscous[2] - p->friction_viscous[2]; ok &= p->friction_viscous[2] >= 0.0f;
-  acc += p->friction_coulomb[0] - p->friction_coulomb[0]; ok &= p->friction_coulomb[0] >= 0.0f;
-  acc += p->friction_coulomb[1] - p->friction_coulomb[1]; ok &= p->friction_coulomb[1] >= 0.0f;
-  acc += p->friction_coulomb[2] - p->friction_coulomb[2]; ok &= p->friction_coulomb[2] >= 0.0f;
-  acc += p->friction_shape[0] - p->friction_shape[0]; ok &= p->friction_shape[0] >= 1.1754944e-38f;
-  acc += p->friction_shape[1] - p->friction_shape[1]; ok &= p->friction_shape[1] >= 1.1754944e-38f;
-  acc += p->friction_shape[2] - p->friction_shape[2]; ok &= p->friction_shape[2] >= 1.1754944e-38f;
-  acc += p->lambda0[0] - p->lambda0[0]; ok &= p->lambda0[0] >= 1.1754944e-38f;
-  acc += p->lambda0[1] - p->lambda0[1]; ok &= p->lambda0[1] >= 1.1754944e-38f;
-  acc += p->lambda0[2] - p->lambda0[2]; ok &= p->lambda0[2] >= 1.1754944e-38f;
-  acc += p->lambda1[0] - p->lambda1[0]; ok &= p->lambda1[0] >= 1.1754944e-38f;
-  acc += p->lambda1[1] - p->lambda1[1]; ok &= p->lambda1[1] >= 1.1754944e-38f;
-  acc += p->lambda1[2] - p->lambda1[2]; ok &= p->lambda1[2] >= 1.1754944e-38f;
-  acc += p->tau_max[0] - p->tau_max[0]; ok &= p->tau_max[0] >= 1.1754944e-38f;
-  acc += p->tau_max[1] - p->tau_max[1]; ok &= p->tau_max[1] >= 1.1754944e-38f;
-  acc += p->tau_max[2] - p->tau_max[2]; ok &= p->tau_max[2] >= 1.1754944e-38f;
-  ok &= p->rot_ff >= 0.0f; ok &= p->rot_ff <= 1.0f;
-  ok &= p->slew_rate >= 1.1754944e-38f; ok &= p->slew_rate <= 1000000.0f;
+  ok &= (real_bits(p->camera_inertia[0]) & 0x7FFFFFFFu) <= 0x7F7FFFFFu;
+  ok &= (real_bits(p->camera_inertia[1]) & 0x7FFFFFFFu) <= 0x7F7FFFFFu;
+  ok &= (real_bits(p->camera_inertia[2]) & 0x7FFFFFFFu) <= 0x7F7FFFFFu;
+  ok &= (real_bits(p->camera_inertia[3]) & 0x7FFFFFFFu) <= 0x7F7FFFFFu;
+  ok &= (real_bits(p->camera_inertia[4]) & 0x7FFFFFFFu) <= 0x7F7FFFFFu;
+  ok &= (real_bits(p->camera_inertia[5]) & 0x7FFFFFFFu) <= 0x7F7FFFFFu;
+  ok &= real_bits(p->friction_viscous[0] + 0.0f) <= 0x7F7FFFFFu;
+  ok &= real_bits(p->friction_viscous[1] + 0.0f) <= 0x7F7FFFFFu;
+  ok &= real_bits(p->friction_viscous[2] + 0.0f) <= 0x7F7FFFFFu;
+  ok &= real_bits(p->friction_coulomb[0] + 0.0f) <= 0x7F7FFFFFu;
+  ok &= real_bits(p->friction_coulomb[1] + 0.0f) <= 0x7F7FFFFFu;
+  ok &= real_bits(p->friction_coulomb[2] + 0.0f) <= 0x7F7FFFFFu;
+  ok &= real_bits(p->friction_shape[0]) - 0x800000u <= 0x7EFFFFFFu;
+  ok &= real_bits(p->friction_shape[1]) - 0x800000u <= 0x7EFFFFFFu;
+  ok &= real_bits(p->friction_shape[2]) - 0x800000u <= 0x7EFFFFFFu;
+  ok &= real_bits(p->lambda0[0]) - 0x800000u <= 0x7EFFFFFFu;
+  ok &= real_bits(p->lambda0[1]) - 0x800000u <= 0x7EFFFFFFu;
+  ok &= real_bits(p->lambda0[2]) - 0x800000u <= 0x7EFFFFFFu;
+  ok &= real_bits(p->lambda1[0]) - 0x800000u <= 0x7EFFFFFFu;
+  ok &= real_bits(p->lambda1[1]) - 0x800000u <= 0x7EFFFFFFu;
+  ok &= real_bits(p->lambda1[2]) - 0x800000u <= 0x7EFFFFFFu;
+  ok &= real_bits(p->tau_max[0]) - 0x800000u <= 0x7EFFFFFFu;
+  ok &= real_bits(p->tau_max[1]) - 0x800000u <= 0x7EFFFFFFu;
+  ok &= real_bits(p->tau_max[2]) - 0x800000u <= 0x7EFFFFFFu;
+  ok &= real_bits(p->rot_ff + 0.0f) <= 0x3F800000u;
+  ok &= real_bits(p->slew_rate) - 0x800000u <= 0x48F42400u;
   return (ok && acc == 0.0f) ? 0u : params_flags_controller(p);
 }
 
@@ -28912,38 +28926,38 @@ static GIMBAL_NOINLINE uint32_t params_flags_estimator(const gimbal_params *p) {
 static uint32_t params_check_estimator(const gimbal_params *p) {
   gimbal_real acc = 0.0f;
   int ok = 1;
-  ok &= fabsf(p->imu0_position[0]) <= 5.833372e+14f;
-  ok &= fabsf(p->imu0_position[1]) <= 5.833372e+14f;
-  ok &= fabsf(p->imu0_position[2]) <= 5.833372e+14f;
-  ok &= fabsf(p->imu3_position[0]) <= 5.833372e+14f;
-  ok &= fabsf(p->imu3_position[1]) <= 5.833372e+14f;
-  ok &= fabsf(p->imu3_position[2]) <= 5.833372e+14f;
+  ok &= (real_bits(p->imu0_position[0]) & 0x7FFFFFFFu) <= 0x5804A2B2u;
+  ok &= (real_bits(p->imu0_position[1]) & 0x7FFFFFFFu) <= 0x5804A2B2u;
+  ok &= (real_bits(p->imu0_position[2]) & 0x7FFFFFFFu) <= 0x5804A2B2u;
+  ok &= (real_bits(p->imu3_position[0]) & 0x7FFFFFFFu) <= 0x5804A2B2u;
+  ok &= (real_bits(p->imu3_position[1]) & 0x7FFFFFFFu) <= 0x5804A2B2u;
+  ok &= (real_bits(p->imu3_position[2]) & 0x7FFFFFFFu) <= 0x5804A2B2u;
   ok &= unit_quaternion(p->imu0_mounting);
   ok &= unit_quaternion(p->imu3_mounting);
-  ok &= fabsf(p->encoder_zero[0]) <= 100.0f;
-  ok &= fabsf(p->encoder_zero[1]) <= 100.0f;
-  ok &= fabsf(p->encoder_zero[2]) <= 100.0f;
+  ok &= (real_bits(p->encoder_zero[0]) & 0x7FFFFFFFu) <= 0x42C80000u;
+  ok &= (real_bits(p->encoder_zero[1]) & 0x7FFFFFFFu) <= 0x42C80000u;
+  ok &= (real_bits(p->encoder_zero[2]) & 0x7FFFFFFFu) <= 0x42C80000u;
   ok &= p->encoder_direction[0] * p->encoder_direction[0] == 1.0f;
   ok &= p->encoder_direction[1] * p->encoder_direction[1] == 1.0f;
   ok &= p->encoder_direction[2] * p->encoder_direction[2] == 1.0f;
-  ok &= p->gyro_noise >= 1.0842022e-16f; ok &= p->gyro_noise <= 5.833372e+14f;
-  ok &= p->gyro_bias_rw >= 1.0842022e-16f; ok &= p->gyro_bias_rw <= 5.833372e+14f;
-  ok &= p->accel_noise >= 1.0842022e-16f; ok &= p->accel_noise <= 5.833372e+14f;
-  ok &= p->accel_model_noise >= 1.0842022e-16f; ok &= p->accel_model_noise <= 5.833372e+14f;
-  ok &= p->handle_position_sigma >= 1.0842022e-16f; ok &= p->handle_position_sigma <= 5.833372e+14f;
-  ok &= p->accel_inflation >= 0.0f; ok &= p->accel_inflation <= 5.833372e+14f;
-  ok &= p->rate_inflation >= 0.0f; ok &= p->rate_inflation <= 5.833372e+14f;
-  acc += p->motion_release_tau - p->motion_release_tau; ok &= p->motion_release_tau >= 1.1754944e-38f;
-  acc += p->dq_filter_tau - p->dq_filter_tau; ok &= p->dq_filter_tau >= 1.1754944e-38f;
-  ok &= p->domega_bandwidth >= 1.1754944e-38f; ok &= p->domega_bandwidth <= 100.0f;
-  ok &= p->init_tilt_sigma >= 1.0842022e-16f; ok &= p->init_tilt_sigma <= 5.833372e+14f;
-  ok &= p->init_bias_sigma >= 1.0842022e-16f; ok &= p->init_bias_sigma <= 5.833372e+14f;
-  ok &= p->init_velocity_sigma >= 1.0842022e-16f; ok &= p->init_velocity_sigma <= 5.833372e+14f;
-  ok &= p->gyro_range >= 1.0842022e-16f; ok &= p->gyro_range <= 5.833372e+14f;
-  ok &= p->accel_range >= 1.0842022e-16f; ok &= p->accel_range <= 5.833372e+14f;
-  ok &= p->encoder_resolution >= 1.0842022e-16f; ok &= p->encoder_resolution <= 5.833372e+14f;
-  ok &= fabsf(p->earth_rate_up) <= 7.292116e-05f;
-  ok &= p->warmup_time >= 0.001f; ok &= p->warmup_time <= 60.0f;
+  ok &= real_bits(p->gyro_noise) - 0x24FA0000u <= 0x330AA2B2u;
+  ok &= real_bits(p->gyro_bias_rw) - 0x24FA0000u <= 0x330AA2B2u;
+  ok &= real_bits(p->accel_noise) - 0x24FA0000u <= 0x330AA2B2u;
+  ok &= real_bits(p->accel_model_noise) - 0x24FA0000u <= 0x330AA2B2u;
+  ok &= real_bits(p->handle_position_sigma) - 0x24FA0000u <= 0x330AA2B2u;
+  ok &= real_bits(p->accel_inflation + 0.0f) <= 0x5804A2B2u;
+  ok &= real_bits(p->rate_inflation + 0.0f) <= 0x5804A2B2u;
+  ok &= real_bits(p->motion_release_tau) - 0x800000u <= 0x7EFFFFFFu;
+  ok &= real_bits(p->dq_filter_tau) - 0x800000u <= 0x7EFFFFFFu;
+  ok &= real_bits(p->domega_bandwidth) - 0x800000u <= 0x42480000u;
+  ok &= real_bits(p->init_tilt_sigma) - 0x24FA0000u <= 0x330AA2B2u;
+  ok &= real_bits(p->init_bias_sigma) - 0x24FA0000u <= 0x330AA2B2u;
+  ok &= real_bits(p->init_velocity_sigma) - 0x24FA0000u <= 0x330AA2B2u;
+  ok &= real_bits(p->gyro_range) - 0x24FA0000u <= 0x330AA2B2u;
+  ok &= real_bits(p->accel_range) - 0x24FA0000u <= 0x330AA2B2u;
+  ok &= real_bits(p->encoder_resolution) - 0x24FA0000u <= 0x330AA2B2u;
+  ok &= (real_bits(p->earth_rate_up) & 0x7FFFFFFFu) <= 0x3898ED40u;
+  ok &= real_bits(p->warmup_time) - 0x3A83126Fu <= 0x7ECED91u;
   return (ok && acc == 0.0f) ? 0u : params_flags_estimator(p);
 }
 

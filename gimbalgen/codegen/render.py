@@ -137,6 +137,34 @@ def _kernel_ctx(k: Kernel, prec: Precision) -> dict:
                 has_params="gimbal_params *p" in k.c_signature())
 
 
+def _bits(value: float, prec: Precision) -> int:
+    """The IEEE-754 bit pattern of ``value`` rounded to the precision."""
+    dt, ut = (np.float32, np.uint32) if prec is FLOAT else (np.float64, np.uint64)
+    return int(np.array(value, dt).view(ut))
+
+
+def _range_bits(x: str, lo: float, hi: float, prec: Precision) -> str | None:
+    """lo <= x <= hi as one unsigned comparison of bit patterns (real_bits in the C), or None
+    where it does not apply. Non-negative reals order as their patterns, and every negative
+    one, NaN and inf lies outside [bits(lo), bits(hi)] for 0 < lo <= hi finite: then
+    bits(x) - bits(lo) <= bits(hi) - bits(lo) in modular arithmetic is the whole test. For
+    lo = 0, x + 0 turns -0 into +0 (round to nearest) first. |x| <= hi: the sign bit masked."""
+    width = 32 if prec is FLOAT else 64
+    sfx = "u" if prec is FLOAT else "ull"
+    sign = 1 << (width - 1)
+    h = lambda v: f"0x{v:X}{sfx}"                          # noqa: E731
+    if not (np.isfinite(lo) and np.isfinite(hi)) or hi <= 0:
+        return None
+    if lo == -hi:
+        return f"(real_bits({x}) & {h(sign - 1)}) <= {h(_bits(hi, prec))}"
+    if lo == 0:
+        return f"real_bits({x} + {literal(0.0, prec)}) <= {h(_bits(hi, prec))}"
+    if 0 < lo <= hi:
+        b = _bits(lo, prec)
+        return f"real_bits({x}) - {h(b)} <= {h(_bits(hi, prec) - b)}"
+    return None
+
+
 def _params_checks(spec: GenSpec, prec: Precision, group: str) -> dict:
     """gimbal_params_check for one group of gimbal_params, from the rules of abi.CHECKS:
     ``detail``, the statements naming each failure (each field finite, then within its range),
@@ -168,6 +196,10 @@ def _params_checks(spec: GenSpec, prec: Precision, group: str) -> dict:
             continue
         for j in range(f.length):
             x = f"p->{f.name}" + (f"[{j}]" if f.length > 1 else "")
+            bits = _range_bits(x, lo, hi, prec)
+            if bits is not None:
+                fast.append(f"  ok &= {bits};")
+                continue
             if lo == -hi and hi != big:       # one comparison; NaN and inf fail it
                 fast.append(f"  ok &= fabs{prec.suffix}({x}) <= {literal(hi, prec)};")
                 continue
@@ -228,6 +260,7 @@ def render_variant(spec: GenSpec, real: str) -> dict[str, str]:
     sensors, reject_bit0 = _sensor_ctx(prec)
     unit_lo, unit_hi = (1 - abi.UNIT_TOL) ** 2, (1 + abi.UNIT_TOL) ** 2
     ctx = dict(real=real, fsuffix=prec.suffix, abi_version=spec.abi_version,
+               bits_t="uint32_t" if prec is FLOAT else "uint64_t",
                has_estimator=spec.has_estimator, schedule=spec.schedule,
                last_phase=literal(float(max(spec.schedule, default=0)), prec),
                structs={s.name: _struct_ctx(s) for s in abi.STRUCTS},
