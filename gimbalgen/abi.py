@@ -403,9 +403,8 @@ STATE = Struct("gimbal_state", "Everything that persists between ticks (caller-o
     R("tau_hold", 3, "N m", "feedforward of the last tick that was not degraded (gimbal_step)"),
     R("gate_run", 1, "windows", "consecutive accelerometer-block windows rejected by the gate"),
     R("motion", 1, "m^2", "operator-motion part of the position bound's variance"),
-    R("still_run", 1, "windows", "consecutive windows with the handle still (STILL_WINDOWS "
-      "start the still block on every other one)"),
-    R("still_blk", 1, "", "1 when the last gyro kernel ran the still block"),
+    R("still_run", 1, "windows", "consecutive windows with the handle still (from "
+      "STILL_WINDOWS on, the gyro kernel runs the still block)"),
     # this tick's diagnoses (DIAG_FLAGS), written by the tick kernel and the window kernel after it
     R("diag", 1, "", "this tick's diagnoses: sum of 2^i over the DIAG_FLAGS set (i-th flag)"),
     # the window's sums, their snapshots and the pending Joseph update: each is rewritten within

@@ -91,7 +91,7 @@ def integer_fields() -> dict[str, tuple[int, int]]:
             "q_sync": (0, ENC_SYNC), "q_start": (0, 1), "raw_ok": (0, 1), "acc_fault": (0, 2),
             "acc_calm": (0, PARITY_RELEASE), "degraded": (0, 1), "deg_run": (0, RESUME_TICKS),
             "warm_n": (0, 0), "gate_run": (0, DIVERGE_WINDOWS),
-            "diag": (0, 2 ** len(abi.DIAG_FLAGS) - 1), "still_run": (0, STILL_RUN_MAX), "still_blk": (0, 1), "gn": (0, WINDOW), "fn": (0, WINDOW),
+            "diag": (0, 2 ** len(abi.DIAG_FLAGS) - 1), "still_run": (0, STILL_RUN_MAX), "gn": (0, WINDOW), "fn": (0, WINDOW),
             "gn_w": (0, WINDOW), "fn_w": (0, WINDOW)}
 
 
@@ -802,7 +802,7 @@ def _apply_block(I: _Inputs, w: dict, name: str, H, R, innov, consumed: str, gat
 
 def _gyro_block(I: _Inputs) -> ca.Function:
     """mekf_gyro: IMU3's gyro through the encoders, z = mean over the window of the residual
-    = -mean(R_3^0) b0 + b3 + v; or, on every other window of a still handle, the still block.
+    = -mean(R_3^0) b0 + b3 + v; or, while the handle is still, the still block.
 
     Noise of the window mean v = mean(n3 - R_3^0 n0) with trapezoid weights (sum of squares
     n - 1/2): both gyros' white noise, and the encoders' quantisation, which telescopes over the
@@ -815,14 +815,19 @@ def _gyro_block(I: _Inputs) -> ca.Function:
     propagation integrates, the mean of both gyros' base rates, is the Earth's vertical part
     alone. In frame 3 its window mean less that is z = mean(R_3^0 omega0~ + z1 / 2) - Rm eps
     = (Rm b0 + b3) / 2 + v, the noise v = (R n0 + n3) / 2 a quarter of the residual's and
-    E[dtheta v^T] = -1/2 Ts sg2 (n - 1/2)/n Rm^T: the same block with H = [0, Rm/2, I/2, 0, 0].
-    It measures the heading's drift rate, which nothing else observes; the residual windows
-    between keep IMU3's bias against IMU0's. Still (STILL_WINDOWS windows in a row): every
-    sample of the window valid, |omega0| (bias-corrected) within WARM_STILL gyro-noise sigmas
-    in the mean square, as the power-up's test, and every filtered joint rate within STILL_DQ.
-    A turn of the handle carrying the camera along, slower than that bound, would be taken for
-    bias; the gate (CHI2_GATE_GYRO) and the joint test stop anything faster or any camera
-    held against it. A still window the gate rejects ends the run and flags nothing.
+    E[dtheta v^T] = -1/2 Ts sg2 (n - 1/2)/n R0c Rm^T: the same block with H = [0, Rm/2, I/2,
+    0, 0], R a quarter of the residual's. It measures the heading's drift rate, which nothing
+    else observes; the residual, which the motion then makes observe IMU3's bias against
+    IMU0's along every axis, takes over when the handle moves. The sum runs from one gyro kernel
+    to the next (no snapshot), so its ticks are the last window's from phase
+    SCHEDULE_GYRO + 1 and this window's up to it.
+    Still (from STILL_WINDOWS windows in a row on): every sample of those ticks valid, IMU0's
+    bias-corrected rate within STILL_SIGMAS gyro-noise sigmas in the mean square (2 sigma
+    against the noise's 1), and every filtered joint rate within STILL_DQ (the residual's
+    encoder term errs with the joints' speed). A turn of the handle carrying the camera along,
+    slower than that bound (about 2 sqrt(3) sigma), would be taken for bias; the gate
+    (CHI2_GATE_GYRO) and the joint test stop anything faster or a camera held against it. A
+    still window the gate rejects ends the run and flags nothing.
 
     Biases only (a Schmidt-style partial update: the attitude and translation rows of K are
     zero). The innovation is mostly gyro noise; through P's attitude-bias terms the full gain
@@ -843,13 +848,13 @@ def _gyro_block(I: _Inputs) -> ca.Function:
     innov_s = (st["ws"] * (1 / WINDOW) - Rm @ (e["earth_rate_up"] * st["up0"])
                - 0.5 * (Rb0 + st["b3"]))
     wsq = (n1 - 0.5) / n1 ** 2
-    # the still test on this window's snapshot, the run, and every other still window's block
+    # the still test on this window's snapshot and the run
     full = (st["gn_w"] >= WINDOW) * (st["fn_w"] >= WINDOW) * (st["gn"] >= SCHEDULE_GYRO)
     calm = st["fw_w"] / ca.fmax(st["fn_w"], 1) <= STILL_SIGMAS ** 2 * 3 * sg2
     joints = ca.mmax(ca.fabs(st["dq"])) <= STILL_DQ
     still = full * calm * joints
     run = still * ca.fmin(st["still_run"] + 1, STILL_RUN_MAX)
-    s = (run >= STILL_WINDOWS) * (1 - st["still_blk"])                # every other window
+    s = run >= STILL_WINDOWS
     H1 = ca.horzcat(Z3, ca.if_else(s, 0.5, -1) * Rm, ca.if_else(s, 0.5, 1) * I3, Z3, Z3)
     R1 = (ca.if_else(s, 0.25, 1) * (2 * sg2 * wsq + senc2 / n1 ** 2)) * I3
     C1 = ca.vertcat((ca.if_else(s, -0.5, 2 * st["own_gyro"] - 1) * Ts * sg2 * wsq * n1)
@@ -858,7 +863,7 @@ def _gyro_block(I: _Inputs) -> ca.Function:
 
     def extra(passed, gated):
         return dict(diag=_diag(st["diag"], gated_gyro=gated * (1 - s)),
-                    still_run=run * (1 - gated * s), still_blk=s, ws=ca.DM.zeros(3))
+                    still_run=run * (1 - gated * s), ws=ca.DM.zeros(3))
     return _apply_block(I, w, "mekf_gyro", H1, R1, ca.if_else(s, innov_s, innov1), "gn_w",
                         CHI2_GATE_GYRO, C=C1, rows=bias_only, attitude=False, extra=extra)
 

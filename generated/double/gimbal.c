@@ -5772,7 +5772,6 @@ static void gimbal_mekf_start_kernel(gimbal_state *s, const gimbal_real sens[15]
   s->gate_run = w0;
   s->motion = w0;
   s->still_run = w0;
-  s->still_blk = w0;
   s->diag = w0;
   s->gz[0] = w0;
   s->gz[1] = w0;
@@ -6445,7 +6444,6 @@ static void gimbal_mekf_init_kernel(gimbal_state *s, const gimbal_real sens[15],
   s->gate_run = w4;
   s->motion = w4;
   s->still_run = w4;
-  s->still_blk = w4;
   s->diag = w4;
   s->gz[0] = w4;
   s->gz[1] = w4;
@@ -6963,7 +6961,6 @@ static GIMBAL_NOINLINE void gimbal_mekf_warm_kernel(gimbal_state *s, const gimba
   s->gate_run = w0;
   s->motion = w0;
   s->still_run = w0;
-  s->still_blk = w0;
   s->diag = w0;
   s->gz[0] = w0;
   s->gz[1] = w0;
@@ -8224,9 +8221,6 @@ static GIMBAL_NOINLINE void gimbal_mekf_ready_kernel(gimbal_state *s, const gimb
   w7 = s->still_run;
   w7 = (w11 != 0.0) ? w7 : 0.0;
   s->still_run = w7;
-  w7 = s->still_blk;
-  w7 = (w11 != 0.0) ? w7 : 0.0;
-  s->still_blk = w7;
   w7 = s->diag;
   w7 = (w11 != 0.0) ? w7 : 0.0;
   s->diag = w7;
@@ -9299,7 +9293,6 @@ static GIMBAL_NOINLINE void gimbal_mekf_reinit_kernel(gimbal_state *s, const gim
   s->gate_run = w15;
   s->motion = w15;
   s->still_run = w15;
-  s->still_blk = w15;
   s->diag = w15;
   s->gz[0] = w15;
   s->gz[1] = w15;
@@ -13216,9 +13209,6 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w19 = (w19 < w24) ? w19 : w24;
   w13 = w13 * w19;
   w12 = (w12 <= w13) ? 1.0 : 0.0;
-  w19 = s->still_blk;
-  w19 = w17 - w19;
-  w12 = w12 * w19;
   w19 = 0.1;
   w24 = s->ws[0];
   w24 = w19 * w24;
@@ -13809,7 +13799,6 @@ static GIMBAL_NOINLINE void gimbal_mekf_gyro_kernel(gimbal_state *s, const gimba
   w37 = w17 - w37;
   w13 = w13 * w37;
   s->still_run = w13;
-  s->still_blk = w12;
   w13 = s->diag;
   w37 = 16.0;
   w33 = w17 - w12;
@@ -29067,14 +29056,14 @@ static uint32_t sanitize(const gimbal_params *p, const gimbal_sensors *in,
 /* The entries of gimbal_state that hold integers (counters, codes, 0/1 flags), with their
  * ranges 0 .. hi (docs/mekf.md), grouped by the window phase that checks them: int_first[phase]
  * is the first of the phase's group. */
-static const struct { uint16_t at; gimbal_real hi; } int_entries[30] = {
+static const struct { uint16_t at; gimbal_real hi; } int_entries[29] = {
   {182u, 1.0}, {207u, 10.0}, {223u, 200.0}, {185u, 1000000.0}, {208u, 10.0}, {227u, 0.0},
   {186u, 1000000.0}, {209u, 10.0}, {241u, 20.0}, {187u, 1000000.0}, {210u, 1.0}, {243u, 1000.0},
-  {188u, 4.0}, {211u, 1.0}, {244u, 1.0}, {189u, 20.0}, {212u, 1.0}, {245u, 2047.0}, {200u, 10.0},
-  {213u, 1.0}, {258u, 10.0}, {201u, 10.0}, {214u, 2.0}, {262u, 10.0}, {202u, 10.0}, {215u, 20.0},
-  {279u, 10.0}, {203u, 10.0}, {222u, 1.0}, {283u, 10.0}
+  {188u, 4.0}, {211u, 1.0}, {244u, 2047.0}, {189u, 20.0}, {212u, 1.0}, {257u, 10.0}, {200u, 10.0},
+  {213u, 1.0}, {261u, 10.0}, {201u, 10.0}, {214u, 2.0}, {278u, 10.0}, {202u, 10.0}, {215u, 20.0},
+  {282u, 10.0}, {203u, 10.0}, {222u, 1.0}
 };
-static const uint16_t int_first[11] = { 0u, 3u, 6u, 9u, 12u, 15u, 18u, 21u, 24u, 27u, 30u };
+static const uint16_t int_first[11] = { 0u, 3u, 6u, 9u, 12u, 15u, 18u, 21u, 24u, 27u, 29u };
 
 /* The integrity check (docs/mekf.md): 1 if the magnitudes of this tick's slice of the state
  * (the window phase's tenth; all of it for a phase that is not an integer 0 .. 9.0)
@@ -29085,12 +29074,12 @@ static int state_sane(const gimbal_state *s) {
   const gimbal_real *x = s->r0;
   const gimbal_real phase = s->phase;
   gimbal_real acc = 0.0, acc2 = 0.0;
-  size_t i, lo = 0, hi = 384, k0 = 0, k1 = 30;
+  size_t i, lo = 0, hi = 383, k0 = 0, k1 = 29;
   int ok = 1;
   if (phase >= 0.0 && phase <= 9.0 && phase == (gimbal_real)(int)phase) {
     const size_t ph = (size_t)(int)phase;
     lo = 39u * ph;
-    hi = lo + 39u < 384u ? lo + 39u : 384u;
+    hi = lo + 39u < 383u ? lo + 39u : 383u;
     k0 = int_first[ph];
     k1 = int_first[ph + 1u];
   }

@@ -224,8 +224,7 @@ typedef struct {
   gimbal_real tau_hold[3];    /* feedforward of the last tick that was not degraded (gimbal_step) [N m] */
   gimbal_real gate_run;       /* consecutive accelerometer-block windows rejected by the gate [windows] */
   gimbal_real motion;         /* operator-motion part of the position bound's variance [m^2] */
-  gimbal_real still_run;      /* consecutive windows with the handle still (STILL_WINDOWS start the still block on every other one) [windows] */
-  gimbal_real still_blk;      /* 1 when the last gyro kernel ran the still block */
+  gimbal_real still_run;      /* consecutive windows with the handle still (from STILL_WINDOWS on, the gyro kernel runs the still block) [windows] */
   gimbal_real diag;           /* this tick's diagnoses: sum of 2^i over the DIAG_FLAGS set (i-th flag) */
   gimbal_real gz[3];          /* window sum of IMU3-gyro residuals [rad/s] */
   gimbal_real gR[9];          /* window sum of mean R_3^0 (row-major) */
