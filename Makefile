@@ -50,6 +50,7 @@ run: install
 	    --no-plots --out $(OUT)/$$g || exit 1; done
 	$(BIN)/gimbalgen bench --out $(OUT)/bench.json
 	$(BIN)/python -m gimbalgen.studies.faults --out out/faults/report.md
+	$(BIN)/python -m gimbalgen.studies.still --out out/still/report.md
 	$(BIN)/python -m gimbalgen.studies.identification --out out/identification/report.md
 	$(BIN)/python -m gimbalgen.studies.follow_sil --out out/follow/report.md \
 	  --figure docs/figures/follow_modes.png --link-base docs
@@ -71,6 +72,7 @@ run: install
 	  --bench $(OUT)/bench.json \
 	  --text "The firmware on an emulated STM32F405 (\`make hil\`)=out/hil/report.md" \
 	  --text "Sensor faults in the closed loop (python -m gimbalgen.studies.faults)=out/faults/report.md" \
+	  --text "The power-up's gyro calibration (python -m gimbalgen.studies.still)=out/still/report.md" \
 	  --text "Identifying the camera (python -m gimbalgen.studies.identification)=out/identification/report.md" \
 	  --text "The set-point generator in the closed loop (python -m gimbalgen.studies.follow_sil)=out/follow/report.md" \
 	  --text "A MAVLink stream in the closed loop (python -m gimbalgen.studies.mavlink_sil)=out/mavlink/report.md" \

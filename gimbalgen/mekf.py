@@ -945,11 +945,16 @@ WARM_FIELDS = ("warm_n", "warm_acc", "warm_w", "warm_w2")   # the power-up's sum
 
 def _warm(I: _Inputs) -> ca.Function:
     """mekf_warm: a power-up tick. IMU0's specific force and rate are summed over the samples
-    where both are valid, and the joint-rate differentiator runs (the gimbal, unpowered, may be
+    where both are valid and the specific force is within WARM_G_TOL of g, and the joint-rate
+    differentiator runs (the gimbal, unpowered, may be
     swinging when READY comes, and a rate of 0 then would read as gyro biases). ``done``: 1 once
     warmup_time of samples are summed (then mekf_ready)."""
     st, sn, e, Ts = I.st, I.sn, I.e, I.Ts
-    ok = I.use("acc0") * I.use("omega0")
+    # a sample whose specific force is off g by more than WARM_G_TOL is no still handle's (a
+    # read of zeros, a knock): left out of the sums
+    g = I.model.params.gravity
+    plausible = ca.fabs(ca.norm_2(sn["acc0"]) - g) <= WARM_G_TOL * g
+    ok = I.use("acc0") * I.use("omega0") * plausible
     n = st["warm_n"] + ok
     sums = dict(warm_n=n, warm_acc=st["warm_acc"] + ok * sn["acc0"],
                 warm_w=st["warm_w"] + ok * sn["omega0"],

@@ -28,7 +28,8 @@ import numpy as np
 from . import kinematics as kin
 from .params import Shot, paper_shot
 
-__all__ = ["Scenario", "SHAKE_HZ", "paper_scenario", "follow_scenario", "SCENARIOS", "get_scenario"]
+__all__ = ["Scenario", "SHAKE_HZ", "HAND_TREMOR", "paper_scenario", "handheld_scenario",
+           "follow_scenario", "SCENARIOS", "get_scenario"]
 
 DEG = np.pi / 180
 
@@ -119,6 +120,31 @@ def still_scenario(shot: Shot | None = None, duration: float = 10.0) -> Scenario
                     ca.Function("angles", [t], [ca.vertcat(phi, theta, psi)]), shot.joints)
 
 
+# a hand holding the gimbal "still" (the power-up's hand-held variant): per Euler angle of eq.
+# (6), the body's sway and the hand's physiological tremor, (amplitude [deg], frequency [Hz]);
+# each angle's phases differ. The rate is about 2 deg/s RMS per angle, the tremor's near half
+# of it; the sway moves the handle by 3 mm at 0.4 Hz along each axis.
+HAND_TREMOR = ((0.30, 0.4), (0.20, 1.1), (0.02, 8.5), (0.015, 10.5))
+HAND_SWAY_M = 0.003
+
+
+def handheld_scenario(shot: Shot | None = None, duration: float = 10.0) -> Scenario:
+    """The handle in a hand that holds it still (HAND_TREMOR about the nominal attitude,
+    HAND_SWAY_M of translation), no camera motion: the hand-held power-up."""
+    shot = shot or paper_shot()
+    t = ca.SX.sym("t")
+    w = 2 * np.pi
+    angles = [sum(a * DEG * ca.sin(w * f * t + 1.3 * i + 0.7 * j)
+                  for j, (a, f) in enumerate(HAND_TREMOR)) for i in range(3)]
+    phi, theta, psi = _handle(shot, t, *angles)
+    r0 = kin.r_I0_euler(phi, theta, psi)
+    p = ca.vertcat(*[HAND_SWAY_M * ca.sin(w * 0.4 * t + 2.1 * i) for i in range(3)])
+    return Scenario("handheld", duration, _base_function(r0, p, t),
+                    ca.Function("omega3d", [t], [ca.SX.zeros(3) + 0 * t]),
+                    "a hand holding the handle still: sway and tremor",
+                    ca.Function("angles", [t], [ca.vertcat(phi, theta, psi)]), shot.joints)
+
+
 def follow_scenario(shot: Shot | None = None, shake: bool = True) -> Scenario:
     """The paper's handle motion (base rotation and translation) plus a turn and a tilt of the
     handle, for the set-point generator (gimbalgen.studies.follow_sil drives the camera with it;
@@ -160,8 +186,8 @@ def follow_calm_scenario(shot: Shot | None = None) -> Scenario:
     return follow_scenario(shot, shake=False)
 
 
-SCENARIOS = {"paper": paper_scenario, "still": still_scenario, "follow": follow_scenario,
-             "follow_calm": follow_calm_scenario}
+SCENARIOS = {"paper": paper_scenario, "still": still_scenario, "handheld": handheld_scenario,
+             "follow": follow_scenario, "follow_calm": follow_calm_scenario}
 
 
 def get_scenario(name: str, shot: Shot | None = None) -> Scenario:

@@ -35,7 +35,7 @@ from .scenario import Scenario
 __all__ = ["TRUTH_FIELDS", "N_TRUTH", "truth_expressions", "split_truth", "in_sensor_axes",
            "earth_rate",
            "SensorSim",
-           "open_loop_truth", "sample_many"]
+           "open_loop_truth", "held_truth", "sample_many"]
 
 # the exact sensor quantities (a simulation record, not a C struct)
 TRUTH_FIELDS = [("r0", 4), ("omega0", 3), ("f0", 3), ("omega3", 3), ("f3", 3), ("q", 3),
@@ -150,15 +150,16 @@ def in_sensor_axes(params: Params, truth: dict) -> dict:
                 q=reading - 2 * np.pi * np.floor((reading + np.pi) / (2 * np.pi)))
 
 
-def open_loop_truth(model: GimbalModel, scenario: Scenario, t: np.ndarray) -> np.ndarray:
+def open_loop_truth(model: GimbalModel, scenario: Scenario, t: np.ndarray,
+                    sweep: bool = True) -> np.ndarray:
     """Truth (rows of TRUTH_FIELDS) for the scenario's base motion with the joints moving on a
     prescribed analytic path instead of under control: for long estimator runs, where only the
     sensors matter. q(t) mixes slow sweeps about the scenario's start joints: 0.2, 0.15, 0.5 rad
-    at 0.3, 0.5, 0.1 Hz."""
+    at 0.3, 0.5, 0.1 Hz; ``sweep=False``: held at the start joints (:func:`held_truth`)."""
     ts = ca.SX.sym("t")
     w = 2 * np.pi
     q = ca.vertcat(0.2 * ca.sin(w * 0.3 * ts), 0.15 * ca.sin(w * 0.5 * ts + 1.0),
-                   0.5 * ca.sin(w * 0.1 * ts))
+                   0.5 * ca.sin(w * 0.1 * ts)) * (1.0 if sweep else 0.0)
     if scenario.joints is not None and np.any(scenario.joints):
         q = q + ca.DM(scenario.joints)           # about the gimbal's start pose
     dq, ddq = ca.jacobian(q, ts), ca.jacobian(ca.jacobian(q, ts), ts)
@@ -167,8 +168,8 @@ def open_loop_truth(model: GimbalModel, scenario: Scenario, t: np.ndarray) -> np
     r0, omega0, domega0, _, dp, ddp = scenario.base(ts)
     tau = model.inverse_dynamics_qb(q, dq, ddq, r0, omega0, domega0, dp, ddp)
     f = ca.Function("ol_truth", [ts], [truth_expressions(model, scenario, x, ts, tau)])
-    fm = compile_function(ca.Function(f"gg_ol_truth_{scenario.name}", [ts],
-                                      [f(ts)]).map(20000))
+    name = f"gg_ol_truth_{scenario.name}" + ("" if sweep else "_held")
+    fm = compile_function(ca.Function(name, [ts], [f(ts)]).map(20000))
     out = []
     for k in range(0, len(t), 20000):
         chunk = np.zeros(20000)
@@ -176,6 +177,12 @@ def open_loop_truth(model: GimbalModel, scenario: Scenario, t: np.ndarray) -> np
         chunk[:n] = t[k:k + n]
         out.append(np.array(fm(chunk)).T[:n])
     return np.vstack(out)
+
+
+def held_truth(model: GimbalModel, scenario: Scenario, t: np.ndarray) -> np.ndarray:
+    """:func:`open_loop_truth` with the joints held at the scenario's start (the motors holding
+    the camera to the handle, say, at a power-up)."""
+    return open_loop_truth(model, scenario, t, sweep=False)
 
 
 def sample_many(sim: "SensorSim", truth: np.ndarray) -> np.ndarray:

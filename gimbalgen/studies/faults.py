@@ -345,6 +345,21 @@ def calibration_drift(model: GimbalModel, seed: int = 1, warmups=CALIBRATIONS,
         return list(ex.map(_calibration_job, jobs))
 
 
+def _late_job(job):
+    path, seed = job
+    r = run_shot(_model(path), NO_FAULT, "float", seed, until=T0 + LATE_S)
+    return (seed, *late_figures(r, T0))
+
+
+def fault_free_late(model: GimbalModel, seeds=range(1, 9), workers: int | None = None):
+    """Fault-free, float, the file's power-up: (seed, error, tilt, |heading|) [deg] over the
+    second that ends LATE_S after T0, per sensor seed (what the campaign's late figures stand
+    on; the heading is what the still phase left of the drift rate, integrated)."""
+    jobs = [(str(model.params.source), s) for s in seeds]
+    with cf.ProcessPoolExecutor(workers or os.cpu_count() or 1) as ex:
+        return list(ex.map(_late_job, jobs))
+
+
 def _worst(rs, field: str) -> str:
     v = [getattr(r, field) for r in rs if not np.isnan(getattr(r, field))]
     return f"{max(v):.3f}" if v else "-"
@@ -376,9 +391,10 @@ def table(results) -> list[str]:
     return lines
 
 
-def report(results, alarms: dict | None = None, drift: list | None = None) -> str:
+def report(results, alarms: dict | None = None, drift: list | None = None,
+           late: list | None = None) -> str:
     """The campaign's section for docs/results.md; ``alarms``: gimbal name -> false_alarms();
-    ``drift``: calibration_drift()."""
+    ``drift``: calibration_drift(); ``late``: fault_free_late()."""
     lines = []
     for name, a in (alarms or {}).items():
         seen = {k.removeprefix("GIMBAL_MEKF_"): v for k, v in a["counts"].items() if v}
@@ -408,6 +424,14 @@ def report(results, alarms: dict | None = None, drift: list | None = None) -> st
                   "| warmup_time [s] | error [deg] | tilt [deg] | heading [deg] |",
                   "|---|---|---|---|"]
         lines += [f"| {w:g} | {e:.3f} | {t:.3f} | {h:.3f} |" for w, e, t, h in drift]
+    if late:
+        e = np.array([x[1] for x in late])
+        lines += ["", f"Fault-free, float, the file's power-up, {LATE_S:g} s after {T0:g} s into "
+                  "the motion, by sensor seed (each its own turn-on biases and noise):", "",
+                  "| seed | error [deg] | tilt [deg] | heading [deg] |", "|---|---|---|---|"]
+        lines += [f"| {sd} | {er:.3f} | {t:.3f} | {h:.3f} |" for sd, er, t, h in late]
+        lines += ["", f"Error below {LATE_DEG} deg in {int((e < LATE_DEG).sum())}/{len(e)} "
+                  f"seeds; mean {e.mean():.3f} deg, largest {e.max():.3f} deg."]
     return "\n".join(lines) + "\n"
 
 
@@ -424,9 +448,10 @@ def main(argv=None) -> int:
             f"{name}.toml"))))
     res = campaign(model, seeds=tuple(range(1, a.seeds + 1)))
     drift = calibration_drift(model)
+    late = fault_free_late(model)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(report(res, alarms, drift))
+    out.write_text(report(res, alarms, drift, late))
     print(out.read_text())
     return 0
 
