@@ -61,7 +61,7 @@ WINDOW = 10                      # ticks per update window (100 Hz updates at Ts
 SCHEDULE = {1: "mekf_cov_a", 2: "mekf_cov_b", 3: "mekf_gyro", 4: "mekf_joseph_a",
             5: "mekf_joseph_b", 6: "mekf_joseph_c", 7: "mekf_acc", 8: "mekf_joseph_a",
             9: "mekf_joseph_b", 0: "mekf_joseph_c"}
-SCHEDULE_GYRO = 3                # the gyro block's phase
+SCHEDULE_GYRO = next(k for k, v in SCHEDULE.items() if v == "mekf_gyro")   # its phase
 
 TRACK_ZETA = 0.8      # damping of the angular-acceleration tracking loop
 JOSEPH_PARTS = ("mekf_joseph_a", "mekf_joseph_b", "mekf_joseph_c")   # P's packed entries in thirds
@@ -91,7 +91,8 @@ def integer_fields() -> dict[str, tuple[int, int]]:
             "q_sync": (0, ENC_SYNC), "q_start": (0, 1), "raw_ok": (0, 1), "acc_fault": (0, 2),
             "acc_calm": (0, PARITY_RELEASE), "degraded": (0, 1), "deg_run": (0, RESUME_TICKS),
             "warm_n": (0, 0), "gate_run": (0, DIVERGE_WINDOWS),
-            "diag": (0, 2 ** len(abi.DIAG_FLAGS) - 1), "still_run": (0, STILL_RUN_MAX), "gn": (0, WINDOW), "fn": (0, WINDOW),
+            "diag": (0, 2 ** len(abi.DIAG_FLAGS) - 1), "still_run": (0, STILL_RUN_MAX),
+            "gn": (0, WINDOW), "fn": (0, WINDOW),
             "gn_w": (0, WINDOW), "fn_w": (0, WINDOW)}
 
 
@@ -322,8 +323,8 @@ CHI2_GATE_GYRO = 40.0     # chi-square (3 dof) gates of the two measurement bloc
 CHI2_GATE_ACC = 40.0
 STILL_WINDOWS = 10        # windows of a still handle in a row before the still block (0.1 s)
 STILL_RUN_MAX = 1000      # cap of still_run
-STILL_SIGMAS = 2.0        # still window: IMU0's rate within 2 gyro-noise sigmas, mean square,
-STILL_DQ = 0.05           # rad/s: ... and every filtered joint rate within this (eq. 9's residual
+STILL_SIGMAS = 2.0        # still window: IMU0's rate within 2 gyro-noise sigmas, mean square
+STILL_DQ = 0.05           # rad/s: and every filtered joint rate within this (eq. 9's residual
                           # errs with the joints' speed: a camera swinging after the power-up)
 DIVERGE_WINDOWS = 20      # accelerometer windows gated in a row that re-initialise
 RESUME_TICKS = 200        # degraded this long: the estimate is re-initialised when sensors return

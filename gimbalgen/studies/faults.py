@@ -345,19 +345,13 @@ def calibration_drift(model: GimbalModel, seed: int = 1, warmups=CALIBRATIONS,
         return list(ex.map(_calibration_job, jobs))
 
 
-def _late_job(job):
-    path, seed = job
-    r = run_shot(_model(path), NO_FAULT, "float", seed, until=T0 + LATE_S)
-    return (seed, *late_figures(r, T0))
-
-
 def fault_free_late(model: GimbalModel, seeds=range(1, 9), workers: int | None = None):
     """Fault-free, float, the file's power-up: (seed, error, tilt, |heading|) [deg] over the
     second that ends LATE_S after T0, per sensor seed (what the campaign's late figures stand
     on; the heading is what the still phase left of the drift rate, integrated)."""
-    jobs = [(str(model.params.source), s) for s in seeds]
+    jobs = [(str(model.params.source), None, s) for s in seeds]
     with cf.ProcessPoolExecutor(workers or os.cpu_count() or 1) as ex:
-        return list(ex.map(_late_job, jobs))
+        return [(s, *r[1:]) for s, r in zip(seeds, ex.map(_calibration_job, jobs))]
 
 
 def _worst(rs, field: str) -> str:
