@@ -74,12 +74,16 @@ class Field:
 # divided by Ts twice, enters the estimator (noise densities, sigmas, full scales, lever arms):
 # within those bounds no such term leaves the precision's normal range. "quaternion": a unit
 # quaternion (w x y z) within ROTATION_TOL; "sign": each entry +1 or -1; "angle": within +-Q_RANGE;
-# "earth": within +-EARTH_RATE; "warmup": a tick to WARMUP_MAX; "slew": positive, at most SLEW_MAX.
+# "earth": within +-EARTH_RATE; "warmup": a tick to WARMUP_MAX; "slew": positive, at most SLEW_MAX;
+# "torque": positive, at most TORQUE_MAX.
 CHECKS = ("", "positive", "nonnegative", "unit", "spd", "bandwidth", "scale", "scale0", "extent",
-          "quaternion", "sign", "angle", "earth", "warmup", "slew")
+          "quaternion", "sign", "angle", "earth", "warmup", "slew", "torque")
 EARTH_RATE = 7.2921159e-5        # rad/s, the Earth's rotation (sidereal)
 WARMUP_MAX = 60.0                # s, the longest power-up average
 SLEW_MAX = 1e6                   # rad/s: a slew rate this high leaves eq. (22) linear
+TORQUE_MAX = 1e6                 # N m: a torque limit this high is none; gimbal_step keeps the
+                                 # feedforward saturated to it in the state (tau_hold), within
+                                 # the integrity check's STATE_BOUND
 
 
 def check_bounds(check: str, real: str, Ts: float) -> tuple[float, float]:
@@ -94,7 +98,8 @@ def check_bounds(check: str, real: str, Ts: float) -> tuple[float, float]:
               "scale": (s_lo, s_hi), "scale0": (0.0, s_hi), "extent": (-s_hi, s_hi),
               "quaternion": (-1.0 - ROTATION_TOL, 1.0 + ROTATION_TOL), "sign": (-1.0, 1.0),
               "angle": (-Q_RANGE, Q_RANGE), "earth": (-EARTH_RATE, EARTH_RATE),
-              "warmup": (Ts, WARMUP_MAX), "slew": (tiny, SLEW_MAX)}[check]
+              "warmup": (Ts, WARMUP_MAX), "slew": (tiny, SLEW_MAX),
+              "torque": (tiny, TORQUE_MAX)}[check]
     cast = np.float32 if real == "float" else np.float64
     return tuple(float(cast(v)) for v in bounds)
 
@@ -226,7 +231,7 @@ PARAMS = Struct("gimbal_params", "Runtime parameters: re-tune for another camera
     R("lambda1", 3, "1/s", "feedback gain Lambda1, eq. (22)", group="controller",
       check="positive", check_flag="GAINS"),
     R("tau_max", 3, "N m", "torque limit per joint", group="controller",
-      check="positive", check_flag="TAU_MAX"),
+      check="torque", check_flag="TAU_MAX"),
     R("rot_ff", 1, "-", "weight of the handle-rotation feedforward, 0: eq. (21) as published",
       group="controller",
       check="unit", check_flag="ROT_FF"),

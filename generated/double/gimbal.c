@@ -28819,7 +28819,7 @@ static GIMBAL_NOINLINE uint32_t params_flags_controller(const gimbal_params *p) 
     bad |= GIMBAL_PARAMS_GAINS | nonfinite(p->lambda0, 3);
   if (!all_within(p->lambda1, 3, 2.2250738585072014e-308, 1.7976931348623157e+308))
     bad |= GIMBAL_PARAMS_GAINS | nonfinite(p->lambda1, 3);
-  if (!all_within(p->tau_max, 3, 2.2250738585072014e-308, 1.7976931348623157e+308))
+  if (!all_within(p->tau_max, 3, 2.2250738585072014e-308, 1000000.0))
     bad |= GIMBAL_PARAMS_TAU_MAX | nonfinite(p->tau_max, 3);
   if (!all_within(&p->rot_ff, 1, 0.0, 1.0))
     bad |= GIMBAL_PARAMS_ROT_FF | nonfinite(&p->rot_ff, 1);
@@ -28858,9 +28858,9 @@ static uint32_t params_check_controller(const gimbal_params *p) {
   ok &= real_bits(p->lambda1[0]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
   ok &= real_bits(p->lambda1[1]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
   ok &= real_bits(p->lambda1[2]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
-  ok &= real_bits(p->tau_max[0]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
-  ok &= real_bits(p->tau_max[1]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
-  ok &= real_bits(p->tau_max[2]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
+  ok &= real_bits(p->tau_max[0]) - 0x10000000000000ull <= 0x411E848000000000ull;
+  ok &= real_bits(p->tau_max[1]) - 0x10000000000000ull <= 0x411E848000000000ull;
+  ok &= real_bits(p->tau_max[2]) - 0x10000000000000ull <= 0x411E848000000000ull;
   ok &= real_bits(p->rot_ff + 0.0) <= 0x3FF0000000000000ull;
   ok &= real_bits(p->slew_rate) - 0x10000000000000ull <= 0x411E848000000000ull;
   return (ok && acc == 0.0) ? 0u : params_flags_controller(p);

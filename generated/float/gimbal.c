@@ -28819,7 +28819,7 @@ static GIMBAL_NOINLINE uint32_t params_flags_controller(const gimbal_params *p) 
     bad |= GIMBAL_PARAMS_GAINS | nonfinite(p->lambda0, 3);
   if (!all_within(p->lambda1, 3, 1.1754944e-38f, 3.4028235e+38f))
     bad |= GIMBAL_PARAMS_GAINS | nonfinite(p->lambda1, 3);
-  if (!all_within(p->tau_max, 3, 1.1754944e-38f, 3.4028235e+38f))
+  if (!all_within(p->tau_max, 3, 1.1754944e-38f, 1000000.0f))
     bad |= GIMBAL_PARAMS_TAU_MAX | nonfinite(p->tau_max, 3);
   if (!all_within(&p->rot_ff, 1, 0.0f, 1.0f))
     bad |= GIMBAL_PARAMS_ROT_FF | nonfinite(&p->rot_ff, 1);
@@ -28858,9 +28858,9 @@ static uint32_t params_check_controller(const gimbal_params *p) {
   ok &= real_bits(p->lambda1[0]) - 0x800000u <= 0x7EFFFFFFu;
   ok &= real_bits(p->lambda1[1]) - 0x800000u <= 0x7EFFFFFFu;
   ok &= real_bits(p->lambda1[2]) - 0x800000u <= 0x7EFFFFFFu;
-  ok &= real_bits(p->tau_max[0]) - 0x800000u <= 0x7EFFFFFFu;
-  ok &= real_bits(p->tau_max[1]) - 0x800000u <= 0x7EFFFFFFu;
-  ok &= real_bits(p->tau_max[2]) - 0x800000u <= 0x7EFFFFFFu;
+  ok &= real_bits(p->tau_max[0]) - 0x800000u <= 0x48F42400u;
+  ok &= real_bits(p->tau_max[1]) - 0x800000u <= 0x48F42400u;
+  ok &= real_bits(p->tau_max[2]) - 0x800000u <= 0x48F42400u;
   ok &= real_bits(p->rot_ff + 0.0f) <= 0x3F800000u;
   ok &= real_bits(p->slew_rate) - 0x800000u <= 0x48F42400u;
   return (ok && acc == 0.0f) ? 0u : params_flags_controller(p);
