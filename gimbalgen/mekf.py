@@ -42,7 +42,7 @@ from .model import GimbalModel, solve_spd3
 from .params import Params
 
 __all__ = ["N_ERR", "N_P", "N_STATE", "N_EST", "N_SENSORS", "N_FLAGS", "WINDOW", "SCHEDULE",
-           "CHECK_CHUNK", "state_check_slice", "state_sane", "tick_sane", "DIAG_NAMES",
+           "CHECK_CHUNK", "DETECT_WINDOWS", "state_check_slice", "state_sane", "tick_sane", "DIAG_NAMES",
            "decode_diag",
            "estimator_vector", "wrap_pi", "mekf_functions", "unpack_P", "MekfReference"]
 
@@ -68,6 +68,10 @@ JOSEPH_PARTS = ("mekf_joseph_a", "mekf_joseph_b", "mekf_joseph_c")   # P's packe
 
 
 CHECK_CHUNK = -(-abi.STATE_CHECKED // WINDOW)    # state entries the integrity check sums per tick
+# A corrupted entry is caught within DETECT_WINDOWS windows: in place within one; a value that
+# the window's kernels carry on before its slice comes round (a sum into its snapshot at the
+# window's end, a snapshot into a block's gain, the gain into P) in its new place
+DETECT_WINDOWS = 2
 
 
 def state_check_slice(phase: float) -> slice:

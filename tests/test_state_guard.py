@@ -8,6 +8,7 @@ import pytest
 
 from gimbalgen import abi, kinematics as kin
 from gimbalgen.codegen.cffi_build import load_generated, reals
+from gimbalgen.mekf import DETECT_WINDOWS, WINDOW
 from tests.conftest import power_up
 
 R0_TRUE = kin.numeric(kin.r_I0_euler(0.0, np.pi / 2, 0.0))     # the paper's nominal handle
@@ -77,7 +78,7 @@ def test_a_corrupted_state_field_is_survived(c, params, value):
         reinit = np.flatnonzero(after & (lib.GIMBAL_MEKF_REINIT | lib.GIMBAL_MEKF_RESUMED
                                          | lib.GIMBAL_MEKF_DIVERGED))
         if len(reinit):
-            assert reinit[0] <= 20, (f.name, reinit[:3])        # within two windows, 20 ms
+            assert reinit[0] <= DETECT_WINDOWS * WINDOW, (f.name, reinit[:3])
         else:             # rewritten before read, or read through a gate a NaN closes
             d = abs(float(kin.numeric(kin.quat_mul(kin.quat_conj(r0), clean_r0))[0]))
             assert np.degrees(2 * np.arccos(min(1.0, d))) < 0.05, f.name

@@ -33,9 +33,11 @@
  *    sample when it is accepted and not flagged FAULT_Q (off its gyro prediction); no flag but
  *    the documented ones (REJECT_*, COASTING, REINIT and the diagnoses); without a fault the
  *    state is finite; a state made non-finite (a fault injected between ticks) is flagged
- *    REINIT within FZ_WINDOW ticks (the check runs on a slice per tick), and REINIT leaves
- *    exactly the state that gimbal_state_init makes from the same
- *    sample; gimbal_step == gimbal_mekf_step then gimbal_ctrl_step on its outputs, bit for bit;
+ *    REINIT (or DIVERGED / RESUMED, which re-initialise too) within FZ_WINDOW ticks (the check
+ *    runs on a slice per tick; the most it took is the summary's reinit_latency_max), and
+ *    REINIT leaves exactly the state that gimbal_state_init makes from the same sample;
+ *    gimbal_step == gimbal_mekf_step then gimbal_ctrl_step on its outputs, bit for bit (any
+ *    NaN equal to any NaN);
  *  - "ordinary" episodes (no valid but extreme parameter, no accepted encoder outlier so far):
  *    the whole state finite after every tick, never REINIT without a fault, the estimate finite
  *    with unit quaternions. Elsewhere what happens instead is counted as a note (the summary's
@@ -157,10 +159,12 @@ static double rnd_normal(void) {
 
 /* What the code does that the contract allows but that is worth knowing (counted, with the
  * first place it happened; not failures): only outside "ordinary" episodes, i.e. with valid but
- * extreme parameters or after an accepted encoder outlier (tests/fuzz/README.md). */
+ * extreme parameters or after an accepted encoder outlier, or after an injected fault
+ * (tests/fuzz/README.md). */
 #define NOTE_LIST(X)                                                                             \
-  X(init_state_nonfinite) X(unchecked_state_nonfinite) X(estimate_nonfinite)                    \
-  X(reinit_without_fault) X(attitude_nonunit) X(step_differs_on_wild_estimate)
+  X(init_state_nonfinite) X(unchecked_state_nonfinite) X(estimate_nonfinite)                     \
+  X(reinit_without_fault) X(attitude_nonunit) X(step_differs_on_wild_estimate)                   \
+  X(step_launders_tau_hold)
 
 #define AS_ENUM(n) n,
 #define AS_NAME(n) #n,
@@ -984,6 +988,17 @@ static int looks_reinitialised(const gimbal_state *s) {
   return 1;
 }
 
+/* Two runs of reals the same bit for bit, but any NaN equal to any NaN: the sign and payload of
+ * a NaN an operation makes are not specified (IEEE 754), and compilers differ. */
+static int same_bits(const void *a, const void *b, size_t bytes) {
+  const real *x = (const real *)a, *y = (const real *)b;
+  size_t i;
+  for (i = 0; i < bytes / sizeof(real); ++i) {
+    if (memcmp(&x[i], &y[i], sizeof(real)) != 0 && !(x[i] != x[i] && y[i] != y[i])) return 0;
+  }
+  return 1;
+}
+
 /* The first non-finite field of a struct (for the failure messages). */
 static const char *first_nonfinite(const fz_field *fields, int n, const void *x) {
   int i;
@@ -1028,6 +1043,11 @@ static int idx_omega0 = -1, idx_omega3 = -1, idx_q = -1;
 /* After a tick that ran (no BAD_PARAMS). ordinary: the episode so far had only ordinary
  * parameters (no valid but extreme value); fault: a non-finite state was injected. */
 static int nonfinite_run; /* ticks in a row that ended with a non-finite state, no REINIT */
+static int reinit_latency_max; /* the most ticks from an injected fault to its re-initialisation */
+
+/* The re-initialisations a tick flags: REINIT (the integrity check), or DIVERGED / RESUMED (the
+ * diagnoses that re-initialise after the tick: a corrupted gate or outage counter ends so). */
+#define FLAGGED_REINIT (GIMBAL_MEKF_REINIT | GIMBAL_MEKF_DIVERGED | GIMBAL_MEKF_RESUMED)
 
 static int check_state_after(const gimbal_state *s, const gimbal_params *p, const gimbal_sensors *in,
                              uint32_t status, int fault, int ordinary, int warming) {
@@ -1039,7 +1059,7 @@ static int check_state_after(const gimbal_state *s, const gimbal_params *p, cons
    * covers a slice of the state per tick: a fault still present is caught within FZ_WINDOW
    * ticks of its injection (fault counts the ticks since). */
   if (fault) {
-    int ok = reinit;
+    int ok = (status & FLAGGED_REINIT) != 0u;
     if (!ok) {
       gimbal_state fresh;
       prefill(&fresh, 0x3C, sizeof fresh);
@@ -1060,12 +1080,15 @@ static int check_state_after(const gimbal_state *s, const gimbal_params *p, cons
           "a non-finite state (fault injected) without REINIT within FZ_WINDOW ticks");
     fail_detail("first non-finite state field", first_nonfinite(FZ_FIELDS_STATE, FZ_N_FIELDS_STATE, s));
   }
+  if ((status & FLAGGED_REINIT) && fault > reinit_latency_max) reinit_latency_max = fault;
   if (reinit) {
     /* from the sample at once (the heading kept where finite), or, from a power-up whose sums
      * went non-finite, a power-up again: a finite state at the window's start either way (phase
-     * 1 when the tick guard re-initialised before the tick ran) */
-    CHECK(reinit_is_fresh_init, state_all_finite(s, FZ_N_REALS_STATE) && s->phase <= 1 &&
-                                    (s->ready == 1 || (status & GIMBAL_MEKF_NOT_READY)),
+     * 1 when the tick guard re-initialised before the tick ran: then, with a valid but extreme
+     * parameter, that tick may overflow again) */
+    CHECK(reinit_is_fresh_init,
+          (state_all_finite(s, FZ_N_REALS_STATE) || !ordinary) && s->phase <= 1 &&
+              (s->ready == 1 || (status & GIMBAL_MEKF_NOT_READY)),
           "the state after REINIT is not a fresh, finite estimate or power-up");
     if (!fault) {
       CHECK(no_reinit_when_ordinary, !ordinary, "REINIT from in-range samples and ordinary parameters");
@@ -1269,11 +1292,14 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
         note(estimate_nonfinite);
       }
       /* an encoder off its gyro prediction is dead-reckoned (FAULT_Q), as is a rejected one;
-       * during the power-up there is no estimate (zeros, identity attitudes) */
+       * during the power-up there is no estimate (zeros, identity attitudes). From a state
+       * already non-finite (a fault, or a valid but extreme parameter that overflowed) the
+       * estimate is not one until REINIT (docs/mekf.md): the encoder test may have read it */
       if (o.status & GIMBAL_MEKF_NOT_READY)
         CHECK(no_estimate_until_ready, o.r0[0] == 1 && o.r3[0] == 1 && zero_n(o.q, 3) && zero_n(o.dq, 3),
               "NOT_READY with an estimate");
-      else if (accepted[idx_q] && !(o.status & GIMBAL_MEKF_FAULT_Q))
+      else if (accepted[idx_q] && !(o.status & GIMBAL_MEKF_FAULT_Q) &&
+               state_all_finite(&before, N_STATE))
         CHECK(q_used_is_sample_or_held, o.q[0] == q_used[0] && o.q[1] == q_used[1] && o.q[2] == q_used[2],
               "out->q is not the calibrated encoder sample, accepted without FAULT_Q");
       DETAIL("out->q %a %a %a, expected (%s) %a %a %a", (double)o.q[0], (double)o.q[1],
@@ -1318,10 +1344,18 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
               "NOT_READY with a torque != 0 or a torque flag");
       } else {
         /* the joint angles the controller used: the sample, or its prediction (the state keeps
-         * them; a re-initialisation took the sample's) */
-        check_torque(&p, &out, (out.status & GIMBAL_MEKF_REINIT) ? (real)NAN : s->q_prev[1],
+         * them; a re-initialisation after the tick took the sample's) */
+        check_torque(&p, &out, (out.status & FLAGGED_REINIT) ? (real)NAN : s->q_prev[1],
                      plausible, MEKF_ALL);
-        if (rnd_chance(0.1)) {
+        /* tau_hold non-finite or beyond the integrity check's bound (a fault injected, or the
+         * feedforward of a tick whose torque overflowed, TAU_NONFINITE), which only gimbal_step
+         * keeps and rewrites before its slice is checked: gimbal_mekf_step may find it (REINIT)
+         * where gimbal_step has not */
+        if (!(R_ABS(before.tau_hold[0]) <= FZ_STATE_BOUND &&
+              R_ABS(before.tau_hold[1]) <= FZ_STATE_BOUND &&
+              R_ABS(before.tau_hold[2]) <= FZ_STATE_BOUND)) {
+          note(step_launders_tau_hold);
+        } else if (rnd_chance(0.1)) {
           /* the whole tick is the estimator, then the controller on its outputs */
           gimbal_state s2 = before;
           gimbal_mekf_output o2;
@@ -1335,14 +1369,17 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
           (void)gimbal_ctrl_step(&p, &c2in, &c2);
           /* the state but tau_hold, which only gimbal_step keeps: the last trusted
            * feedforward, held while DEGRADED (then the torque is it, saturated, no feedback) */
-          same_state = !memcmp(s, &s2, offsetof(gimbal_state, tau_hold)) &&
-                       !memcmp(&s->tau_hold[3], &s2.tau_hold[3],
-                               sizeof s2 - offsetof(gimbal_state, tau_hold[3]));
+          same_state = same_bits(s, &s2, offsetof(gimbal_state, tau_hold)) &&
+                       same_bits(&s->tau_hold[3], &s2.tau_hold[3],
+                                 sizeof s2 - offsetof(gimbal_state, tau_hold[3]));
           expect = o2.status | c2.status;
           if (out.status & GIMBAL_MEKF_DEGRADED) {
-            /* the weight of the held feedforward on the deg_run-th degraded tick in a row */
-            const double w = fmin(fmax((FZ_DEG_HOLD + FZ_DEG_FADE - (double)s->deg_run) /
-                                       FZ_DEG_FADE, 0.0), 1.0);
+            /* the weight of the held feedforward on the deg_run-th degraded tick in a row (a
+             * re-initialisation after the tick, DIVERGED or RESUMED, reset the state's) */
+            const int after_reinit = (out.status & FLAGGED_REINIT) != 0u;
+            const double run = after_reinit ? fmin((double)before.deg_run + 1, FZ_RESUME_TICKS)
+                                            : (double)s->deg_run;
+            const double w = fmin(fmax((FZ_DEG_HOLD + FZ_DEG_FADE - run) / FZ_DEG_FADE, 0.0), 1.0);
             expect = o2.status | (c2.status & GIMBAL_STATUS_SINGULAR);
             same_torque = 1;
             for (j = 0; j < 3; ++j) {
@@ -1352,7 +1389,8 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
               if (R_ABS(out.tau_ff[j]) > m) expect |= GIMBAL_STATUS_SATURATED;
               same_torque &= out.tau_fb[j] == 0 && fabs(out.tau_ff[j] - wh) <= 4 * R_EPS * fabs(wh) &&
                              out.tau[j] == (out.tau_ff[j] > m ? m : out.tau_ff[j] < -m ? -m : out.tau_ff[j]) &&
-                             fabs(out.tau[j] - sat) <= 4 * R_EPS * fabs(sat) && s->tau_hold[j] == h;
+                             fabs(out.tau[j] - sat) <= 4 * R_EPS * fabs(sat) &&
+                             (after_reinit || s->tau_hold[j] == h);
             }
           } else {
             same_torque = !memcmp(&out, &c2, offsetof(gimbal_ctrl_output, status));
@@ -1621,8 +1659,16 @@ static unsigned long ident_episode(unsigned long e, unsigned long budget) {
     }
     if (rnd_chance(0.01)) {
       ++case_count[ident_state_fault];
-      ((real *)(void *)&s)[rnd_below(FZ_N_REALS_IDENT_STATE)] = rnd_chance(0.5) ? adv_nonfinite()
-                                                                          : adv_finite();
+      /* a quarter on the tick count or the flags, which the sanity test guards (CORRUPT) */
+      const unsigned k_at = (unsigned)(offsetof(gimbal_ident_state, k) / sizeof(real));
+      const unsigned d_at = (unsigned)(offsetof(gimbal_ident_state, diag) / sizeof(real));
+      const unsigned idx = rnd_chance(0.25) ? (rnd_chance(0.5) ? k_at : d_at)
+                                            : rnd_below(FZ_N_REALS_IDENT_STATE);
+      ((real *)(void *)&s)[idx] = rnd_chance(0.5) ? adv_nonfinite() : adv_finite();
+      /* a finite value in the flags may be a valid one (0: no abort so far), and one in the
+       * tick count may make a state that an earlier fault there made CORRUPT valid again: the
+       * memory of the abort is gone, and nothing can tell */
+      if ((idx == d_at || idx == k_at) && finite_n(((real *)(void *)&s) + idx, 1)) seen = 0;
     }
     if (rnd_chance(0.02)) {
       params_verdict v;
@@ -1744,6 +1790,7 @@ int main(int argc, char **argv) {
   print_counts("cases", case_name, case_count, N_CASES, 0);
   printf(", ");
   print_counts("notes", note_name, note_count, N_NOTES, 0);
+  printf(", \"reinit_latency_max\": %d", reinit_latency_max);
   printf(", \"notes_first\": {");
   for (i = 0; i < N_NOTES; ++i) printf("%s\"%s\": \"%s\"", i ? ", " : "", note_name[i], note_first[i]);
   printf("}}\n");

@@ -6,7 +6,8 @@ flags, every status flag, the unit and encoder tolerances) comes from gimbalgen/
 small header written here (fuzz_abi.h), so the oracle follows the ABI's single description.
 
     python tests/fuzz/run.py                    # the make test counts, gcc (and clang if found)
-    python tests/fuzz/run.py --calls 1000000 --ticks 100000 --valgrind --mutants    # make fuzz
+    python tests/fuzz/run.py --seed 20170612,1,2,3,4,5,6,7 --calls 1000000 --ticks 200000 \
+        --valgrind --mutants                    # make fuzz
 
 It prints a line per build (times, counts) with the flags seen and the harness's notes; exit
 status 1 when a build failed a check, printed a sanitizer or valgrind report, or left a flag or
@@ -15,6 +16,7 @@ an input case unexercised, or when a mutant went uncaught (tests/fuzz/README.md)
 from __future__ import annotations
 
 import argparse
+import collections
 import concurrent.futures
 import hashlib
 import json
@@ -24,6 +26,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -33,7 +36,7 @@ if str(ROOT) not in sys.path:           # run as a script from the checkout
 
 from gimbalgen import abi, load_params  # noqa: E402
 from gimbalgen.ident_tick import total_time  # noqa: E402
-from gimbalgen.mekf import WINDOW  # noqa: E402
+from gimbalgen.mekf import DETECT_WINDOWS, RESUME_TICKS, WINDOW  # noqa: E402
 from gimbalgen.tick import DEG_FADE_TICKS, DEG_HOLD_TICKS  # noqa: E402
 
 HARNESS = Path(__file__).resolve().parent / "fuzz_gimbal.c"
@@ -99,12 +102,14 @@ def abi_header() -> str:
            " * over FZ_DEG_FADE (gimbalgen/tick.py) */",
            f"#define FZ_DEG_HOLD {DEG_HOLD_TICKS}",
            f"#define FZ_DEG_FADE {DEG_FADE_TICKS}",
+           f"#define FZ_RESUME_TICKS {RESUME_TICKS} /* deg_run's cap (gimbalgen/mekf.py) */",
            f"#define FZ_ROTATION_TOL {abi.ROTATION_TOL!r}",
            f"#define FZ_BANDWIDTH_MAX {0.1 / Ts!r} /* 0.1 / Ts, Ts = {Ts!r} s */",
            "/* gimbal_state: the reals that the REINIT check covers, a slice per tick: each",
-           " * within FZ_WINDOW ticks */",
+           " * within FZ_WINDOW ticks (mekf.DETECT_WINDOWS windows) */",
            f"#define FZ_STATE_CHECKED {abi.STATE_CHECKED}",
-           f"#define FZ_WINDOW {WINDOW}",
+           f"#define FZ_STATE_BOUND {abi.STATE_BOUND!r} /* its bound on the magnitudes */",
+           f"#define FZ_WINDOW {DETECT_WINDOWS * WINDOW}",
            f"#define FZ_IDENT_TICKS {ident_ticks} /* the identification's ticks to DONE */",
            "/* the estimator's own diagnoses (abi.DIAG_FLAGS) */",
            "#define FZ_DIAG_MASK (" + " | ".join(f.name for f in abi.DIAG_FLAGS) + ")", "",
@@ -195,7 +200,7 @@ def build(cc: str, real: str, sanitize: bool = True, debug: str = "lines",
     if mutant:
         src = d / "gimbal.c"
         src.write_text(source)
-    tmp = d / f"fuzz_gimbal.{os.getpid()}.tmp"
+    tmp = d / f"fuzz_gimbal.{os.getpid()}.{threading.get_ident()}.tmp"
     cmd = [cc, *flags, "-I", str(gen), "-I", str(d), str(HARNESS), str(src), "-lm", "-o",
            str(tmp)]
     r = subprocess.run(cmd, capture_output=True, text=True)
@@ -270,9 +275,21 @@ def compilers(names=("gcc", "clang")) -> list[str]:
     return [c for c in names if shutil.which(c)]
 
 
+def _seeds(text: str) -> list[int]:
+    try:
+        out = [int(s, 0) for s in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a comma-separated list of integers: {text!r}")
+    if not out or any(s < 0 for s in out):
+        raise argparse.ArgumentTypeError(f"seeds must be >= 0: {text!r}")
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seed", type=int, default=20170612)
+    ap.add_argument("--seed", type=_seeds, default=[20170612],
+                    help="comma-separated: the sanitizer builds run each; valgrind and the "
+                         "mutants the first")
     ap.add_argument("--calls", type=int, default=TEST_CALLS, help="gimbal_ctrl_step calls")
     ap.add_argument("--ticks", type=int, default=TEST_TICKS, help="estimator / gimbal_step ticks")
     ap.add_argument("--compilers", default="gcc,clang",
@@ -294,26 +311,29 @@ def main(argv=None) -> int:
         print("gcc not found", file=sys.stderr)
         return 2
     reals = a.reals.split(",")
-    jobs = [(cc, real, "asan") for cc in ccs for real in reals]
+    jobs = [(cc, real, "asan", seed) for seed in a.seed for cc in ccs for real in reals]
     if a.valgrind:
         if not shutil.which("valgrind"):
             print("valgrind not found", file=sys.stderr)
             return 2
-        jobs += [("gcc", real, "valgrind") for real in reals]
+        jobs += [("gcc", real, "valgrind", a.seed[0]) for real in reals]
     if a.mutants:
-        jobs += [("gcc", real, f"mutant:{m}") for real in reals for m in MUTANTS]
+        jobs += [("gcc", real, f"mutant:{m}", a.seed[0]) for real in reals for m in MUTANTS]
+
+    locks = collections.defaultdict(threading.Lock)    # one build per binary, the seeds wait
 
     def one(job):
-        cc, real, kind = job
+        cc, real, kind, seed = job
         t0 = time.perf_counter()
         if kind.startswith("mutant:"):
-            probs = mutant_problems(kind.split(":", 1)[1], real, cc, a.seed)
+            probs = mutant_problems(kind.split(":", 1)[1], real, cc, seed)
             return job, time.perf_counter() - t0, None, probs
         san = kind == "asan"
-        exe = build(cc, real, sanitize=san, debug=a.debug if san else "full")
+        with locks[cc, real, kind]:
+            exe = build(cc, real, sanitize=san, debug=a.debug if san else "full")
         t_build = time.perf_counter() - t0
         calls, ticks = (a.calls, a.ticks) if san else (a.valgrind_calls, a.valgrind_ticks)
-        res = run(exe, a.seed, calls, ticks, valgrind=not san)
+        res = run(exe, seed, calls, ticks, valgrind=not san)
         return job, t_build, res, problems(
             res, calls, ticks, require_flags=calls >= TEST_CALLS and ticks >= TEST_TICKS)
 
@@ -324,7 +344,9 @@ def main(argv=None) -> int:
         print(text)
         lines.append(text)
     with concurrent.futures.ThreadPoolExecutor(max(1, a.jobs)) as pool:
-        for (cc, real, kind), t_build, res, probs in pool.map(one, jobs):
+        for (cc, real, kind, seed), t_build, res, probs in pool.map(one, jobs):
+            if len(a.seed) > 1:
+                cc = f"seed {seed}: {cc}"
             if res is None:
                 say(f"{cc} {real} {kind}: caught ({t_build:.1f} s)" if not probs
                     else f"{cc} {real} {kind}: NOT CAUGHT: {probs[0]}")
@@ -333,8 +355,9 @@ def main(argv=None) -> int:
                 what = f"{cc} {real} {'asan+ubsan' if kind == 'asan' else 'valgrind memcheck'}"
                 say(f"{what}: build {t_build:.1f} s, run {res['wall']:.1f} s, "
                     f"{s.get('ctrl_calls')} ctrl calls, {s.get('ticks')} ticks, "
-                    f"{s.get('checks_total')} checks, {s.get('failures')} failures: "
-                    + ("ok" if not probs else "FAILED"))
+                    f"{s.get('checks_total')} checks, {s.get('failures')} failures, "
+                    f"an injected fault re-initialised within {s.get('reinit_latency_max')} "
+                    f"ticks: " + ("ok" if not probs else "FAILED"))
                 print("  flags: " + json.dumps(s.get("flags")))
                 print("  notes: " + json.dumps(s.get("notes")))
                 for p in probs:
