@@ -100,11 +100,12 @@ hil: install
 	$(MAKE) -s -C firmware_c hil
 	$(BIN)/python -m tests.hil
 
-# Sanitizer fuzzing (tests/fuzz/README.md): 10^6 controller calls and 10^5 ticks per precision and
-# compiler under ASan+UBSan, valgrind memcheck, and the broken copies of gimbal.c the harness
-# must catch. Writes out/fuzz/report.md.
+# Sanitizer fuzzing (tests/fuzz/README.md): 10^6 controller calls and 2 10^5 ticks per seed,
+# precision and compiler under ASan+UBSan (8 seeds), valgrind memcheck, and the broken copies of
+# gimbal.c the harness must catch. Writes out/fuzz/report.md.
 fuzz: install
-	$(BIN)/python tests/fuzz/run.py --calls 1000000 --ticks 100000 --valgrind --mutants \
+	$(BIN)/python tests/fuzz/run.py --seed 20170612,1,2,3,4,5,6,7 --calls 1000000 --ticks 200000 \
+	  --valgrind --mutants \
 	  --report out/fuzz/report.md
 
 bench: install
