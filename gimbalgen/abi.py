@@ -625,7 +625,7 @@ PARAMS_FLAGS = (
     Flag("GIMBAL_PARAMS_CAMERA", 1, "camera: mass not > 0, or inertia not positive definite"),
     Flag("GIMBAL_PARAMS_FRICTION", 2, "friction: a coefficient < 0, or a tanh shape not > 0"),
     Flag("GIMBAL_PARAMS_GAINS", 3, "a feedback gain not > 0"),
-    Flag("GIMBAL_PARAMS_TAU_MAX", 4, "a torque limit not > 0"),
+    Flag("GIMBAL_PARAMS_TAU_MAX", 4, "a torque limit not in (0, 1e6] N m"),
     Flag("GIMBAL_PARAMS_ROT_FF", 5, "rot_ff outside [0, 1]"),
     Flag("GIMBAL_PARAMS_ESTIMATOR", 6, "an estimator field out of its range (a noise, time "
          "constant, full scale or bound not > 0 or too large to square, an inflation < 0, "

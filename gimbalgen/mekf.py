@@ -43,7 +43,7 @@ from .params import Params
 
 __all__ = ["N_ERR", "N_P", "N_STATE", "N_EST", "N_SENSORS", "N_FLAGS", "WINDOW", "SCHEDULE",
            "CHECK_CHUNK", "DETECT_WINDOWS", "state_check_slice", "state_sane", "tick_sane", "DIAG_NAMES",
-           "decode_diag",
+           "decode_diag", "diag_known",
            "estimator_vector", "wrap_pi", "mekf_functions", "unpack_P", "MekfReference"]
 
 N_ERR, N_P = abi.N_ERR, abi.N_P
@@ -367,9 +367,15 @@ def _diag(base, **entries) -> ca.SX:
     return base + sum(float(2 ** DIAG_NAMES.index(n)) * v for n, v in entries.items())
 
 
+def diag_known(code: float) -> bool:
+    """A gimbal_state.diag value that is a code (the C's mekf_schedule: else the tick's
+    diagnoses are lost, and the state is re-initialised, REINIT)."""
+    return 0 <= code < 2 ** len(DIAG_NAMES)
+
+
 def decode_diag(code: float) -> tuple[str, ...]:
     """The names of the diagnoses set in a gimbal_state.diag value."""
-    if not 0 <= code < 2 ** len(DIAG_NAMES):        # as the C: none from a corrupted value
+    if not diag_known(code):                        # as the C: none from a corrupted value
         return ()
     c = int(code)
     return tuple(n for i, n in enumerate(DIAG_NAMES) if (c >> i) & 1)
@@ -1185,7 +1191,8 @@ class MekfReference:
         if k:
             state = np.array(self.f[k](state, self.est)).ravel()
         self.last_diag = decode_diag(state[self._diag])
-        if not state_sane(state):
+        # the diagnoses not an integer code (a NaN from a corrupted entry): the state is lost
+        if not diag_known(float(state[self._diag])) or not state_sane(state):
             state = np.array(self.f["mekf_reinit"](state, cal, flags, self.est)).ravel()
         elif {"diverged", "resumed"} & set(self.last_diag):
             state = np.array(self.f["mekf_reinit"](state, cal, flags, self.est)).ravel()

@@ -46,8 +46,10 @@ def gimbal_step_function(model: GimbalModel, mekf: dict) -> ca.Function:
     tau_max = abi.PARAMS.split(rt, "controller")["tau_max"]
     held = degraded_fade(s1["deg_run"]) * hold
     tau = ca.fmin(ca.fmax(ca.if_else(deg > 0, held, tau_ff + tau_fb), -tau_max), tau_max)
-    # kept saturated: within the limits, finite (fmin, fmax take a NaN's other operand)
-    hold = ca.if_else(deg > 0, hold, ca.fmin(ca.fmax(tau_ff, -tau_max), tau_max))
+    # kept saturated, within the limits; a non-finite feedforward (a torque overflow,
+    # TAU_NONFINITE) is none: the last one stays (saturated, a NaN would come out as -tau_max)
+    take = ca.logic_and(deg <= 0, ca.fabs(tau_ff) <= abi.STATE_BOUND)
+    hold = ca.if_else(take, ca.fmin(ca.fmax(tau_ff, -tau_max), tau_max), hold)
     tau_fb = ca.if_else(deg > 0, ca.DM.zeros(3), tau_fb)
     tau_ff = ca.if_else(deg > 0, held, tau_ff)
     x1 = ca.vertcat(x1[:abi.STATE.offset("tau_hold")], hold,

@@ -6,7 +6,7 @@ calls and 10^4 estimator ticks (gimbal_step, gimbal_mekf_step, gimbal_state_init
 -fsanitize=address,undefined -fno-sanitize-recover=all. Each run must exit 0 with no sanitizer
 output, pass every check of its oracle, and have seen every GIMBAL_STATUS_*, GIMBAL_MEKF_* and
 GIMBAL_PARAMS_* flag and every kind of input it generates. Broken copies of gimbal.c must fail
-it. `make fuzz` runs 10^6 calls and 10^5 ticks, valgrind memcheck and every mutant.
+it. `make fuzz` runs 10^6 calls and 2 10^5 ticks on 8 seeds, valgrind memcheck and every mutant.
 """
 import concurrent.futures
 import shutil

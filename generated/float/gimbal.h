@@ -67,7 +67,7 @@ void gimbal_params_default(gimbal_params *p);
 #define GIMBAL_PARAMS_CAMERA      (1u << 1) /* camera: mass not > 0, or inertia not positive definite */
 #define GIMBAL_PARAMS_FRICTION    (1u << 2) /* friction: a coefficient < 0, or a tanh shape not > 0 */
 #define GIMBAL_PARAMS_GAINS       (1u << 3) /* a feedback gain not > 0 */
-#define GIMBAL_PARAMS_TAU_MAX     (1u << 4) /* a torque limit not > 0 */
+#define GIMBAL_PARAMS_TAU_MAX     (1u << 4) /* a torque limit not in (0, 1e6] N m */
 #define GIMBAL_PARAMS_ROT_FF      (1u << 5) /* rot_ff outside [0, 1] */
 #define GIMBAL_PARAMS_ESTIMATOR   (1u << 6) /* an estimator field out of its range (a noise, time constant, full scale or bound not > 0 or too large to square, an inflation < 0, domega_bandwidth above 0.1 / Ts) */
 #define GIMBAL_PARAMS_CALIBRATION (1u << 7) /* an IMU mounting not a unit quaternion, an encoder direction not +1 or -1, or an encoder zero beyond +-100 rad */

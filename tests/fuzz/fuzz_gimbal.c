@@ -488,6 +488,7 @@ static void vary_params(gimbal_params *p, int extreme) {
         case FZ_CHECK_POSITIVE:
         case FZ_CHECK_SCALE:
         case FZ_CHECK_SLEW:
+        case FZ_CHECK_TORQUE:
           if (extreme) {                 /* anywhere in the rule's range, its ends included */
             switch (rnd_below(3)) {
               case 0: v = (real)f->lo; break;
@@ -530,10 +531,14 @@ static int break_params(gimbal_params *p, int group, int *boundary) {
   for (k = 0; k < n; ++k) {
     const fz_param *f;
     int b;
+    unsigned j;
     do {
       f = &FZ_PARAMS[rnd_below((unsigned)FZ_N_PARAMS)];
     } while (group >= 0 && f->group != group);
-    at(p, f->offset)[rnd_below((unsigned)f->length)] = bad_value(f, &b);
+    /* the entry drawn before its value: the two sides of an assignment are evaluated in an
+     * unspecified order, and gcc and clang would draw differently */
+    j = rnd_below((unsigned)f->length);
+    at(p, f->offset)[j] = bad_value(f, &b);
     *boundary |= b;
     hit |= 1 << f->group;
   }
@@ -1292,14 +1297,13 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
         note(estimate_nonfinite);
       }
       /* an encoder off its gyro prediction is dead-reckoned (FAULT_Q), as is a rejected one;
-       * during the power-up there is no estimate (zeros, identity attitudes). From a state
-       * already non-finite (a fault, or a valid but extreme parameter that overflowed) the
-       * estimate is not one until REINIT (docs/mekf.md): the encoder test may have read it */
+       * during the power-up there is no estimate (zeros, identity attitudes). A REINIT tick's
+       * estimate is from the corrupted state (a NaN in the encoder test's flags loses the
+       * diagnoses: REINIT at once) */
       if (o.status & GIMBAL_MEKF_NOT_READY)
         CHECK(no_estimate_until_ready, o.r0[0] == 1 && o.r3[0] == 1 && zero_n(o.q, 3) && zero_n(o.dq, 3),
               "NOT_READY with an estimate");
-      else if (accepted[idx_q] && !(o.status & GIMBAL_MEKF_FAULT_Q) &&
-               state_all_finite(&before, N_STATE))
+      else if (accepted[idx_q] && !(o.status & (GIMBAL_MEKF_FAULT_Q | GIMBAL_MEKF_REINIT)))
         CHECK(q_used_is_sample_or_held, o.q[0] == q_used[0] && o.q[1] == q_used[1] && o.q[2] == q_used[2],
               "out->q is not the calibrated encoder sample, accepted without FAULT_Q");
       DETAIL("out->q %a %a %a, expected (%s) %a %a %a", (double)o.q[0], (double)o.q[1],
@@ -1347,10 +1351,9 @@ static void tick(world *w, gimbal_state *s, const gimbal_params *base, unsigned 
          * them; a re-initialisation after the tick took the sample's) */
         check_torque(&p, &out, (out.status & FLAGGED_REINIT) ? (real)NAN : s->q_prev[1],
                      plausible, MEKF_ALL);
-        /* tau_hold non-finite or beyond the integrity check's bound (a fault injected, or the
-         * feedforward of a tick whose torque overflowed, TAU_NONFINITE), which only gimbal_step
-         * keeps and rewrites before its slice is checked: gimbal_mekf_step may find it (REINIT)
-         * where gimbal_step has not */
+        /* a fault injected into tau_hold (non-finite or beyond the integrity check's bound),
+         * which only gimbal_step keeps and rewrites before its slice is checked:
+         * gimbal_mekf_step may find it (REINIT) where gimbal_step has not */
         if (!(R_ABS(before.tau_hold[0]) <= FZ_STATE_BOUND &&
               R_ABS(before.tau_hold[1]) <= FZ_STATE_BOUND &&
               R_ABS(before.tau_hold[2]) <= FZ_STATE_BOUND)) {
@@ -1611,7 +1614,10 @@ static unsigned long ident_episode(unsigned long e, unsigned long budget) {
   sprintf(where, "ident episode %lu start", e);
   unit_failed = 0;
   prefill(&s, 0xA5, sizeof s);
-  if (rnd_chance(0.3)) p.tau_max[rnd_below(3)] = (real)rnd_range(0.001, 0.05);  /* saturating */
+  if (rnd_chance(0.3)) {                                                  /* saturating */
+    const unsigned j = rnd_below(3);
+    p.tau_max[j] = (real)rnd_range(0.001, 0.05);
+  }
   if (rnd_chance(0.25)) {
     gimbal_params bad = p;
     gimbal_ident_state s0 = s;
@@ -1655,7 +1661,10 @@ static unsigned long ident_episode(unsigned long e, unsigned long budget) {
     if (rnd_chance(0.05)) {
       ++case_count[ident_bad_sample];
       if (rnd_chance(0.5)) in.valid = (uint32_t)rnd_u64();
-      else at(&in, FZ_SENSORS[rnd_below(FZ_N_SENSORS)].offset)[rnd_below(3)] = adv_nonfinite();
+      else {
+        const unsigned n = rnd_below(FZ_N_SENSORS), j = rnd_below(3);
+        at(&in, FZ_SENSORS[n].offset)[j] = adv_nonfinite();
+      }
     }
     if (rnd_chance(0.01)) {
       ++case_count[ident_state_fault];
@@ -1665,10 +1674,11 @@ static unsigned long ident_episode(unsigned long e, unsigned long budget) {
       const unsigned idx = rnd_chance(0.25) ? (rnd_chance(0.5) ? k_at : d_at)
                                             : rnd_below(FZ_N_REALS_IDENT_STATE);
       ((real *)(void *)&s)[idx] = rnd_chance(0.5) ? adv_nonfinite() : adv_finite();
-      /* a finite value in the flags may be a valid one (0: no abort so far), and one in the
-       * tick count may make a state that an earlier fault there made CORRUPT valid again: the
-       * memory of the abort is gone, and nothing can tell */
-      if ((idx == d_at || idx == k_at) && finite_n(((real *)(void *)&s) + idx, 1)) seen = 0;
+      /* a finite value in the flags may be a valid one (0: no abort so far): the memory of the
+       * aborts is gone, and nothing can tell; one in the tick count may make valid again a state
+       * that an earlier fault there made CORRUPT (reported, never recorded in the flags) */
+      if (idx == d_at && finite_n(&s.diag, 1)) seen = 0;
+      if (idx == k_at && finite_n(&s.k, 1)) seen &= ~(uint32_t)GIMBAL_IDENT_CORRUPT;
     }
     if (rnd_chance(0.02)) {
       params_verdict v;
