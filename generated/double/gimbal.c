@@ -28845,39 +28845,39 @@ static GIMBAL_NOINLINE uint32_t params_flags_controller(const gimbal_params *p) 
 /* The same rules in one branch-free pass, every tick; the detailed pass only when one fails. */
 static uint32_t params_check_controller(const gimbal_params *p) {
   gimbal_real acc = 0.0;
-  int ok = 1;
-  ok &= real_bits(p->camera_mass) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
-  ok &= (real_bits(p->camera_com[0]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull;
-  ok &= (real_bits(p->camera_com[1]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull;
-  ok &= (real_bits(p->camera_com[2]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull;
-  ok &= positive_definite(p->camera_inertia);
-  ok &= (real_bits(p->camera_inertia[0]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull;
-  ok &= (real_bits(p->camera_inertia[1]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull;
-  ok &= (real_bits(p->camera_inertia[2]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull;
-  ok &= (real_bits(p->camera_inertia[3]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull;
-  ok &= (real_bits(p->camera_inertia[4]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull;
-  ok &= (real_bits(p->camera_inertia[5]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull;
-  ok &= real_bits(p->friction_viscous[0] + 0.0) <= 0x7FEFFFFFFFFFFFFFull;
-  ok &= real_bits(p->friction_viscous[1] + 0.0) <= 0x7FEFFFFFFFFFFFFFull;
-  ok &= real_bits(p->friction_viscous[2] + 0.0) <= 0x7FEFFFFFFFFFFFFFull;
-  ok &= real_bits(p->friction_coulomb[0] + 0.0) <= 0x7FEFFFFFFFFFFFFFull;
-  ok &= real_bits(p->friction_coulomb[1] + 0.0) <= 0x7FEFFFFFFFFFFFFFull;
-  ok &= real_bits(p->friction_coulomb[2] + 0.0) <= 0x7FEFFFFFFFFFFFFFull;
-  ok &= real_bits(p->friction_shape[0]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
-  ok &= real_bits(p->friction_shape[1]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
-  ok &= real_bits(p->friction_shape[2]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
-  ok &= real_bits(p->lambda0[0]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
-  ok &= real_bits(p->lambda0[1]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
-  ok &= real_bits(p->lambda0[2]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
-  ok &= real_bits(p->lambda1[0]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
-  ok &= real_bits(p->lambda1[1]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
-  ok &= real_bits(p->lambda1[2]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
-  ok &= real_bits(p->tau_max[0]) - 0x10000000000000ull <= 0x411E848000000000ull;
-  ok &= real_bits(p->tau_max[1]) - 0x10000000000000ull <= 0x411E848000000000ull;
-  ok &= real_bits(p->tau_max[2]) - 0x10000000000000ull <= 0x411E848000000000ull;
-  ok &= real_bits(p->rot_ff + 0.0) <= 0x3FF0000000000000ull;
-  ok &= real_bits(p->slew_rate) - 0x10000000000000ull <= 0x411E848000000000ull;
-  return (ok && acc == 0.0) ? 0u : params_flags_controller(p);
+  int fail = 0;
+  fail |= !(real_bits(p->camera_mass) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull);
+  fail |= !((real_bits(p->camera_com[0]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull);
+  fail |= !((real_bits(p->camera_com[1]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull);
+  fail |= !((real_bits(p->camera_com[2]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull);
+  fail |= !(positive_definite(p->camera_inertia));
+  fail |= !((real_bits(p->camera_inertia[0]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull);
+  fail |= !((real_bits(p->camera_inertia[1]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull);
+  fail |= !((real_bits(p->camera_inertia[2]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull);
+  fail |= !((real_bits(p->camera_inertia[3]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull);
+  fail |= !((real_bits(p->camera_inertia[4]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull);
+  fail |= !((real_bits(p->camera_inertia[5]) & 0x7FFFFFFFFFFFFFFFull) <= 0x7FEFFFFFFFFFFFFFull);
+  fail |= !(real_bits(p->friction_viscous[0] + 0.0) <= 0x7FEFFFFFFFFFFFFFull);
+  fail |= !(real_bits(p->friction_viscous[1] + 0.0) <= 0x7FEFFFFFFFFFFFFFull);
+  fail |= !(real_bits(p->friction_viscous[2] + 0.0) <= 0x7FEFFFFFFFFFFFFFull);
+  fail |= !(real_bits(p->friction_coulomb[0] + 0.0) <= 0x7FEFFFFFFFFFFFFFull);
+  fail |= !(real_bits(p->friction_coulomb[1] + 0.0) <= 0x7FEFFFFFFFFFFFFFull);
+  fail |= !(real_bits(p->friction_coulomb[2] + 0.0) <= 0x7FEFFFFFFFFFFFFFull);
+  fail |= !(real_bits(p->friction_shape[0]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull);
+  fail |= !(real_bits(p->friction_shape[1]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull);
+  fail |= !(real_bits(p->friction_shape[2]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull);
+  fail |= !(real_bits(p->lambda0[0]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull);
+  fail |= !(real_bits(p->lambda0[1]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull);
+  fail |= !(real_bits(p->lambda0[2]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull);
+  fail |= !(real_bits(p->lambda1[0]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull);
+  fail |= !(real_bits(p->lambda1[1]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull);
+  fail |= !(real_bits(p->lambda1[2]) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull);
+  fail |= !(real_bits(p->tau_max[0]) - 0x10000000000000ull <= 0x411E848000000000ull);
+  fail |= !(real_bits(p->tau_max[1]) - 0x10000000000000ull <= 0x411E848000000000ull);
+  fail |= !(real_bits(p->tau_max[2]) - 0x10000000000000ull <= 0x411E848000000000ull);
+  fail |= !(real_bits(p->rot_ff + 0.0) <= 0x3FF0000000000000ull);
+  fail |= !(real_bits(p->slew_rate) - 0x10000000000000ull <= 0x411E848000000000ull);
+  return (!fail && acc == 0.0) ? 0u : params_flags_controller(p);
 }
 
 /* The estimator's fields of gimbal_params against their rules (gimbalgen/abi.py): what fails. */
@@ -28940,40 +28940,40 @@ static GIMBAL_NOINLINE uint32_t params_flags_estimator(const gimbal_params *p) {
 /* The same rules in one branch-free pass, every tick; the detailed pass only when one fails. */
 static uint32_t params_check_estimator(const gimbal_params *p) {
   gimbal_real acc = 0.0;
-  int ok = 1;
-  ok &= (real_bits(p->imu0_position[0]) & 0x7FFFFFFFFFFFFFFFull) <= 0x5F009456549BE1BDull;
-  ok &= (real_bits(p->imu0_position[1]) & 0x7FFFFFFFFFFFFFFFull) <= 0x5F009456549BE1BDull;
-  ok &= (real_bits(p->imu0_position[2]) & 0x7FFFFFFFFFFFFFFFull) <= 0x5F009456549BE1BDull;
-  ok &= (real_bits(p->imu3_position[0]) & 0x7FFFFFFFFFFFFFFFull) <= 0x5F009456549BE1BDull;
-  ok &= (real_bits(p->imu3_position[1]) & 0x7FFFFFFFFFFFFFFFull) <= 0x5F009456549BE1BDull;
-  ok &= (real_bits(p->imu3_position[2]) & 0x7FFFFFFFFFFFFFFFull) <= 0x5F009456549BE1BDull;
-  ok &= unit_quaternion(p->imu0_mounting);
-  ok &= unit_quaternion(p->imu3_mounting);
-  ok &= (real_bits(p->encoder_zero[0]) & 0x7FFFFFFFFFFFFFFFull) <= 0x4059000000000000ull;
-  ok &= (real_bits(p->encoder_zero[1]) & 0x7FFFFFFFFFFFFFFFull) <= 0x4059000000000000ull;
-  ok &= (real_bits(p->encoder_zero[2]) & 0x7FFFFFFFFFFFFFFFull) <= 0x4059000000000000ull;
-  ok &= p->encoder_direction[0] * p->encoder_direction[0] == 1.0;
-  ok &= p->encoder_direction[1] * p->encoder_direction[1] == 1.0;
-  ok &= p->encoder_direction[2] * p->encoder_direction[2] == 1.0;
-  ok &= real_bits(p->gyro_noise) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
-  ok &= real_bits(p->gyro_bias_rw) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
-  ok &= real_bits(p->accel_noise) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
-  ok &= real_bits(p->accel_model_noise) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
-  ok &= real_bits(p->handle_position_sigma) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
-  ok &= real_bits(p->accel_inflation + 0.0) <= 0x5F009456549BE1BDull;
-  ok &= real_bits(p->rate_inflation + 0.0) <= 0x5F009456549BE1BDull;
-  ok &= real_bits(p->motion_release_tau) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
-  ok &= real_bits(p->dq_filter_tau) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull;
-  ok &= real_bits(p->domega_bandwidth) - 0x10000000000000ull <= 0x4049000000000000ull;
-  ok &= real_bits(p->init_tilt_sigma) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
-  ok &= real_bits(p->init_bias_sigma) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
-  ok &= real_bits(p->init_velocity_sigma) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
-  ok &= real_bits(p->gyro_range) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
-  ok &= real_bits(p->accel_range) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
-  ok &= real_bits(p->encoder_resolution) - 0x209F400000000000ull <= 0x3E615456549BE1BDull;
-  ok &= (real_bits(p->earth_rate_up) & 0x7FFFFFFFFFFFFFFFull) <= 0x3F131DA7F8ECF4C8ull;
-  ok &= real_bits(p->warmup_time) - 0x3F50624DD2F1A9FCull <= 0xFD9DB22D0E5604ull;
-  return (ok && acc == 0.0) ? 0u : params_flags_estimator(p);
+  int fail = 0;
+  fail |= !((real_bits(p->imu0_position[0]) & 0x7FFFFFFFFFFFFFFFull) <= 0x5F009456549BE1BDull);
+  fail |= !((real_bits(p->imu0_position[1]) & 0x7FFFFFFFFFFFFFFFull) <= 0x5F009456549BE1BDull);
+  fail |= !((real_bits(p->imu0_position[2]) & 0x7FFFFFFFFFFFFFFFull) <= 0x5F009456549BE1BDull);
+  fail |= !((real_bits(p->imu3_position[0]) & 0x7FFFFFFFFFFFFFFFull) <= 0x5F009456549BE1BDull);
+  fail |= !((real_bits(p->imu3_position[1]) & 0x7FFFFFFFFFFFFFFFull) <= 0x5F009456549BE1BDull);
+  fail |= !((real_bits(p->imu3_position[2]) & 0x7FFFFFFFFFFFFFFFull) <= 0x5F009456549BE1BDull);
+  fail |= !(unit_quaternion(p->imu0_mounting));
+  fail |= !(unit_quaternion(p->imu3_mounting));
+  fail |= !((real_bits(p->encoder_zero[0]) & 0x7FFFFFFFFFFFFFFFull) <= 0x4059000000000000ull);
+  fail |= !((real_bits(p->encoder_zero[1]) & 0x7FFFFFFFFFFFFFFFull) <= 0x4059000000000000ull);
+  fail |= !((real_bits(p->encoder_zero[2]) & 0x7FFFFFFFFFFFFFFFull) <= 0x4059000000000000ull);
+  fail |= !(p->encoder_direction[0] * p->encoder_direction[0] == 1.0);
+  fail |= !(p->encoder_direction[1] * p->encoder_direction[1] == 1.0);
+  fail |= !(p->encoder_direction[2] * p->encoder_direction[2] == 1.0);
+  fail |= !(real_bits(p->gyro_noise) - 0x209F400000000000ull <= 0x3E615456549BE1BDull);
+  fail |= !(real_bits(p->gyro_bias_rw) - 0x209F400000000000ull <= 0x3E615456549BE1BDull);
+  fail |= !(real_bits(p->accel_noise) - 0x209F400000000000ull <= 0x3E615456549BE1BDull);
+  fail |= !(real_bits(p->accel_model_noise) - 0x209F400000000000ull <= 0x3E615456549BE1BDull);
+  fail |= !(real_bits(p->handle_position_sigma) - 0x209F400000000000ull <= 0x3E615456549BE1BDull);
+  fail |= !(real_bits(p->accel_inflation + 0.0) <= 0x5F009456549BE1BDull);
+  fail |= !(real_bits(p->rate_inflation + 0.0) <= 0x5F009456549BE1BDull);
+  fail |= !(real_bits(p->motion_release_tau) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull);
+  fail |= !(real_bits(p->dq_filter_tau) - 0x10000000000000ull <= 0x7FDFFFFFFFFFFFFFull);
+  fail |= !(real_bits(p->domega_bandwidth) - 0x10000000000000ull <= 0x4049000000000000ull);
+  fail |= !(real_bits(p->init_tilt_sigma) - 0x209F400000000000ull <= 0x3E615456549BE1BDull);
+  fail |= !(real_bits(p->init_bias_sigma) - 0x209F400000000000ull <= 0x3E615456549BE1BDull);
+  fail |= !(real_bits(p->init_velocity_sigma) - 0x209F400000000000ull <= 0x3E615456549BE1BDull);
+  fail |= !(real_bits(p->gyro_range) - 0x209F400000000000ull <= 0x3E615456549BE1BDull);
+  fail |= !(real_bits(p->accel_range) - 0x209F400000000000ull <= 0x3E615456549BE1BDull);
+  fail |= !(real_bits(p->encoder_resolution) - 0x209F400000000000ull <= 0x3E615456549BE1BDull);
+  fail |= !((real_bits(p->earth_rate_up) & 0x7FFFFFFFFFFFFFFFull) <= 0x3F131DA7F8ECF4C8ull);
+  fail |= !(real_bits(p->warmup_time) - 0x3F50624DD2F1A9FCull <= 0xFD9DB22D0E5604ull);
+  return (!fail && acc == 0.0) ? 0u : params_flags_estimator(p);
 }
 
 uint32_t gimbal_params_check(const gimbal_params *p) {
@@ -29099,7 +29099,7 @@ static const uint16_t int_first[11] = { 0u, 3u, 6u, 9u, 12u, 15u, 18u, 21u, 24u,
 static int state_sane(const gimbal_state *s) {
   const gimbal_real *x = s->r0;
   const gimbal_real phase = s->phase;
-  gimbal_real acc = 0.0, acc2 = 0.0;
+  gimbal_real acc[4] = { 0.0, 0.0, 0.0, 0.0 };
   size_t i, lo = 0, hi = 383, k0 = 0, k1 = 29;
   int ok = 1;
   if (phase >= 0.0 && phase <= 9.0 && phase == (gimbal_real)(int)phase) {
@@ -29109,18 +29109,32 @@ static int state_sane(const gimbal_state *s) {
     k0 = int_first[ph];
     k1 = int_first[ph + 1u];
   }
-  /* two sums: half the loop's overhead */
-  for (i = lo; i + 1 < hi; i += 2) {
-    acc += fabs(x[i]);
-    acc2 += fabs(x[i + 1]);
+  if (hi - lo == 39u) {
+    /* a whole slice (every phase but the last): unrolled, four sums, no loop overhead */
+    const gimbal_real *y = x + lo;
+    acc[0] += fabs(y[0]); acc[1] += fabs(y[1]); acc[2] += fabs(y[2]); acc[3] += fabs(y[3]);
+    acc[0] += fabs(y[4]); acc[1] += fabs(y[5]); acc[2] += fabs(y[6]); acc[3] += fabs(y[7]);
+    acc[0] += fabs(y[8]); acc[1] += fabs(y[9]); acc[2] += fabs(y[10]); acc[3] += fabs(y[11]);
+    acc[0] += fabs(y[12]); acc[1] += fabs(y[13]); acc[2] += fabs(y[14]); acc[3] += fabs(y[15]);
+    acc[0] += fabs(y[16]); acc[1] += fabs(y[17]); acc[2] += fabs(y[18]); acc[3] += fabs(y[19]);
+    acc[0] += fabs(y[20]); acc[1] += fabs(y[21]); acc[2] += fabs(y[22]); acc[3] += fabs(y[23]);
+    acc[0] += fabs(y[24]); acc[1] += fabs(y[25]); acc[2] += fabs(y[26]); acc[3] += fabs(y[27]);
+    acc[0] += fabs(y[28]); acc[1] += fabs(y[29]); acc[2] += fabs(y[30]); acc[3] += fabs(y[31]);
+    acc[0] += fabs(y[32]); acc[1] += fabs(y[33]); acc[2] += fabs(y[34]); acc[3] += fabs(y[35]);
+    acc[0] += fabs(y[36]); acc[1] += fabs(y[37]); acc[2] += fabs(y[38]);
+  } else {
+    for (i = lo; i + 1 < hi; i += 2) {
+      acc[0] += fabs(x[i]);
+      acc[1] += fabs(x[i + 1]);
+    }
+    if (i < hi) acc[0] += fabs(x[i]);
   }
-  if (i < hi) acc += fabs(x[i]);
   /* within the range first: then the cast to long is defined */
   for (i = k0; i < k1; ++i) {
     const gimbal_real v = x[int_entries[i].at];
     ok &= v >= 0.0 && v <= int_entries[i].hi && v == (gimbal_real)(long)v;
   }
-  return ok && acc + acc2 <= 1.0e+20;
+  return ok && (acc[0] + acc[1]) + (acc[2] + acc[3]) <= 1.0e+20;
 }
 
 uint32_t gimbal_state_init(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *first) {

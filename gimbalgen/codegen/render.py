@@ -165,11 +165,18 @@ def _range_bits(x: str, lo: float, hi: float, prec: Precision) -> str | None:
     return None
 
 
+def _need(test: str) -> str:
+    """The fast pass's statement for one rule: ``fail`` set when the test does not hold."""
+    return f"fail |= !({test});"
+
+
 def _params_checks(spec: GenSpec, prec: Precision, group: str) -> dict:
     """gimbal_params_check for one group of gimbal_params, from the rules of abi.CHECKS:
     ``detail``, the statements naming each failure (each field finite, then within its range),
     and ``fast``, a branch-free pass over the same entries that says only whether all hold
-    (``x - x`` summed is 0 for finite entries and NaN otherwise; a NaN fails every comparison)."""
+    (``x - x`` summed is 0 for finite entries and NaN otherwise; a NaN fails every comparison).
+    A failure is or-ed into ``fail``: one conditional instruction per test, where and-ing 0/1
+    into an ``ok`` takes two."""
     big = float(np.finfo(np.float32 if prec is FLOAT else np.float64).max)
     Ts = spec.params.controller.Ts
     detail, fast = [], []
@@ -183,31 +190,31 @@ def _params_checks(spec: GenSpec, prec: Precision, group: str) -> dict:
         detail.append(f"    bad |= {flag} | nonfinite({ref}, {f.length});")
         if f.check == "spd":
             detail.append(f"  else if (!positive_definite({ref})) bad |= {flag};")
-            fast.append(f"  ok &= positive_definite({ref});")
+            fast.append(f"  {_need(f'positive_definite({ref})')}")
         # a rotation's and a sign's own test fails for NaN and inf, and bounds the entries
         if f.check == "quaternion":
             detail.append(f"  else if (!unit_quaternion({ref})) bad |= {flag};")
-            fast.append(f"  ok &= unit_quaternion({ref});")
+            fast.append(f"  {_need(f'unit_quaternion({ref})')}")
             continue
         if f.check == "sign":
             detail.append(f"  else if (!all_signs({ref}, {f.length})) bad |= {flag};")
-            fast += [f"  ok &= p->{f.name}[{j}] * p->{f.name}[{j}] == {literal(1.0, prec)};"
+            fast += [f"  {_need(f'p->{f.name}[{j}] * p->{f.name}[{j}] == {literal(1.0, prec)}')}"
                      for j in range(f.length)]
             continue
         for j in range(f.length):
             x = f"p->{f.name}" + (f"[{j}]" if f.length > 1 else "")
             bits = _range_bits(x, lo, hi, prec)
             if bits is not None:
-                fast.append(f"  ok &= {bits};")
+                fast.append(f"  {_need(bits)}")
                 continue
             if lo == -hi and hi != big:       # one comparison; NaN and inf fail it
-                fast.append(f"  ok &= fabs{prec.suffix}({x}) <= {literal(hi, prec)};")
+                fast.append(f"  {_need(f'fabs{prec.suffix}({x}) <= {literal(hi, prec)}')}")
                 continue
             tests = ([f"{x} >= {literal(lo, prec)}"] if lo != -big else []) \
                 + ([f"{x} <= {literal(hi, prec)}"] if hi != big else [])
             # with both bounds finite the comparisons fail for NaN and inf: no x - x needed
             finite = [] if lo != -big and hi != big else [f"acc += {x} - {x};"]
-            fast.append("  " + " ".join(finite + [f"ok &= {t};" for t in tests]))
+            fast.append("  " + " ".join(finite + [_need(t) for t in tests]))
     return dict(detail=detail, fast=fast)
 
 

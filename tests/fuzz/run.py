@@ -76,8 +76,8 @@ MUTANTS = {
     "no_torque_keeps_ff": (r"out->tau\[i\] = out->tau_ff\[i\] = ", "out->tau[i] = ",
                            "input_nonfinite_zero_torque"),
     "domega0_not_checked": (r" && all_finite\(in->domega0, 3\);", ";", "input_nonfinite_status"),
-    "rot_ff_up_to_2": (r"ok &= real_bits\(p->rot_ff \+ 0\.0f?\) <= 0x3F[8F]0+u(ll)?;",
-                       "ok &= p->rot_ff <= 2;", "params_check_rules"),
+    "rot_ff_up_to_2": (r"fail \|= !\(real_bits\(p->rot_ff \+ 0\.0f?\) <= 0x3F[8F]0+u(ll)?\);",
+                       "fail |= !(p->rot_ff <= 2);", "params_check_rules"),
 }
 TEST_MUTANTS = ("saturated_never_set", "coasting_needs_both", "domega0_not_checked")
 MUTANT_CALLS, MUTANT_TICKS = 20_000, 10_000   # ticks: the power-ups take a share
