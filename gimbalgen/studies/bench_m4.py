@@ -20,6 +20,7 @@ import casadi as ca
 import numpy as np
 
 from .. import abi
+from ..codegen.cffi_build import load_generated, reals
 from ..ident_tick import BLEND_S, SETTLE_S, excitation_function
 from ..model import GimbalModel
 from ..params import load_params
@@ -198,15 +199,46 @@ def _sample_bytes(z) -> bytes:
     return rec.tobytes()
 
 
-def bench_step(elf: Path, n_ticks: int = 100) -> dict:
+def _run_in(params, fn: str, sens: np.ndarray, sp: np.ndarray) -> bytes:
+    """The float gimbal_state after ``fn`` (gimbal_mekf_step or gimbal_step) has run on the
+    sensor rows ``sens`` from gimbal_state_init on the first, on the host (the same generated C,
+    the same layout): the measured ticks then find the estimator running, as in the loop.
+    (Initialised on a still sample and then fed a moving one, it met a jump of every sensor.)"""
+    mod = load_generated(params, "float")
+    ffi, lib = mod.ffi, mod.lib
+    p, st = ffi.new("gimbal_params*"), ffi.new("gimbal_state*")
+    lib.gimbal_params_default(p)
+    z, est = ffi.new("gimbal_sensors*"), ffi.new("gimbal_mekf_output*")
+    setpoint, out = ffi.new("gimbal_setpoint*"), ffi.new("gimbal_ctrl_output*")
+    ffi.memmove(setpoint, sp.tobytes(), ffi.sizeof("gimbal_setpoint"))
+    z.valid = abi.valid_mask(abi.ALL_SENSORS)
+    zr = reals(ffi, z, "gimbal_sensors")
+    for k, row in enumerate(sens):
+        zr[:] = row
+        if k == 0:
+            lib.gimbal_state_init(st, p, z)
+        if fn == "gimbal_step":
+            lib.gimbal_step(st, p, z, setpoint, out)
+        else:
+            lib.gimbal_mekf_step(st, p, z, est)
+    return bytes(ffi.buffer(st))
+
+
+def bench_step(elf: Path, n_ticks: int = 100, run_in: float = 3.0) -> dict:
     """Instructions and stack of gimbal_mekf_step and gimbal_step per tick, over whole update
-    windows of simulated sensor data (paper scenario, moving)."""
+    windows of simulated sensor data (paper scenario, moving), after the power-up on the still
+    handle and ``run_in`` s of the motion (run on the host: :func:`_run_in`)."""
     params = load_params()
     model = GimbalModel(params)
-    t = 3.0 + np.arange(n_ticks) * params.controller.Ts
+    Ts = params.controller.Ts
     sc = get_scenario("paper")
-    sens = sample_many(SensorSim(params), open_loop_truth(model, sc, t))
-    still = sample_many(SensorSim(params), open_loop_truth(model, sc, np.array([-0.5])))[0]
+    warm = np.arange(-round((params.estimator.warmup_time + 0.5) / Ts), 0) * Ts
+    t_in = np.concatenate([warm, np.arange(round(run_in / Ts)) * Ts])
+    t = run_in + np.arange(n_ticks) * Ts
+    sim = SensorSim(params)
+    lead = sample_many(sim, open_loop_truth(model, sc, t_in))
+    sens = sample_many(sim, open_loop_truth(model, sc, t))
+    still = lead[0]
     emu = M4Emulator(elf)
     P, S, I, SP, O = SCRATCH, SCRATCH + 0x400, SCRATCH + 0x1000, SCRATCH + 0x1400, SCRATCH + 0x1800
     emu.call("gimbal_params_default", P)
@@ -228,16 +260,20 @@ def bench_step(elf: Path, n_ticks: int = 100) -> dict:
             "instructions": {"mean": float(np.mean([r.instructions for r in warm])),
                              "max": max(r.instructions for r in warm)},
             "stack_bytes_max": max(r.stack_bytes for r in warm), "n_ticks": len(warm)}
-        counts, stacks, per = [], [], collections.Counter()
+        emu.write(S, _run_in(params, fn, lead, sp))
+        counts, stacks, per, flags = [], [], collections.Counter(), 0
         for z in sens:
             emu.write(I, sample(z))
             r = emu.call(fn, *args)
             counts.append(r.instructions)
             stacks.append(r.stack_bytes)
             per.update(r.per_function)
+            flags |= r.value
         res[fn] = {"instructions": {"mean": float(np.mean(counts)), "max": int(max(counts)),
                                     "min": int(min(counts))},
                    "stack_bytes_max": int(max(stacks)), "n_ticks": n_ticks,
+                   "flags": [f.name for g in abi.FLAG_GROUPS if g.key in ("status", "mekf")
+                             for f in g.flags if flags & f.mask],
                    "per_function_mean": {k: v / n_ticks for k, v in per.most_common(8)}}
     res["gimbal_state_init"] = {"instructions": init.instructions,
                                 "stack_bytes_max": init.stack_bytes}

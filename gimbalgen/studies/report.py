@@ -115,12 +115,17 @@ def format_bench(res: dict) -> list[str]:
     return lines
 
 
+def _names(flags) -> str:
+    return ", ".join(f.removeprefix("GIMBAL_") for f in flags)
+
+
 def _bench_m4(m: dict) -> list[str]:
     lines = []
     for fn in ("gimbal_mekf_step", "gimbal_step"):
         c, i = m[fn], m[fn]["instructions"]
         lines.append(f"- cortex-m4f: {fn} {i['mean']:.0f} instructions per tick mean, worst tick "
-                     f"{i['max']} (min {i['min']}, {c['n_ticks']} ticks); stack "
+                     f"{i['max']} (min {i['min']}, {c['n_ticks']} ticks of the running "
+                     f"estimator, flags {_names(c.get('flags', [])) or 'none'}); stack "
                      f"{c['stack_bytes_max']} B measured")
     c = m["gimbal_ctrl_step"]
     i, i0 = c["instructions"], m["gimbal_ctrl_step_rot_ff_0"]["instructions"]
