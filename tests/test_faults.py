@@ -20,7 +20,7 @@ from gimbalgen import load_params
 from gimbalgen.model import GimbalModel
 from gimbalgen.studies import faults as F
 
-BLACKOUTS = ("all_zero_100ms", "nan_100ms", "nan_1s")
+BLACKOUTS = F.BLACKOUTS
 LATE_MARGIN = 0.05      # deg: a fault's lasting trace in the error, against the fault-free run
 
 

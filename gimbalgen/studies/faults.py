@@ -322,6 +322,45 @@ def campaign(model: GimbalModel, reals=("float", "double"), seeds=(1,), faults=F
             if (r.real, r.seed) in base else r for r in res]
 
 
+BLACKOUTS = ("all_zero_100ms", "nan_100ms", "nan_1s")     # every sensor gone at once
+ONSETS = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0)   # s into the motion: the blackouts' onsets swept
+
+
+def _onset_job(job):
+    path, name, t0 = job
+    return run_fault(_model(path), {f.name: f for f in FAULTS}[name], "float", 1, t0=t0)
+
+
+def blackout_onsets(model: GimbalModel, names=BLACKOUTS, onsets=ONSETS,
+                    workers: int | None = None) -> dict:
+    """Each blackout (float, seed 1) from each of ``onsets`` s into the motion: where in the
+    hand's motion it falls decides how much heading the extrapolation loses. {name: [(t0,
+    FaultResult)]}."""
+    path = str(model.params.source)
+    jobs = [(path, n, t0) for n in names for t0 in onsets]
+    with cf.ProcessPoolExecutor(workers or os.cpu_count() or 1) as ex:
+        res = list(ex.map(_onset_job, jobs))
+    out: dict = {n: [] for n in names}
+    for (_, n, t0), r in zip(jobs, res):
+        out[n].append((t0, r))
+    return out
+
+
+def onsets_report(sweep: dict) -> list[str]:
+    """The blackout onset sweep's table for docs/results.md."""
+    lines = [f"Blackouts by onset (float, seed 1; the onset in s into the motion): the camera "
+             f"error in the shot's last second [deg], and in brackets the seconds until the "
+             f"tilt stays below {RECOVER_DEG} deg after the fault's end.", "",
+             "| fault | " + " | ".join(f"{t0:g} s" for t0, _ in next(iter(sweep.values())))
+             + " | mean | largest |", "|---|" + "---|" * (len(ONSETS) + 2)]
+    for name, rows in sweep.items():
+        e = np.array([r.end_deg for _, r in rows])
+        lines.append(f"| {name} | " + " | ".join(f"{r.end_deg:.2f} ({r.tilt_recover_s:.1f})"
+                                                 for _, r in rows)
+                     + f" | {e.mean():.2f} | {e.max():.2f} |")
+    return lines
+
+
 CALIBRATIONS = (None, T_STILL - 0.1)   # warmup_time: the file's, and most of the still start
 
 
@@ -386,9 +425,10 @@ def table(results) -> list[str]:
 
 
 def report(results, alarms: dict | None = None, drift: list | None = None,
-           late: list | None = None) -> str:
+           late: list | None = None, onsets: dict | None = None) -> str:
     """The campaign's section for docs/results.md; ``alarms``: gimbal name -> false_alarms();
-    ``drift``: calibration_drift(); ``late``: fault_free_late()."""
+    ``drift``: calibration_drift(); ``late``: fault_free_late(); ``onsets``:
+    blackout_onsets()."""
     lines = []
     for name, a in (alarms or {}).items():
         seen = {k.removeprefix("GIMBAL_MEKF_"): v for k, v in a["counts"].items() if v}
@@ -411,6 +451,8 @@ def report(results, alarms: dict | None = None, drift: list | None = None,
              "heading drifts without a fault too), and the tilt.", ""]
     lines += table(results)
     lines += ["", "Faults: " + "; ".join(f"`{f.name}`: {f.doc}" for f in FAULTS) + "."]
+    if onsets:
+        lines += [""] + onsets_report(onsets)
     if drift:
         lines += ["", f"Fault-free, float, seed 1, {LATE_S:g} s after {T0:g} s into the motion, "
                   "by the length of the still power-up (warmup_time: the gyro biases' "
@@ -443,9 +485,10 @@ def main(argv=None) -> int:
     res = campaign(model, seeds=tuple(range(1, a.seeds + 1)))
     drift = calibration_drift(model)
     late = fault_free_late(model)
+    onsets = blackout_onsets(model)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(report(res, alarms, drift, late))
+    out.write_text(report(res, alarms, drift, late, onsets))
     print(out.read_text())
     return 0
 
