@@ -316,6 +316,8 @@ FROZEN_TICKS = 10         # an IMU sensor whose 3 axes repeat bit for bit this m
 PARITY_CHI2 = 100.0       # per-tick consistency test: |e|^2 > this times 3 sigma^2 (10 sigma)
 PARITY_REL = 0.02         # and more than this fraction of |omega0| + |omega3| (scale factors)
 PARITY_RELEASE = 20       # consistent ticks that release a blamed sensor
+RESYNC_TICKS = 20         # degraded ticks after which all three blamed, every sensor reading, take
+                          # the encoders as they are (the monitor's geometry from the prediction)
 ENC_TOL = 2e-3            # rad: an encoder sample this far off its gyro prediction is rejected
 ENC_GROWTH_GYRO = 0.05    # rad/s: the tolerance growing with the time dead-reckoned on the gyros
 ENC_GROWTH_HELD = 1.0     # rad/s: ... or on the held joint rate (no gyro prediction)
@@ -333,12 +335,16 @@ STILL_DQ = 0.05           # rad/s: and every filtered joint rate within this (eq
 DIVERGE_WINDOWS = 20      # accelerometer windows gated in a row that re-initialise
 RESUME_TICKS = 200        # degraded this long: the estimate is re-initialised when sensors return
 BIAS_KEEP = 5.0           # a re-initialisation keeps gyro biases within this many init_bias_sigma
-DEG_ACCEL = 10.0          # rad/s^2: the handle's angular acceleration the held rate misses while
-                          # degraded (the tilt's sigma grows as DEG_ACCEL t^2 / 2) ...
+DEG_ACCEL = 10.0          # rad/s^2: the handle's angular acceleration the extrapolation misses
+                          # while degraded (the tilt's sigma grows as DEG_ACCEL t^2 / 2) ...
 DEG_LIN_ACCEL = 2.0       # m/s^2: ... and its acceleration (the velocity's as DEG_LIN_ACCEL t)
-HOLD_TAU = 0.15           # s: with no gyro the held rate decays with this time constant (a hand's
+HOLD_TAU = 0.05           # s: with no gyro the held rate decays with this time constant (a hand's
                           # rate is correlated over a fraction of its motion's period; held, a
                           # rate integrated over a long outage would turn the estimate by radians)
+EXTRAP_TIME = 0.1         # s: ... after it has gone on at the tracked angular acceleration this long
+                          # (over a fraction of the motion's period, so is the hand's acceleration)
+EXTRAP_ACCEL = 50.0       # rad/s^2: ... clipped to this per axis (a hand's; a knock's spike in the
+                          # tracked acceleration, extrapolated, would turn the estimate by radians)
 REINIT_TILT_SIGMA = 0.3   # rad: a re-initialisation's tilt from one sample of a moving handle
 REINIT_VELOCITY_SIGMA = 1.0   # m/s: ... and its velocity, unknown
 ACC_TOL = 15.0            # m/s^2: the two accelerometers disagree (lever arms taken out; the
@@ -410,7 +416,8 @@ def _fdi(I: _Inputs) -> dict:
       true motion, which keeps the residual small), all three when more than one jumped, and
       excluded until PARITY_RELEASE consistent ticks;
     * the encoders against their prediction (:func:`_encoder_test`).
-    Returns the effective use flags and the encoder's per-axis verdict."""
+    Returns the effective use flags, the encoder's per-axis verdict and whether every sensor
+    reads (valid, in range, not frozen: ``all_live``)."""
     st, sn, e, Ts = I.st, I.sn, I.e, I.Ts
     raw = {n: I.use(n) for n in abi.ALL_SENSORS}
     frozen, count, sums = _frozen(I, raw)
@@ -431,6 +438,9 @@ def _fdi(I: _Inputs) -> dict:
     d3 = sn["omega3"] - st["w3_ok"]
     de = Jp @ (dq_raw - st["dq"])
     n0, n3, ne = ca.dot(d0, d0), ca.dot(d3, d3), ca.dot(de, de)
+    all_live = live["omega0"]
+    for n in abi.ALL_SENSORS[1:]:
+        all_live = all_live * live[n]
     # more than one sensor jumped by more than the residual allows: all three are suspect (a
     # common fault, a bus or a power glitch): 4, none is used until they agree again
     several = ((n0 > thr) + (n3 > thr) + (ne > thr)) >= 2
@@ -445,14 +455,19 @@ def _fdi(I: _Inputs) -> dict:
     consistent = mon * (1 - alarm)
     ug0 = live["omega0"] * (fault != 1) * (fault != 4)
     ug3 = live["omega3"] * (fault != 2) * (fault != 4)
+    # all three blamed, every sensor reading again for a while, and the monitor still alarmed:
+    # its residual takes R_3^0 and J3w at the joints the estimate holds, the prediction, which
+    # after a blackout during a fast motion can be off enough to keep it alarmed for good. The
+    # encoders are absolute: the joints start again from them (as after an initialisation)
+    resync = (fault == 4) * all_live * (st["deg_run"] >= RESYNC_TICKS)
     enc = _encoder_test(I, live["q"] * (fault < 3), ug0 * ug3 * ca.fmax(consistent, fault == 3),
-                        Jp, R30p, m_now, dq_raw)
+                        Jp, R30p, m_now, dq_raw, resync)
     ax_ok = enc["ax_ok"]
     ue = ax_ok[0] * ax_ok[1] * ax_ok[2]
     use = dict(live, omega0=ug0, omega3=ug3, q=ue)
     eff = ca.vertcat(*[use[n] for n in abi.ALL_SENSORS])
     return dict(flags=eff, ax_ok=ax_ok, q_pred=enc["q_pred"], dq_pred=enc["dq_pred"],
-                consistent=consistent,
+                consistent=consistent, all_live=all_live, resync=resync,
                 state=dict(frozen=ca.vertcat(*count), fault=fault, calm=calm,
                            w0_ok=ca.if_else(consistent > 0, sn["omega0"], st["w0_ok"]),
                            w3_ok=ca.if_else(consistent > 0, sn["omega3"], st["w3_ok"]),
@@ -467,7 +482,7 @@ def _fdi(I: _Inputs) -> dict:
                                          ca.fmax(frozen["omega3"], frozen["acc3"]))))
 
 
-def _encoder_test(I: _Inputs, usable, vouched, Jp, R30p, m_now, dq_raw) -> dict:
+def _encoder_test(I: _Inputs, usable, vouched, Jp, R30p, m_now, dq_raw, force) -> dict:
     """Each encoder axis against its prediction q_prev + Ts dq_pred, dq_pred the gyros' joint
     rate J3w^-1 (omega3 - R_3^0 omega0) less the biases where the monitor ``vouched`` for them
     and |det J3w| > DR_DET_MIN, else the filtered rate. A sample within the tolerance (growing
@@ -477,7 +492,8 @@ def _encoder_test(I: _Inputs, usable, vouched, Jp, R30p, m_now, dq_raw) -> dict:
     does not move, and a jump does not match, so neither re-synchronises.
     After an initialisation that had no joint rate (q_start 1) there is nothing to predict
     with: usable samples are accepted as they are until the differentiator has started from an
-    increment between two of them (:func:`_joints`)."""
+    increment between two of them (:func:`_joints`). ``force``: the monitor's re-synchronisation
+    (:func:`_fdi`), every axis accepted as it reads."""
     st, sn, Ts = I.st, I.sn, I.Ts
     gyro_dr = vouched * (ca.fabs(ca.dot(Jp[:, 0], ca.cross(Jp[:, 1], Jp[:, 2]))) > DR_DET_MIN)
     Jp_safe = ca.if_else(gyro_dr > 0, Jp, ca.DM.eye(3))
@@ -489,7 +505,8 @@ def _encoder_test(I: _Inputs, usable, vouched, Jp, R30p, m_now, dq_raw) -> dict:
     match = gyro_dr * (dq_raw != 0) * (ca.fabs(dq_raw - dq_gyro) <= ENC_SYNC_RATE)
     miss = (1 - gyro_dr * (ca.fabs(dq_raw - dq_gyro) <= ENC_SYNC_RATE)) * (dq_raw != 0)
     sync = usable * (1 - near) * (1 - miss) * ca.fmin(st["q_sync"] + match, ENC_SYNC)
-    return dict(ax_ok=usable * ca.fmax(ca.fmax(near, sync >= ENC_SYNC), st["q_start"]),
+    ok = usable * ca.fmax(ca.fmax(near, sync >= ENC_SYNC), st["q_start"])
+    return dict(ax_ok=ca.fmax(ok, force),
                 q_pred=q_pred, dq_pred=dq_pred, sync=sync)
 
 
@@ -511,12 +528,13 @@ def _joints(I: _Inputs, fd: dict) -> dict:
     R03 = kin.quat_rotmat(I.model.chain.r03(q))
     J = I.model.J3w_rt(q, ca.DM.zeros(10), ca.DM.zeros(9))
     return dict(q=q, dq_inc=dq_inc, dq=dq, R03=R03, R30=R03.T, J=J,
-                q_start=st["q_start"] * (1 - run))
+                q_start=ca.fmax(st["q_start"], fd["resync"]) * (1 - run))
 
 
 def _base_rate(I: _Inputs, j: dict) -> dict:
     """The bias-corrected base rate (IMU0's gyro; fallback IMU3's through the encoders, eq. 9;
-    else the last one, decaying with HOLD_TAU) and the type-2 tracking loop on the raw rate that gives the handle's
+    else extrapolated: for EXTRAP_TIME at the tracked angular acceleration, then decaying
+    with HOLD_TAU) and the type-2 tracking loop on the raw rate that gives the handle's
     angular acceleration to the rotational feedforward: its rate output follows a linearly
     growing rate without lag, so the slope errs only at second order in f / domega_bandwidth.
     (w0 + b0: the bias steps of the updates are no acceleration.)"""
@@ -530,9 +548,12 @@ def _base_rate(I: _Inputs, j: dict) -> dict:
     # no motion of the handle against the local level; its horizontal part, which depends on
     # the unknown heading, stays in the biases
     eps = e["earth_rate_up"] * st["up0"]
+    # no gyro: deg_run counts the ticks since (docs/mekf.md, degraded torque)
+    dw = ca.fmin(ca.fmax(st["trk_dw"], -EXTRAP_ACCEL), EXTRAP_ACCEL)
+    held = ca.if_else(st["deg_run"] < round(EXTRAP_TIME / Ts), st["omega0"] + Ts * dw,
+                      float(np.exp(-Ts / HOLD_TAU)) * st["omega0"])
     w0 = ca.if_else(ug0 > 0, sn["omega0"] - b0 - eps,
-                    ca.if_else(ug3 * ue > 0, w_from3 - eps,
-                               float(np.exp(-Ts / HOLD_TAU)) * st["omega0"]))
+                    ca.if_else(ug3 * ue > 0, w_from3 - eps, held))
     wn = 2 * np.pi * e["domega_bandwidth"]
     k1, k2 = 2 * TRACK_ZETA * wn * Ts, (wn * Ts) ** 2
     trk_pred = st["trk_w"] + Ts * st["trk_dw"]
@@ -682,12 +703,14 @@ def _tick(I: _Inputs) -> ca.Function:
     # the estimate is extrapolated, not measured: no gyro drives the attitude, or no encoder
     # sample and no gyro prediction for the joints (docs/mekf.md, degraded torque)
     degraded = ca.fmax((1 - ug0) * (1 - ug3 * ue), (1 - ue) * (1 - ug0 * ug3))
-    # back from a long extrapolation: the estimate is not worth keeping (RESUMED re-initialises)
-    resumed = (1 - degraded) * (st["deg_run"] >= RESUME_TICKS)
+    # back from a long extrapolation: the estimate is not worth keeping (RESUMED re-initialises);
+    # so too when still degraded with every sensor reading again (a backstop: a monitor that
+    # stayed alarmed would leave the motors at zero torque for good)
+    resumed = (st["deg_run"] >= RESUME_TICKS) * ca.fmax(1 - degraded, fd["all_live"])
     deg_run = degraded * ca.fmin(st["deg_run"] + 1, RESUME_TICKS)
-    # the held rate misses the handle's angular acceleration, and the strapdown its motion:
-    # after n degraded ticks the tilt's sigma is DEG_ACCEL (n Ts)^2 / 2 and the velocity's
-    # DEG_LIN_ACCEL n Ts; this tick's share of those variances
+    # the extrapolated rate errs as the hand's acceleration changes, and the strapdown misses
+    # its motion: after n degraded ticks the tilt's sigma is DEG_ACCEL (n Ts)^2 / 2 and the
+    # velocity's DEG_LIN_ACCEL n Ts; this tick's share of those variances
     # (4 n^3 and 2 n: the increments of n^4 and n^2 to leading order)
     n2 = deg_run * deg_run
     deg_var = st["deg_var"] + degraded * ca.vertcat(

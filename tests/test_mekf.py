@@ -14,8 +14,8 @@ from gimbalgen.codegen import build_spec
 from gimbalgen.codegen.cffi_build import cdef_text, load_generated, reals
 from gimbalgen.codegen.render import render_variant
 from gimbalgen.controller import N_RUNTIME, controller_function, runtime_vector
-from gimbalgen.mekf import (DIAG_NAMES, N_EST, N_P, N_STATE, PARITY_RELEASE, MekfReference,
-                            estimator_vector, unpack_P)
+from gimbalgen.mekf import (DIAG_NAMES, N_EST, N_P, N_STATE, PARITY_RELEASE, RESUME_TICKS,
+                            MekfReference, estimator_vector, unpack_P)
 from gimbalgen.scenario import get_scenario
 from gimbalgen.sensors import SensorSim, open_loop_truth, sample_many
 from gimbalgen.sil import run_closed_loop_mekf, run_mekf_offline
@@ -170,8 +170,10 @@ def test_gimbal_step_matches_reference(c, model, ref, params, rng):
         o = abi.MEKF_OUTPUT.split(o)
         tau = kin.numeric(ctrl(o["q"], o["dq"], o["r0"], o["acc0"], o["omega3"], r3d, w3d,
                                o["omega0"], o["domega0"], rt)[0])
-        if xr[abi.STATE.offset("degraded")]:      # the held feedforward, faded; no feedback
-            n = xr[abi.STATE.offset("deg_run")]
+        # the held feedforward, faded; no feedback. The tick's own diagnosis and count: a
+        # re-initialisation after the tick (RESUMED while still degraded) resets the state's
+        if "degraded" in ref_.last_diag:
+            n = min(x[abi.STATE.offset("deg_run")] + 1, RESUME_TICKS)
             fade = np.clip((DEG_HOLD_TICKS + DEG_FADE_TICKS - n) / DEG_FADE_TICKS, 0, 1)
             tau = np.clip(fade * x[abi.STATE.slice("tau_hold")], -params.tau_max, params.tau_max)
         got.append(list(out.tau))

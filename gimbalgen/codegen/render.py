@@ -234,12 +234,15 @@ def _inputs_finite() -> str:
 
 
 def _integer_ctx(prec: Precision) -> dict:
-    """The integer entries of gimbal_state for state_sane: rows ``{index, hi},`` grouped by
-    the window phase that checks them, and the first row of each phase's group."""
+    """The integer entries of gimbal_state for state_sane: rows ``{index, hi},`` (all of them,
+    for a phase that is no integer), and each window phase's own group as its checks."""
     assert all(lo == 0 for _, lo, _ in integer_entries())
-    rows = [f"{{{k}u, {literal(float(hi), prec)}}}" for k, _, hi in integer_entries()]
-    return dict(int_rows=_wrap("  ", rows, ", ", "", "  "), n_int=len(rows),
-                int_first=", ".join(f"{v}u" for v in integer_groups()))
+    entries = integer_entries()
+    rows = [f"{{{k}u, {literal(float(hi), prec)}}}" for k, _, hi in entries]
+    first = integer_groups()
+    groups = [[f"int_ok(x[{k}u], {literal(float(hi), prec)})" for k, _, hi in entries[a:b]]
+              or ["1"] for a, b in zip(first[:-1], first[1:])]
+    return dict(int_rows=_wrap("  ", rows, ", ", "", "  "), n_int=len(rows), int_groups=groups)
 
 
 def _follow_ctx(spec: GenSpec, prec: Precision) -> dict:
