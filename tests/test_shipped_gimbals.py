@@ -13,7 +13,7 @@ from gimbalgen import GimbalModel, abi, kinematics as kin, load_params
 from gimbalgen.codegen import build_spec
 from gimbalgen.codegen.cffi_build import build_extension, reals
 from gimbalgen.controller import controller_function
-from gimbalgen.mekf import MekfReference
+from gimbalgen.mekf import RESUME_TICKS, MekfReference
 from gimbalgen.params import default_params_path
 from gimbalgen.studies.accuracy import ctrl_case, params_vector
 from gimbalgen.tick import DEG_FADE_TICKS, DEG_HOLD_TICKS
@@ -189,8 +189,10 @@ def test_mekf_and_whole_step_match_reference(c, gimbal):
                                   reals(ffi, out, "gimbal_mekf_output").astype(float))
         res = ctrl(o["q"], o["dq"], o["r0"], o["acc0"], o["omega3"], r3d, np.zeros(3),
                    o["omega0"], o["domega0"], rt)
-        if xr[abi.STATE.offset("degraded")]:      # the held feedforward, faded; no feedback
-            n = xr[abi.STATE.offset("deg_run")]
+        # the held feedforward, faded; no feedback. The tick's own diagnosis and count: a
+        # re-initialisation after the tick (RESUMED while still degraded) resets the state's
+        if "degraded" in ref.last_diag:
+            n = min(x[abi.STATE.offset("deg_run")] + 1, RESUME_TICKS)
             fade = np.clip((DEG_HOLD_TICKS + DEG_FADE_TICKS - n) / DEG_FADE_TICKS, 0, 1)
             held = fade * x[abi.STATE.slice("tau_hold")]
             want_t.append([np.clip(held, -params.tau_max, params.tau_max), held])
