@@ -348,11 +348,12 @@ def blackout_onsets(model: GimbalModel, names=BLACKOUTS, onsets=ONSETS,
 
 def onsets_report(sweep: dict) -> list[str]:
     """The blackout onset sweep's table for docs/results.md."""
+    onsets = [t0 for t0, _ in next(iter(sweep.values()))]
     lines = [f"Blackouts by onset (float, seed 1; the onset in s into the motion): the camera "
              f"error in the shot's last second [deg], and in brackets the seconds until the "
              f"tilt stays below {RECOVER_DEG} deg after the fault's end.", "",
-             "| fault | " + " | ".join(f"{t0:g} s" for t0, _ in next(iter(sweep.values())))
-             + " | mean | largest |", "|---|" + "---|" * (len(ONSETS) + 2)]
+             "| fault | " + " | ".join(f"{t0:g} s" for t0 in onsets) + " | mean | largest |",
+             "|---|" + "---|" * (len(onsets) + 2)]
     for name, rows in sweep.items():
         e = np.array([r.end_deg for _, r in rows])
         lines.append(f"| {name} | " + " | ".join(f"{r.end_deg:.2f} ({r.tilt_recover_s:.1f})"
