@@ -396,6 +396,8 @@ STATE = Struct("gimbal_state", "Everything that persists between ticks (caller-o
     R("a3_ok", 3, "m/s^2", "IMU3 accelerometer sample at the last consistent tick, frame 3"),
     R("degraded", 1, "", "1 when this tick's estimate is extrapolated, not measured (DEGRADED)"),
     R("deg_run", 1, "ticks", "consecutive degraded ticks (up to RESUME_TICKS)"),
+    R("held", 1, "", "1 when this tick's base rate was extrapolated, no gyro reading (the first "
+      "gyro tick after a short hold corrects the attitude it integrated)"),
     R("deg_var", 2, "rad^2, m^2/s^2", "tilt and velocity variance the degraded ticks since the "
       "last fold add to the next window's process noise"),
     R("ready", 1, "", "0 while the power-up averages run (NOT_READY), 1 after"),

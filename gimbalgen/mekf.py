@@ -42,7 +42,7 @@ from .model import GimbalModel, solve_spd3
 from .params import Params
 
 __all__ = ["N_ERR", "N_P", "N_STATE", "N_EST", "N_SENSORS", "N_FLAGS", "WINDOW", "SCHEDULE",
-           "CHECK_CHUNK", "DETECT_WINDOWS", "state_check_slice", "state_sane", "tick_sane", "DIAG_NAMES",
+           "CHECK_CHUNK", "CHECK_PHASES", "DETECT_WINDOWS", "state_check_bounds", "state_check_slice", "state_sane", "tick_sane", "DIAG_NAMES",
            "decode_diag", "diag_known",
            "estimator_vector", "wrap_pi", "mekf_functions", "unpack_P", "MekfReference"]
 
@@ -67,22 +67,38 @@ TRACK_ZETA = 0.8      # damping of the angular-acceleration tracking loop
 JOSEPH_PARTS = ("mekf_joseph_a", "mekf_joseph_b", "mekf_joseph_c")   # P's packed entries in thirds
 
 
-CHECK_CHUNK = -(-abi.STATE_CHECKED // WINDOW)    # state entries the integrity check sums per tick
+# the window's phases that check a slice of the state: all but the gyro block's, the window's
+# costliest tick (its worst case is the estimator's)
+CHECK_PHASES = tuple(ph for ph in range(WINDOW) if ph != SCHEDULE_GYRO)
+CHECK_CHUNK = -(-abi.STATE_CHECKED // len(CHECK_PHASES))   # entries the check sums per tick
 # A corrupted entry is caught within DETECT_WINDOWS windows: in place within one; a value that
 # the window's kernels carry on before its slice comes round (a sum into its snapshot at the
 # window's end, a snapshot into a block's gain, the gain into P) in its new place
 DETECT_WINDOWS = 2
 
 
+def state_check_bounds() -> tuple[tuple[int, int], ...]:
+    """(lo, hi) per window phase of the slice of gimbal_state's real vector that the integrity
+    check sums: CHECK_CHUNK entries on each of CHECK_PHASES in turn (the last one's the last
+    CHECK_CHUNK, overlapping the one before: every slice is as long, and unrolled alike), none
+    on the others."""
+    n, out, lo = abi.STATE_CHECKED, [], 0
+    for ph in range(WINDOW):
+        hi = min(lo + CHECK_CHUNK, n) if ph in CHECK_PHASES else lo
+        out.append((min(lo, hi - CHECK_CHUNK) if hi > lo else lo, hi))
+        lo = hi
+    return tuple(out)
+
+
 def state_check_slice(phase: float) -> slice:
     """The entries of gimbal_state's real vector that the integrity check sums on a tick that
-    ends at window phase ``phase``: one of WINDOW slices, so that each entry is checked once per
-    window at a tenth of the cost; all of them when the phase is not an integer of 0 ..
+    ends at window phase ``phase`` (:func:`state_check_bounds`), so that each entry is checked
+    once per window at a ninth of the cost; all of them when the phase is not an integer of 0 ..
     WINDOW - 1 (a corrupted phase)."""
     n = abi.STATE_CHECKED
     if not (0 <= phase <= WINDOW - 1 and phase == int(phase)):
         return slice(0, n)
-    return slice(CHECK_CHUNK * int(phase), min(CHECK_CHUNK * (int(phase) + 1), n))
+    return slice(*state_check_bounds()[int(phase)])
 
 
 def integer_fields() -> dict[str, tuple[int, int]]:
@@ -94,6 +110,7 @@ def integer_fields() -> dict[str, tuple[int, int]]:
             "fault": (0, 4), "calm": (0, PARITY_RELEASE), "frozen": (0, FROZEN_TICKS),
             "q_sync": (0, ENC_SYNC), "q_start": (0, 1), "raw_ok": (0, 1), "acc_fault": (0, 2),
             "acc_calm": (0, PARITY_RELEASE), "degraded": (0, 1), "deg_run": (0, RESUME_TICKS),
+            "held": (0, 1),
             "warm_n": (0, 0), "gate_run": (0, DIVERGE_WINDOWS),
             "diag": (0, 2 ** len(abi.DIAG_FLAGS) - 1), "still_run": (0, STILL_RUN_MAX),
             "gn": (0, WINDOW), "fn": (0, WINDOW),
@@ -102,20 +119,25 @@ def integer_fields() -> dict[str, tuple[int, int]]:
 
 def integer_entries() -> tuple[tuple[int, int, int], ...]:
     """(index in the state's real vector, lo, hi) of every integer entry, grouped by the window
-    phase that checks it: entry i of the index order on phase i mod WINDOW, so that the checks
-    spread evenly over the window (the fields cluster in the state)."""
+    phase that checks it: entry i of the index order on the i-th of CHECK_PHASES (mod their
+    number), so that the checks spread evenly over the window (the fields cluster in the
+    state)."""
     out = []
     for name, (lo, hi) in integer_fields().items():
         k = abi.STATE.offset(name)
         out += [(k + j, lo, hi) for j in range(abi.STATE.field(name).length)]
     out.sort()
-    return tuple(e for ph in range(WINDOW) for e in out[ph::WINDOW])
+    m = len(CHECK_PHASES)
+    return tuple(e for ph in range(WINDOW) if ph in CHECK_PHASES
+                 for e in out[CHECK_PHASES.index(ph)::m])
 
 
 def integer_groups() -> list[int]:
     """The first row of each phase's group in :func:`integer_entries` (WINDOW + 1 bounds)."""
-    n = len(integer_entries())
-    return [sum(len(range(ph, n, WINDOW)) for ph in range(p)) for p in range(WINDOW + 1)]
+    n, m = len(integer_entries()), len(CHECK_PHASES)
+    size = [len(range(CHECK_PHASES.index(ph), n, m)) if ph in CHECK_PHASES else 0
+            for ph in range(WINDOW)]
+    return [sum(size[:p]) for p in range(WINDOW + 1)]
 
 
 def state_sane(state: np.ndarray) -> bool:
@@ -345,6 +367,8 @@ EXTRAP_TIME = 0.1         # s: ... after it has gone on at the tracked angular a
                           # (over a fraction of the motion's period, so is the hand's acceleration)
 EXTRAP_ACCEL = 50.0       # rad/s^2: ... clipped to this per axis (a hand's; a knock's spike in the
                           # tracked acceleration, extrapolated, would turn the estimate by radians)
+HOLD_FIX_EXTRA = 10       # ticks: a hold of up to EXTRAP_TIME and this many more is corrected
+                          # when a gyro reads again (its decay has barely begun)
 REINIT_TILT_SIGMA = 0.3   # rad: a re-initialisation's tilt from one sample of a moving handle
 REINIT_VELOCITY_SIGMA = 1.0   # m/s: ... and its velocity, unknown
 ACC_TOL = 15.0            # m/s^2: the two accelerometers disagree (lever arms taken out; the
@@ -453,8 +477,13 @@ def _fdi(I: _Inputs) -> dict:
                        ca.if_else(calm >= PARITY_RELEASE, 0, st["fault"]))
     calm = ca.if_else(fault == 0, 0, calm)
     consistent = mon * (1 - alarm)
-    ug0 = live["omega0"] * (fault != 1) * (fault != 4)
-    ug3 = live["omega3"] * (fault != 2) * (fault != 4)
+    # all three blamed (a blackout, a common glitch): a tick on which they agree again, both
+    # gyros' samples new (a stuck bus repeats its readings, and all at 0 agree), uses the gyros
+    # rather than extrapolating through the release count
+    fresh = (count[_IMU_SENSORS.index("omega0")] == 0) * (count[_IMU_SENSORS.index("omega3")] == 0)
+    common = ca.fmax(fault != 4, consistent * fresh)
+    ug0 = live["omega0"] * (fault != 1) * common
+    ug3 = live["omega3"] * (fault != 2) * common
     # all three blamed, every sensor reading again for a while, and the monitor still alarmed:
     # its residual takes R_3^0 and J3w at the joints the estimate holds, the prediction, which
     # after a blackout during a fast motion can be off enough to keep it alarmed for good. The
@@ -534,7 +563,8 @@ def _joints(I: _Inputs, fd: dict) -> dict:
 def _base_rate(I: _Inputs, j: dict) -> dict:
     """The bias-corrected base rate (IMU0's gyro; fallback IMU3's through the encoders, eq. 9;
     else extrapolated: for EXTRAP_TIME at the tracked angular acceleration, then decaying
-    with HOLD_TAU) and the type-2 tracking loop on the raw rate that gives the handle's
+    with HOLD_TAU; a short hold's integral corrected on the first gyro tick after it) and the
+    type-2 tracking loop on the raw rate that gives the handle's
     angular acceleration to the rotational feedforward: its rate output follows a linearly
     growing rate without lag, so the slope errs only at second order in f / domega_bandwidth.
     (w0 + b0: the bias steps of the updates are no acceleration.)"""
@@ -552,18 +582,27 @@ def _base_rate(I: _Inputs, j: dict) -> dict:
     dw = ca.fmin(ca.fmax(st["trk_dw"], -EXTRAP_ACCEL), EXTRAP_ACCEL)
     held = ca.if_else(st["deg_run"] < round(EXTRAP_TIME / Ts), st["omega0"] + Ts * dw,
                       float(np.exp(-Ts / HOLD_TAU)) * st["omega0"])
+    no_gyro = (1 - ug0) * (1 - ug3 * ue)
     w0 = ca.if_else(ug0 > 0, sn["omega0"] - b0 - eps,
                     ca.if_else(ug3 * ue > 0, w_from3 - eps, held))
+    # the first gyro tick after a short hold: the rate over the hold is taken as the quadratic
+    # through its start (rate and tracked acceleration, which the extrapolation went on at) and
+    # this tick's rate, instead of the extrapolation. Their integrals differ by
+    # n Ts / 3 (w0 - the last held rate) (docs/mekf.md, degraded torque)
+    # (the propagation's weight s of that difference: 0 on every other tick)
+    n = st["deg_run"]
+    hold_s = (st["held"] * (1 - no_gyro) * (n <= round(EXTRAP_TIME / Ts) + HOLD_FIX_EXTRA)
+              * (Ts / 3)) * n
     wn = 2 * np.pi * e["domega_bandwidth"]
     k1, k2 = 2 * TRACK_ZETA * wn * Ts, (wn * Ts) ** 2
     trk_pred = st["trk_w"] + Ts * st["trk_dw"]
     trk_e = (w0 + b0) - trk_pred
-    return dict(w0=w0, trk_w=trk_pred + k1 * trk_e,
+    return dict(w0=w0, held=no_gyro, hold_s=hold_s, trk_w=trk_pred + k1 * trk_e,
                 domega0=st["trk_dw"] + (k1 / Ts) * trk_e,          # = (trk_w - st.trk_w) / Ts
                 trk_dw=st["trk_dw"] + (k2 / Ts) * trk_e)
 
 
-def _propagation(I: _Inputs, j: dict, w0) -> dict:
+def _propagation(I: _Inputs, j: dict, w0, hold_s) -> dict:
     """r0 to this sample's instant t_k over [t_{k-1}, t_k] with the rate at both ends (trapezoid
     plus the coning term of a linearly varying rate; not r0 (x) exp(omega_k Ts), which would run
     one tick ahead of the encoders it is combined with), and this tick's IMU3-gyro residual.
@@ -583,7 +622,9 @@ def _propagation(I: _Inputs, j: dict, w0) -> dict:
     z1 = (m + st["m_prev"]) / 2 - (j["J"] + J_prev) / 2 @ j["dq_inc"] / Ts
     Rbar = (j["R30"] + R30_prev) / 2
     own = ug0 * (1 - 0.5 * g1)                          # IMU0's weight in the propagation
-    th = ((w_prev + w0) * (Ts / 2) + ca.cross(w_prev, w0) * (Ts ** 2 / 12)
+    # (w_prev + w0) Ts / 2 + hold_s (w0 - w_prev): the trapezoid, and the correction of a hold
+    # (:func:`_base_rate`)
+    th = (w_prev * (Ts / 2 - hold_s) + w0 * (Ts / 2 + hold_s) + ca.cross(w_prev, w0) * (Ts ** 2 / 12)
           + (0.5 * g1 * Ts) * (Rbar.T @ (z1 - (st["b3"] - Rbar @ st["b0"]))))
     th2 = ca.dot(th, th)
     # exp(th/2) to third order in th, as (1 - c, v). In float a unit quaternion rounded every tick walks
@@ -697,12 +738,12 @@ def _tick(I: _Inputs) -> ca.Function:
     j = _joints(I, fd)
     br = _base_rate(I, j)
     w0 = br["w0"]
-    pr = _propagation(I, j, w0)
+    pr = _propagation(I, j, w0, br["hold_s"])
     r0 = pr["r0"]
     sd = _strapdown(I, j, w0, r0, fd["consistent"])
     # the estimate is extrapolated, not measured: no gyro drives the attitude, or no encoder
     # sample and no gyro prediction for the joints (docs/mekf.md, degraded torque)
-    degraded = ca.fmax((1 - ug0) * (1 - ug3 * ue), (1 - ue) * (1 - ug0 * ug3))
+    degraded = ca.fmax(br["held"], (1 - ue) * (1 - ug0 * ug3))
     # back from a long extrapolation: the estimate is not worth keeping (RESUMED re-initialises);
     # so too when still degraded with every sensor reading again (a backstop: a monitor that
     # stayed alarmed would leave the motors at zero torque for good)
@@ -721,7 +762,7 @@ def _tick(I: _Inputs) -> ca.Function:
                prev_ok=ug0 * ug3 * ue, own_gyro=pr["own"],
                omega0=w0, omega3_prev=sd["w3"],
                vo3_prev=sd["vo3"], **fd["state"], **sd["state"],
-               degraded=degraded, deg_run=deg_run, deg_var=deg_var,
+               degraded=degraded, deg_run=deg_run, deg_var=deg_var, held=br["held"],
                diag=_diag(0, **fd["diag"], **sd["diag"], degraded=degraded, resumed=resumed),
                **_window_sums(I, pr, sd, w0))
     w3_out = ca.if_else(ug3 > 0, sd["w3"], j["R30"] @ w0 + j["J"] @ j["dq"])

@@ -12,7 +12,9 @@ tau_max longer than the fault plus 100 ms, the camera's tilt (horizon and pitch)
 measures the motion, the whole camera error is back within 0.5 deg within 5 s, and 60 s after
 the fault it is within 0.05 deg of a fault-free run's (the heading drifts without a fault too:
 docs/results.md). Where every sensor is gone at once (all reading 0, NaN bursts), the heading
-turned during the blackout is lost for good, since no sensor observes heading.
+turned during the blackout is lost for good, since no sensor observes heading: a 100 ms
+blackout's is corrected on its end (docs/mekf.md, degraded torque) and held to the 5 s figures
+above, a longer one's only to the tilt; 60 s on, both only to the tilt.
 """
 import pytest
 
@@ -21,6 +23,7 @@ from gimbalgen.model import GimbalModel
 from gimbalgen.studies import faults as F
 
 BLACKOUTS = F.BLACKOUTS
+LONG_BLACKOUTS = ("nan_1s",)    # longer than the hold the first gyro tick corrects
 LATE_MARGIN = 0.05      # deg: a fault's lasting trace in the error, against the fault-free run
 
 
@@ -40,7 +43,7 @@ def check(r, fault):
     assert r.flag_ms <= 20, r
     assert r.saturated_s <= fault.duration + 0.1, r
     assert r.tilt_recover_s <= F.SETTLE_S, r
-    if fault.name not in BLACKOUTS:
+    if fault.name not in LONG_BLACKOUTS:
         assert r.recover_s <= F.SETTLE_S, r
         assert r.end_deg < F.RECOVER_DEG, r
 

@@ -15,12 +15,17 @@ def test_outage_is_flagged_and_survived(model, fault_free, fault):  # noqa: F811
     check_late(model, fault_free, fault)
 
 
-def test_blackout_in_a_fast_motion_is_left_behind(model):  # noqa: F811
-    """Every sensor reading 0 for 100 ms, 6 s into the motion, where the hand turns fast: the
-    monitor, which had blamed all three rate sensors, takes the encoders again (the joints the
-    estimate dead-reckoned were too far off for its residual to agree), and the camera's tilt is
-    back within 5 s. Before, it stayed alarmed: zero torque for good, the camera 180 deg off."""
-    fault = {f.name: f for f in F.FAULTS}["all_zero_100ms"]
-    r = F.run_fault(model, fault, "float", seed=1, t0=6.0)
+SHORT_BLACKOUTS = [f for f in F.FAULTS if f.name in F.BLACKOUTS and f.duration <= 0.1]
+
+
+@pytest.mark.parametrize("t0", F.ONSETS)
+@pytest.mark.parametrize("fault", SHORT_BLACKOUTS, ids=[f.name for f in SHORT_BLACKOUTS])
+def test_short_blackout_anywhere_in_the_shot(model, fault, t0):  # noqa: F811
+    """Every sensor reading 0, or NaN, for 100 ms from each of the onset sweep's instants: the
+    whole camera error (heading included: the hold's integral is corrected when the gyros are
+    back) back within 0.5 deg within 5 s. From 6 s, where the hand turns fast, the monitor
+    once stayed alarmed for good (zero torque, the camera 180 deg off): it takes the encoders
+    again when every sensor reads."""
+    r = F.run_fault(model, fault, "float", seed=1, t0=t0)
     check(r, fault)
-    assert "MEKF_DEGRADED" in r.flags and r.end_deg < 1.0, r
+    assert "MEKF_DEGRADED" in r.flags, r

@@ -214,6 +214,7 @@ typedef struct {
   gimbal_real a3_ok[3];       /* IMU3 accelerometer sample at the last consistent tick, frame 3 [m/s^2] */
   gimbal_real degraded;       /* 1 when this tick's estimate is extrapolated, not measured (DEGRADED) */
   gimbal_real deg_run;        /* consecutive degraded ticks (up to RESUME_TICKS) [ticks] */
+  gimbal_real held;           /* 1 when this tick's base rate was extrapolated, no gyro reading (the first gyro tick after a short hold corrects the attitude it integrated) */
   gimbal_real deg_var[2];     /* tilt and velocity variance the degraded ticks since the last fold add to the next window's process noise [rad^2, m^2/s^2] */
   gimbal_real ready;          /* 0 while the power-up averages run (NOT_READY), 1 after */
   gimbal_real warm_n;         /* power-up: samples averaged */

@@ -29,7 +29,7 @@ import numpy as np
 
 from .. import __version__, abi
 from ..follow import integer_fields
-from ..mekf import CHECK_CHUNK, WINDOW, integer_entries, integer_groups
+from ..mekf import CHECK_CHUNK, WINDOW, integer_entries, integer_groups, state_check_bounds
 from .printer import DOUBLE, FLOAT, Precision, literal, print_body
 from .spec import GenSpec, Kernel
 
@@ -242,7 +242,8 @@ def _integer_ctx(prec: Precision) -> dict:
     first = integer_groups()
     groups = [[f"int_ok(x[{k}u], {literal(float(hi), prec)})" for k, _, hi in entries[a:b]]
               or ["1"] for a, b in zip(first[:-1], first[1:])]
-    return dict(int_rows=_wrap("  ", rows, ", ", "", "  "), n_int=len(rows), int_groups=groups)
+    return dict(int_rows=_wrap("  ", rows, ", ", "", "  "), n_int=len(rows), int_groups=groups,
+                check_bounds=state_check_bounds())
 
 
 def _follow_ctx(spec: GenSpec, prec: Precision) -> dict:
