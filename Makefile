@@ -9,7 +9,7 @@ OTHER_GIMBALS := handheld_prt underslung
 APT_PACKAGES := gcc make gcc-arm-none-eabi libnewlib-arm-none-eabi binutils-arm-none-eabi
 # for tests that skip without them (and fail under CI=true): clang with its sanitizer runtime,
 # the emulated board, memcheck
-APT_OPTIONAL := clang libclang-rt-dev qemu-system-arm valgrind
+APT_OPTIONAL := clang libclang-rt-dev qemu-system-arm valgrind newlib-source
 
 .PHONY: deps install run test bench generate check firmware hil fuzz clean
 
@@ -22,7 +22,7 @@ deps:
 	  else echo "please install: $(APT_PACKAGES)"; exit 1; fi; \
 	fi
 	@if ! command -v clang >/dev/null || ! command -v qemu-system-arm >/dev/null \
-	    || ! command -v valgrind >/dev/null; then \
+	    || ! command -v valgrind >/dev/null || ! ls /usr/src/newlib/newlib-*.tar.xz >/dev/null 2>&1; then \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
 	    apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q $(APT_OPTIONAL); \
 	  else echo "note: tests needing $(APT_OPTIONAL) will be skipped"; fi; \

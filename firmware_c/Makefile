@@ -80,9 +80,10 @@ HILOBJ  := $(BUILD)/m4/gimbal.o $(BUILD)/m4/gimbal_app.o $(BUILD)/m4/gimbal_mav.
            $(BUILD)/m4/startup.o \
            $(BUILD)/hil/board_replay.o $(BUILD)/hil/main_replay.o $(BUILD)/hil/semihosting.o
 HILHOST := $(BUILD)/hil/replay_host
+HILHOST_NL := $(BUILD)/hil/replay_host_newlib
 
 .PHONY: hil
-hil: $(ELF) $(HILELF) $(HILHOST)
+hil: $(ELF) $(HILELF) $(HILHOST) $(HILHOST_NL)
 
 $(BUILD)/hil/%.o: hil/%.c hil/board_replay.h hil/semihosting.h | $(BUILD)/hil $(MAVHDR)
 	$(ARM)gcc $(M4FLAGS) -Ihil -MMD -MP -c $< -o $@
@@ -92,10 +93,45 @@ $(HILELF): $(HILOBJ) m4/stm32f4.ld
 	  -Wl,--gc-sections -Wl,-Map=$(BUILD)/hil/gimbal_hil.map -o $@ $(HILOBJ) -lm
 	@$(ARM)size $@
 
-$(HILHOST): hil/replay_host.c hil/board_replay.c hil/board_replay.h $(BUILD)/host/gimbal.o \
-            $(BUILD)/host/gimbal_app.o $(BUILD)/host/gimbal_mav.o | $(BUILD)/hil
-	$(HOSTCC) $(STRICT) -O2 -Im4 -Ihil $(INC) -o $@ hil/replay_host.c hil/board_replay.c \
-	  $(BUILD)/host/gimbal.o $(BUILD)/host/gimbal_app.o $(BUILD)/host/gimbal_mav.o -lm
+# The second host reference links the image's own libm: the same newlib release's sources (Debian's
+# newlib-source, the release of libnewlib-arm-none-eabi) built for the host, with the fused
+# multiply-adds the Arm build contracts (-mfma -ffp-contract=fast: the same contractions). With
+# glibc's libm the two runs part at the first differently rounded sinf, and the estimator's
+# unobserved heading carries the difference on. The functions that round: sinf, cosf, tanhf
+# (expm1f), atan2f, asinf; the rest (sqrtf, floorf, fmodf) are exact in both.
+NEWLIB_TAR ?= $(firstword $(wildcard /usr/src/newlib/newlib-*.tar.xz))
+HOSTFMA    ?= -mfma
+NLDIR   := $(BUILD)/hil/newlib
+NLSRC   := math/sf_sin.c math/sf_cos.c math/kf_sin.c math/kf_cos.c math/ef_rem_pio2.c \
+           math/kf_rem_pio2.c math/sf_tanh.c common/sf_expm1.c math/wf_atan2.c math/ef_atan2.c \
+           math/sf_atan.c math/wf_asin.c math/ef_asin.c math/ef_sqrt.c common/math_errf.c
+NLOBJ   := $(patsubst %.c,$(NLDIR)/obj/%.o,$(notdir $(NLSRC)))
+
+$(NLDIR)/.unpacked: | $(BUILD)/hil
+	@test -n "$(NEWLIB_TAR)" || { echo "error: the emulated-board test needs newlib's sources: apt-get install newlib-source"; exit 1; }
+	@rm -rf $(NLDIR) && mkdir -p $(NLDIR)/obj
+	tar -xJf $(NEWLIB_TAR) -C $(NLDIR) --strip-components=1 --wildcards \
+	  '*/newlib/libm/math/*' '*/newlib/libm/common/*' '*/newlib/libc/include/*'
+	@touch $@
+
+$(NLDIR)/obj/%.o: $(NLDIR)/.unpacked
+	$(HOSTCC) -std=gnu99 -O2 $(HOSTFMA) -ffp-contract=fast -fno-builtin -D_IEEE_LIBM -w \
+	  -I$(NLDIR)/newlib/libm/common -I$(NLDIR)/newlib/libc/include \
+	  -c $(filter %/$*.c,$(addprefix $(NLDIR)/newlib/libm/,$(NLSRC))) -o $@
+
+HOSTREF := hil/replay_host.c hil/board_replay.c $(BUILD)/host/gimbal.o $(BUILD)/host/gimbal_app.o \
+           $(BUILD)/host/gimbal_mav.o
+
+# with glibc's libm: the libm of the closed loop the replay was recorded from (the host's cffi
+# build), which it reproduces
+$(HILHOST): $(HOSTREF) hil/board_replay.h | $(BUILD)/hil
+	$(HOSTCC) $(STRICT) -O2 -Im4 -Ihil $(INC) -o $@ $(HOSTREF) -lm
+
+# with the image's libm: the emulated board's reference
+$(HILHOST_NL): $(HOSTREF) hil/board_replay.h hil/newlib_host.c $(NLOBJ) | $(BUILD)/hil
+	$(HOSTCC) $(STRICT) -O2 -fno-builtin -c hil/newlib_host.c -o $(NLDIR)/obj/newlib_host.o
+	$(HOSTCC) $(STRICT) -O2 -Im4 -Ihil $(INC) -o $@ $(HOSTREF) $(NLDIR)/obj/newlib_host.o \
+	  $(NLOBJ) -lm
 
 $(BUILD)/hil:
 	mkdir -p $@

@@ -63,6 +63,19 @@ def require_tool(name: str) -> str:
     return path
 
 
+def require_file(pattern: str, package: str) -> str:
+    """The first file matching ``pattern`` (a glob), from the Debian ``package``; missing, as
+    :func:`require_tool`."""
+    import glob
+    import os
+    hits = sorted(glob.glob(pattern))
+    if not hits:
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"{pattern}: {package} is not installed (CI must install it: .ci/run)")
+        pytest.skip(f"{package} not installed")
+    return hits[0]
+
+
 def power_up(lib, ffi, st, p, sens, sample=None, max_ticks=100_000) -> int:
     """gimbal_state_init, then gimbal_mekf_step on ``sens`` (``sample()`` refills it before each
     tick) until the power-up's averages are done (READY); returns the ticks it took."""

@@ -12,8 +12,9 @@ Two checks (tests/test_hil.py runs them under ``make test``; ``make hil`` prints
   from :func:`gimbalgen.sil.run_closed_loop_mekf`, with a few ticks of bad samples written over
   it -- streamed in from a host file by semihosting, and prints per tick the torques (IEEE-754
   bits) and the status word on the semihosting console. The host float build of the same
-  sources (firmware_c/hil/replay_host.c) replays the same file; the two are compared tick by
-  tick. From LINK_FROM on the board's MAVLink link is connected: USART1 of the emulated
+  sources (firmware_c/hil/replay_host.c), linked with the image's libm (newlib's sources built
+  for the host: firmware_c/Makefile), replays the same file; the two are compared tick by
+  tick. (Linked with glibc's libm instead, it reproduces the recorded closed loop.) From LINK_FROM on the board's MAVLink link is connected: USART1 of the emulated
   board, fed from a Unix socket with a gimbal manager's canned stream packed by pymavlink
   (:func:`link_stream`: discovery, INFORMATION, a 50 Hz status rate, a 20 Hz attitude stream
   with garbage, a bad checksum and an invalid frame in it, then silence to the time-out); the
@@ -51,6 +52,7 @@ MACHINE = "netduinoplus2"
 CPU_HZ = 168_000_000          # BOARD_CPU_HZ (firmware_c/m4/board.h), netduinoplus2's SYSCLK
 ICOUNT_SHIFT = 5              # 32 ns per instruction: 5.376 SysTick counts per instruction
 TOL_TAU = 1e-4                # N m, emulated M4 vs host float build
+NEWLIB_TAR = "/usr/src/newlib/newlib-*.tar.xz"   # Debian's newlib-source (firmware_c/Makefile)
 TOL_RATE = 0.01               # relative, tick rate of the unmodified image
 
 # firmware_c/hil/board_replay.h: replay_record, and its REPLAY_FAIL_* bits
@@ -296,7 +298,8 @@ def canned(seed: int | None = None) -> Canned:
 class Build:
     image: Path        # the unmodified image
     hil: Path          # the test image
-    host: Path         # its host reference
+    host: Path         # its host reference, on the image's libm (newlib's, built for the host)
+    recorded: Path     # the host reference on glibc's libm: the recorded closed loop's
 
 
 def build(build_dir: Path) -> Build:
@@ -306,7 +309,7 @@ def build(build_dir: Path) -> Build:
     if r.returncode != 0:
         raise RuntimeError(f"make -C firmware_c hil failed:\n{r.stdout}{r.stderr}")
     return Build(build_dir / "m4" / "gimbal_fw.elf", build_dir / "hil" / "gimbal_hil.elf",
-                 build_dir / "hil" / "replay_host")
+                 build_dir / "hil" / "replay_host_newlib", build_dir / "hil" / "replay_host")
 
 
 @dataclass
@@ -678,11 +681,13 @@ def link_summary(c: Canned, m4: Replay, host: Replay) -> dict:
 
 # ---- the report ---------------------------------------------------------------------------------
 
-def summary(c: Canned, m4: Replay, host: Replay) -> dict:
+def summary(c: Canned, m4: Replay, host: Replay, recorded: Replay) -> dict:
+    """``host``: the host reference on the image's libm; ``recorded``: on the recorded closed
+    loop's (glibc's)."""
     cmp_ = compare(m4, host)
     ins, cal = instructions(m4)
     k = c.first_bad
-    loop = np.abs(host.tau[:k].astype(float) - c.tau[:k].astype(float))
+    loop = np.abs(recorded.tau[:k].astype(float) - c.tau[:k].astype(float))
     direct, gen = ins[:FOLLOW_FROM], ins[FOLLOW_FROM:LINK_FROM]
     return dict(
         compare=cmp_, calibration_1000_nops=cal, icount_shift=ICOUNT_SHIFT,
@@ -694,7 +699,7 @@ def summary(c: Canned, m4: Replay, host: Replay) -> dict:
         follow_insn_worst=float(gen.max()), follow_insn_p99=float(np.percentile(gen, 99)),
         follow_insn_split=float(gen.mean() - direct[FOLLOW_FROM // 2:].mean()),
         replay_vs_closed_loop_max_dtau=float(loop.max()),
-        replay_vs_closed_loop_bit_identical=int(np.all(host.tau_bits[:k]
+        replay_vs_closed_loop_bit_identical=int(np.all(recorded.tau_bits[:k]
                                                        == c.tau[:k].view(np.uint32), axis=1).sum()),
         replay_vs_closed_loop_ticks=k, bad_ticks=len(c.bad),
         qemu_wall_s=m4.wall_s, host_wall_s=host.wall_s, link=link_summary(c, m4, host))
@@ -712,7 +717,8 @@ def report(s: dict, rates: dict) -> str:
         f"  bit-identical ticks: {c['bit_identical_ticks']} / {c['ticks']} "
         f"(first difference at tick {c['first_divergent_tick']})",
         f"  status words equal: {c['status_equal']} ({c['status_mismatches']} mismatches)",
-        f"  host replay vs the recorded closed loop, ticks before the first bad sample "
+        f"  host replay (glibc's libm) vs the recorded closed loop, ticks before the first "
+        f"bad sample "
         f"({s['replay_vs_closed_loop_ticks']}): max |dtau| = "
         f"{s['replay_vs_closed_loop_max_dtau']:.3g} N m, "
         f"{s['replay_vs_closed_loop_bit_identical']} bit-identical",
@@ -782,8 +788,9 @@ def main(argv=None) -> int:
     c = canned()
     data = write_records(c.records, a.out / "replay.bin")
     m4, host = run_qemu_replay(b.hil, data, c.link.data), run_host(b.host, data, c.link.data)
+    recorded = run_host(b.recorded, data, c.link.data)
     rates = {mode: tick_rate(b.image, mode) for mode in RATE_MODES}
-    s = summary(c, m4, host)
+    s = summary(c, m4, host, recorded)
     (a.out / "summary.json").write_text(json.dumps(dict(s, tick_rate=rates), indent=2) + "\n")
     text = report(s, rates)
     (a.out / "report.md").write_text("```\n" + text + "\n```\n")

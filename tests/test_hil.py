@@ -6,21 +6,28 @@ import pytest
 
 from gimbalgen import abi, load_params
 from tests import hil
-from tests.conftest import require_tool
+from tests.conftest import require_file, require_tool
 
 
 @pytest.fixture(scope="module")
 def builds(tmp_path_factory):
     require_tool("arm-none-eabi-gcc")
     require_tool(hil.QEMU)
+    require_file(hil.NEWLIB_TAR, "newlib-source")   # the image's libm, built for the host
     return hil.build(tmp_path_factory.mktemp("hil"))
 
 
 @pytest.fixture(scope="module")
-def replay(builds, tmp_path_factory):
-    """The canned closed loop through the test image on QEMU and through the host build."""
+def replay_file(tmp_path_factory):
     c = hil.canned()
-    data = hil.write_records(c.records, tmp_path_factory.mktemp("replay") / "replay.bin")
+    return c, hil.write_records(c.records, tmp_path_factory.mktemp("replay") / "replay.bin")
+
+
+@pytest.fixture(scope="module")
+def replay(builds, replay_file):
+    """The canned closed loop through the test image on QEMU and through the host build on the
+    image's libm."""
+    c, data = replay_file
     return (c, hil.run_qemu_replay(builds.hil, data, c.link.data),
             hil.run_host(builds.host, data, c.link.data))
 
@@ -41,11 +48,10 @@ def test_emulated_m4_matches_the_host_float_build(replay):
     assert cmp_["status_equal"], cmp_
     assert np.all(np.isfinite(m4.tau)) and np.all(np.isfinite(host.tau))
     assert cmp_["max_dtau"] <= hil.TOL_TAU, cmp_
-    # same code, same inputs: only libm differs, so the ticks are bit-identical up to the first
-    # libm ulp that matters: the power-up's (no libm on its path) and well beyond it (the
-    # camera caught after the power-up's fall takes the friction's tanh far from 0 at once)
-    warm = round(load_params().estimator.warmup_time / load_params().controller.Ts)
-    assert cmp_["first_divergent_tick"] > warm + 10 and cmp_["bit_identical_ticks"] > 2 * warm
+    # the same code, inputs and libm, and IEEE-754 single precision on both: every tick
+    # bit-identical (on glibc's libm the two part at the first differently rounded sinf, and
+    # the estimator's unobserved heading carries the difference on)
+    assert cmp_["bit_identical_ticks"] == cmp_["ticks"], cmp_
 
 
 def test_bad_samples_are_flagged_and_survived(replay):
@@ -88,9 +94,11 @@ def test_generator_ticks(replay):
     assert hil.LINK_FROM - k0 == 3000 and n - hil.LINK_FROM == 4000
 
 
-def test_replay_reproduces_the_recorded_closed_loop(replay):
-    """Before the first bad sample the replayed tick is the closed loop's gimbal_step."""
-    c, _, host = replay
+def test_replay_reproduces_the_recorded_closed_loop(builds, replay_file):
+    """Before the first bad sample the replayed tick is the closed loop's gimbal_step (the host
+    reference on the closed loop's libm, glibc's)."""
+    c, data = replay_file
+    host = hil.run_host(builds.recorded, data, c.link.data)
     k = c.first_bad
     assert np.abs(host.tau[:k] - c.tau[:k]).max() <= 1e-6
     lib_bits = 0x0FFFFFFF                    # the generated flags; 28-31 are the app's own
