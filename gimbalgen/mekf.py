@@ -458,8 +458,7 @@ def _fdi(I: _Inputs) -> dict:
     thr = (PARITY_CHI2 * 3 * (e["gyro_noise"] ** 2 / Ts + (e["encoder_resolution"] ** 2 / 6)
                               / Ts ** 2) + 2 * PARITY_REL ** 2 * w2)
     alarm = mon * (ca.dot(res, res) > thr)
-    d0 = sn["omega0"] - st["w0_ok"]
-    d3 = sn["omega3"] - st["w3_ok"]
+    d0, d3 = sn["omega0"] - st["w0_ok"], sn["omega3"] - st["w3_ok"]
     de = Jp @ (dq_raw - st["dq"])
     n0, n3, ne = ca.dot(d0, d0), ca.dot(d3, d3), ca.dot(de, de)
     all_live = live["omega0"]
@@ -473,21 +472,17 @@ def _fdi(I: _Inputs) -> dict:
     onset = alarm * (st["fault"] == 0)
     calm = ca.if_else(alarm > 0, 0, ca.if_else(mon > 0, ca.fmin(st["calm"] + 1, PARITY_RELEASE),
                                                 st["calm"]))
-    fault = ca.if_else(onset > 0, blame,
-                       ca.if_else(calm >= PARITY_RELEASE, 0, st["fault"]))
+    fault = ca.if_else(onset > 0, blame, ca.if_else(calm >= PARITY_RELEASE, 0, st["fault"]))
     calm = ca.if_else(fault == 0, 0, calm)
     consistent = mon * (1 - alarm)
-    # all three blamed (a blackout, a common glitch): a tick on which they agree again, both
-    # gyros' samples new (a stuck bus repeats its readings, and all at 0 agree), uses the gyros
-    # rather than extrapolating through the release count
+    # all three blamed: a tick on which they agree, both gyros' samples new (a stuck bus repeats
+    # its readings; all at 0 agree), uses the gyros rather than extrapolating to the release
     fresh = (count[_IMU_SENSORS.index("omega0")] == 0) * (count[_IMU_SENSORS.index("omega3")] == 0)
     common = ca.fmax(fault != 4, consistent * fresh)
     ug0 = live["omega0"] * (fault != 1) * common
     ug3 = live["omega3"] * (fault != 2) * common
-    # all three blamed, every sensor reading again for a while, and the monitor still alarmed:
-    # its residual takes R_3^0 and J3w at the joints the estimate holds, the prediction, which
-    # after a blackout during a fast motion can be off enough to keep it alarmed for good. The
-    # encoders are absolute: the joints start again from them (as after an initialisation)
+    # all blamed, every sensor reading again, still alarmed: the residual's joints, predicted,
+    # may be too far off after a fast blackout; the joints start again from the encoders
     resync = (fault == 4) * all_live * (st["deg_run"] >= RESYNC_TICKS)
     enc = _encoder_test(I, live["q"] * (fault < 3), ug0 * ug3 * ca.fmax(consistent, fault == 3),
                         Jp, R30p, m_now, dq_raw, resync)
