@@ -584,10 +584,14 @@ def _base_rate(I: _Inputs, j: dict) -> dict:
     # through its start (rate and tracked acceleration, which the extrapolation went on at) and
     # this tick's rate, instead of the extrapolation. Their integrals differ by
     # n Ts / 3 (w0 - the last held rate) (docs/mekf.md, degraded torque)
-    # (the propagation's weight s of that difference: 0 on every other tick)
+    # (the propagation's weight s of that difference: 0 on every other tick). Not where the
+    # rate jumped by more than a hand's acceleration (EXTRAP_ACCEL per axis) over the hold
+    # could: a reading that far off is no end of the same motion, and its share would turn the
+    # estimate by radians
     n = st["deg_run"]
+    d = w0 - st["omega0"]
     hold_s = (st["held"] * (1 - no_gyro) * (n <= round(EXTRAP_TIME / Ts) + HOLD_FIX_EXTRA)
-              * (Ts / 3)) * n
+              * (ca.dot(d, d) <= (3 * (EXTRAP_ACCEL * Ts) ** 2) * (n * n)) * (Ts / 3)) * n
     wn = 2 * np.pi * e["domega_bandwidth"]
     k1, k2 = 2 * TRACK_ZETA * wn * Ts, (wn * Ts) ** 2
     trk_pred = st["trk_w"] + Ts * st["trk_dw"]
