@@ -22,7 +22,7 @@ deps:
 	  else echo "please install: $(APT_PACKAGES)"; exit 1; fi; \
 	fi
 	@if ! command -v clang >/dev/null || ! command -v qemu-system-arm >/dev/null \
-	    || ! command -v valgrind >/dev/null || ! ls /usr/src/newlib/newlib-*.tar.xz >/dev/null 2>&1; then \
+	    || ! command -v valgrind >/dev/null || ! dpkg -s newlib-source >/dev/null 2>&1; then \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
 	    apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q $(APT_OPTIONAL); \
 	  else echo "note: tests needing $(APT_OPTIONAL) will be skipped"; fi; \

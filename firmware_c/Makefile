@@ -82,7 +82,7 @@ HILOBJ  := $(BUILD)/m4/gimbal.o $(BUILD)/m4/gimbal_app.o $(BUILD)/m4/gimbal_mav.
 HILHOST := $(BUILD)/hil/replay_host
 HILHOST_NL := $(BUILD)/hil/replay_host_newlib
 
-.PHONY: hil
+.PHONY: hil newlib-tar
 hil: $(ELF) $(HILELF) $(HILHOST) $(HILHOST_NL)
 
 $(BUILD)/hil/%.o: hil/%.c hil/board_replay.h hil/semihosting.h | $(BUILD)/hil $(MAVHDR)
@@ -101,6 +101,11 @@ $(HILELF): $(HILOBJ) m4/stm32f4.ld
 # (expm1f), atan2f, asinf; the rest (sqrtf, floorf, fmodf) are exact in both.
 NEWLIB_TAR ?= $(firstword $(wildcard /usr/src/newlib/newlib-*.tar.xz))
 HOSTFMA    ?= -mfma
+
+# where those sources are (empty: not installed); the emulated-board test asks this
+newlib-tar:
+	@echo $(NEWLIB_TAR)
+
 NLDIR   := $(BUILD)/hil/newlib
 NLSRC   := math/sf_sin.c math/sf_cos.c math/kf_sin.c math/kf_cos.c math/ef_rem_pio2.c \
            math/kf_rem_pio2.c math/sf_tanh.c common/sf_expm1.c math/wf_atan2.c math/ef_atan2.c \

@@ -63,17 +63,15 @@ def require_tool(name: str) -> str:
     return path
 
 
-def require_file(pattern: str, package: str) -> str:
-    """The first file matching ``pattern`` (a glob), from the Debian ``package``; missing, as
+def require_file(path: str, package: str) -> str:
+    """``path`` of a file from the Debian ``package`` ("" when none was found); missing, as
     :func:`require_tool`."""
-    import glob
     import os
-    hits = sorted(glob.glob(pattern))
-    if not hits:
+    if not path:
         if os.environ.get("CI") == "true":
-            pytest.fail(f"{pattern}: {package} is not installed (CI must install it: .ci/run)")
+            pytest.fail(f"{package} is not installed (CI must install it: .ci/run)")
         pytest.skip(f"{package} not installed")
-    return hits[0]
+    return path
 
 
 def power_up(lib, ffi, st, p, sens, sample=None, max_ticks=100_000) -> int:

@@ -52,7 +52,6 @@ MACHINE = "netduinoplus2"
 CPU_HZ = 168_000_000          # BOARD_CPU_HZ (firmware_c/m4/board.h), netduinoplus2's SYSCLK
 ICOUNT_SHIFT = 5              # 32 ns per instruction: 5.376 SysTick counts per instruction
 TOL_TAU = 1e-4                # N m, emulated M4 vs host float build
-NEWLIB_TAR = "/usr/src/newlib/newlib-*.tar.xz"   # Debian's newlib-source (firmware_c/Makefile)
 TOL_RATE = 0.01               # relative, tick rate of the unmodified image
 
 # firmware_c/hil/board_replay.h: replay_record, and its REPLAY_FAIL_* bits
@@ -300,6 +299,14 @@ class Build:
     hil: Path          # the test image
     host: Path         # its host reference, on the image's libm (newlib's, built for the host)
     recorded: Path     # the host reference on glibc's libm: the recorded closed loop's
+
+
+def newlib_tar() -> str:
+    """The newlib sources the host reference is built from, as firmware_c/Makefile finds them
+    ("" when newlib-source is not installed)."""
+    r = subprocess.run(["make", "-s", "-C", str(FW), "newlib-tar"], capture_output=True,
+                       text=True, check=True)
+    return r.stdout.strip()
 
 
 def build(build_dir: Path) -> Build:

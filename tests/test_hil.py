@@ -13,7 +13,7 @@ from tests.conftest import require_file, require_tool
 def builds(tmp_path_factory):
     require_tool("arm-none-eabi-gcc")
     require_tool(hil.QEMU)
-    require_file(hil.NEWLIB_TAR, "newlib-source")   # the image's libm, built for the host
+    require_file(hil.newlib_tar(), "newlib-source")   # the image's libm, built for the host
     return hil.build(tmp_path_factory.mktemp("hil"))
 
 
