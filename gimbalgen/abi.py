@@ -361,6 +361,7 @@ STATE = Struct("gimbal_state", "Everything that persists between ticks (caller-o
     R("trk_dw", 3, "rad/s^2", "rate tracking loop: its integrator, base angular acceleration"),
     R("P", N_P, "", "error covariance (dtheta, b0, b3, v, p), upper triangle row by row"),
     R("q_prev", 3, "rad", "last encoder sample"),
+    R("dq_inc_prev", 3, "rad", "last tick's encoder increment (wrapped)"),
     R("dq", 3, "rad/s", "filtered joint rates"),
     R("m_prev", 3, "rad/s", "last omega3~ - R_3^0 omega0~"),
     R("R30_prev", 9, "", "last R_3^0 (row-major)"),

@@ -566,9 +566,13 @@ def _base_rate(I: _Inputs, j: dict) -> dict:
     st, sn, e, Ts = I.st, I.sn, I.e, I.Ts
     ug0, ug3, ue = I.use("omega0"), I.use("omega3"), I.use("q")
     b0, b3 = st["b0"], st["b3"]
-    # eq. (9) solved for omega0, with this tick's encoder increment rather than the filtered
-    # rate (which lags a moving joint by dq_filter_tau: integrated, an attitude error)
-    w_from3 = j["R03"] @ (sn["omega3"] - b3 - j["J"] @ j["dq_inc"] * (1 / Ts))
+    # eq. (9) solved for omega0, with the encoder increments rather than the filtered rate
+    # (which lags a moving joint by dq_filter_tau: integrated, an attitude error). An increment
+    # is the mean rate over its tick, half a tick behind t_k; extrapolated to t_k from the last
+    # two, since a rate half a tick late, integrated, leaves the attitude (Ts/2) times the
+    # change of the joints' rate behind (a heading error while IMU0's gyro is excluded)
+    dq_k = (1.5 / Ts) * j["dq_inc"] - (0.5 / Ts) * st["dq_inc_prev"]
+    w_from3 = j["R03"] @ (sn["omega3"] - b3 - j["J"] @ dq_k)
     # the Earth's rotation about the vertical, in frame 0 (R^T e_z: the third row of R(r0)), is
     # no motion of the handle against the local level; its horizontal part, which depends on
     # the unknown heading, stays in the biases
@@ -756,7 +760,7 @@ def _tick(I: _Inputs) -> ca.Function:
     deg_var = st["deg_var"] + degraded * ca.vertcat(
         (DEG_ACCEL * I.Ts ** 2 / 2) ** 2 * 4 * n2 * deg_run, (DEG_LIN_ACCEL * I.Ts) ** 2 * 2 * deg_run)
     new = dict(st, rot_c=pr["rot_c"], rot_v=pr["rot_v"], pos=sd["pos"], vel=sd["vel"],
-               q_prev=j["q"], dq=j["dq"], q_start=j["q_start"], m_prev=pr["m"], trk_w=br["trk_w"], trk_dw=br["trk_dw"],
+               q_prev=j["q"], dq_inc_prev=j["dq_inc"], dq=j["dq"], q_start=j["q_start"], m_prev=pr["m"], trk_w=br["trk_w"], trk_dw=br["trk_dw"],
                R30_prev=_rotmat_rows(j["R30"]), J_prev=_rotmat_rows(j["J"]),
                prev_ok=ug0 * ug3 * ue, own_gyro=pr["own"],
                omega0=w0, omega3_prev=sd["w3"],
@@ -1167,7 +1171,8 @@ def _init_state(I: _Inputs, psi, acc=None, bias=None, dq=None, keep=None,
                w0_ok=sn["omega0"], w3_ok=sn["omega3"], a0_ok=sn["acc0"], a3_ok=sn["acc3"],
                q_held=ca.if_else(ue > 0, 0, HELD_MAX) * ca.DM.ones(3),
                q_start=(1 - ue * (dq is not None)) * ca.DM.ones(3))
-    x0 = _pack_state(dict(zero, r0=r00, P=_pack(P0), q_prev=q0, dq=dq0, own_gyro=1, b0=b00, b3=b30,
+    x0 = _pack_state(dict(zero, r0=r00, P=_pack(P0), q_prev=q0, dq_inc_prev=I.Ts * dq0, dq=dq0,
+                          own_gyro=1, b0=b00, b3=b30,
                           omega0=ca.if_else(ug0 > 0, w00 - b00 - eps0, w00), trk_w=w00,
                           vo3_prev=zero["vo3_prev"] if vo3 is None else vo3, ready=ca.DM(1),
                           up0=up0,

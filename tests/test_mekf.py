@@ -1,5 +1,6 @@
 """The MEKF: generated C against the reference graphs, float stability over 10 minutes, bad
 samples, and accuracy in the paper scenario with simulated sensors."""
+import dataclasses
 import importlib.util
 from pathlib import Path
 
@@ -17,7 +18,7 @@ from gimbalgen.controller import N_RUNTIME, controller_function, runtime_vector
 from gimbalgen.mekf import (DIAG_NAMES, N_EST, N_P, N_STATE, PARITY_RELEASE, RESUME_TICKS,
                             MekfReference, estimator_vector, unpack_P)
 from gimbalgen.scenario import get_scenario
-from gimbalgen.sensors import SensorSim, open_loop_truth, sample_many
+from gimbalgen.sensors import SensorSim, open_loop_truth, sample_many, split_truth
 from gimbalgen.sil import run_closed_loop_mekf, run_mekf_offline
 from gimbalgen.studies.estimators import offline_monte_carlo, simulate_estimators
 from gimbalgen.studies.metrics import (attitude_error_inertial, estimator_errors, jitter_rms,
@@ -580,3 +581,57 @@ def test_power_up_calibrates_the_gyro_bias_on_a_still_handle(params, real):
     p.warmup_time = 0.005                            # 5 samples: too few to call it still
     power_up(lib, ffi, st, p, sens, still)
     assert list(st.b0) == [0.0, 0.0, 0.0]
+
+
+def test_imu3_fallback_follows_the_motion(model, params):
+    """With IMU0's gyro excluded, the base rate comes from IMU3's through the encoders (eq. 9,
+    docs/mekf.md): on exact samples of a moving handle (the paper scenario's hand motion, the
+    joints turning against it; no noise, bias, quantisation or Earth rate), 100 ms of it leave
+    the attitude where IMU0's gyro leaves it. The encoder increments are the joints' mean rate
+    over a tick; taken as the rate at its end, the fallback lagged half a tick behind the
+    joints and kept (Ts/2) times the change of their rate as a heading error."""
+    Ts = params.controller.Ts
+    sc = get_scenario("paper", params.scenario)
+    # the motion of a closed loop: the joints turn against the hand (open_loop_truth's sweeps
+    # are slow)
+    loop = run_closed_loop_mekf(model, dataclasses.replace(sc, duration=3.1), "float",
+                                t_still=0.2, seed=1)
+    t, tr = loop.t, split_truth(loop.truth)
+    s, enc = params.sensors, params.encoders
+    reading = enc.direction * tr["q"] + enc.zero
+    R0, R3 = np.asarray(s.imu0_rotation), np.asarray(s.imu3_rotation)     # R^T v, row-wise
+    samples = dict(omega0=tr["omega0"] @ R0, acc0=tr["f0"] @ R0, omega3=tr["omega3"] @ R3,
+                   acc3=tr["f3"] @ R3,
+                   q=reading - 2 * np.pi * np.floor((reading + np.pi) / (2 * np.pi)))
+    z = np.zeros((len(t), abi.SENSORS.n_reals()))
+    for name, v in samples.items():
+        z[:, abi.SENSORS.slice(name)] = v
+    mod = load_generated(params, "double")
+    ffi, lib = mod.ffi, mod.lib
+    p, st = ffi.new("gimbal_params*"), ffi.new("gimbal_state*")
+    sens, out = ffi.new("gimbal_sensors*"), ffi.new("gimbal_mekf_output*")
+    lib.gimbal_params_default(p)
+    p.earth_rate_up = 0.0
+    zc = reals(ffi, sens, "gimbal_sensors")
+    zc[:] = z[0]
+    sens.valid = lib.GIMBAL_VALID_ALL
+    power_up(lib, ffi, st, p, sens)
+    k_fault = int(np.flatnonzero(t >= 3.0 - 1e-9)[0])
+    for zz in z[1:k_fault]:
+        zc[:] = zz
+        lib.gimbal_mekf_step(st, p, sens, out)
+    state = ffi.new("gimbal_state*", st[0])
+    ends = {}
+    for name, valid in (("both", lib.GIMBAL_VALID_ALL),
+                        ("imu3", lib.GIMBAL_VALID_ALL & ~valid_mask(["omega0"]))):
+        st2 = ffi.new("gimbal_state*", state[0])
+        sens.valid = valid
+        for zz in z[k_fault:]:
+            zc[:] = zz
+            status = lib.gimbal_mekf_step(st2, p, sens, out)
+        ends[name] = (np.array(list(out.r0)), status)
+    assert ends["imu3"][1] & lib.GIMBAL_MEKF_REJECT_OMEGA0
+    turned = np.linalg.norm(attitude_error_inertial(tr["r0"][k_fault][None], tr["r0"][-1][None]))
+    assert turned > np.deg2rad(5)                             # the handle turns meanwhile
+    d = attitude_error_inertial(ends["both"][0][None], ends["imu3"][0][None])[0]
+    assert np.rad2deg(np.linalg.norm(d)) < 0.005, np.rad2deg(d)

@@ -187,6 +187,7 @@ typedef struct {
   gimbal_real trk_dw[3];      /* rate tracking loop: its integrator, base angular acceleration [rad/s^2] */
   gimbal_real P[120];         /* error covariance (dtheta, b0, b3, v, p), upper triangle row by row */
   gimbal_real q_prev[3];      /* last encoder sample [rad] */
+  gimbal_real dq_inc_prev[3]; /* last tick's encoder increment (wrapped) [rad] */
   gimbal_real dq[3];          /* filtered joint rates [rad/s] */
   gimbal_real m_prev[3];      /* last omega3~ - R_3^0 omega0~ [rad/s] */
   gimbal_real R30_prev[9];    /* last R_3^0 (row-major) */
