@@ -10,8 +10,8 @@ For every fault: the torque stays finite, the fault is flagged within 20 ms, no 
 tau_max longer than the fault plus 100 ms, the camera's tilt (horizon and pitch) is back within
 0.5 deg within 5 s of the fault's end and below 0.3 deg 60 s after it. Where some sensor still
 measures the motion, the whole camera error is back within 0.5 deg within 5 s, and 60 s after
-the fault it is within 0.05 deg of a fault-free run's (the heading drifts without a fault too:
-docs/results.md). Where every sensor is gone at once (all reading 0, NaN bursts), the heading
+the fault it is below 0.3 deg and within 0.05 deg of a fault-free run's (the heading drifts
+without a fault too: docs/results.md). Where every sensor is gone at once (all reading 0, NaN bursts), the heading
 turned during the blackout is lost for good, since no sensor observes heading: a 100 ms
 blackout's is corrected on its end (docs/mekf.md, degraded torque) and held to the 5 s figures
 above, a longer one's only to the tilt; 60 s on, both only to the tilt.
@@ -56,6 +56,7 @@ def check_late(model, fault_free, fault):
     check(r, fault)
     assert r.late_tilt_deg < F.LATE_DEG, r
     if fault.name not in BLACKOUTS:
+        assert r.late_deg < F.LATE_DEG, r
         base = F.late_figures(fault_free, fault.t0 + fault.duration)[0]
         assert r.late_deg <= base + LATE_MARGIN, (r, base)
 
