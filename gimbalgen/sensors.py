@@ -135,14 +135,15 @@ def _rotate_back(r, x):
     return x - 2 * w * c + 2 * np.cross(v, c)
 
 
-def in_sensor_axes(params: Params, truth: dict) -> dict:
+def in_sensor_axes(params: Params, truth: dict, earth: bool = True) -> dict:
     """The truth (rows or one sample) as the sensors see it before noise: each IMU's rate, the
-    Earth's rotation included, and specific force in its own axes, the encoders' readings
-    direction q + zero, wrapped into [-pi, pi) as a single-turn absolute encoder reports them."""
+    Earth's rotation included (``earth``), and specific force in its own axes, the encoders'
+    readings direction q + zero, wrapped into [-pi, pi) as a single-turn absolute encoder
+    reports them."""
     s, enc = params.sensors, params.encoders
     R0, R3 = np.asarray(s.imu0_rotation), np.asarray(s.imu3_rotation)
     reading = enc.direction * truth["q"] + enc.zero
-    we = earth_rate(s.latitude)
+    we = earth_rate(s.latitude) if earth else np.zeros(3)
     w0 = truth["omega0"] + _rotate_back(truth["r0"], we)
     w3 = truth["omega3"] + _rotate_back(truth["r3"], we)
     return dict(truth, omega0=w0 @ R0, f0=truth["f0"] @ R0,   # R^T v, row-wise

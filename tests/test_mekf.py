@@ -18,7 +18,8 @@ from gimbalgen.controller import N_RUNTIME, controller_function, runtime_vector
 from gimbalgen.mekf import (DIAG_NAMES, N_EST, N_P, N_STATE, PARITY_RELEASE, RESUME_TICKS,
                             MekfReference, estimator_vector, unpack_P)
 from gimbalgen.scenario import get_scenario
-from gimbalgen.sensors import SensorSim, open_loop_truth, sample_many, split_truth
+from gimbalgen.sensors import (SensorSim, in_sensor_axes, open_loop_truth, sample_many,
+                               split_truth)
 from gimbalgen.sil import run_closed_loop_mekf, run_mekf_offline
 from gimbalgen.studies.estimators import offline_monte_carlo, simulate_estimators
 from gimbalgen.studies.metrics import (attitude_error_inertial, estimator_errors, jitter_rms,
@@ -597,14 +598,10 @@ def test_imu3_fallback_follows_the_motion(model, params):
     loop = run_closed_loop_mekf(model, dataclasses.replace(sc, duration=3.1), "float",
                                 t_still=0.2, seed=1)
     t, tr = loop.t, split_truth(loop.truth)
-    s, enc = params.sensors, params.encoders
-    reading = enc.direction * tr["q"] + enc.zero
-    R0, R3 = np.asarray(s.imu0_rotation), np.asarray(s.imu3_rotation)     # R^T v, row-wise
-    samples = dict(omega0=tr["omega0"] @ R0, acc0=tr["f0"] @ R0, omega3=tr["omega3"] @ R3,
-                   acc3=tr["f3"] @ R3,
-                   q=reading - 2 * np.pi * np.floor((reading + np.pi) / (2 * np.pi)))
+    ax = in_sensor_axes(params, tr, earth=False)
     z = np.zeros((len(t), abi.SENSORS.n_reals()))
-    for name, v in samples.items():
+    for name, v in dict(omega0=ax["omega0"], acc0=ax["f0"], omega3=ax["omega3"], acc3=ax["f3"],
+                        q=ax["q"]).items():
         z[:, abi.SENSORS.slice(name)] = v
     mod = load_generated(params, "double")
     ffi, lib = mod.ffi, mod.lib
