@@ -64,3 +64,22 @@ def check_late(model, fault_free, fault):
 @pytest.mark.parametrize("fault", LYING, ids=[f.name for f in LYING])
 def test_fault_is_flagged_and_survived(model, fault_free, fault):
     check_late(model, fault_free, fault)
+
+
+def test_blackout_seeds_takes_the_campaigns_runs_and_reports_each_seed():
+    """The by-seed table reuses the runs it is given (no simulation here) and counts against
+    LATE_DEG the late error, not the fault-free run's beside it."""
+    def res(name, seed, late, base, real="float"):
+        nan = float("nan")
+        return F.FaultResult(name, real, seed, 0.0, (), 1.0, nan, 0.0, 0.1, 0.0, True, 0.0,
+                             0.05, 0.05, late, 0.03, late, base)
+    done = [res(n, s, 0.1 * s, 0.05 * s) for n in BLACKOUTS for s in (2, 1, 3)]
+    done += [res("gyro_spike", 1, 9.0, 0.1), res("nan_1s", 1, 9.0, 0.1, real="double")]
+    rows = F.blackout_seeds(None, seeds=(1, 2, 3), done=done)
+    assert [(r.fault, r.seed) for r in rows] == [(n, s) for n in BLACKOUTS for s in (1, 2, 3)]
+    assert all(r.real == "float" for r in rows)
+    table = F.seeds_report(rows)
+    line = next(x for x in table if x.startswith("| nan_100ms |"))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells == ["nan_100ms", "0.100 (0.050)", "0.200 (0.100)", "0.300 (0.150)", "2/3",
+                     "+0.150"]

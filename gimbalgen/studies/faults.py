@@ -346,6 +346,44 @@ def blackout_onsets(model: GimbalModel, names=BLACKOUTS, onsets=ONSETS,
     return out
 
 
+def blackout_seeds(model: GimbalModel, names=BLACKOUTS, seeds=range(1, 9), done=(),
+                   workers: int | None = None) -> list[FaultResult]:
+    """Each blackout (float) on each sensor seed, with the late figures and the fault-free run
+    of the same seed beside them: what the seed's still phase left of the heading's drift rate
+    decides most of the late error. ``done``: campaign() results to take instead of running
+    again."""
+    have = {(r.fault, r.seed) for r in done if r.real == "float" and r.fault in names}
+    todo = [s for s in seeds if any((n, s) not in have for n in names)]
+    res = list(done) + (campaign(model, ("float",), tuple(todo),
+                                 [f for f in FAULTS if f.name in names], workers)
+                        if todo else [])
+    return sorted((r for r in res if r.real == "float" and r.fault in names and r.seed in seeds),
+                  key=lambda r: (names.index(r.fault), r.seed))
+
+
+def seeds_report(results) -> list[str]:
+    """The blackouts' late figures by sensor seed, for docs/results.md."""
+    seeds = sorted({r.seed for r in results})
+    rows: dict = {}
+    for r in results:
+        rows.setdefault(r.fault, {})[r.seed] = r
+    lines = [f"Blackouts by sensor seed (float, from {T0:g} s into the motion): the camera error "
+             f"[deg] over the second that ends {LATE_S:g} s after the fault's end, and in "
+             "brackets the fault-free run's of the same seed then (each seed its own turn-on "
+             "biases: the heading drifts at what the still phase left of them).", "",
+             "| fault | " + " | ".join(f"seed {s}" for s in seeds)
+             + f" | below {LATE_DEG} deg | largest added by the fault |",
+             "|---|" + "---|" * (len(seeds) + 2)]
+    for name, by in rows.items():
+        rs = [by[s] for s in seeds]
+        added = max(r.late_deg - r.late_base_deg for r in rs)
+        lines.append(f"| {name} | " + " | ".join(f"{r.late_deg:.3f} ({r.late_base_deg:.3f})"
+                                                 for r in rs)
+                     + f" | {sum(r.late_deg < LATE_DEG for r in rs)}/{len(rs)} | "
+                     f"{added:+.3f} |")
+    return lines
+
+
 def onsets_report(sweep: dict) -> list[str]:
     """The blackout onset sweep's table for docs/results.md."""
     onsets = [t0 for t0, _ in next(iter(sweep.values()))]
@@ -426,10 +464,11 @@ def table(results) -> list[str]:
 
 
 def report(results, alarms: dict | None = None, drift: list | None = None,
-           late: list | None = None, onsets: dict | None = None) -> str:
+           late: list | None = None, onsets: dict | None = None,
+           by_seed: list | None = None) -> str:
     """The campaign's section for docs/results.md; ``alarms``: gimbal name -> false_alarms();
     ``drift``: calibration_drift(); ``late``: fault_free_late(); ``onsets``:
-    blackout_onsets()."""
+    blackout_onsets(); ``by_seed``: blackout_seeds()."""
     lines = []
     for name, a in (alarms or {}).items():
         seen = {k.removeprefix("GIMBAL_MEKF_"): v for k, v in a["counts"].items() if v}
@@ -454,6 +493,8 @@ def report(results, alarms: dict | None = None, drift: list | None = None,
     lines += ["", "Faults: " + "; ".join(f"`{f.name}`: {f.doc}" for f in FAULTS) + "."]
     if onsets:
         lines += [""] + onsets_report(onsets)
+    if by_seed:
+        lines += [""] + seeds_report(by_seed)
     if drift:
         lines += ["", f"Fault-free, float, seed 1, {LATE_S:g} s after {T0:g} s into the motion, "
                   "by the length of the still power-up (warmup_time: the gyro biases' "
@@ -487,9 +528,10 @@ def main(argv=None) -> int:
     drift = calibration_drift(model)
     late = fault_free_late(model)
     onsets = blackout_onsets(model)
+    by_seed = blackout_seeds(model, done=res)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(report(res, alarms, drift, late, onsets))
+    out.write_text(report(res, alarms, drift, late, onsets, by_seed))
     print(out.read_text())
     return 0
 
