@@ -767,9 +767,12 @@ FUNCTIONS = (
              "state. Returns out->status."),
     Function("uint32_t", "gimbal_state_init", "gimbal_state *s, const gimbal_params *p, "
              "const gimbal_sensors *first",
-             "Initialise from the first sample: tilt from the accelerometers, yaw zero, biases "
-             "zero. Returns gimbal_params_check()'s flags of the estimator's part: with any set, "
-             "the state is not touched.", estimator=True),
+             "Start a power-up: no estimate and GIMBAL_MEKF_NOT_READY (no torque from "
+             "gimbal_step) until the ticks have averaged warmup_time of valid samples (tilt from "
+             "the accelerometers, yaw zero, IMU0's gyro bias when the handle is still; "
+             "docs/mekf.md). first gives the encoders' last reading; the ticks sum the samples. "
+             "Returns gimbal_params_check()'s flags of the estimator's part: with any set, the "
+             "state is not touched.", estimator=True),
     Function("int", "gimbal_mekf_step", "gimbal_state *s, const gimbal_params *p, "
              "const gimbal_sensors *in, gimbal_mekf_output *out",
              "One estimator tick. Returns out->status.", estimator=True),

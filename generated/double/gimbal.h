@@ -268,8 +268,11 @@ typedef struct {
 #define GIMBAL_MEKF_RESUMED        (1u << 26) /* the sensors back after RESUME_TICKS degraded ticks: re-initialised (the heading kept) */
 #define GIMBAL_MEKF_NOT_READY      (1u << 27) /* power-up: the accelerometers and IMU0's gyro are still being averaged (warmup_time of valid samples): no estimate, no torque */
 
-/* Initialise from the first sample: tilt from the accelerometers, yaw zero, biases zero. Returns
- * gimbal_params_check()'s flags of the estimator's part: with any set, the state is not touched. */
+/* Start a power-up: no estimate and GIMBAL_MEKF_NOT_READY (no torque from gimbal_step) until the
+ * ticks have averaged warmup_time of valid samples (tilt from the accelerometers, yaw zero, IMU0's
+ * gyro bias when the handle is still; docs/mekf.md). first gives the encoders' last reading; the
+ * ticks sum the samples. Returns gimbal_params_check()'s flags of the estimator's part: with any
+ * set, the state is not touched. */
 uint32_t gimbal_state_init(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *first);
 /* One estimator tick. Returns out->status. */
 int gimbal_mekf_step(gimbal_state *s, const gimbal_params *p, const gimbal_sensors *in,
