@@ -127,12 +127,30 @@ def earth_rate(latitude_deg: float) -> np.ndarray:
     return abi.EARTH_RATE * np.array([np.cos(lat), 0.0, np.sin(lat)])
 
 
+def _cross(a, b):
+    """a x b over the last axis: np.cross's products and differences in its order (the same
+    bits), without its axis handling, which costs more than the products on one sample."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
+
+
 def _rotate_back(r, x):
-    """R(r)^T x for unit quaternions r (rows or one) and a vector x."""
+    """R(r)^T x for unit quaternions r (rows or one) and a vector x. One sample on Python
+    floats: the closed loop's per-tick cost; the same operations in the same order, so the
+    same bits as the rows'."""
     r = np.asarray(r, float)
+    if r.ndim == 1:
+        w, v0, v1, v2 = r.tolist()
+        x0, x1, x2 = np.asarray(x, float).tolist()
+        c0, c1, c2 = v1 * x2 - v2 * x1, v2 * x0 - v0 * x2, v0 * x1 - v1 * x0
+        d0, d1, d2 = v1 * c2 - v2 * c1, v2 * c0 - v0 * c2, v0 * c1 - v1 * c0
+        tw = 2 * w
+        return np.array([x0 - tw * c0 + 2 * d0, x1 - tw * c1 + 2 * d1, x2 - tw * c2 + 2 * d2])
     w, v = r[..., :1], r[..., 1:]
-    c = np.cross(v, x)
-    return x - 2 * w * c + 2 * np.cross(v, c)
+    x = np.broadcast_to(x, v.shape)
+    c = _cross(v, x)
+    return x - 2 * w * c + 2 * _cross(v, c)
 
 
 def in_sensor_axes(params: Params, truth: dict, earth: bool = True) -> dict:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import os
+import pickle
 import sys
 import tempfile
 from pathlib import Path
@@ -76,10 +77,21 @@ def build_extension(spec: GenSpec, gen_dir: Path, real: str, build_dir: Path,
     return mod
 
 
+_LOADED: dict = {}      # (the parameters' content, real, cache) -> module, per process
+
+
 def load_generated(params, real: str):
     """Render the C for ``params`` (``real`` precision), compile it with cffi and import it.
 
-    The library is cached by the content of the rendered files under the gimbalgen cache."""
+    The library is cached by the content of the rendered files under the gimbalgen cache; in
+    the process, by the parameters' content too (rendering costs more than a short run)."""
+    memo = (pickle.dumps(params), real, str(cache_dir()))
+    if memo not in _LOADED:
+        _LOADED[memo] = _load(params, real)
+    return _LOADED[memo]
+
+
+def _load(params, real: str):
     spec = build_spec(params)
     files = render_variant(spec, real)
     key = hashlib.sha256("".join(files[k] for k in sorted(files)).encode()).hexdigest()[:12]
