@@ -21,7 +21,7 @@ from . import abi
 from . import kinematics as kin
 from .codegen.cffi_build import load_generated, reals, view
 from .ident_tick import total_time
-from .jit import compile_function
+from .jit import compile_native
 from .model import GimbalModel
 from .scenario import Scenario, get_scenario
 from .sensors import N_TRUTH, SensorSim, split_truth, truth_expressions
@@ -48,7 +48,7 @@ def _compiled_ideal(model: GimbalModel, scenario_name: str, n_sub: int):
     xn = rk4_hold(rhs, X, Tk, TAU, Ts, n_sub)
     step = ca.Function(f"gg_sil_{scenario_name}_{n_sub}", [X, Tk, TAU, RT, W],
                        [xn, sensors(xn, Tk + Ts), LOG])
-    return compile_function(step), sensors
+    return compile_native(step), sensors
 
 
 def _params(ffi, lib, runtime=None):
@@ -116,7 +116,7 @@ def _compiled_real(model: GimbalModel, scenario_name: str, n_sub: int):
     xn = rk4_hold(rhs, X, Tk, TAU, Ts, n_sub)
     step = ca.Function(f"gg_est_{scenario_name}_{n_sub}", [X, Tk, TAU],
                        [xn, *truth(xn, Tk + Ts, TAU)])
-    return compile_function(step), compile_function(
+    return compile_native(step), compile_native(
         ca.Function(f"gg_truth_{scenario_name}", [x, t, tau], truth.call([x, t, tau])))
 
 
@@ -135,13 +135,13 @@ class EstRun:
     r3d: np.ndarray          # the set-point r_{I,d}^3 per sample
 
 
-def _abg_error(model: GimbalModel) -> ca.Function:
+def _abg_error(model: GimbalModel):
     """The camera's angle error against a set-point r3d, as _compiled_real reports it against
-    the scenario's."""
+    the scenario's (compiled: :class:`gimbalgen.jit.Native`)."""
     r3, r3d = ca.SX.sym("r3", 4), ca.SX.sym("r3d", 4)
     b = shot_basis_of(model)
-    return ca.Function("abg_error", [r3, r3d], [wrap_angle(kin.camera_angles(r3, b)
-                                                           - kin.camera_angles(r3d, b))])
+    return compile_native(ca.Function("gg_abg_error", [r3, r3d], [wrap_angle(
+        kin.camera_angles(r3, b) - kin.camera_angles(r3d, b))]))
 
 
 def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "float",
@@ -204,7 +204,7 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
             STA[k] = lib.gimbal_step(st, p, sens, sp, out)
         else:
             spv["r3d"], spv["omega3d"] = setpoint(t, est)
-            err = np.array(err_of(truth["r3"], spv["r3d"])).ravel()
+            err = err_of(truth["r3"], spv["r3d"])[0]
             STA[k] = lib.gimbal_step_est(st, p, sens, sp, out, est)
         tau = np.array(list(out.tau))
         lib.gimbal_state_attitude(st, r0_est)
