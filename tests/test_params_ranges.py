@@ -128,11 +128,32 @@ def _float_rendering_is_finite(params):
         assert np.isfinite(x) and (x == 0 or abs(x) >= FLOAT.tiny), lit
 
 
+def _packed(group: dict, doc: dict) -> list:
+    """The params of ``group``'s edits (path -> value, each accepted alone) packed greedily into
+    as few documents as params_from_dict accepts: an edit joins the first pack that still
+    loads with it, or starts one of its own."""
+    packs = []                                        # [document, params]
+    for path, value in group.items():
+        for pack in packs:
+            d = with_leaf(path, value, pack[0])
+            try:
+                pack[1] = params_from_dict(d, "t.toml")
+            except ParamError:
+                continue
+            pack[0] = d
+            break
+        else:
+            d = with_leaf(path, value, doc)
+            packs.append([d, params_from_dict(d, "t.toml")])
+    return [params for _, params in packs]
+
+
 def test_extreme_values_are_refused_or_render_finite():
     """Every numeric leaf set to each extreme: a ParamError naming that leaf, or params that
-    render finite float C. The accepted edits are rendered together, once for the leaves folded
-    into the code and once for the runtime ones (each alone if the combination is refused), so
-    that the test derives the model a few times, not once per accepted value."""
+    render finite float C. The accepted edits are rendered together, apart for the leaves folded
+    into the code and the runtime ones, and packed into as few files as load (some extremes
+    refuse each other), so that the test derives the model a few times, not once per accepted
+    value."""
     accepted = {}
     for path, _ in LEAVES:
         key = dotted(path)
@@ -149,19 +170,10 @@ def test_extreme_values_are_refused_or_render_finite():
     folded = {p: v for p, v in accepted.items() if p[0] in ("gravity", "bodies")
               or p[:2] == ("controller", "Ts")}
     runtime = {p: v for p, v in accepted.items() if p not in folded and p not in extra}
+    assert folded and runtime and extra, (len(folded), len(runtime), len(extra))
     for group in (folded, runtime, extra):
-        if not group:
-            continue
-        d = EXTRA_DOC if group is extra else DOC
-        for path, value in group.items():
-            d = with_leaf(path, value, d)
-        try:
-            params = params_from_dict(d, "t.toml")
-        except ParamError:                            # a combination out of range: one by one
-            for path, value in group.items():
-                _float_rendering_is_finite(params_from_dict(with_leaf(path, value), "t.toml"))
-            continue
-        _float_rendering_is_finite(params)
+        for params in _packed(group, EXTRA_DOC if group is extra else DOC):
+            _float_rendering_is_finite(params)
 
 
 def test_seeded_mutations_of_the_file_never_escape_as_other_errors(tmp_path):
