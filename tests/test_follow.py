@@ -135,22 +135,39 @@ def run(gen, params, **kw):
     return np.array(out_r), np.array(out_w), np.array(out_s), events
 
 
+class _Recorded:
+    """A generator that keeps its state from before each step."""
+
+    def __init__(self, gen):
+        self.gen, self.states = gen, []
+
+    def init(self, r3, r0):
+        self.gen.init(r3, r0)
+
+    def step(self, u, mode, cmd):
+        self.states.append(np.array(self.gen.state, float))
+        return self.gen.step(u, mode, cmd)
+
+
 @pytest.fixture(scope="module", params=SHIPPED)
 def ref_run(request):
+    """The reference through the session: params, run()'s outputs, its state before each tick."""
     p = load(request.param)
-    return p, run(FollowReference(p), p)
+    rec = _Recorded(FollowReference(p))
+    return p, run(rec, p), rec.states
 
 
 def _rel(r_a, r_b):
     """The rotation angle between two unit quaternions [rad] (2 |vec(a* b)|: accurate near 0,
     where an arccos of their dot product is not)."""
-    d = kin.numeric(kin.quat_mul(kin.quat_conj(np.asarray(r_a, float)), np.asarray(r_b, float)))
+    a = np.asarray(r_a, float)
+    d = _qmul(np.r_[a[0], -a[1:]], np.asarray(r_b, float))
     return 2 * float(np.arcsin(min(np.linalg.norm(d[1:]), 1.0)))
 
 
 def test_c_equals_reference_double(ref_run):
     """The generated double C run on its own through the session equals the reference."""
-    p, (r, w, s, _) = ref_run
+    p, (r, w, s, _), _ = ref_run
     rc, wc, sc, _ = run(sil.FollowC(p, "double"), p)
     assert max(_rel(a, b) for a, b in zip(r, rc)) < 1e-9
     assert np.abs(w - wc).max() < 1e-9
@@ -162,19 +179,16 @@ def test_c_equals_reference_float(ref_run):
     set-point within float's rounding (the rates within 1e-3 rad/s: the handle's rate is the
     difference of float angles over a tick) and the same flags; run on its own, within 1e-3 rad (the
     angles integrate float's rounding: a set-point at 1 rad moves in steps of 6e-8 rad)."""
-    p, (r, w, s, _) = ref_run
-    ref, c = FollowReference(p), sil.FollowC(p, "float")
+    p, (r, w, s, _), states = ref_run
+    c = sil.FollowC(p, "float")
     worst_r = worst_w = 0.0
     same = 0
     for k, (u, mode, cmd, _) in enumerate(session(p)):
-        if k == 0:
-            ref.init(u["r3"], u["r0"])
-        c.state = ref.state
-        ra, wa, sa = ref.step(u, mode, cmd)
+        c.state = states[k]
         rb, wb, sb = c.step(u, mode, cmd)
-        worst_r = max(worst_r, _rel(ra, rb))
-        worst_w = max(worst_w, float(np.abs(wa - wb).max()))
-        same += sa == sb
+        worst_r = max(worst_r, _rel(r[k], rb))
+        worst_w = max(worst_w, float(np.abs(w[k] - wb).max()))
+        same += s[k] == sb
     assert worst_r < 2e-6, worst_r
     assert worst_w < 1e-3, worst_w     # the handle's rate: a float angle's step over Ts
     assert same >= len(r) - 5, len(r) - same
@@ -185,11 +199,11 @@ def test_c_equals_reference_float(ref_run):
 def test_omega_is_the_derivative(ref_run):
     """The finite difference of r3d over a tick equals the mean of omega3d at its ends (frame 3)
     within 1e-3 rad/s, everywhere in the session."""
-    _, (r, w, _, _) = ref_run
+    _, (r, w, _, _), _ = ref_run
     worst = 0.0
     for k in range(len(r) - 1):
         a, b = r[k], r[k + 1] * (1 if np.dot(r[k], r[k + 1]) >= 0 else -1)
-        d = kin.numeric(kin.quat_mul(kin.quat_conj(a), b))
+        d = _qmul(np.r_[a[0], -a[1:]], b)
         rate = 2 * d[1:] / TS            # small-angle: 2 vec(delta) / Ts, frame 3
         worst = max(worst, float(np.abs(rate - 0.5 * (w[k] + w[k + 1])).max()))
     assert worst < 1e-3, worst
@@ -199,7 +213,7 @@ def test_bumpless(ref_run):
     """At every switch (mode, joystick start/stop, recenter start, external take-over and
     timeout): r3d within 0.01 deg of last tick's set-point carried on at its rate, omega3d
     within 0.5 deg/s of last tick's."""
-    _, (r, w, _, events) = ref_run
+    _, (r, w, _, events), _ = ref_run
     kinds = {ev for _, ev in events}
     assert kinds == {"mode", "joystick", "recenter", "external", "timeout"}
     assert _max_rate_step(w) < 0.5 * DEG, _max_rate_step(w) / DEG
@@ -212,7 +226,7 @@ def test_bumpless(ref_run):
 
 
 def test_session_flags(ref_run):
-    _, (_, _, s, events) = ref_run
+    _, (_, _, s, events), _ = ref_run
     at = lambda t: s[round(t / TS)]   # noqa: E731
     assert at(10.05) & F["GIMBAL_FOLLOW_RECENTERING"]
     assert at(14.0) & F["GIMBAL_FOLLOW_EXTERNAL"]
@@ -306,9 +320,9 @@ def test_external_pitch_down():
         r0 = kin.numeric(kin.r_I0_euler(*p.scenario.handle_attitude))
         gen = FollowReference(p)
         gen.init(r0, r0)
+        q = ext_q(0.0, -30 * DEG, 0.0)
         for k in range(3000):
-            u = dict(r0=r0, r3=r0, joystick=np.zeros(3), ext_rate=NAN3,
-                     ext_q=ext_q(0.0, -30 * DEG, 0.0))
+            u = dict(r0=r0, r3=r0, joystick=np.zeros(3), ext_rate=NAN3, ext_q=q)
             r, _, s = gen.step(u, MODE["LOCK"], C["GIMBAL_FOLLOW_EXT_NEW"] if k % 50 == 0 else 0)
         los = kin.numeric(kin.quat_rotmat(r)) @ camera_axes(p)[:, 0]    # inertial, z up
         assert abs(np.degrees(np.arcsin(los[2])) + 30) < 0.01, (name, los)
