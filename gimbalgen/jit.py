@@ -49,6 +49,8 @@ class Native:
                 raise ValueError(f"{f.name()}: input {i} is sparse")
         self._lib = ctypes.CDLL(str(so))      # kept: the functions live as long as it does
         name = f.name()
+        if hasattr(self._lib, f"{name}_alloc_mem"):
+            raise ValueError(f"{name}: needs CasADi memory objects, which Native does not make")
         self._fn = getattr(self._lib, name)
         self._fn.restype = ctypes.c_int
         sizes = [ctypes.c_longlong() for _ in range(4)]

@@ -140,7 +140,7 @@ def _rotate_back(r, x):
     floats: the closed loop's per-tick cost; the same operations in the same order, so the
     same bits as the rows'."""
     r = np.asarray(r, float)
-    if r.ndim == 1:
+    if r.ndim == 1 and np.ndim(x) == 1:
         w, v0, v1, v2 = r.tolist()
         x0, x1, x2 = np.asarray(x, float).tolist()
         c0, c1, c2 = v1 * x2 - v2 * x1, v2 * x0 - v0 * x2, v0 * x1 - v1 * x0
@@ -148,7 +148,7 @@ def _rotate_back(r, x):
         tw = 2 * w
         return np.array([x0 - tw * c0 + 2 * d0, x1 - tw * c1 + 2 * d1, x2 - tw * c2 + 2 * d2])
     w, v = r[..., :1], r[..., 1:]
-    x = np.broadcast_to(x, v.shape)
+    v, x = np.broadcast_arrays(v, x)
     c = _cross(v, x)
     return x - 2 * w * c + 2 * _cross(v, c)
 

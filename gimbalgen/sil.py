@@ -135,6 +135,7 @@ class EstRun:
     r3d: np.ndarray          # the set-point r_{I,d}^3 per sample
 
 
+@functools.lru_cache(maxsize=4)
 def _abg_error(model: GimbalModel):
     """The camera's angle error against a set-point r3d, as _compiled_real reports it against
     the scenario's (compiled: :class:`gimbalgen.jit.Native`)."""

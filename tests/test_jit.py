@@ -51,3 +51,12 @@ def test_rotate_back_one_sample_is_the_rows_bits():
     w, v = r[:, :1], r[:, 1:]
     ref = x - 2 * w * np.cross(v, x) + 2 * np.cross(v, np.cross(v, x))
     assert np.array_equal(rows, ref)                  # np.cross's operations, in its order
+
+
+def test_rotate_back_broadcasts_rows_of_vectors():
+    rng = np.random.default_rng(5)
+    r = rng.normal(size=4)
+    r /= np.linalg.norm(r)
+    x = rng.normal(size=(3, 3))                       # three vectors, one quaternion
+    got = sensors._rotate_back(r, x)
+    assert np.array_equal(got, np.array([sensors._rotate_back(r, xi) for xi in x]))

@@ -354,9 +354,9 @@ def blackout_seeds(model: GimbalModel, names=BLACKOUTS, seeds=range(1, 9), done=
     again."""
     have = {(r.fault, r.seed) for r in done if r.real == "float" and r.fault in names}
     todo = [s for s in seeds if any((n, s) not in have for n in names)]
-    res = list(done) + (campaign(model, ("float",), tuple(todo),
-                                 [f for f in FAULTS if f.name in names], workers)
-                        if todo else [])
+    new = campaign(model, ("float",), tuple(todo), [f for f in FAULTS if f.name in names],
+                   workers) if todo else []
+    res = list(done) + [r for r in new if (r.fault, r.seed) not in have]
     return sorted((r for r in res if r.real == "float" and r.fault in names and r.seed in seeds),
                   key=lambda r: (names.index(r.fault), r.seed))
 
@@ -375,8 +375,10 @@ def seeds_report(results) -> list[str]:
              + f" | below {LATE_DEG} deg | largest added by the fault |",
              "|---|" + "---|" * (len(seeds) + 2)]
     for name, by in rows.items():
+        if sorted(by) != seeds:
+            raise ValueError(f"{name}: runs for seeds {sorted(by)}, the table's are {seeds}")
         rs = [by[s] for s in seeds]
-        added = max(r.late_deg - r.late_base_deg for r in rs)
+        added = float(np.nanmax([r.late_deg - r.late_base_deg for r in rs]))
         lines.append(f"| {name} | " + " | ".join(f"{r.late_deg:.3f} ({r.late_base_deg:.3f})"
                                                  for r in rs)
                      + f" | {sum(r.late_deg < LATE_DEG for r in rs)}/{len(rs)} | "
