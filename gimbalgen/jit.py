@@ -96,7 +96,9 @@ def _library(f: ca.Function, opt: str) -> Path:
         cg.add(f)
         cg.generate(tmp + os.sep)
         src = Path(tmp, cname).read_text()
-        key = hashlib.sha256((src + opt + ca.__version__).encode()).hexdigest()[:16]
+        # no fused multiply-adds (gcc contracts a*b + c by default where the host has them)
+        flags = [opt, "-ffp-contract=off"]
+        key = hashlib.sha256((src + " ".join(flags) + ca.__version__).encode()).hexdigest()[:16]
         so = cache_dir() / f"{name}-{key}.so"
         if not so.exists():
             cc = os.environ.get("CC", "cc")
@@ -104,7 +106,7 @@ def _library(f: ca.Function, opt: str) -> Path:
             fd, tmp_so = tempfile.mkstemp(dir=so.parent, prefix=so.name + ".")
             os.close(fd)
             try:
-                subprocess.run([cc, opt, "-shared", "-fPIC", "-o", tmp_so,
+                subprocess.run([cc, *flags, "-shared", "-fPIC", "-o", tmp_so,
                                 str(Path(tmp, cname)), "-lm"], check=True)
                 os.replace(tmp_so, so)
             finally:
