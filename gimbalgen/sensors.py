@@ -127,18 +127,10 @@ def earth_rate(latitude_deg: float) -> np.ndarray:
     return abi.EARTH_RATE * np.array([np.cos(lat), 0.0, np.sin(lat)])
 
 
-def _cross(a, b):
-    """a x b over the last axis: np.cross's products and differences in its order (the same
-    bits), without its axis handling, which costs more than the products on one sample."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
-
-
 def _rotate_back(r, x):
-    """R(r)^T x for unit quaternions r (rows or one) and a vector x. One sample on Python
-    floats: the closed loop's per-tick cost; the same operations in the same order, so the
-    same bits as the rows'."""
+    """R(r)^T x for unit quaternions r (rows or one) and a vector x (or rows). One sample on
+    Python floats (np.cross's axis handling costs more than the products, every tick of a
+    closed loop), in np.cross's order of operations: the same bits as the rows'."""
     r = np.asarray(r, float)
     if r.ndim == 1 and np.ndim(x) == 1:
         w, v0, v1, v2 = r.tolist()
@@ -148,9 +140,8 @@ def _rotate_back(r, x):
         tw = 2 * w
         return np.array([x0 - tw * c0 + 2 * d0, x1 - tw * c1 + 2 * d1, x2 - tw * c2 + 2 * d2])
     w, v = r[..., :1], r[..., 1:]
-    v, x = np.broadcast_arrays(v, x)
-    c = _cross(v, x)
-    return x - 2 * w * c + 2 * _cross(v, c)
+    c = np.cross(v, x)
+    return x - 2 * w * c + 2 * np.cross(v, c)
 
 
 def in_sensor_axes(params: Params, truth: dict, earth: bool = True) -> dict:
