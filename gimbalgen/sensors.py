@@ -105,20 +105,47 @@ class SensorSim:
                             acc3=self.ba3.copy())
         self.res = 2 * np.pi / 2 ** s.encoder_bits
         self.wmax, self.amax = s.gyro_range * D2R, s.accel_range
+        self._axes = _Axes.of(self.params)
+        # sample()'s noise is drawn BLOCK ticks ahead (the same stream as drawing each tick's):
+        # per tick the bias steps of gyro0, gyro3, acc0, acc3, then the white noise of each
+        self._scale = np.repeat([self.sgb, self.sgb, self.sab, self.sab,
+                                 self.sg, self.sg, self.sa, self.sa], 3)
+        self._hi = np.repeat([self.wmax, self.wmax, self.amax, self.amax], 3)
+        self._lo = -self._hi
+        self._walk = self._white = np.empty((0, 12))
+        self._k = 0
+        # the sample's entries from (omega0, omega3, f0, f3) and q, in gimbal_sensors' order
+        at = dict(omega0=0, omega3=3, acc0=6, acc3=9, q=12)
+        self._order = np.concatenate([at[f.name] + np.arange(f.length)
+                                      for f in abi.SENSORS.real_fields()])
+
+    BLOCK = 1000
+
+    def _draw(self):
+        """The next BLOCK ticks' noise: the bias walks (each row the biases after that tick's
+        step, accumulated in sequence as one step a tick would) and the white noise."""
+        z = self._scale * self.rng.standard_normal((self.BLOCK, 24))
+        start = np.concatenate([self.bg0, self.bg3, self.ba0, self.ba3])
+        self._walk = np.cumsum(np.vstack([start, z[:, :12]]), axis=0)[1:]
+        self._white = z[:, 12:]
+        self._k = 0
 
     def sample(self, truth: dict) -> np.ndarray:
         """One sample as the sensors report it: gimbal_sensors' real vector."""
-        n = self.rng.normal
-        for b, sd in ((self.bg0, self.sgb), (self.bg3, self.sgb), (self.ba0, self.sab),
-                      (self.ba3, self.sab)):
-            b += n(0, sd, 3)
-        tr = in_sensor_axes(self.params, truth)
-        w0 = np.clip(tr["omega0"] + self.bg0 + n(0, self.sg, 3), -self.wmax, self.wmax)
-        w3 = np.clip(tr["omega3"] + self.bg3 + n(0, self.sg, 3), -self.wmax, self.wmax)
-        a0 = np.clip(tr["f0"] + self.ba0 + n(0, self.sa, 3), -self.amax, self.amax)
-        a3 = np.clip(tr["f3"] + self.ba3 + n(0, self.sa, 3), -self.amax, self.amax)
+        if self._k == len(self._walk):
+            self._draw()
+        b, white = self._walk[self._k], self._white[self._k]
+        self._k += 1
+        self.bg0, self.bg3, self.ba0, self.ba3 = b[0:3], b[3:6], b[6:9], b[9:12]
+        tr = self._axes.apply(truth)
+        clean = np.concatenate([tr["omega0"], tr["omega3"], tr["f0"], tr["f3"]])
+        noisy = np.clip(clean + b + white, self._lo, self._hi)
         q = np.round(tr["q"] / self.res) * self.res
-        return abi.SENSORS.pack(dict(omega0=w0, acc0=a0, omega3=w3, acc3=a3, q=q))
+        return np.concatenate([noisy, q])[self._order]
+
+    def drawn_ahead(self) -> bool:
+        """Whether sample() holds noise drawn from rng that it has not used yet."""
+        return self._k < len(self._walk)
 
 
 def earth_rate(latitude_deg: float) -> np.ndarray:
@@ -144,20 +171,37 @@ def _rotate_back(r, x):
     return x - 2 * w * c + 2 * np.cross(v, c)
 
 
+@dataclass(frozen=True)
+class _Axes:
+    """What in_sensor_axes needs of the parameters, looked up once."""
+    R0: np.ndarray
+    R3: np.ndarray
+    we: np.ndarray          # rad/s, the Earth's rotation in the inertial frame
+    direction: np.ndarray
+    zero: np.ndarray
+
+    @classmethod
+    def of(cls, params: Params, earth: bool = True) -> "_Axes":
+        s, enc = params.sensors, params.encoders
+        return cls(np.asarray(s.imu0_rotation), np.asarray(s.imu3_rotation),
+                   earth_rate(s.latitude) if earth else np.zeros(3),
+                   np.asarray(enc.direction), np.asarray(enc.zero))
+
+    def apply(self, truth: dict) -> dict:
+        reading = self.direction * truth["q"] + self.zero
+        w0 = truth["omega0"] + _rotate_back(truth["r0"], self.we)
+        w3 = truth["omega3"] + _rotate_back(truth["r3"], self.we)
+        return dict(truth, omega0=w0 @ self.R0, f0=truth["f0"] @ self.R0,   # R^T v, row-wise
+                    omega3=w3 @ self.R3, f3=truth["f3"] @ self.R3,
+                    q=reading - 2 * np.pi * np.floor((reading + np.pi) / (2 * np.pi)))
+
+
 def in_sensor_axes(params: Params, truth: dict, earth: bool = True) -> dict:
     """The truth (rows or one sample) as the sensors see it before noise: each IMU's rate, the
     Earth's rotation included (``earth``), and specific force in its own axes, the encoders'
     readings direction q + zero, wrapped into [-pi, pi) as a single-turn absolute encoder
     reports them."""
-    s, enc = params.sensors, params.encoders
-    R0, R3 = np.asarray(s.imu0_rotation), np.asarray(s.imu3_rotation)
-    reading = enc.direction * truth["q"] + enc.zero
-    we = earth_rate(s.latitude) if earth else np.zeros(3)
-    w0 = truth["omega0"] + _rotate_back(truth["r0"], we)
-    w3 = truth["omega3"] + _rotate_back(truth["r3"], we)
-    return dict(truth, omega0=w0 @ R0, f0=truth["f0"] @ R0,   # R^T v, row-wise
-                omega3=w3 @ R3, f3=truth["f3"] @ R3,
-                q=reading - 2 * np.pi * np.floor((reading + np.pi) / (2 * np.pi)))
+    return _Axes.of(params, earth).apply(truth)
 
 
 def open_loop_truth(model: GimbalModel, scenario: Scenario, t: np.ndarray,
@@ -197,6 +241,8 @@ def held_truth(model: GimbalModel, scenario: Scenario, t: np.ndarray) -> np.ndar
 
 def sample_many(sim: "SensorSim", truth: np.ndarray) -> np.ndarray:
     """sim.sample over many rows at once (same noise model, vectorised)."""
+    if sim.drawn_ahead():
+        raise ValueError("sample_many after sample: the noise stream would skip")
     n = len(truth)
     tr = in_sensor_axes(sim.params, split_truth(truth))
     rng = sim.rng

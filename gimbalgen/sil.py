@@ -184,6 +184,8 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
     x = initial_state(model, scenario)
     tr, w3d, err = (np.array(v).ravel() for v in truth_fn(x, t0, np.zeros(3)))
     r0_est = ffi.new("gimbal_real[4]")
+    r0_view = np.frombuffer(ffi.buffer(r0_est), np.float32 if real == "float" else np.float64)
+    tau_view = view(ffi, out, "gimbal_ctrl_output")["tau"]
     est = ffi.new("gimbal_mekf_output*")
     err_of = _abg_error(model) if setpoint is not None else None
     T, E, R0t, R0e, TAU, STA, SEN = (np.empty(n), np.empty((n, 3)), np.empty((n, 4)),
@@ -207,11 +209,10 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
             spv["r3d"], spv["omega3d"] = setpoint(t, est)
             err = err_of(truth["r3"], spv["r3d"])[0]
             STA[k] = lib.gimbal_step_est(st, p, sens, sp, out, est)
-        tau = np.array(list(out.tau))
         lib.gimbal_state_attitude(st, r0_est)
-        T[k], E[k], R0t[k], R0e[k], TAU[k], SEN[k] = t, err, truth["r0"], list(r0_est), tau, z
+        T[k], E[k], R0t[k], R0e[k], TAU[k], SEN[k] = t, err, truth["r0"], r0_view, tau_view, z
         R3D[k] = spv["r3d"]
-        x, tr, w3d, err = (np.array(v).ravel() for v in step(x, t, tau))
+        x, tr, w3d, err = step(x, t, TAU[k])
     return EstRun(T, E, R0t, R0e, TAU, STA, SEN, sim.turn_on, TR, R3D)
 
 
