@@ -27,6 +27,7 @@ odd ones (the sample of the even tick rotated in), so that no tick pays for both
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import casadi as ca
@@ -503,17 +504,23 @@ def sanitize(z, valid: int, est) -> tuple[np.ndarray, float, dict]:
     zeroed; then the calibration. Returns (the calibrated sample, ok): ok 1 when the encoders
     and IMU0's gyro and accelerometer are all usable), and each sensor's use."""
     z = np.array(z, float)
-    e = abi.PARAMS.split(np.asarray(est, float), "estimator")
     use = {}
-    for i, name in enumerate(abi.ALL_SENSORS):
-        sl = abi.SENSORS.slice(name)
-        rng = abi.Q_RANGE if abi.SENSOR_RANGE[name] is None else \
-            abi.SATURATION * float(e[abi.SENSOR_RANGE[name]][0])
-        with np.errstate(invalid="ignore"):
-            use[name] = bool((valid >> i) & 1) and bool(np.all(np.abs(z[sl]) < rng))
+    for i, (name, sl, rng) in enumerate(_usable_ranges(tuple(np.asarray(est, float).tolist()))):
+        # not below: NaN too
+        use[name] = bool((valid >> i) & 1) and all(abs(v) < rng for v in z[sl].tolist())
         if not use[name]:
             z[sl] = 0.0
     return z, float(use["q"] and use["omega0"] and use["acc0"]), use
+
+
+@functools.lru_cache(maxsize=8)
+def _usable_ranges(est: tuple) -> tuple:
+    """(sensor, its slice of gimbal_sensors, the bound of a usable sample) for sanitize."""
+    e = abi.PARAMS.split(np.asarray(est, float), "estimator")
+    return tuple((name, abi.SENSORS.slice(name),
+                  abi.Q_RANGE if abi.SENSOR_RANGE[name] is None
+                  else abi.SATURATION * float(e[abi.SENSOR_RANGE[name]][0]))
+                 for name in abi.ALL_SENSORS)
 
 
 class IdentReference:
