@@ -4,6 +4,7 @@ import dataclasses
 import importlib.util
 from pathlib import Path
 
+import casadi as ca
 import cffi
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from gimbalgen import abi
 from gimbalgen.tick import DEG_FADE_TICKS, DEG_HOLD_TICKS
 from gimbalgen import kinematics as kin
 from gimbalgen.codegen import build_spec
-from gimbalgen.codegen.cffi_build import cdef_text, load_generated, reals
+from gimbalgen.codegen.cffi_build import load_generated, reals
 from gimbalgen.codegen.render import render_variant
 from gimbalgen.controller import N_RUNTIME, controller_function, runtime_vector
 from gimbalgen.mekf import (DIAG_NAMES, N_EST, N_P, N_STATE, PARITY_RELEASE, RESUME_TICKS,
@@ -260,13 +261,20 @@ def test_full_scale_rejects_non_finite_samples(params, real):
 
 
 HARNESS = """
-void run_many(gimbal_state *s, const gimbal_params *p, const double *sens, long n,
-              double *r0, double *P, long every);
+void run_many(void *init, void *step, void *attitude, void *s, const void *p, const double *sens,
+              long n, double *r0, double *P, long every);
 """
+# The loop alone, on the functions of the generated module (load_generated's, cached by content):
+# compiling gimbal.c again for it would cost more than the 600,000 steps.
 HARNESS_SRC = """
 #include "gimbal.h"
-void run_many(gimbal_state *s, const gimbal_params *p, const double *sens, long n,
-              double *r0, double *P, long every) {
+typedef uint32_t (*init_fn)(gimbal_state *, const gimbal_params *, const gimbal_sensors *);
+typedef int (*step_fn)(gimbal_state *, const gimbal_params *, const gimbal_sensors *,
+                       gimbal_mekf_output *);
+typedef void (*attitude_fn)(const gimbal_state *, gimbal_real *);
+void run_many(void *init, void *step, void *attitude, void *s_, const void *p_,
+              const double *sens, long n, double *r0, double *P, long every) {
+  gimbal_state *s = s_; const gimbal_params *p = p_;
   gimbal_sensors in; gimbal_mekf_output out; gimbal_real a[4]; long k; int j;
   in.valid = GIMBAL_VALID_ALL;
   for (k = 0; k < n; ++k) {
@@ -274,9 +282,9 @@ void run_many(gimbal_state *s, const gimbal_params *p, const double *sens, long 
     for (j = 0; j < 3; ++j) {
 COPY_
     }
-    if (k == 0) gimbal_state_init(s, p, &in);
-    gimbal_mekf_step(s, p, &in, &out);
-    gimbal_state_attitude(s, a);
+    if (k == 0) ((init_fn)init)(s, p, &in);
+    ((step_fn)step)(s, p, &in, &out);
+    ((attitude_fn)attitude)(s, a);
     for (j = 0; j < 4; ++j) r0[4 * k + j] = (double)a[j];
     if (k % every == 0) for (j = 0; j < NP_; ++j) P[NP_ * (k / every) + j] = (double)s->P[j];
   }
@@ -284,31 +292,43 @@ COPY_
 """
 
 
-def unpack_R(r):
-    return kin.numeric(kin.quat_rotmat(r))
+def rotation_matrices(rows: np.ndarray) -> np.ndarray:
+    """R(r) (n, 3, 3) of rows of unit quaternions, kinematics' graph mapped over them."""
+    r = ca.SX.sym("r", 4)
+    f = ca.Function("R", [r], [ca.vec(kin.quat_rotmat(r))]).map(len(rows))
+    # each column vec(R), column-major: read as rows of 3, R^T
+    return np.array(f(rows.T)).T.reshape(-1, 3, 3).transpose(0, 2, 1)
 
 
 def _harness(params, real, tmp):
-    spec = build_spec(params)
-    files = render_variant(spec, real)
+    """(the generated module, run_many(st, p, sens, n, r0, P, every) on its functions)."""
+    mod = load_generated(params, real)
     d = tmp / real
     d.mkdir(parents=True, exist_ok=True)
-    for k, v in files.items():
-        (d / k).write_text(v)
+    (d / "gimbal.h").write_text(render_variant(build_spec(params), real)["gimbal.h"])
     ffi = cffi.FFI()
-    ffi.cdef(cdef_text(spec, real) + HARNESS)
-    ffi.set_source(f"_harness_{real}", '#include "gimbal.h"\n' + HARNESS_SRC.replace("NP_", str(N_P))
+    ffi.cdef(HARNESS)
+    ffi.set_source(f"_harness_{real}", HARNESS_SRC.replace("NP_", str(N_P))
                    .replace("NS_", str(abi.SENSORS.n_reals()))
                    .replace("COPY_", "\n".join(
                        f"      in.{f.name}[j] = (gimbal_real)z[{abi.SENSORS.offset(f.name)} + j];"
                        for f in abi.SENSORS.real_fields())),
-                   sources=[str(d / "gimbal.c")], include_dirs=[str(d)],
-                   extra_compile_args=["-std=c99", "-O2"], libraries=["m"])
+                   include_dirs=[str(d)], extra_compile_args=["-std=c99", "-O2"])
     so = ffi.compile(tmpdir=str(tmp))
     sp = importlib.util.spec_from_file_location(f"_harness_{real}", so)
     m = importlib.util.module_from_spec(sp)
     sp.loader.exec_module(m)
-    return m.ffi, m.lib
+
+    def addr(ptr):
+        return ffi.cast("void *", int(mod.ffi.cast("uintptr_t", ptr)))
+    fns = [addr(mod.ffi.addressof(mod.lib, name)) for name in
+           ("gimbal_state_init", "gimbal_mekf_step", "gimbal_state_attitude")]
+
+    def run_many(st, p, sens, r0, P, every):
+        buf = m.ffi.from_buffer
+        m.lib.run_many(*fns, addr(st), addr(p), buf("double[]", sens), len(sens),
+                       buf("double[]", r0), buf("double[]", P), every)
+    return mod, run_many
 
 
 def test_ten_minutes_in_float(model, params, tmp_path):
@@ -325,14 +345,13 @@ def test_ten_minutes_in_float(model, params, tmp_path):
     for seed in (None, 1):
         sens = sample_many(SensorSim(params, seed), truth)
         res = {}
-        for real, (ffi, lib) in libs.items():
+        for real, (mod, run_many) in libs.items():
+            ffi = mod.ffi
             p, st = ffi.new("gimbal_params*"), ffi.new("gimbal_state*")
-            lib.gimbal_params_default(p)
-            r0 = np.zeros(4 * n)
-            P = np.zeros(N_P * (n // every))
-            lib.run_many(st, p, ffi.from_buffer("double[]", np.ascontiguousarray(sens.ravel())),
-                         n, ffi.from_buffer("double[]", r0), ffi.from_buffer("double[]", P), every)
-            res[real] = (r0.reshape(n, 4), P.reshape(-1, N_P))
+            mod.lib.gimbal_params_default(p)
+            r0, P = np.zeros((n, 4)), np.zeros((n // every, N_P))
+            run_many(st, p, np.ascontiguousarray(sens), r0, P, every)
+            res[real] = (r0, P)
         rf, Pf = res["float"]
         rd, _ = res["double"]
         assert np.abs(np.linalg.norm(rf, axis=1) - 1).max() < 1e-6
@@ -343,7 +362,7 @@ def test_ten_minutes_in_float(model, params, tmp_path):
         w = np.einsum("ij,ij->i", rd, rf)
         v = rd[:, :1] * rf[:, 1:] - rf[:, :1] * rd[:, 1:] - np.cross(rd[:, 1:], rf[:, 1:])
         ang = np.rad2deg(2 * np.arctan2(np.linalg.norm(v, axis=1), np.abs(w)))
-        e_I = np.einsum("nij,nj->ni", np.array([unpack_R(r) for r in rd[::100]]),
+        e_I = np.einsum("nij,nj->ni", rotation_matrices(rd[::100]),
                         2 * np.sign(w[::100, None]) * v[::100])
         tilt = np.rad2deg(np.hypot(e_I[:, 0], e_I[:, 1]))
         assert tilt.max() < 0.01, (seed, tilt.max())
