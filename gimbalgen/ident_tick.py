@@ -507,7 +507,7 @@ def sanitize(z, valid: int, est) -> tuple[np.ndarray, float, dict]:
     use = {}
     for i, (name, sl, rng) in enumerate(_usable_ranges(tuple(np.asarray(est, float).tolist()))):
         # not below: NaN too
-        use[name] = bool((valid >> i) & 1) and all(abs(v) < rng for v in z[sl].tolist())
+        use[name] = bool((valid >> i) & 1) and all(abs(v) < rng for v in z[sl].ravel().tolist())
         if not use[name]:
             z[sl] = 0.0
     return z, float(use["q"] and use["omega0"] and use["acc0"]), use

@@ -85,9 +85,16 @@ def split_truth(v: np.ndarray) -> dict:
 
 @dataclass
 class SensorSim:
-    """Seeded noise, biases and quantisation on top of the truth (module docstring)."""
+    """Seeded noise, biases and quantisation on top of the truth (module docstring). The noise
+    sizes and full scales are fixed at construction; ``bg0``, ``bg3``, ``ba0``, ``ba3`` (read
+    only) are the biases of the last sample. :meth:`sample` draws its noise from ``rng`` BLOCK
+    ticks ahead, the same stream as drawing each tick's in turn (per tick the bias steps of
+    gyro0, gyro3, acc0, acc3, then the white noise of each): ``rng`` is not for other draws
+    once it has."""
     params: Params
     seed: int | None = None
+
+    BLOCK = 1000
 
     def __post_init__(self):
         s = self.params.sensors
@@ -99,15 +106,14 @@ class SensorSim:
         self.sgb = s.gyro_bias_instability * D2R / 3600 / np.sqrt(100.0) * np.sqrt(self.Ts)
         self.sab = s.accel_bias_instability * g0 / np.sqrt(100.0) * np.sqrt(self.Ts)
         u = lambda a: self.rng.uniform(-a, a, 3)            # noqa: E731
-        self.bg0, self.bg3 = u(s.gyro_turn_on_bias * D2R), u(s.gyro_turn_on_bias * D2R)
-        self.ba0, self.ba3 = u(s.accel_turn_on_bias * g0), u(s.accel_turn_on_bias * g0)
-        self.turn_on = dict(gyro0=self.bg0.copy(), gyro3=self.bg3.copy(), acc0=self.ba0.copy(),
-                            acc3=self.ba3.copy())
+        bg0, bg3 = u(s.gyro_turn_on_bias * D2R), u(s.gyro_turn_on_bias * D2R)
+        ba0, ba3 = u(s.accel_turn_on_bias * g0), u(s.accel_turn_on_bias * g0)
+        self.turn_on = dict(gyro0=bg0.copy(), gyro3=bg3.copy(), acc0=ba0.copy(),
+                            acc3=ba3.copy())
+        self._b = np.concatenate([bg0, bg3, ba0, ba3])      # the biases now
         self.res = 2 * np.pi / 2 ** s.encoder_bits
         self.wmax, self.amax = s.gyro_range * D2R, s.accel_range
         self._axes = _Axes.of(self.params)
-        # sample()'s noise is drawn BLOCK ticks ahead (the same stream as drawing each tick's):
-        # per tick the bias steps of gyro0, gyro3, acc0, acc3, then the white noise of each
         self._scale = np.repeat([self.sgb, self.sgb, self.sab, self.sab,
                                  self.sg, self.sg, self.sa, self.sa], 3)
         self._hi = np.repeat([self.wmax, self.wmax, self.amax, self.amax], 3)
@@ -119,14 +125,16 @@ class SensorSim:
         self._order = np.concatenate([at[f.name] + np.arange(f.length)
                                       for f in abi.SENSORS.real_fields()])
 
-    BLOCK = 1000
+    bg0 = property(lambda self: self._b[0:3].copy())
+    bg3 = property(lambda self: self._b[3:6].copy())
+    ba0 = property(lambda self: self._b[6:9].copy())
+    ba3 = property(lambda self: self._b[9:12].copy())
 
     def _draw(self):
         """The next BLOCK ticks' noise: the bias walks (each row the biases after that tick's
         step, accumulated in sequence as one step a tick would) and the white noise."""
         z = self._scale * self.rng.standard_normal((self.BLOCK, 24))
-        start = np.concatenate([self.bg0, self.bg3, self.ba0, self.ba3])
-        self._walk = np.cumsum(np.vstack([start, z[:, :12]]), axis=0)[1:]
+        self._walk = np.cumsum(np.vstack([self._b, z[:, :12]]), axis=0)[1:]
         self._white = z[:, 12:]
         self._k = 0
 
@@ -134,12 +142,11 @@ class SensorSim:
         """One sample as the sensors report it: gimbal_sensors' real vector."""
         if self._k == len(self._walk):
             self._draw()
-        b, white = self._walk[self._k], self._white[self._k]
+        self._b, white = self._walk[self._k], self._white[self._k]
         self._k += 1
-        self.bg0, self.bg3, self.ba0, self.ba3 = b[0:3], b[3:6], b[6:9], b[9:12]
         tr = self._axes.apply(truth)
         clean = np.concatenate([tr["omega0"], tr["omega3"], tr["f0"], tr["f3"]])
-        noisy = np.clip(clean + b + white, self._lo, self._hi)
+        noisy = np.clip(clean + self._b + white, self._lo, self._hi)
         q = np.round(tr["q"] / self.res) * self.res
         return np.concatenate([noisy, q])[self._order]
 
@@ -171,7 +178,7 @@ def _rotate_back(r, x):
     return x - 2 * w * c + 2 * np.cross(v, c)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class _Axes:
     """What in_sensor_axes needs of the parameters, looked up once."""
     R0: np.ndarray
@@ -240,7 +247,8 @@ def held_truth(model: GimbalModel, scenario: Scenario, t: np.ndarray) -> np.ndar
 
 
 def sample_many(sim: "SensorSim", truth: np.ndarray) -> np.ndarray:
-    """sim.sample over many rows at once (same noise model, vectorised)."""
+    """The noise model of sim.sample over many rows at once, vectorised: a stream of its own
+    (each noise drawn for all rows in turn), not sample()'s tick by tick."""
     if sim.drawn_ahead():
         raise ValueError("sample_many after sample: the noise stream would skip")
     n = len(truth)

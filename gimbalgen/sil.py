@@ -184,7 +184,7 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
     x = initial_state(model, scenario)
     tr, w3d, err = (np.array(v).ravel() for v in truth_fn(x, t0, np.zeros(3)))
     r0_est = ffi.new("gimbal_real[4]")
-    r0_view = np.frombuffer(ffi.buffer(r0_est), np.float32 if real == "float" else np.float64)
+    r0_view = np.frombuffer(ffi.buffer(r0_est), f"f{ffi.sizeof('gimbal_real')}")
     tau_view = view(ffi, out, "gimbal_ctrl_output")["tau"]
     est = ffi.new("gimbal_mekf_output*")
     err_of = _abg_error(model) if setpoint is not None else None

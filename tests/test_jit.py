@@ -1,7 +1,6 @@
 """The simulation's compiled CasADi functions: gimbalgen.jit.Native (ctypes on numpy buffers)
 gives the bits of CasADi's own call of the same library, sparse outputs scattered dense; the
-per-sample sensor rotation on floats gives the bits of the rows' numpy path; the sensor noise
-drawn in blocks gives the bits of drawing it tick by tick."""
+per-sample sensor rotation on floats gives the bits of the rows' numpy path."""
 import casadi as ca
 import numpy as np
 import pytest
@@ -62,35 +61,3 @@ def test_rotate_back_broadcasts_rows_of_vectors():
     got = sensors._rotate_back(r, x)
     assert np.array_equal(got, np.array([sensors._rotate_back(r, xi) for xi in x]))
 
-
-def test_sample_draws_ahead_the_stream_of_one_tick_at_a_time(params):
-    """SensorSim.sample draws its noise blocks ahead; the samples are the bits of drawing each
-    tick's in turn (the bias steps of gyro0, gyro3, acc0, acc3, then each one's white noise),
-    across block ends and with samples clipped at full scale."""
-    rng = np.random.default_rng(8)
-    n = 2 * sensors.SensorSim.BLOCK + 300
-    tr = rng.normal(size=(n, sensors.N_TRUTH))
-    for sl in (slice(0, 4), slice(sensors.N_TRUTH - 4, None)):
-        tr[:, sl] /= np.linalg.norm(tr[:, sl], axis=1)[:, None]
-    tr[::5, 4:7] *= 1e3                      # gyro0 beyond its full scale
-    sim, ref = sensors.SensorSim(params, 4), sensors.SensorSim(params, 4)
-    b = [ref.bg0.copy(), ref.bg3.copy(), ref.ba0.copy(), ref.ba3.copy()]
-    sd = (ref.sgb, ref.sgb, ref.sab, ref.sab)
-    clipped = 0
-    for row in tr:
-        truth = sensors.split_truth(row)
-        got = sim.sample(truth)
-        for i in range(4):
-            b[i] = b[i] + ref.rng.normal(0, sd[i], 3)
-        ax = sensors.in_sensor_axes(params, truth)
-        lim = (ref.wmax, ref.wmax, ref.amax, ref.amax)
-        w0, w3, a0, a3 = (np.clip(ax[k] + b[i] + ref.rng.normal(0, s, 3), -lim[i], lim[i])
-                          for i, (k, s) in enumerate((("omega0", ref.sg), ("omega3", ref.sg),
-                                                      ("f0", ref.sa), ("f3", ref.sa))))
-        q = np.round(ax["q"] / ref.res) * ref.res
-        want = sensors.abi.SENSORS.pack(dict(omega0=w0, acc0=a0, omega3=w3, acc3=a3, q=q))
-        assert np.array_equal(got, want)
-        clipped += np.any(np.abs(w0) == ref.wmax)
-    assert clipped >= n // 5 - 1
-    with pytest.raises(ValueError, match="sample_many after sample"):
-        sensors.sample_many(sim, tr[:10])

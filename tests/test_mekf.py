@@ -263,6 +263,7 @@ def test_full_scale_rejects_non_finite_samples(params, real):
 HARNESS = """
 void run_many(void *init, void *step, void *attitude, void *s, const void *p, const double *sens,
               long n, double *r0, double *P, long every);
+void sizes(long out[3]);
 """
 # The loop alone, on the functions of the generated module (load_generated's, cached by content):
 # compiling gimbal.c again for it would cost more than the 600,000 steps.
@@ -272,6 +273,10 @@ typedef uint32_t (*init_fn)(gimbal_state *, const gimbal_params *, const gimbal_
 typedef int (*step_fn)(gimbal_state *, const gimbal_params *, const gimbal_sensors *,
                        gimbal_mekf_output *);
 typedef void (*attitude_fn)(const gimbal_state *, gimbal_real *);
+void sizes(long out[3]) {
+  out[0] = (long)sizeof(gimbal_state); out[1] = (long)sizeof(gimbal_params);
+  out[2] = (long)sizeof(gimbal_real);
+}
 void run_many(void *init, void *step, void *attitude, void *s_, const void *p_,
               const double *sens, long n, double *r0, double *P, long every) {
   gimbal_state *s = s_; const gimbal_params *p = p_;
@@ -319,15 +324,22 @@ def _harness(params, real, tmp):
     m = importlib.util.module_from_spec(sp)
     sp.loader.exec_module(m)
 
-    def addr(ptr):
-        return ffi.cast("void *", int(mod.ffi.cast("uintptr_t", ptr)))
-    fns = [addr(mod.ffi.addressof(mod.lib, name)) for name in
+    # the loop reads the structs the module allocates: the same layout, from the same header
+    got = m.ffi.new("long[3]")
+    m.lib.sizes(got)
+    assert list(got) == [mod.ffi.sizeof(t) for t in ("gimbal_state", "gimbal_params",
+                                                     "gimbal_real")]
+    fns = [mod.ffi.cast("void *", mod.ffi.addressof(mod.lib, name)) for name in
            ("gimbal_state_init", "gimbal_mekf_step", "gimbal_state_attitude")]
 
     def run_many(st, p, sens, r0, P, every):
+        n = len(sens)
+        for a, shape in ((sens, (n, abi.SENSORS.n_reals())), (r0, (n, 4)),
+                         (P, (-(-n // every), N_P))):
+            assert a.dtype == np.float64 and a.flags.c_contiguous and a.shape == shape
         buf = m.ffi.from_buffer
-        m.lib.run_many(*fns, addr(st), addr(p), buf("double[]", sens), len(sens),
-                       buf("double[]", r0), buf("double[]", P), every)
+        m.lib.run_many(*fns, st, p, buf("double[]", sens), n, buf("double[]", r0),
+                       buf("double[]", P), every)
     return mod, run_many
 
 
@@ -349,7 +361,7 @@ def test_ten_minutes_in_float(model, params, tmp_path):
             ffi = mod.ffi
             p, st = ffi.new("gimbal_params*"), ffi.new("gimbal_state*")
             mod.lib.gimbal_params_default(p)
-            r0, P = np.zeros((n, 4)), np.zeros((n // every, N_P))
+            r0, P = np.zeros((n, 4)), np.zeros((-(-n // every), N_P))
             run_many(st, p, np.ascontiguousarray(sens), r0, P, every)
             res[real] = (r0, P)
         rf, Pf = res["float"]
