@@ -5,6 +5,7 @@ against closed forms: omega3d the derivative of r3d, bumpless switches, the foll
 lag Omega tau + d without overshoot, a 90 deg recenter, no drift, the external target's rules,
 a corrupted state and bad parameters. Seeded."""
 import itertools
+import pickle
 
 import numpy as np
 import pytest
@@ -62,8 +63,24 @@ def ext_q(yaw, pitch, roll):
     return kin.rotmat_to_quat(R)
 
 
+_SESSIONS: dict = {}
+
+
 def session(params, seed=3, T=24.0):
-    """Per tick (u, mode, command, event): a scripted session. ``event`` names a switch."""
+    """Per tick (u, mode, command, event): a scripted session. ``event`` names a switch. Made
+    once per content and kept (every run of the module takes the same inputs), its arrays read
+    only."""
+    key = (pickle.dumps(params), seed, T)
+    if key not in _SESSIONS:
+        ticks = tuple(_session(params, seed, T))
+        for u, *_ in ticks:
+            for v in u.values():
+                v.setflags(write=False)
+        _SESSIONS[key] = ticks
+    return _SESSIONS[key]
+
+
+def _session(params, seed, T):
     rng = np.random.default_rng(seed)
     ph = rng.uniform(0, 2 * np.pi, 3)
     n = int(round(T / TS))
