@@ -37,6 +37,7 @@ from . import abi
 from . import kinematics as kin
 from .controller import N_RUNTIME
 from .ident import BaseParameters, base_parameters, stacked_regressor
+from .jit import compile_native
 from .mekf import estimator_vector, mekf_functions
 from .model import N_CAMERA, GimbalModel, camera_from_parameters
 
@@ -513,6 +514,11 @@ def sanitize(z, valid: int, est) -> tuple[np.ndarray, float, dict]:
     return z, float(use["q"] and use["omega0"] and use["acc0"]), use
 
 
+def _scalar(v) -> float:
+    """A 1x1 DM or a one-entry array (a Native result) as a float."""
+    return float(np.asarray(v, float).reshape(-1)[0])
+
+
 @functools.lru_cache(maxsize=8)
 def _usable_ranges(est: tuple) -> tuple:
     """(sensor, its slice of gimbal_sensors, the bound of a usable sample) for sanitize."""
@@ -527,9 +533,18 @@ class IdentReference:
     """The routine on numbers, in the C's schedule: track every tick, then rows on even ticks of
     the record and qr on odd ones; raw samples with their valid bits, as gimbal_ident_step."""
 
-    def __init__(self, model: GimbalModel, base: BaseParameters | None = None):
+    def __init__(self, model: GimbalModel, base: BaseParameters | None = None,
+                 native: bool = False):
+        """``native``: the per-tick graphs called compiled (:mod:`gimbalgen.jit`) instead of
+        through CasADi's call, which converts every argument and result: the same graphs, a
+        long log's fit in seconds."""
         self.fn, self.layout, self.base = ident_functions(model, base)
         self._cal = mekf_functions(model)["mekf_calibrate"]
+        if native:
+            for name in ("ident_start", "ident_track", "ident_track_logged", "ident_rows",
+                         "ident_qr"):
+                self.fn[name] = compile_native(self.fn[name])
+            self._cal = compile_native(self._cal)
         self.est = estimator_vector(model.params)
         self.state = None
 
@@ -548,7 +563,7 @@ class IdentReference:
     def _schedule(self, x, rec, rt) -> None:
         """After the track kernel: rows on even ticks of the record, qr on odd ones."""
         x = np.array(x).ravel()
-        if float(rec) > 0:
+        if _scalar(rec) > 0:
             x = np.array(self.fn["ident_rows"](x, rt) if int(self.state[0]) % 2 == 0
                          else self.fn["ident_qr"](x)).ravel()
         self.state = x
@@ -558,14 +573,14 @@ class IdentReference:
         zc, ok, _ = self._sample(z, valid)
         x, tau, status, rec = self.fn["ident_track"](self.state, zc, ok, rt)
         self._schedule(x, rec, rt)
-        return np.array(tau).ravel(), int(float(status))
+        return np.array(tau).ravel(), int(_scalar(status))
 
     def step_logged(self, z, valid: int, rt, tau):
         """A tick of a log: the commanded torque ``tau`` given (ident_track_logged)."""
         zc, ok, _ = self._sample(z, valid)
         x, _, status, rec = self.fn["ident_track_logged"](self.state, zc, ok, rt, tau)
         self._schedule(x, rec, rt)
-        return int(float(status))
+        return int(_scalar(status))
 
     def fit_log(self, sensors, valid, tau, rt):
         """The fit of a log of the routine from its start (rows: raw samples, valid bits,

@@ -171,7 +171,7 @@ def fit_log(p: Params, log: dict):
     """`gimbalgen identify --log`: the routine's fit of a log of it (the Python reference, the
     log's torques): ((rt', beta, std, status), the base parameters) or (None with the flags of
     a start that failed)."""
-    ref = IdentReference(GimbalModel(p))
+    ref = IdentReference(GimbalModel(p), native=True)
     res, bad = ref.fit_log(sensors_of(log), log["valid"].astype(np.int64), torques_of(log),
                            runtime_vector(p))
     return (res if res is not None else bad), ref.base
