@@ -266,6 +266,27 @@ def test_offline_fit_of_the_log_equals_the_routine(identified, tmp_path, suffix)
     np.testing.assert_allclose(std, run.std, rtol=0.2)
 
 
+def test_the_compiled_reference_steps_as_casadis_call(identified):
+    """IdentReference(native=True), which fit_log uses, goes through a log's ticks (the record's
+    rows and qr among them) with the state of CasADi's call of the same graphs."""
+    p, _, ref, run = identified
+    rt = runtime_vector(p)
+    fast = IdentReference(GimbalModel(p), native=True)
+    k0 = int(round((SETTLE_S + BLEND_S) / p.controller.Ts)) - 500
+    for r in (ref, fast):
+        assert r.start(run.sensors[0], int(run.valid[0]), rt) == 0
+    for k in range(k0 + 1500):
+        args = (run.sensors[k], int(run.valid[k]), rt, run.tau[k])
+        if k < k0:                          # the settle phase: the slow one only where it counts
+            fast.step_logged(*args)
+            continue
+        if k == k0:
+            ref.state = fast.state.copy()
+        assert ref.step_logged(*args) == fast.step_logged(*args)
+        np.testing.assert_allclose(fast.state, ref.state, rtol=1e-12, atol=1e-12)
+    assert np.any(abi.IDENT_STATE.split(fast.state)["R"] != 0)      # rows went into the fit
+
+
 def test_bad_logs_are_refused(tmp_path, paper):
     from gimbalgen import runlog
     p, _ = paper
