@@ -60,4 +60,3 @@ def test_rotate_back_broadcasts_rows_of_vectors():
     x = rng.normal(size=(3, 3))                       # three vectors, one quaternion
     got = sensors._rotate_back(r, x)
     assert np.array_equal(got, np.array([sensors._rotate_back(r, xi) for xi in x]))
-
