@@ -507,7 +507,7 @@ def sanitize(z, valid: int, est) -> tuple[np.ndarray, float, dict]:
     z = np.array(z, float)
     use = {}
     for i, (name, sl, rng) in enumerate(_usable_ranges(tuple(np.asarray(est, float).tolist()))):
-        # not below: NaN too
+        # a NaN is not below the bound either: not usable
         use[name] = bool((valid >> i) & 1) and all(abs(v) < rng for v in z[sl].ravel().tolist())
         if not use[name]:
             z[sl] = 0.0
