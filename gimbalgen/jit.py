@@ -8,6 +8,7 @@ plant period does.
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import hashlib
 import os
@@ -18,13 +19,31 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-__all__ = ["compile_function", "compile_native", "Native", "cache_dir"]
+__all__ = ["compile_function", "compile_native", "Native", "cache_dir", "build_lock"]
 
 
 def cache_dir() -> Path:
     d = Path(os.environ.get("GIMBALGEN_CACHE", Path.home() / ".cache" / "gimbalgen"))
     d.mkdir(parents=True, exist_ok=True)
     return d
+
+
+@contextlib.contextmanager
+def build_lock(target: Path):
+    """Held while ``target`` is built: concurrent processes (pytest-xdist's workers) wait for
+    one build instead of each compiling the same library. Advisory (fcntl), released when the
+    holder exits; where there is no fcntl, no lock (the builds are atomic renames anyway)."""
+    try:
+        import fcntl
+    except ImportError:
+        yield
+        return
+    with open(target.with_name(target.name + ".lock"), "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def compile_function(f: ca.Function, opt: str = "-O2") -> ca.Function:
@@ -101,15 +120,21 @@ def _library(f: ca.Function, opt: str) -> Path:
         key = hashlib.sha256((src + " ".join(flags) + ca.__version__).encode()).hexdigest()[:16]
         so = cache_dir() / f"{name}-{key}.so"
         if not so.exists():
-            cc = os.environ.get("CC", "cc")
-            # built beside its final name and renamed: concurrent runs never load a partial file
-            fd, tmp_so = tempfile.mkstemp(dir=so.parent, prefix=so.name + ".")
-            os.close(fd)
-            try:
-                subprocess.run([cc, *flags, "-shared", "-fPIC", "-o", tmp_so,
-                                str(Path(tmp, cname)), "-lm"], check=True)
-                os.replace(tmp_so, so)
-            finally:
-                if os.path.exists(tmp_so):
-                    os.remove(tmp_so)
+            with build_lock(so):
+                if not so.exists():      # another process may have built it meanwhile
+                    _build(flags, Path(tmp, cname), so)
     return so
+
+
+def _build(flags: list, c_file: Path, so: Path) -> None:
+    cc = os.environ.get("CC", "cc")
+    # built beside its final name and renamed: concurrent runs never load a partial file
+    fd, tmp_so = tempfile.mkstemp(dir=so.parent, prefix=so.name + ".")
+    os.close(fd)
+    try:
+        subprocess.run([cc, *flags, "-shared", "-fPIC", "-o", tmp_so, str(c_file), "-lm"],
+                       check=True)
+        os.replace(tmp_so, so)
+    finally:
+        if os.path.exists(tmp_so):
+            os.remove(tmp_so)

@@ -1,6 +1,11 @@
 """The simulation's compiled CasADi functions: gimbalgen.jit.Native (ctypes on numpy buffers)
 gives the bits of CasADi's own call of the same library, sparse outputs scattered dense; the
-per-sample sensor rotation on floats gives the bits of the rows' numpy path."""
+per-sample sensor rotation on floats gives the bits of the rows' numpy path; concurrent builds of
+one library compile it once."""
+import os
+import subprocess
+import sys
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -60,3 +65,19 @@ def test_rotate_back_broadcasts_rows_of_vectors():
     x = rng.normal(size=(3, 3))                       # three vectors, one quaternion
     got = sensors._rotate_back(r, x)
     assert np.array_equal(got, np.array([sensors._rotate_back(r, xi) for xi in x]))
+
+
+def test_concurrent_builds_of_one_library_compile_it_once(tmp_path):
+    """Processes that need the same library at once (pytest-xdist's workers) wait for one
+    build: the compiler runs once, and every process loads the library."""
+    log = tmp_path / "cc.log"
+    cc = tmp_path / "cc"
+    cc.write_text(f"#!/bin/sh\necho run >> {log}\nsleep 1\nexec cc \"$@\"\n")
+    cc.chmod(0o755)
+    code = ("import casadi as ca; from gimbalgen.jit import compile_native; "
+            "x = ca.SX.sym('x'); f = compile_native(ca.Function('gg_test_lock', [x], [x * 3])); "
+            "assert f(2.0)[0][0] == 6.0")
+    env = dict(os.environ, CC=str(cc), GIMBALGEN_CACHE=str(tmp_path / "cache"))
+    procs = [subprocess.Popen([sys.executable, "-c", code], env=env) for _ in range(3)]
+    assert [p.wait(timeout=120) for p in procs] == [0, 0, 0]
+    assert log.read_text().splitlines() == ["run"]

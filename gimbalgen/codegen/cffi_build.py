@@ -19,7 +19,7 @@ import cffi
 import numpy as np
 
 from .. import abi
-from ..jit import cache_dir
+from ..jit import build_lock, cache_dir
 from .render import render_variant
 from .spec import GenSpec, build_spec
 
@@ -60,21 +60,27 @@ def build_extension(spec: GenSpec, gen_dir: Path, real: str, build_dir: Path,
         return sys.modules[name]
     so = build_dir / f"{name}.so"
     if not so.exists():
-        ffi = cffi.FFI()
-        ffi.cdef(cdef)
-        ffi.set_source(name, '#include "gimbal.h"', sources=[str(src_dir / "gimbal.c")],
-                       include_dirs=[str(src_dir)],
-                       extra_compile_args=["-std=c99", opt, "-Wall", "-Wextra", "-Werror",
-                                           "-Wno-unused-parameter"],
-                       libraries=["m"])
-        # built aside and renamed into place: concurrent builders never see a partial library
-        with tempfile.TemporaryDirectory(dir=build_dir) as tmp:
-            os.replace(ffi.compile(tmpdir=tmp), so)
+        with build_lock(so):
+            if not so.exists():      # another process may have built it meanwhile
+                _build(name, cdef, src_dir, opt, build_dir, so)
     spec_ = importlib.util.spec_from_file_location(name, so)
     mod = importlib.util.module_from_spec(spec_)
     spec_.loader.exec_module(mod)
     sys.modules[name] = mod
     return mod
+
+
+def _build(name: str, cdef: str, src_dir: Path, opt: str, build_dir: Path, so: Path) -> None:
+    ffi = cffi.FFI()
+    ffi.cdef(cdef)
+    ffi.set_source(name, '#include "gimbal.h"', sources=[str(src_dir / "gimbal.c")],
+                   include_dirs=[str(src_dir)],
+                   extra_compile_args=["-std=c99", opt, "-Wall", "-Wextra", "-Werror",
+                                       "-Wno-unused-parameter"],
+                   libraries=["m"])
+    # built aside and renamed into place: concurrent builders never see a partial library
+    with tempfile.TemporaryDirectory(dir=build_dir) as tmp:
+        os.replace(ffi.compile(tmpdir=tmp), so)
 
 
 _LOADED: dict = {}      # (the parameters' content, real, cache) -> module, per process
