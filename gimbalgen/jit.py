@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import fcntl
 import hashlib
 import os
 import subprocess
@@ -32,12 +33,7 @@ def cache_dir() -> Path:
 def build_lock(target: Path):
     """Held while ``target`` is built: concurrent processes (pytest-xdist's workers) wait for
     one build instead of each compiling the same library. Advisory (fcntl), released when the
-    holder exits; where there is no fcntl, no lock (the builds are atomic renames anyway)."""
-    try:
-        import fcntl
-    except ImportError:
-        yield
-        return
+    holder exits."""
     with open(target.with_name(target.name + ".lock"), "w") as fh:
         fcntl.flock(fh, fcntl.LOCK_EX)
         try:
