@@ -19,7 +19,7 @@ import numpy as np
 
 from . import abi
 from . import kinematics as kin
-from .codegen.cffi_build import load_generated, reals, view
+from .codegen.cffi_build import load_generated, real_dtype, reals, view
 from .ident_tick import total_time
 from .jit import compile_native
 from .model import GimbalModel
@@ -184,7 +184,7 @@ def run_closed_loop_mekf(model: GimbalModel, scenario: Scenario, real: str = "fl
     x = initial_state(model, scenario)
     tr, w3d, err = (np.array(v).ravel() for v in truth_fn(x, t0, np.zeros(3)))
     r0_est = ffi.new("gimbal_real[4]")
-    r0_view = np.frombuffer(ffi.buffer(r0_est), f"f{ffi.sizeof('gimbal_real')}")
+    r0_view = np.frombuffer(ffi.buffer(r0_est), real_dtype(ffi))
     tau_view = view(ffi, out, "gimbal_ctrl_output")["tau"]
     est = ffi.new("gimbal_mekf_output*")
     err_of = _abg_error(model) if setpoint is not None else None

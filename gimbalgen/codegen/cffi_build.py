@@ -23,7 +23,7 @@ from ..jit import build_lock, cache_dir
 from .render import render_variant
 from .spec import GenSpec, build_spec
 
-__all__ = ["cdef_text", "build_extension", "load_generated", "view", "reals"]
+__all__ = ["cdef_text", "build_extension", "load_generated", "view", "reals", "real_dtype"]
 
 
 def _struct(s: abi.Struct) -> str:
@@ -133,6 +133,10 @@ def view(ffi, ptr, struct: str) -> np.ndarray:
 
 def reals(ffi, ptr, struct: str) -> np.ndarray:
     """The struct's real fields as one flat view, in the order of its real vector."""
-    s = abi.struct(struct)
-    dt = np.float32 if _real(ffi) == "float" else np.float64
-    return np.frombuffer(ffi.buffer(ptr), dtype=dt, count=s.n_reals())
+    return np.frombuffer(ffi.buffer(ptr), dtype=real_dtype(ffi),
+                         count=abi.struct(struct).n_reals())
+
+
+def real_dtype(ffi) -> type:
+    """numpy's type of the library's gimbal_real."""
+    return np.float32 if _real(ffi) == "float" else np.float64
