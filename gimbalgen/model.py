@@ -164,7 +164,7 @@ class GimbalModel:
         bc = _body_chain(params, s, self.chain)
         en = _energies(bc, s, params.gravity)
         lt = _lagrangian_terms(en, s)
-        dyn = _dynamics(lt, s)
+        dyn = _dynamics(en, lt, s)
         em = _error_maps(s, self.chain)
         # Handle-rotation feedforward (our extension of eq. 21, docs/controller.md) by Newton-Euler
         # over the same bodies: the same torques as the Lagrangian terms (tests/test_controller.py
@@ -176,7 +176,7 @@ class GimbalModel:
 
         self.expr = dict(T=en["T"], T0=en["T0"], T1=en["T1"], T2=en["T2"], V=en["V"],
                          D=lt["D"], C=lt["C"], E=lt["E"], Er=lt["Er"], Et=lt["Et"],
-                         Gamma=lt["Gamma"], g=lt["g"], tau_f=lt["tau_f"], tau_id=dyn["tau_id"],
+                         Gamma=lt["Gamma"], g=lt["g"], tau_f=lt["tau_f"], h=dyn["h"], tau_id=dyn["tau_id"],
                          ddq=dyn["ddq"], fc=em["fc"], Jr=em["Jr"], A=em["A"], J3w=em["J3w"],
                          det_J3w=em["det_J3w"], J3w_pinv=em["J3w_pinv"], h1=lt["h1"], h2=lt["h2"], ddq_h=ddq_h,
                          tau_rot=tau_rot)
@@ -380,15 +380,23 @@ def _christoffel(D, q, dq):
     return C
 
 
-def _dynamics(lt: dict, sym: dict) -> dict:
+def _dynamics(en: dict, lt: dict, sym: dict) -> dict:
     """Eq. (16) both ways: tau_id, the joint torques tau_a (every term, friction included), and
-    ddq, the forward dynamics D^-1 (tau_a - C dq - E dv_b - Gamma v_b - g - tau_f)."""
-    dq = sym["dq"]
-    vb, dvb = ca.vertcat(sym["omega0"], sym["dp"]), ca.vertcat(sym["domega0"], sym["ddp"])
-    D, C, E, Gamma, g, tau_f = (lt[k] for k in ("D", "C", "E", "Gamma", "g", "tau_f"))
-    tau_id = D @ sym["ddq"] + C @ dq + E @ dvb + Gamma @ vb + g + tau_f
-    rhs = sym["tau"] - (C @ dq + E @ dvb + Gamma @ vb + g + tau_f)
-    return dict(tau_id=tau_id, ddq=solve_spd3(D, rhs))
+    ddq, the forward dynamics D^-1 (tau_a - h).
+
+    h = C dq + E dv_b + Gamma v_b + g + tau_f, everything but D ddq, is the Euler-Lagrange
+    operator at ddq = 0, d/dt(dT/ddq) - dT/dq + dV/dq + tau_f, its time derivative taken along
+    (q, r_I^0, omega0, dp) by one forward-mode product (jtimes). That sum equals the split
+    terms' (tests/test_model.py) at a fraction of their operations: the Christoffel symbols and
+    Gamma are never formed, and the simulation evaluates it 20 times a tick."""
+    q, dq, r0, omega0 = sym["q"], sym["dq"], sym["r0"], sym["omega0"]
+    dTdqd = ca.gradient(en["T"], dq)
+    z = ca.vertcat(q, r0, omega0, sym["dp"])
+    dz = ca.vertcat(dq, kin.quat_rate(r0, omega0), sym["domega0"], sym["ddp"])
+    h = ca.jtimes(dTdqd, z, dz) - ca.gradient(en["T"], q) + ca.gradient(en["V"], q) \
+        + lt["tau_f"]
+    D = lt["D"]
+    return dict(h=h, tau_id=D @ sym["ddq"] + h, ddq=solve_spd3(D, sym["tau"] - h))
 
 
 def _error_maps(sym: dict, chain: kin.Chain) -> dict:

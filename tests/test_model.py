@@ -56,6 +56,29 @@ def test_Gamma_vb_equals_the_lagrange_remainder(model, rng):
         assert np.abs(n(r)).max() < 1e-13
 
 
+def test_bias_term_equals_the_split_terms(model, rng):
+    """h, eq. (16) less D ddq by forward AD of the Lagrangian (what the simulation integrates),
+    is the sum of the split terms the controller uses, C dq + E dv_b + Gamma v_b + g + tau_f,
+    at random states with off-unit base quaternions and any camera and friction."""
+    e, s = model.expr, model.sym
+    vb = ca.vertcat(s["omega0"], s["dp"])
+    dvb = ca.vertcat(s["domega0"], s["ddp"])
+    split = e["C"] @ s["dq"] + e["E"] @ dvb + e["Gamma"] @ vb + e["g"] + e["tau_f"]
+    ins = [s[k] for k in ("q", "dq", "r0", "omega0", "domega0", "dp", "ddp", "camera",
+                          "friction")]
+    f = ca.Function("chk", ins, [e["h"], split])
+    worst = 0.0
+    for _ in range(50):
+        args = [rng.normal(size=3), rng.normal(size=3) * 3, rng.normal(size=4),
+                *(rng.normal(size=3) * 2 for _ in range(4)), rng.uniform(0.5, 2, N_CAMERA),
+                rng.uniform(0.0, 2, N_FRICTION)]
+        h, ref = (n(x) for x in f(*args))
+        worst = max(worst, np.abs(h - ref).max() / max(1.0, np.abs(ref).max()))
+    assert worst < 1e-13
+    assert f.n_instructions() > 0 and ca.Function("h", ins, [e["h"]]).n_instructions() * 3 \
+        < ca.Function("s", ins, [split]).n_instructions()
+
+
 def test_functions_table_attributes_and_docstring(model):
     """Every declared Function is an attribute in both forms, with the declared inputs, and the
     class docstring lists it with those inputs."""
