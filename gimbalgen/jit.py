@@ -20,7 +20,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-__all__ = ["compile_function", "compile_native", "Native", "cache_dir", "build_lock"]
+__all__ = ["compile_function", "compile_native", "Native", "cache_dir", "build_lock", "build_once"]
 
 
 def cache_dir() -> Path:
@@ -40,6 +40,17 @@ def build_lock(target: Path):
             yield
         finally:
             fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def build_once(target: Path, build) -> Path:
+    """``target``, made by ``build()`` unless it exists: under :func:`build_lock`, checked again
+    once the lock is held, since another process may have built it meanwhile. ``build`` writes
+    ``target`` by a rename, so that no process ever loads a partial file."""
+    if not target.exists():
+        with build_lock(target):
+            if not target.exists():
+                build()
+    return target
 
 
 def compile_function(f: ca.Function, opt: str = "-O2") -> ca.Function:
@@ -115,10 +126,7 @@ def _library(f: ca.Function, opt: str) -> Path:
         flags = [opt, "-ffp-contract=off"]
         key = hashlib.sha256((src + " ".join(flags) + ca.__version__).encode()).hexdigest()[:16]
         so = cache_dir() / f"{name}-{key}.so"
-        if not so.exists():
-            with build_lock(so):
-                if not so.exists():      # another process may have built it meanwhile
-                    _build(flags, Path(tmp, cname), so)
+        build_once(so, lambda: _build(flags, Path(tmp, cname), so))
     return so
 
 

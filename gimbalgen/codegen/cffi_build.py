@@ -19,7 +19,7 @@ import cffi
 import numpy as np
 
 from .. import abi
-from ..jit import build_lock, cache_dir
+from ..jit import build_once, cache_dir
 from .render import render_variant
 from .spec import GenSpec, build_spec
 
@@ -59,10 +59,7 @@ def build_extension(spec: GenSpec, gen_dir: Path, real: str, build_dir: Path,
     if name in sys.modules:
         return sys.modules[name]
     so = build_dir / f"{name}.so"
-    if not so.exists():
-        with build_lock(so):
-            if not so.exists():      # another process may have built it meanwhile
-                _build(name, cdef, src_dir, opt, build_dir, so)
+    build_once(so, lambda: _build(name, cdef, src_dir, opt, build_dir, so))
     spec_ = importlib.util.spec_from_file_location(name, so)
     mod = importlib.util.module_from_spec(spec_)
     spec_.loader.exec_module(mod)

@@ -4,16 +4,21 @@ module, and pymavlink's codec as the gimbal manager (tests/test_mavlink*.py, and
 study). Needs a gimbalgen checkout and the development dependencies."""
 from __future__ import annotations
 
+import hashlib
+import importlib.metadata
 import importlib.util
+import os
 import re
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import cffi
 
 from ..codegen.cffi_build import cdef_text
 from ..codegen.spec import build_spec
+from ..jit import build_once, cache_dir
 from ..params import load_params
 from .bench import firmware_dir
 
@@ -45,18 +50,38 @@ def device_cdef() -> str:
 
 
 def build_cffi(tmp: Path, name: str, cdef: str, include: str, sources: list, include_dirs: list):
-    """A cffi module of these C sources (C99, -O2, the MAVLink headers of ``tmp``), imported."""
-    headers = mavgen(tmp / "mavlink")
-    ffi = cffi.FFI()
-    ffi.cdef(cdef)
-    ffi.set_source(name, include, sources=[str(s) for s in sources],
-                   include_dirs=[str(d) for d in include_dirs],
-                   extra_compile_args=["-std=c99", "-O2", "-isystem", str(headers),
-                                       "-DMAVLINK_NO_CONVERSION_HELPERS"], libraries=["m"])
-    so = ffi.compile(tmpdir=str(tmp))
-    spec = importlib.util.spec_from_file_location(name, so)
+    """A cffi module of these C sources (C99, -O2, the pinned pymavlink's MAVLink headers),
+    imported. Cached by content under the gimbalgen cache (the sources, every header of the
+    include folders, the cdef, the flags, pymavlink's version and common.xml): the test files
+    and the MAVLink SIL study that build the same module build it once. ``tmp``: scratch."""
+    flags = ["-std=c99", "-O2", "-DMAVLINK_NO_CONVERSION_HELPERS"]
+    key = hashlib.sha256()
+    for part in (cdef, include, *flags, importlib.metadata.version("pymavlink")):
+        key.update(part.encode() + b"\0")
+    key.update(common_xml().read_bytes())
+    headers = (h for d in include_dirs for h in sorted(Path(d).glob("*.h")))
+    for f in [*map(Path, sources), *headers]:
+        key.update(str(f.name).encode() + b"\0" + f.read_bytes())
+    full = f"{name}_{key.hexdigest()[:12]}"
+    if full in sys.modules:
+        return sys.modules[full].ffi, sys.modules[full].lib
+    so = cache_dir() / f"{full}.so"
+
+    def build():
+        headers = mavgen(tmp / "mavlink")
+        ffi = cffi.FFI()
+        ffi.cdef(cdef)
+        ffi.set_source(full, include, sources=[str(s) for s in sources],
+                       include_dirs=[str(d) for d in include_dirs],
+                       extra_compile_args=[*flags, "-isystem", str(headers)], libraries=["m"])
+        with tempfile.TemporaryDirectory(dir=so.parent) as scratch:     # renamed into place
+            os.replace(ffi.compile(tmpdir=scratch), so)
+
+    build_once(so, build)
+    spec = importlib.util.spec_from_file_location(full, so)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
+    sys.modules[full] = mod
     return mod.ffi, mod.lib
 
 
