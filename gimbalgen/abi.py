@@ -321,7 +321,7 @@ SENSORS = Struct("gimbal_sensors", "Raw sensor samples of one tick. valid: one b
     R("acc0", 3, "m/s^2", "IMU0 specific force, the IMU's own axes"),
     R("omega3", 3, "rad/s", "IMU3 (camera mount) gyro, the IMU's own axes"),
     R("acc3", 3, "m/s^2", "IMU3 specific force, the IMU's own axes"),
-    R("q", 3, "rad", "encoder readings (continuous, not wrapped)"),
+    R("q", 3, "rad", "encoder readings as counted (a single-turn wrap through +-pi is handled)"),
     R("valid", 1, "", "GIMBAL_VALID_* bits", ctype="uint32"),
 ), estimator=True)
 

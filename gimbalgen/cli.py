@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import shlex
 import sys
 import tempfile
 import time
@@ -32,6 +33,7 @@ MAX_DRAWS = 1000            # --draws: each draw is 1,000 random states
 MAX_STATES = 100000         # identify --states: each is one regressor evaluation
 MAX_BANDWIDTH_HZ = 200.0    # --bandwidth; also at most 0.1 / Ts of the parameter file
 REALS = tuple(PRECISIONS)   # generate's precisions, each a folder of --out
+DEFAULT_OUT = "generated"   # generate's --out
 IDENT_SCENARIO = "identification"     # simulate's scenario of the identification routine
 MEKF_ONLY = ("seeds", "offline_seeds", "bandwidth", "rotational_ff")    # simulate's, dest names
 
@@ -77,7 +79,11 @@ def _cmd_generate(a) -> int:
         diff = compare_trees(spec, out, reals)
         if diff:
             sys.stdout.write(diff)
-            print(f"gimbalgen: {out} is stale: run `gimbalgen generate`", file=sys.stderr)
+            again = " ".join(["gimbalgen generate",
+                              *(["--params", shlex.quote(a.params)] if a.params else []),
+                              *(["--out", shlex.quote(a.out)] if a.out != DEFAULT_OUT else []),
+                              *(["--real", a.real] if a.real else [])])
+            print(f"gimbalgen: {out} is stale: run `{again}`", file=sys.stderr)
             return 1
         print(f"{out} is up to date ({', '.join(reals)}; {time.perf_counter() - t0:.1f} s)")
         return 0
@@ -282,10 +288,15 @@ def _check_simulate(a, ap) -> None:
             if getattr(a, dest) is not None:
                 ap.error(f"argument --{dest.replace('_', '-')}: only with --estimator mekf")
     _load(a)
-    known = paper_variants(a.loaded)
+    if a.estimator == "mekf" and a.loaded.estimator is None:
+        ap.error("argument --estimator: mekf needs [sensors] and [estimator] in the parameter "
+                 f"file, which {a.params or 'the packaged file'} has not")
+    known = [*paper_variants(a.loaded), *([paper.MEKF_VARIANT] if a.estimator == "mekf" else [])]
     for v in a.variant or ():
         if v not in known:
-            ap.error(f"argument --variant: unknown variant {v!r} (known: {', '.join(known)})")
+            also = "" if a.estimator == "mekf" else f"; {paper.MEKF_VARIANT} with --estimator mekf"
+            ap.error(f"argument --variant: unknown variant {v!r} (known: {', '.join(known)}"
+                     f"{also})")
     top = 0.1 / a.loaded.controller.Ts
     if a.bandwidth is not None and a.bandwidth > top:
         ap.error(f"argument --bandwidth: must be <= 0.1 / Ts = {top:g} Hz of the parameter "
@@ -351,7 +362,7 @@ def _parser() -> argparse.ArgumentParser:
     g = sub.add_parser("generate", help="emit the C controller and estimator into generated/")
     g.add_argument("--params", **par)
     g.add_argument("--real", choices=("float", "double"), help="only this precision")
-    g.add_argument("--out", default="generated",
+    g.add_argument("--out", default=DEFAULT_OUT,
                    help="each OUT/<real> folder is replaced whole and atomically; a concurrent "
                         "generate into the same OUT waits for this one")
     g.add_argument("--check", action="store_true",
@@ -371,7 +382,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="sensor seed of a single run (default: the file's)")
     s.add_argument("--out", default="out")
     s.add_argument("--variant", action="append",
-                   help="only this variant (repeatable; the names of the report's table)")
+                   help="only this variant (repeatable; the names of the report's table; "
+                        f"{paper.MEKF_VARIANT}, the everything-real run, comes with --estimator "
+                        "mekf whichever are named)")
     s.add_argument("--controller", default="python", choices=paper.CONTROLLERS,
                    help="reference graph, or the generated C in the loop (SIL)")
     s.add_argument("--estimator", default="ideal", choices=("ideal", "mekf"),

@@ -13,6 +13,7 @@ so that no value silently becomes ``inf`` or ``0`` in the float build.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import fnmatch
 import math
 import os
@@ -539,14 +540,17 @@ def _inertia(v, key):
 def _table(v, key, keys_required, keys_optional=()):
     if not isinstance(v, dict):
         raise ParamError(key, f"expected a table, got {type(v).__name__}")
+    allowed = set(keys_required) | set(keys_optional)
+    # unknown keys first: a misspelt required key is named as the user wrote it
+    for k in v:
+        if k not in allowed:
+            near = difflib.get_close_matches(str(k), sorted(allowed), n=1)
+            hint = f"did you mean {near[0]!r}? " if near else ""
+            raise ParamError(f"{key}.{k}" if key else k,
+                             f"unknown key ({hint}allowed here: {', '.join(sorted(allowed))})")
     for k in keys_required:
         if k not in v:
             raise ParamError(f"{key}.{k}" if key else k, "missing")
-    allowed = set(keys_required) | set(keys_optional)
-    for k in v:
-        if k not in allowed:
-            raise ParamError(f"{key}.{k}" if key else k,
-                             f"unknown key (allowed here: {', '.join(sorted(allowed))})")
     return v
 
 
@@ -958,6 +962,10 @@ def params_from_dict(d: dict, source: str = "<memory>", reals=("float", "double"
         act = _table(d["actuators"], "actuators", ("tau_max",))
         g = Gains(_vector(ctl["Lambda0"], "controller.Lambda0", positive=True),
                   _vector(ctl["Lambda1"], "controller.Lambda1", positive=True))
+        for have, need in (("sensors", "estimator"), ("estimator", "sensors")):
+            if have in d and need not in d:
+                raise ParamError(need, f"missing: [{have}] needs [{need}] too (the estimator "
+                                 "is generated from both, or neither for a controller alone)")
         est = _estimator(d["estimator"]) if "estimator" in d else None
         Ts = _scalar(ctl["Ts"], "controller.Ts", "positive")
         # The tracking loop's discrete gains 2 zeta w Ts, (w Ts)^2 stay accurate (and far from

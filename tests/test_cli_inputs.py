@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from gimbalgen import cli
+from gimbalgen.params import default_params_path
 from gimbalgen.studies import accuracy, bench, paper, report
 
 MEKF = ["simulate", "--estimator", "mekf", "--out", "{tmp}/o"]
@@ -36,6 +37,8 @@ CASES = [  # (flag named in the error, argv; {tmp} is the test's folder)
     ("--bandwidth", ["simulate", "--out", "{tmp}/o", "--bandwidth", "10"]),
     ("--rotational-ff", ["simulate", "--out", "{tmp}/o", "--rotational-ff", "0"]),
     ("--variant", ["simulate", "--out", "{tmp}/o", "--variant", "proposed", "--variant", "nope"]),
+    ("--variant", ["simulate", "--out", "{tmp}/o", "--variant", "proposed_mekf"]),  # mekf's row
+    ("--estimator", MEKF + ["--params", "{tmp}/controller_only.toml"]),
     ("--controller", ["simulate", "--out", "{tmp}/o", "--controller", "c-half"]),
     ("--params", ["simulate", "--out", "{tmp}/o", "--params", "{tmp}/missing.toml"]),
     ("--params", ["simulate", "--out", "{tmp}/o", "--params", "{tmp}/bad.toml"]),
@@ -88,6 +91,14 @@ def folder(tmp_path, monkeypatch):
     (tmp_path / "afile").write_text("a file\n")
     (tmp_path / "adir").mkdir()
     (tmp_path / "bad.toml").write_text("this is = = not TOML\n")
+    # the packaged file without [sensors] and [estimator]: a controller alone
+    kept, skip = [], False
+    for line in default_params_path().read_text().splitlines(keepends=True):
+        if line.startswith("["):
+            skip = line.split("]")[0].strip("[").split(".")[0] in ("sensors", "estimator")
+        if not skip:
+            kept.append(line)
+    (tmp_path / "controller_only.toml").write_text("".join(kept))
     monkeypatch.chdir(tmp_path)                  # where the default outputs would go
     return tmp_path
 
@@ -153,6 +164,8 @@ def test_good_arguments_pass_the_checks(folder, no_work):
     for argv in (MEKF + ["--bandwidth", "100", "--rotational-ff", "0", "--seeds", "0",
                          "--offline-seeds", "1000"],
                  ["simulate", "--out", "{tmp}/adir", "--variant", "proposed"],
+                 MEKF + ["--variant", "proposed_mekf"],
+                 ["simulate", "--out", "{tmp}/o", "--params", "{tmp}/controller_only.toml"],
                  ["bench", "--out", "{tmp}/afile"], ["accuracy", "--draws", "1"],
                  ["generate", "--out", "{tmp}/g"], ["identify", "--explain", "--states", "10"]):
         with pytest.raises(AssertionError, match="the work started"):
@@ -180,3 +193,21 @@ def test_the_command(flag, folder, start_up):
     assert r.stderr.count("\n") == 1 and _names(r.stderr, flag, REAL[flag]), r.stderr
     assert r.stdout == "" and _listing(folder) == before
     assert took < 2 * start_up + 1.0, f"{took:.1f} s against a start-up of {start_up:.1f} s"
+
+
+def test_the_readme_lists_every_option():
+    """README's "Command line" names each subcommand's every option in that command's item
+    (argparse is the one source of the options; the README must not fall behind it)."""
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = text.split("## Command line\n")[1].split("\n## ")[0]
+    items = {i.split("`gimbalgen ")[1].split()[0].rstrip("`"): i
+             for i in section.split("\n* ")[1:] if i.startswith("`gimbalgen ")}
+    sub = next(a for a in cli._parser()._actions if a.choices and "generate" in a.choices)
+    missing = []
+    for name, parser in sub.choices.items():
+        assert name in items, f"README has no item for gimbalgen {name}"
+        for action in parser._actions:
+            for opt in action.option_strings:
+                if opt.startswith("--") and opt != "--help" and opt not in items[name]:
+                    missing.append(f"{name} {opt}")
+    assert not missing, missing

@@ -65,6 +65,52 @@ def test_strict_compile_and_headers_alone(real, compiler, tmp_path):
             assert f" U {fn}\n" not in nm, f"double {fn} called from the float build"
 
 
+README_DRIVERS = """#include "gimbal.h"
+/* the README snippet's board drivers: a still, level handle with the joints at zero */
+static gimbal_real last_tau[3];
+static int read_imu0(gimbal_real *omega, gimbal_real *acc) {
+  omega[0] = omega[1] = omega[2] = 0.0f; acc[0] = acc[1] = 0.0f; acc[2] = 9.81f; return 0; }
+static int read_imu3(gimbal_real *omega, gimbal_real *acc) { return read_imu0(omega, acc); }
+static int read_encoders(gimbal_real *q) { q[0] = q[1] = q[2] = 0.0f; return 0; }
+static void read_setpoint(gimbal_real *r3d, gimbal_real *omega3d) {
+  r3d[0] = 1.0f; r3d[1] = r3d[2] = r3d[3] = 0.0f; omega3d[0] = omega3d[1] = omega3d[2] = 0.0f; }
+static void write_motor_torques(const gimbal_real *tau) {
+  last_tau[0] = tau[0]; last_tau[1] = tau[1]; last_tau[2] = tau[2]; }
+"""
+README_MAIN = """
+#include <math.h>
+#include <stdio.h>
+int main(void) {
+  int k;
+  gimbal_init();
+  for (k = 0; k < 300; ++k) control_isr_1khz();
+  printf("%d %g %g %g\\n", started, (double)last_tau[0], (double)last_tau[1], (double)last_tau[2]);
+  return !(started && isfinite(last_tau[0]) && isfinite(last_tau[1]) && isfinite(last_tau[2]));
+}
+"""
+
+
+def test_the_readme_snippet_builds_and_runs(tmp_path):
+    """The README's C (the quick start's firmware tick) against the generated float header: it
+    compiles strictly, its ABI guard holds, and 300 ticks on a still handle start the gimbal and
+    write finite torques."""
+    text = (ROOT / "README.md").read_text()
+    blocks = text.split("```c\n")[1:]
+    assert blocks, "README has no C snippet"
+    snippet = blocks[0].split("```")[0]
+    (tmp_path / "drivers.h").write_text(README_DRIVERS)
+    (tmp_path / "readme.c").write_text(snippet + README_MAIN)
+    exe = tmp_path / "readme"
+    d = GEN / "float"
+    r = subprocess.run(["cc", *STRICT, "-Wno-unused-function", "-O1", "-I", str(d), "-include",
+                        str(tmp_path / "drivers.h"), str(tmp_path / "readme.c"),
+                        str(d / "gimbal.c"), "-o", str(exe), "-lm"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    run = subprocess.run([str(exe)], capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout
+
+
 def _arr(ffi, real, x):
     return ffi.new(f"gimbal_real[{len(x)}]", [float(v) for v in x])
 

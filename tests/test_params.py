@@ -178,6 +178,32 @@ def test_loader_errors_name_the_key(path, value, key, words):
     assert str(ei.value).startswith("test.toml: ")
 
 
+def test_a_misspelt_key_is_named_as_written():
+    """A misspelt required key is reported as the unknown key it is, the nearest allowed one
+    suggested, not as the right key missing."""
+    d = base_doc()
+    d["controller"]["Lamda0"] = d["controller"].pop("Lambda0")
+    with pytest.raises(ParamError) as ei:
+        params_from_dict(d, "test.toml")
+    assert ei.value.key == "controller.Lamda0"
+    assert "unknown key (did you mean 'Lambda0'?" in str(ei.value)
+    d = base_doc()
+    d["frction"] = d.pop("friction")
+    with pytest.raises(ParamError, match="'frction': unknown key \\(did you mean 'friction'"):
+        params_from_dict(d, "test.toml")
+
+
+@pytest.mark.parametrize("table,other", [("sensors", "estimator"), ("estimator", "sensors")])
+def test_sensors_and_estimator_come_together(table, other):
+    d = base_doc()
+    del d[other]
+    with pytest.raises(ParamError) as ei:
+        params_from_dict(d, "test.toml")
+    assert ei.value.key == other and f"[{table}] needs [{other}]" in str(ei.value)
+    del d[table]
+    assert params_from_dict(d, "test.toml").estimator is None       # a controller alone
+
+
 def test_not_a_table_at_the_top():
     with pytest.raises(ParamError, match="expected a table"):
         params_from_dict([1, 2, 3], "test.toml")

@@ -142,7 +142,7 @@ typedef struct {
   gimbal_real acc0[3];   /* IMU0 specific force, the IMU's own axes [m/s^2] */
   gimbal_real omega3[3]; /* IMU3 (camera mount) gyro, the IMU's own axes [rad/s] */
   gimbal_real acc3[3];   /* IMU3 specific force, the IMU's own axes [m/s^2] */
-  gimbal_real q[3];      /* encoder readings (continuous, not wrapped) [rad] */
+  gimbal_real q[3];      /* encoder readings as counted (a single-turn wrap through +-pi is handled) [rad] */
   uint32_t valid;        /* GIMBAL_VALID_* bits */
 } gimbal_sensors;
 
@@ -151,7 +151,7 @@ typedef struct {
 #define GIMBAL_VALID_ACC0   (1u << 1) /* IMU0 specific force, the IMU's own axes */
 #define GIMBAL_VALID_OMEGA3 (1u << 2) /* IMU3 (camera mount) gyro, the IMU's own axes */
 #define GIMBAL_VALID_ACC3   (1u << 3) /* IMU3 specific force, the IMU's own axes */
-#define GIMBAL_VALID_Q      (1u << 4) /* encoder readings (continuous, not wrapped) */
+#define GIMBAL_VALID_Q      (1u << 4) /* encoder readings as counted (a single-turn wrap through +-pi is handled) */
 #define GIMBAL_VALID_ALL    0x1Fu
 
 /* The operator's set-point. */

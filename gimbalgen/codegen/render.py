@@ -517,7 +517,10 @@ def compare_trees(spec: GenSpec, out: Path, reals=("float", "double")) -> str:
     for real in reals:
         for name, text in render_variant(spec, real).items():
             path = out / real / name
-            old = path.read_bytes() if path.is_file() else b""
+            if not path.is_file():      # a missing file is named, not printed whole
+                diff.append(f"Only in the regeneration: {path} (missing)\n")
+                continue
+            old = path.read_bytes()
             if old == text.encode():
                 continue
             lines = difflib.unified_diff(old.decode(errors="replace").splitlines(keepends=True),

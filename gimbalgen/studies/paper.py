@@ -18,9 +18,10 @@ from . import estimators, plots, report
 from .metrics import ANGLES
 from .variants import paper_variants
 
-__all__ = ["CONTROLLERS", "Options", "simulate_paper", "simulate"]
+__all__ = ["CONTROLLERS", "MEKF_VARIANT", "Options", "simulate_paper", "simulate"]
 
 CONTROLLERS = ("python", "c-float", "c-double")
+MEKF_VARIANT = "proposed_mekf"      # the everything-real row of --estimator mekf
 
 
 @dataclass(frozen=True)
@@ -86,7 +87,7 @@ def _estimator_study(model, scenario, opts: Options, summary: dict) -> dict:
     """Adds the everything-real runs to ``summary``; returns the series for the plots."""
     res = estimators.simulate_estimators(model, scenario, bandwidth_hz=opts.bandwidth_hz,
                                          rotational_ff=opts.rotational_ff)
-    name = "proposed_mekf" + ("" if opts.bandwidth_hz is None else f"_{opts.bandwidth_hz:g}hz") \
+    name = MEKF_VARIANT + ("" if opts.bandwidth_hz is None else f"_{opts.bandwidth_hz:g}hz") \
         + ("" if opts.rotational_ff is None else f"_rotff{opts.rotational_ff:g}")
     summary["variants"][name] = res["proposed_mekf"]
     summary["estimators"] = res["estimators"]
