@@ -55,6 +55,11 @@ run: install
 	$(BIN)/python -m gimbalgen.studies.follow_sil --out out/follow/report.md \
 	  --figure docs/figures/follow_modes.png --link-base docs
 	$(BIN)/python -m gimbalgen.studies.mavlink_sil --out out/mavlink/report.md
+	@mkdir -p out/accuracy
+	$(BIN)/gimbalgen accuracy --draws 300 > out/accuracy/float.txt
+	$(BIN)/gimbalgen accuracy --draws 30 --real double > out/accuracy/double.txt
+	@{ echo '```'; cat out/accuracy/float.txt out/accuracy/double.txt; echo '```'; } \
+	  > out/accuracy/report.md
 	$(MAKE) -s hil
 	$(MAKE) -s fuzz
 	@mkdir -p out/kills
@@ -70,6 +75,7 @@ run: install
 	  --run "Pan-roll-tilt handheld, 3.8 kg camera, its own shot, everything real (simulate --params gimbalgen/data/handheld_prt.toml --estimator mekf --seeds 8)=$(OUT)/handheld_prt" \
 	  --run "Underslung drone gimbal, 2.4 kg camera, its own shot, everything real (simulate --params gimbalgen/data/underslung.toml --estimator mekf --seeds 8)=$(OUT)/underslung" \
 	  --bench $(OUT)/bench.json \
+	  --text "The generated controller against the reference over many draws (\`gimbalgen accuracy\`)=out/accuracy/report.md" \
 	  --text "The firmware on an emulated STM32F405 (\`make hil\`)=out/hil/report.md" \
 	  --text "Sensor faults in the closed loop (python -m gimbalgen.studies.faults)=out/faults/report.md" \
 	  --text "The power-up's gyro calibration (python -m gimbalgen.studies.still)=out/still/report.md" \

@@ -9,7 +9,8 @@ from gimbalgen import kinematics as kin
 from gimbalgen.codegen import build_spec, compare_trees, render_variant
 from gimbalgen.codegen.cffi_build import build_extension
 from gimbalgen.controller import CTRL_INPUTS, controller_function
-from gimbalgen.studies.accuracy import ctrl_case, params_vector
+from gimbalgen.studies.accuracy import (TARGET, TARGET_ABS_Nm, accuracy, ctrl_case,
+                                       format_accuracy, params_vector)
 from tests.conftest import random_quat, require_tool
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -17,11 +18,12 @@ GEN = ROOT / "generated"
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wdouble-promotion", "-Wfloat-conversion",
           "-Wconversion", "-Werror"]
 # Accuracy demanded of each precision: (random states, edge states), as
-# max |C - reference| / max |reference| of each output over the test set (the output's scale).
-TOL = {"double": (1e-12, 1e-12), "float": (1e-5, 1e-3)}
+# max |C - reference| / max |reference| of each output over the test set (the output's scale);
+# the random states' is gimbalgen accuracy's target, which measures it over many draws.
+TOL = {"double": (TARGET["double"], 1e-12), "float": (TARGET["float"], 1e-3)}
 # Absolute bound on the float torques [N m]. Their error has a floor: float's rounding of the
 # small attitude error delta = r_I^3* (x) r_{I,d}^3 times D Lambda0 A.
-FLOAT_TAU_ABS_Nm = 1e-4
+FLOAT_TAU_ABS_Nm = TARGET_ABS_Nm["float"]
 
 
 @pytest.fixture(scope="module")
@@ -226,3 +228,18 @@ def test_bad_input_gives_zero_torque_and_a_flag(c, model, params, rng):
     assert not st & (lib.GIMBAL_STATUS_INPUT_NONFINITE | lib.GIMBAL_STATUS_TAU_NONFINITE
                      | lib.GIMBAL_STATUS_NONUNIT | lib.GIMBAL_STATUS_BAD_PARAMS)
     assert all(np.isfinite(list(out.tau))) and any(x != 0 for x in out.tau)
+
+
+def test_accuracy_command_counts_the_draws_within_target(params):
+    """gimbalgen accuracy over a few draws: the double build on target in each, the float
+    torques within the absolute bound in each, and the report's counts agree with its numbers."""
+    d = accuracy(params, 3, "double")
+    assert all(v["within"] == 3 and v["max"] <= TARGET["double"] for k, v in d.items()
+               if k != "abs_Nm")
+    f = accuracy(params, 3, "float")
+    assert f["abs_Nm"]["within"] == 3 and f["abs_Nm"]["max"] < TARGET_ABS_Nm["float"]
+    for v in f.values():
+        assert v["min"] <= v["median"] <= v["max"]
+        assert (v["within"] == 3) == (v["max"] < v["target"])
+    lines = format_accuracy(f, 3, "float")
+    assert len(lines) == 5 and "of 3 draws" in lines[1]

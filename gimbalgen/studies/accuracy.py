@@ -7,17 +7,21 @@ inputs.
 """
 from __future__ import annotations
 
+import functools
+
+import casadi as ca
 import numpy as np
 
 from .. import abi
 from .. import kinematics as kin
 from ..codegen.cffi_build import load_generated, reals
 from ..controller import CTRL_INPUTS, controller_function
+from ..jit import compile_native
 from ..model import GimbalModel
 from ..params import Params
 
 __all__ = ["ctrl_case", "ctrl_step_errors", "params_vector", "KINDS", "accuracy",
-           "format_accuracy"]
+           "format_accuracy", "TARGET", "TARGET_ABS_Nm"]
 
 KINDS = ("random", "singular", "flip", "zero_rates", "large_rates", "saturation")
 
@@ -34,7 +38,7 @@ def ctrl_case(model, rng, kind: str = "random", rng_base=None):
     q = rng.uniform(-1.2, 1.2, 3)
     dq = rng.normal(size=3) * 2
     r0 = _random_quat(rng)
-    acc0 = kin.numeric(kin.quat_rotmat(r0)).T @ ([0, 0, 9.81] + rng.normal(size=3) * 5)
+    acc0 = _rotmat(r0).T @ ([0, 0, 9.81] + rng.normal(size=3) * 5)
     w3, w3d = rng.normal(size=3), rng.normal(size=3)
     dist = 0.02
     if kind == "singular":                  # near this gimbal's lock (the paper's: +-pi/2)
@@ -51,11 +55,30 @@ def ctrl_case(model, rng, kind: str = "random", rng_base=None):
         w0[:], dw0[:] = 0, 0
     elif kind == "large_rates":
         w0, dw0 = w0 * 5, dw0 * 5
-    r3 = kin.numeric(model.fc(q, r0))
-    r3d = kin.numeric(kin.quat_mul(r3, kin.quat_abg(*(rng.normal(size=3) * dist))))
+    r3d = _set_point(model)(q, r0, rng.normal(size=3) * dist)[0]
     if kind == "flip" or rng.uniform() < 0.5:
         r3d = -r3d
     return q, dq, r0, acc0, w3, r3d, w3d, w0, dw0
+
+
+@functools.lru_cache(maxsize=1)
+def _rotmat_function():
+    r = ca.SX.sym("r", 4)
+    return compile_native(ca.Function("gg_acc_rotmat", [r], [kin.quat_rotmat(r)]))
+
+
+def _rotmat(r0):
+    """R(r0) (3x3) as numbers: one compiled call instead of a DM expression's operations."""
+    return _rotmat_function()(r0)[0].reshape(3, 3, order="F")
+
+
+@functools.lru_cache(maxsize=4)
+def _set_point(model):
+    """(q, r0, abg) -> r3d = fc(q, r0) composed with the alpha-beta-gamma offset abg, compiled:
+    a set-point near the camera's attitude."""
+    q, r0, abg = ca.SX.sym("q", 3), ca.SX.sym("r0", 4), ca.SX.sym("abg", 3)
+    r3d = kin.quat_mul(model.fc(q, r0), kin.quat_abg(abg[0], abg[1], abg[2]))
+    return compile_native(ca.Function("gg_acc_setpoint", [q, r0, abg], [r3d]))
 
 
 def params_vector(ffi, p, group: str | None = None) -> np.ndarray:
@@ -76,33 +99,62 @@ def ctrl_step_errors(model, lib, ffi, rng, kind: str = "random", n: int = 1000, 
     p = ffi.new("gimbal_params*")
     lib.gimbal_params_default(p)
     rt = params_vector(ffi, p, "controller")
-    ref = controller_function(model)
     inp, out = ffi.new("gimbal_ctrl_input*"), ffi.new("gimbal_ctrl_output*")
-    got, want = [], []
+    got, seen = [], []
     for _ in range(n):
         for name, v in zip(names, ctrl_case(model, rng, kind, rng_base)):
             getattr(inp, name)[0:len(v)] = [float(x) for x in v]
         lib.gimbal_ctrl_step(p, inp, out)
-        seen = [np.array(list(getattr(inp, nm))) for nm in names]
-        want.append([kin.numeric(x) for x in ref(*seen, rt)[:3]])
+        seen.append([list(getattr(inp, nm)) for nm in names])      # the C's rounded inputs
         got.append([list(out.tau), list(out.tau_ff), list(out.tau_fb)])
-    got, want = np.array(got), np.array(want)
-    err = np.abs(got - want)
+    # the reference on all n at once: one mapped call instead of n
+    cols = [np.array([s[k] for s in seen], float).T for k in range(len(names))]
+    want = np.stack([np.array(x).T for x in _mapped(model, n)(*cols, rt)[:3]], axis=1)
+    err = np.abs(np.array(got) - want)
     res = {nm: float(err[:, k].max() / np.abs(want[:, k]).max())
            for k, nm in enumerate(("tau", "tau_ff", "tau_fb"))}
     res["abs_Nm"] = float(err.max())
     return res
 
 
+@functools.lru_cache(maxsize=4)
+def _mapped(model, n: int):
+    return controller_function(model).map(n)
+
+
+# The generated controller's accuracy targets on random states (issue 3): each output within
+# this fraction of its largest magnitude over the set; in float also an absolute floor [N m]
+# (the gain times float's resolution of the attitude error, docs/controller.md).
+TARGET = {"double": 1e-12, "float": 1e-5}
+TARGET_ABS_Nm = {"double": None, "float": 1e-4}
+
+
 def accuracy(params: Params, draws: int = 8, real: str = "float") -> dict:
-    """ctrl_step_errors over ``draws`` seeds: per output, the least and the largest error."""
+    """ctrl_step_errors over ``draws`` seeds (0, 1, ...): per output, the errors of every draw
+    (``errors``), their least, median and largest, and the draws within the target."""
     model = GimbalModel(params)
     mod = load_generated(params, real)
     rows = [ctrl_step_errors(model, mod.lib, mod.ffi, np.random.default_rng(seed))
             for seed in range(draws)]
-    return {k: {"min": min(r[k] for r in rows), "max": max(r[k] for r in rows)} for k in rows[0]}
+    out = {}
+    for k in rows[0]:
+        e = np.array([r[k] for r in rows])
+        target = TARGET_ABS_Nm[real] if k == "abs_Nm" else TARGET[real]
+        out[k] = {"min": float(e.min()), "median": float(np.median(e)), "max": float(e.max()),
+                  "target": target, "within": None if target is None else int((e < target).sum())}
+    return out
 
 
 def format_accuracy(res: dict, draws: int, real: str) -> list[str]:
-    return ([f"gimbal_ctrl_step ({real}) vs reference, {draws} draws of 1,000 random states:"]
-            + [f"  {k:7s} {v['min']:.2e} .. {v['max']:.2e}" for k, v in res.items()])
+    lines = [f"gimbal_ctrl_step ({real}) against the reference graph at the C's own rounded "
+             f"inputs, {draws} draws (seeds 0-{draws - 1}) of 1,000 random states each. Per draw: "
+             "each output's largest error relative to its largest magnitude over the draw, and "
+             "the largest absolute torque error [N m]. Over the draws: least / median / largest, "
+             "and the draws within the target:"]
+    for k, v in res.items():
+        unit = " N m" if k == "abs_Nm" else ""
+        within = ("no target" if v["target"] is None else
+                  f"target {v['target']:.0e}{unit}: {v['within']} of {draws} draws")
+        lines.append(f"  {k:7s} {v['min']:.2e} / {v['median']:.2e} / {v['max']:.2e}{unit}  "
+                     f"{within}")
+    return lines
