@@ -176,8 +176,8 @@ class GimbalModel:
 
         self.expr = dict(T=en["T"], T0=en["T0"], T1=en["T1"], T2=en["T2"], V=en["V"],
                          D=lt["D"], C=lt["C"], E=lt["E"], Er=lt["Er"], Et=lt["Et"],
-                         Gamma=lt["Gamma"], g=lt["g"], tau_f=lt["tau_f"], h=dyn["h"], tau_id=dyn["tau_id"],
-                         ddq=dyn["ddq"], fc=em["fc"], Jr=em["Jr"], A=em["A"], J3w=em["J3w"],
+                         Gamma=lt["Gamma"], g=lt["g"], tau_f=lt["tau_f"], h=dyn["h"],
+                         tau_id=dyn["tau_id"], ddq=dyn["ddq"], fc=em["fc"], Jr=em["Jr"], A=em["A"], J3w=em["J3w"],
                          det_J3w=em["det_J3w"], J3w_pinv=em["J3w_pinv"], h1=lt["h1"], h2=lt["h2"], ddq_h=ddq_h,
                          tau_rot=tau_rot)
         e = self.expr
