@@ -291,12 +291,19 @@ def _check_simulate(a, ap) -> None:
     if a.estimator == "mekf" and a.loaded.estimator is None:
         ap.error("argument --estimator: mekf needs [sensors] and [estimator] in the parameter "
                  f"file, which {a.params or 'the packaged file'} has not")
-    known = [*paper_variants(a.loaded), *([paper.MEKF_VARIANT] if a.estimator == "mekf" else [])]
+    specs = paper_variants(a.loaded)
+    mekf = [paper.mekf_variant(a.bandwidth, a.rotational_ff)] if a.estimator == "mekf" else []
+    known = [*specs, *mekf]
     for v in a.variant or ():
         if v not in known:
-            also = "" if a.estimator == "mekf" else f"; {paper.MEKF_VARIANT} with --estimator mekf"
+            also = "" if mekf else f"; {paper.MEKF_VARIANT} with --estimator mekf"
             ap.error(f"argument --variant: unknown variant {v!r} (known: {', '.join(known)}"
                      f"{also})")
+    if a.controller != "python" and a.variant and not any(
+            specs[v].is_proposed for v in a.variant if v in specs):
+        laws = ", ".join(v for v in specs if specs[v].is_proposed)
+        ap.error("argument --controller: the generated C runs the proposed law, and --variant "
+                 f"names none of its variants ({laws})")
     top = 0.1 / a.loaded.controller.Ts
     if a.bandwidth is not None and a.bandwidth > top:
         ap.error(f"argument --bandwidth: must be <= 0.1 / Ts = {top:g} Hz of the parameter "

@@ -4,6 +4,7 @@ naming the flag, no traceback, and nothing written.
 The cases run in-process with the work itself replaced by a function that fails the test, so a
 check that comes too late shows as that failure; a few run as real commands too."""
 import os
+import re
 import subprocess
 import sys
 import time
@@ -39,6 +40,8 @@ CASES = [  # (flag named in the error, argv; {tmp} is the test's folder)
     ("--variant", ["simulate", "--out", "{tmp}/o", "--variant", "proposed", "--variant", "nope"]),
     ("--variant", ["simulate", "--out", "{tmp}/o", "--variant", "proposed_mekf"]),  # mekf's row
     ("--estimator", MEKF + ["--params", "{tmp}/controller_only.toml"]),
+    ("--variant", MEKF + ["--bandwidth", "10", "--variant", "proposed_mekf"]),   # ..._10hz
+    ("--controller", MEKF + ["--variant", "proposed_mekf", "--controller", "c-float"]),
     ("--controller", ["simulate", "--out", "{tmp}/o", "--controller", "c-half"]),
     ("--params", ["simulate", "--out", "{tmp}/o", "--params", "{tmp}/missing.toml"]),
     ("--params", ["simulate", "--out", "{tmp}/o", "--params", "{tmp}/bad.toml"]),
@@ -165,6 +168,7 @@ def test_good_arguments_pass_the_checks(folder, no_work):
                          "--offline-seeds", "1000"],
                  ["simulate", "--out", "{tmp}/adir", "--variant", "proposed"],
                  MEKF + ["--variant", "proposed_mekf"],
+                 MEKF + ["--bandwidth", "10", "--variant", "proposed_mekf_10hz"],
                  ["simulate", "--out", "{tmp}/o", "--params", "{tmp}/controller_only.toml"],
                  ["bench", "--out", "{tmp}/afile"], ["accuracy", "--draws", "1"],
                  ["generate", "--out", "{tmp}/g"], ["identify", "--explain", "--states", "10"]):
@@ -208,6 +212,7 @@ def test_the_readme_lists_every_option():
         assert name in items, f"README has no item for gimbalgen {name}"
         for action in parser._actions:
             for opt in action.option_strings:
-                if opt.startswith("--") and opt != "--help" and opt not in items[name]:
+                named = re.search(rf"(?<![\w-]){re.escape(opt)}(?![\w-])", items[name])
+                if opt.startswith("--") and opt != "--help" and not named:
                     missing.append(f"{name} {opt}")
     assert not missing, missing

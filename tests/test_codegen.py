@@ -5,12 +5,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gimbalgen import kinematics as kin
+from gimbalgen import GimbalModel, kinematics as kin
 from gimbalgen.codegen import build_spec, compare_trees, render_variant
-from gimbalgen.codegen.cffi_build import build_extension
+from gimbalgen.codegen.cffi_build import build_extension, load_generated
 from gimbalgen.controller import CTRL_INPUTS, controller_function
 from gimbalgen.studies.accuracy import (TARGET, TARGET_ABS_Nm, accuracy, ctrl_case,
-                                       format_accuracy, params_vector)
+                                       ctrl_step_errors, format_accuracy, params_vector)
 from tests.conftest import random_quat, require_tool
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -104,7 +104,7 @@ def test_the_readme_snippet_builds_and_runs(tmp_path):
     (tmp_path / "readme.c").write_text(snippet + README_MAIN)
     exe = tmp_path / "readme"
     d = GEN / "float"
-    r = subprocess.run(["cc", *STRICT, "-Wno-unused-function", "-O1", "-I", str(d), "-include",
+    r = subprocess.run([require_tool("cc"), *STRICT, "-Wno-unused-function", "-O1", "-I", str(d), "-include",
                         str(tmp_path / "drivers.h"), str(tmp_path / "readme.c"),
                         str(d / "gimbal.c"), "-o", str(exe), "-lm"],
                        capture_output=True, text=True)
@@ -152,7 +152,8 @@ def test_ctrl_step_matches_reference(c, model, params, rng, kind):
     """gimbal_ctrl_step against the reference graph at the same (rounded) inputs. The float
     torque's error sits at a floor set by float's resolution of a unit quaternion
     (docs/controller.md); ``gimbalgen accuracy`` measures its spread over other draws of random
-    states than this test's (docs/results.md)."""
+    states than this test's (docs/results.md): the saturated tau meets 1e-5 of its scale on this
+    seed's set, with little margin, and misses it on most other draws."""
     real, ffi, lib = c
     rng_base = np.random.default_rng(1)
     p = ffi.new("gimbal_params*")
@@ -238,8 +239,12 @@ def test_accuracy_command_counts_the_draws_within_target(params):
                if k != "abs_Nm")
     f = accuracy(params, 3, "float")
     assert f["abs_Nm"]["within"] == 3 and f["abs_Nm"]["max"] < TARGET_ABS_Nm["float"]
-    for v in f.values():
-        assert v["min"] <= v["median"] <= v["max"]
-        assert (v["within"] == 3) == (v["max"] < v["target"])
+    model, mod = GimbalModel(params), load_generated(params, "float")
+    rows = [ctrl_step_errors(model, mod.lib, mod.ffi, np.random.default_rng(seed))
+            for seed in range(3)]
+    for k, v in f.items():
+        e = [r[k] for r in rows]                  # the same draws, one by one
+        assert (v["min"], v["max"]) == (min(e), max(e))
+        assert v["within"] == sum(x < v["target"] for x in e)
     lines = format_accuracy(f, 3, "float")
     assert len(lines) == 5 and "of 3 draws" in lines[1]

@@ -3,9 +3,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from gimbalgen import GimbalModel, kinematics as kin
+from gimbalgen import GimbalModel, kinematics as kin, load_params
 from gimbalgen.model import FUNCTIONS, N_CAMERA, N_FRICTION
-from gimbalgen.params import Body
+from gimbalgen.params import Body, default_params_path
 from gimbalgen.sim import simulate_free
 from tests.conftest import base_motion, random_quat, ref_dict
 from tests.reference import newton_euler as ne
@@ -56,10 +56,13 @@ def test_Gamma_vb_equals_the_lagrange_remainder(model, rng):
         assert np.abs(n(r)).max() < 1e-13
 
 
-def test_bias_term_equals_the_split_terms(model, rng):
+@pytest.mark.parametrize("toml", ["koenigseder2017", "handheld_prt", "underslung"])
+def test_bias_term_equals_the_split_terms(toml, rng):
     """h, eq. (16) less D ddq by forward AD of the Lagrangian (what the simulation integrates),
     is the sum of the split terms the controller uses, C dq + E dv_b + Gamma v_b + g + tau_f,
-    at random states with off-unit base quaternions and any camera and friction."""
+    at random states with off-unit base quaternions and any camera and friction, on every
+    shipped gimbal (the offset axes' too)."""
+    model = GimbalModel(load_params(default_params_path().with_name(f"{toml}.toml")))
     e, s = model.expr, model.sym
     vb = ca.vertcat(s["omega0"], s["dp"])
     dvb = ca.vertcat(s["domega0"], s["ddp"])

@@ -8,6 +8,7 @@ structs with the dtypes of the same description.
 from __future__ import annotations
 
 import hashlib
+import importlib.machinery
 import importlib.util
 import os
 import pickle
@@ -23,7 +24,8 @@ from ..jit import build_once, cache_dir
 from .render import render_variant
 from .spec import GenSpec, build_spec
 
-__all__ = ["cdef_text", "build_extension", "load_generated", "view", "reals", "real_dtype"]
+__all__ = ["cdef_text", "build_extension", "extension_tag", "load_generated", "view", "reals",
+           "real_dtype"]
 
 
 def _struct(s: abi.Struct) -> str:
@@ -47,13 +49,22 @@ def cdef_text(spec: GenSpec, real: str) -> str:
     return "\n".join(parts) + "\n"
 
 
+def extension_tag() -> str:
+    """What a cached cffi module also depends on besides its sources: the interpreter's
+    extension ABI, cffi's version and the compiler the build would use (CC, CFLAGS)."""
+    return "\0".join([importlib.machinery.EXTENSION_SUFFIXES[0], cffi.__version__,
+                      os.environ.get("CC", ""), os.environ.get("CFLAGS", "")])
+
+
 def build_extension(spec: GenSpec, gen_dir: Path, real: str, build_dir: Path,
                     opt: str = "-O2"):
-    """Compile ``gen_dir/real/gimbal.c`` into a cffi module and import it (cached by content)."""
+    """Compile ``gen_dir/real/gimbal.c`` into a cffi module and import it (cached by content
+    and :func:`extension_tag`)."""
     src_dir = (gen_dir / real).resolve()
     cdef = cdef_text(spec, real)
     key = hashlib.sha256((cdef + (src_dir / "gimbal.c").read_text()
-                          + (src_dir / "gimbal.h").read_text() + opt).encode()).hexdigest()[:12]
+                          + (src_dir / "gimbal.h").read_text() + opt
+                          + extension_tag()).encode()).hexdigest()[:12]
     name = f"_gimbal_{real}_{key}"
     build_dir.mkdir(parents=True, exist_ok=True)
     if name in sys.modules:

@@ -146,8 +146,9 @@ def accuracy(params: Params, draws: int = 8, real: str = "float") -> dict:
 
 
 def format_accuracy(res: dict, draws: int, real: str) -> list[str]:
+    seeds = "seed 0" if draws == 1 else f"seeds 0-{draws - 1}"
     lines = [f"gimbal_ctrl_step ({real}) against the reference graph at the C's own rounded "
-             f"inputs, {draws} draws (seeds 0-{draws - 1}) of 1,000 random states each. Per draw: "
+             f"inputs, {draws} draws ({seeds}) of 1,000 random states each. Per draw: "
              "each output's largest error relative to its largest magnitude over the draw, and "
              "the largest absolute torque error [N m]. Over the draws: least / median / largest, "
              "and the draws within the target:"]

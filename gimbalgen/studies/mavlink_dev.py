@@ -16,7 +16,7 @@ from pathlib import Path
 
 import cffi
 
-from ..codegen.cffi_build import cdef_text
+from ..codegen.cffi_build import cdef_text, extension_tag
 from ..codegen.spec import build_spec
 from ..jit import build_once, cache_dir
 from ..params import load_params
@@ -52,13 +52,16 @@ def device_cdef() -> str:
 def build_cffi(tmp: Path, name: str, cdef: str, include: str, sources: list, include_dirs: list):
     """A cffi module of these C sources (C99, -O2, the pinned pymavlink's MAVLink headers),
     imported. Cached by content under the gimbalgen cache (the sources, every header of the
-    include folders, the cdef, the flags, pymavlink's version and common.xml): the test files
-    and the MAVLink SIL study that build the same module build it once. ``tmp``: scratch."""
+    include folders, the cdef, the flags, pymavlink's version and dialects, and
+    :func:`~gimbalgen.codegen.cffi_build.extension_tag`): the test files and the MAVLink SIL
+    study that build the same module build it once. ``tmp``: scratch."""
     flags = ["-std=c99", "-O2", "-DMAVLINK_NO_CONVERSION_HELPERS"]
     key = hashlib.sha256()
-    for part in (cdef, include, *flags, importlib.metadata.version("pymavlink")):
+    for part in (cdef, include, *flags, importlib.metadata.version("pymavlink"),
+                 extension_tag()):
         key.update(part.encode() + b"\0")
-    key.update(common_xml().read_bytes())
+    for xml in sorted(common_xml().parent.glob("*.xml")):      # common.xml and what it includes
+        key.update(xml.read_bytes())
     headers = (h for d in include_dirs for h in sorted(Path(d).glob("*.h")))
     for f in [*map(Path, sources), *headers]:
         key.update(str(f.name).encode() + b"\0" + f.read_bytes())

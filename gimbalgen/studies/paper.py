@@ -18,7 +18,7 @@ from . import estimators, plots, report
 from .metrics import ANGLES
 from .variants import paper_variants
 
-__all__ = ["CONTROLLERS", "MEKF_VARIANT", "Options", "simulate_paper", "simulate"]
+__all__ = ["CONTROLLERS", "MEKF_VARIANT", "Options", "mekf_variant", "simulate_paper", "simulate"]
 
 CONTROLLERS = ("python", "c-float", "c-double")
 MEKF_VARIANT = "proposed_mekf"      # the everything-real row of --estimator mekf
@@ -83,12 +83,17 @@ def simulate_paper(model: GimbalModel, scenario: Scenario, variants=None,
     return summary, results
 
 
+def mekf_variant(bandwidth_hz: float | None = None, rotational_ff: float | None = None) -> str:
+    """The name of the everything-real row, with what was set at run time."""
+    return MEKF_VARIANT + ("" if bandwidth_hz is None else f"_{bandwidth_hz:g}hz") \
+        + ("" if rotational_ff is None else f"_rotff{rotational_ff:g}")
+
+
 def _estimator_study(model, scenario, opts: Options, summary: dict) -> dict:
     """Adds the everything-real runs to ``summary``; returns the series for the plots."""
     res = estimators.simulate_estimators(model, scenario, bandwidth_hz=opts.bandwidth_hz,
                                          rotational_ff=opts.rotational_ff)
-    name = MEKF_VARIANT + ("" if opts.bandwidth_hz is None else f"_{opts.bandwidth_hz:g}hz") \
-        + ("" if opts.rotational_ff is None else f"_rotff{opts.rotational_ff:g}")
+    name = mekf_variant(opts.bandwidth_hz, opts.rotational_ff)
     summary["variants"][name] = res["proposed_mekf"]
     summary["estimators"] = res["estimators"]
     if opts.seeds:
