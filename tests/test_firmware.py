@@ -297,6 +297,14 @@ def test_identification_command(host, params):
     assert st[end[0] + 1] & lib.GIMBAL_APP_STARTED
     assert not st[-1] & (lib.GIMBAL_MEKF_NOT_READY | lib.GIMBAL_APP_IDENTIFYING)
     assert any(abs(v) > 1e-3 for v in s.tau)
+    # a request the routine refuses (no sensor reads) ends at once and leaves no WRITTEN of
+    # the run before
+    s.fail = 1
+    lib.gimbal_app_request_ident(app)
+    refused = lib.hal_host_tick(app, s)
+    assert refused & lib.GIMBAL_APP_IDENT_END and app.ident_status != 0
+    assert app.ident_result.status == app.ident_status
+    assert not app.ident_result.status & abi.flag("GIMBAL_IDENT_WRITTEN")
 
 
 def test_abi_mismatch_is_a_compile_error(tmp_path):

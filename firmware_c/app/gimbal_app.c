@@ -53,6 +53,7 @@ static uint32_t ident_tick(gimbal_app *app, const gimbal_hal *hal, uint32_t stat
     app->ident_request = 0;
     app->ident_status = gimbal_ident_start(&app->ident, &app->params, &app->sensors);
     if (app->ident_status != 0u) {    /* bad parameters or no encoders: not started */
+      app->ident_result.status = app->ident_status;   /* no earlier run's WRITTEN left */
       zero_torque(app, hal);
       return status | GIMBAL_APP_IDENTIFYING | GIMBAL_APP_IDENT_END;
     }
@@ -85,6 +86,7 @@ static int setpoint_tick(gimbal_app *app, const gimbal_hal *hal) {
     app->follow_status = GIMBAL_APP_FOLLOW_DIRECT;
     return 1;
   }
+  in->command = 0u;                   /* edges: only this tick's (a link's EXT_NEW included) */
   if (hal->read_operator(hal->ctx, in) != 0) {
     in->mode = mode;
     in->command = 0u;

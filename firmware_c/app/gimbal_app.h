@@ -25,7 +25,8 @@
 #define GIMBAL_APP_SETPOINT_FAULT (1u << 30) /* the set-point side needs a look: app->follow_status
                                             * says what (the operator read failed, or the
                                             * generator flagged its input, state or parameters) */
-#define GIMBAL_APP_STARTED      (1u << 31) /* this tick initialised the estimator */
+#define GIMBAL_APP_STARTED      (1u << 31) /* this tick initialised the estimator
+                                            * (gimbal_state_init accepted the parameters) */
 
 /* Ticks beyond warmup_time that the power-up may take: invalid samples are not averaged, and a
  * shaken handle or a lying accelerometer (a mean specific force off g) starts it again. */

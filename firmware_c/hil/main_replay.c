@@ -74,7 +74,7 @@ static void fail(const char *why) {
 
 static void uart_init(void) {
   RCC_APB2ENR |= 1u << 4;       /* USART1EN */
-  USART1_BRR = 0x0B6u;          /* 921600 baud at an 84 MHz APB2: 91.125 (QEMU ignores it) */
+  USART1_BRR = 0x05Bu;          /* 921600 baud at an 84 MHz APB2: USARTDIV 5.6875 (QEMU ignores it) */
   USART1_CR1 = (1u << 13) | (1u << 3) | (1u << 2); /* UE, TE, RE */
 }
 

@@ -22,7 +22,7 @@ int main(void) {
   gimbal_hal hal;
   board_hal(&hal);
   gimbal_app_init(&g_app);
-  SYST_RVR = BOARD_CPU_HZ / 1000u - 1u; /* 1 kHz */
+  SYST_RVR = BOARD_CPU_HZ / GIMBAL_TICK_HZ - 1u;   /* the parameter file's 1 / Ts */
   SYST_CVR = 0;
   SYST_CSR = 7u;                        /* processor clock, interrupt, enable */
   for (;;) {
